@@ -1,0 +1,73 @@
+"""The planner interface and the agent registry.
+
+An agent maps ``(obs, info)`` from PAD-v0 to a plan: a ``(T, 3)`` float array of
+(x, y, heading) waypoints in the ego frame at planning time, at ``PLAN_TIMES_S``.
+``act`` (public) validates and times ``plan`` (the agent's own method).
+"""
+
+from __future__ import annotations
+
+import importlib
+import time
+from abc import ABC, abstractmethod
+from typing import Any
+
+import numpy as np
+
+from pad_sim.conventions import PLAN_STEPS
+
+
+class Agent(ABC):
+    """Base class of every PAD planner."""
+
+    name: str = "agent"
+    privileged: bool = False
+    """True if the agent reads ground truth from ``info`` (``scene``, ``labels``, ``expert_plan``)."""
+
+    def __init__(self) -> None:
+        self.last_latency_s: float = float("nan")
+        self.last_attention: np.ndarray | None = None  # (H', W') binary mask, learned agents
+        self.last_cost_volume: np.ndarray | None = None  # (T, H, W), cost-volume agents
+
+    def reset(self, info: dict[str, Any]) -> None:  # noqa: B027 - optional hook
+        """Called at the start of every episode with the reset ``info``."""
+
+    @abstractmethod
+    def plan(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        """Return a ``(T, 3)`` plan in the ego frame."""
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        """Plan, validate the plan and time it (``last_latency_s``)."""
+        t0 = time.perf_counter()
+        traj = np.asarray(self.plan(obs, info), dtype=np.float64)
+        self.last_latency_s = time.perf_counter() - t0
+        if traj.shape != (PLAN_STEPS, 3) or not np.isfinite(traj).all():
+            raise ValueError(f"agent {self.name!r} returned an invalid plan of shape {traj.shape}")
+        return traj
+
+    def stats(self) -> dict[str, float]:
+        """Per-plan compute statistics for benchmark records (learned agents override):
+        ``backbone_gflops`` and ``sparsity``."""
+        return {}
+
+
+# name -> "module:factory". Factories are imported on first use, so importing pad_sim never
+# imports torch; learned agents register here too.
+AGENT_FACTORIES: dict[str, str] = {}
+
+
+def register_agent(name: str, target: str) -> None:
+    """Register ``target`` ("module:callable") under ``name``."""
+    AGENT_FACTORIES[name] = target
+
+
+def agent_names() -> list[str]:
+    return sorted(AGENT_FACTORIES)
+
+
+def make_agent(name: str, **kwargs: Any) -> Agent:
+    """Build a registered agent; unknown names fail with the valid choices."""
+    if name not in AGENT_FACTORIES:
+        raise ValueError(f"unknown agent {name!r}; valid agents: {agent_names()}")
+    module, attr = AGENT_FACTORIES[name].split(":")
+    return getattr(importlib.import_module(module), attr)(**kwargs)

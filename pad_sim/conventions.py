@@ -1,0 +1,67 @@
+"""The one place for PAD's conventions: frames, units, state columns, planning horizon.
+
+Frames (ISO 8855): x forward, y left, z up; heading counter-clockwise from +x, radians.
+highway-env's world has +y to the driver's right (screen y down), so its y and heading are
+negated. :func:`from_highway` / :func:`to_highway` are the only conversion points.
+
+Units: metres, seconds, m/s, radians.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+import numpy as np
+
+PLAN_STEPS = 6
+"""T: waypoints in a plan / forecast."""
+PLAN_DT_S = 0.5
+"""Spacing of plan / forecast waypoints [s]; T * dt = 3 s horizon."""
+PLAN_TIMES_S = PLAN_DT_S * np.arange(1, PLAN_STEPS + 1)
+"""Times of the waypoints after the planning instant [s], shape (T,)."""
+LIDAR_SWEEPS = 10
+"""T': past LiDAR sweeps in an observation."""
+
+
+class State(IntEnum):
+    """Columns of a vehicle state row, in the PAD (ISO) world frame."""
+
+    X = 0  # [m]
+    Y = 1  # [m]
+    HEADING = 2  # [rad], CCW from +x
+    SPEED = 3  # [m/s], signed along heading
+    LENGTH = 4  # [m]
+    WIDTH = 5  # [m]
+    HEIGHT = 6  # [m]
+
+
+STATE_DIM = len(State)
+
+
+class Waypoint(IntEnum):
+    """Columns of a trajectory waypoint (x, y, heading) in the ego frame at planning time."""
+
+    X = 0
+    Y = 1
+    HEADING = 2
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    """Wrap angles to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def from_highway(
+    xy: np.ndarray, heading: np.ndarray | float
+) -> tuple[np.ndarray, np.ndarray | float]:
+    """highway-env world (x, y right, heading CW) -> PAD world (x, y left, heading CCW)."""
+    xy = np.array(xy, dtype=np.float64, copy=True)  # highway-env updates positions in place
+    xy[..., 1] *= -1.0
+    return xy, -np.asarray(heading, dtype=np.float64)
+
+
+def to_highway(
+    xy: np.ndarray, heading: np.ndarray | float
+) -> tuple[np.ndarray, np.ndarray | float]:
+    """PAD world -> highway-env world (the inverse of :func:`from_highway`; it is an involution)."""
+    return from_highway(xy, heading)
