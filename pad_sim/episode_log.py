@@ -6,7 +6,7 @@ Schema (version :data:`SCHEMA_VERSION`), one ``.npz`` file per episode:
 - ``states``  ``(S, V, STATE_DIM)`` float64: every vehicle at every simulation step, world frame.
   Vehicle 0 is the ego. Rows of absent vehicles are NaN.
 - ``valid``   ``(S, V)`` bool: vehicle present at that step.
-- ``plans``   ``(P, T, 3)`` float64: the ego plan (ego frame at planning time) of each planning step.
+- ``plans``   ``(P, T, 3)`` float64: each planning step's ego plan (ego frame at planning time).
 - ``plan_steps`` ``(P,)`` int64: the simulation step at which each plan was made.
 - ``events``  ``(S, len(EVENT_NAMES))`` float64: per-step event flags/values, columns EVENT_NAMES.
 - ``collided_with`` ``(S,)`` int64: vehicle index the ego overlapped at that step, -1 if none.
@@ -67,7 +67,8 @@ class EpisodeLog:
             (self.states.shape == (s, v, STATE_DIM), f"states {self.states.shape}"),
             (self.plans.ndim == 3 and self.plans.shape[1:] == (PLAN_STEPS, 3),
              f"plans {self.plans.shape}"),
-            (self.plan_steps.shape == (self.plans.shape[0],), f"plan_steps {self.plan_steps.shape}"),
+            (self.plan_steps.shape == (self.plans.shape[0],),
+             f"plan_steps {self.plan_steps.shape}"),
             (self.events.shape == (s, len(EVENT_NAMES)), f"events {self.events.shape}"),
             (self.collided_with.shape == (s,), f"collided_with {self.collided_with.shape}"),
         ]
@@ -155,7 +156,8 @@ def load(path: str | Path) -> EpisodeLog:
         raise LogError(f"{path}: missing arrays {missing}")
     geometry = {
         kind: tuple(arrays[k] for k in sorted(
-            (k for k in arrays if k.startswith(f"map_{kind}_")), key=lambda k: int(k.rsplit("_", 1)[1])
+            (k for k in arrays if k.startswith(f"map_{kind}_")),
+            key=lambda k: int(k.rsplit("_", 1)[1]),
         ))
         for kind in _MAP_KINDS
     }

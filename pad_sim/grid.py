@@ -36,7 +36,7 @@ class GridSpec:
         for name, extent in (("x", self.x_max_m - self.x_min_m), ("y", 2 * self.y_half_m)):
             n = extent / self.resolution_m
             if abs(n - round(n)) > 1e-6:
-                raise ValueError(f"GridSpec {name} extent {extent} m is not a whole number of pixels")
+                raise ValueError(f"GridSpec {name} extent {extent} m is not a whole number of px")
 
     @property
     def height(self) -> int:

@@ -45,7 +45,7 @@ class MapGeometry:
                     raise ValueError(f"MapGeometry.{name}[{i}] must be (K, 2), got {line.shape}")
 
     def drivable_area(self):
-        """Union of lane polygons as a shapely geometry (computed on demand; cache it per episode)."""
+        """Union of lane polygons as a shapely geometry (computed on demand; cache per episode)."""
         from shapely import Polygon, union_all
 
         return union_all([Polygon(p).buffer(0) for p in self.lane_polygons if len(p) >= 3])

@@ -31,7 +31,7 @@ def test_grid_axis_convention():
 def test_grid_rejects_bad_values():
     with pytest.raises(ValueError, match="resolution_m"):
         GridSpec(resolution_m=0)
-    with pytest.raises(ValueError, match="whole number"):
+    with pytest.raises(ValueError, match="whole number of px"):
         GridSpec(resolution_m=0.3)
 
 

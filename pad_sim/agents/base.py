@@ -22,7 +22,7 @@ class Agent(ABC):
 
     name: str = "agent"
     privileged: bool = False
-    """True if the agent reads ground truth from ``info`` (``scene``, ``labels``, ``expert_plan``)."""
+    """True if the agent reads ground truth from ``info`` (scene, labels, expert_plan)."""
 
     def __init__(self) -> None:
         self.last_latency_s: float = float("nan")

@@ -85,6 +85,6 @@ class CrossScaleBlock(nn.Module):
         """x: (B, C, H, W); mask: (B, 1, H, W) in {0, 1} or None."""
         if x.shape[-2] % SCALES[-1] or x.shape[-1] % SCALES[-1]:
             raise ValueError(
-                f"CrossScaleBlock needs H and W divisible by {SCALES[-1]}, got {tuple(x.shape[-2:])}"
+                f"CrossScaleBlock needs H, W divisible by {SCALES[-1]}, got {tuple(x.shape[-2:])}"
             )
         return x + self.residual(x, mask)

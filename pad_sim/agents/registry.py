@@ -1,4 +1,4 @@
-"""Every agent PAD knows, by name. Factories are imported lazily (see :mod:`pad_sim.agents.base`)."""
+"""Every agent PAD knows, by name. Factories are imported lazily (:mod:`pad_sim.agents.base`)."""
 
 from pad_sim.agents.base import register_agent
 
