@@ -1,4 +1,4 @@
-"""Rigid transforms and oriented boxes over arrays. Pure numpy; frames: :mod:`pad_sim.conventions`."""
+"""Rigid transforms and oriented boxes over arrays (pure numpy); frames: pad_sim.conventions."""
 
 from __future__ import annotations
 
