@@ -95,6 +95,10 @@ def load_checkpoint(
         raise CheckpointError(f"{path}: cannot read checkpoint ({e})") from None
     if not raw:
         raise CheckpointError(f"{path}: empty checkpoint file (0 bytes)")
+    if not raw.startswith(b"PK\x03\x04"):
+        raise CheckpointError(
+            f"{path}: corrupt or truncated checkpoint ({len(raw)} bytes): not a torch.save zip file"
+        )
     try:
         ckpt = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:

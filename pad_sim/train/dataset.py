@@ -1,0 +1,210 @@
+"""Expert logs -> training samples, rasterised on the fly (the logs are the dataset).
+
+A *frame* is a planning step of an expert :class:`~pad_sim.episode_log.EpisodeLog` (every
+``plan_every``-th simulation step) whose full 3 s expert future is in the log. ``FrameDataset``
+turns frame ``i`` into a sample in the DataLoader worker that asks for it:
+
+- ``raster``      ``(C, H, W)`` float32, ``pad_sim.envs.frames.observe`` (LiDAR sweeps + map);
+- ``expert``      ``(T, 3)`` float32, the expert's future (x, y, heading), ego frame at the frame;
+- ``negatives``   ``(N, T, 3)`` float32, trajectories from ``pad_sim.sampler.sample_trajectories``
+  at the ego's speed and curvature, drawn with ``np.random.default_rng((seed, i))`` so sample
+  ``i`` always gets the same negatives (whatever worker, epoch or resume);
+- ``violations``  ``(N, T)`` float32, traffic-rule violations of the negatives
+  (``pad_sim.train.losses.violations``);
+- detection / forecasting targets from the frame labels (the task's ``targets`` function,
+  ``pad_sim.train.losses.detection_targets`` for the planners).
+
+Logs are split by seed (:func:`split_logs`), so no episode contributes to both sides. Logs in which
+the expert collided (any ``collision`` event) are excluded.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from pad_sim.conventions import PLAN_DT_S, PLAN_STEPS
+from pad_sim.episode_log import EpisodeLog, load
+
+TargetFn = Callable[[dict[str, Any], np.ndarray, dict[str, Any]], dict[str, np.ndarray]]
+"""``targets(labels, obs, info) -> {name: array}`` for one frame (numpy, fixed shapes)."""
+
+
+def log_seed(log: EpisodeLog) -> int:
+    return int(log.meta["seed"])
+
+
+def expert_collided(log: EpisodeLog) -> bool:
+    """True if the ego (the expert) overlapped another vehicle at any step of the log."""
+    summary = log.meta.get("summary") or {}
+    if isinstance(summary, dict) and summary.get("collision"):
+        return True
+    return bool(np.nan_to_num(log.event("collision")).any() or (log.collided_with >= 0).any())
+
+
+def split_logs(
+    folder: str | Path | Sequence[str | Path], val_every_nth_seed: int
+) -> tuple[list[Path], list[Path]]:
+    """Sorted ``(train, val)`` log paths: a log whose ``seed % n == n - 1`` is validation.
+
+    ``folder`` is a folder of ``*.npz`` logs (searched recursively) or a list of files. Logs where
+    the expert collided are dropped. Raises ``ValueError`` if no usable log is found.
+    """
+    if isinstance(folder, str | Path):
+        root = Path(folder)
+        if not root.is_dir():
+            raise ValueError(f"expert log folder {root} does not exist (record logs with "
+                             "python -m pad_sim.envs.record --scenario NAME --seeds 0:20 --out "
+                             f"{root})")
+        paths = sorted(root.rglob("*.npz"))
+    else:
+        paths = sorted(Path(p) for p in folder)
+    train: list[Path] = []
+    val: list[Path] = []
+    for p in paths:
+        log = load(p)
+        if expert_collided(log):
+            continue
+        (val if log_seed(log) % val_every_nth_seed == val_every_nth_seed - 1 else train).append(p)
+    if not train and not val:
+        raise ValueError(f"{folder}: no usable expert logs (.npz without an expert collision)")
+    return train, val
+
+
+def horizon_steps(log: EpisodeLog) -> int:
+    """Simulation steps spanned by the 3 s plan horizon."""
+    return int(round(PLAN_STEPS * PLAN_DT_S / log.sim_dt_s))
+
+
+def frame_steps(log: EpisodeLog) -> np.ndarray:
+    """Planning steps of ``log`` whose whole expert future (3 s) is logged, ``(F,)`` int64."""
+    every = int(log.meta.get("plan_every", 5))
+    h = horizon_steps(log)
+    steps = np.arange(0, log.num_steps - h, every)
+    ok = log.valid[steps, 0] & log.valid[steps + h, 0]
+    return steps[ok]
+
+
+def env_config_of(log: EpisodeLog) -> Any:
+    """The ``EnvConfig`` that recorded ``log`` (from ``meta["config"]``), for ``observe``."""
+    from pad_sim.envs.config import EnvConfig
+
+    from pad_sim.config import from_mapping
+
+    cfg = dict(log.meta.get("config") or {})
+    return from_mapping(EnvConfig, cfg)
+
+
+class FrameDataset(Dataset):
+    """Planning frames of expert logs, rasterised when indexed (see the module docstring).
+
+    Logs are read lazily and kept per worker process (they are small vector files).
+    """
+
+    def __init__(
+        self,
+        logs: Sequence[str | Path],
+        *,
+        num_negatives: int,
+        seed: int,
+        targets: TargetFn | None = None,
+        max_frames: int = 0,
+        with_negatives: bool = True,
+    ) -> None:
+        self.paths = [Path(p) for p in logs]
+        self.num_negatives = int(num_negatives)
+        self.seed = int(seed)
+        self.targets = targets
+        self.with_negatives = with_negatives
+        index: list[tuple[int, int]] = []
+        for li, p in enumerate(self.paths):
+            log = load(p)
+            index.extend((li, int(s)) for s in frame_steps(log))
+        if max_frames and len(index) > max_frames:
+            # an even spread over the logs, not the first few
+            keep = np.linspace(0, len(index) - 1, max_frames).round().astype(int)
+            index = [index[k] for k in keep]
+        self.index = index
+        self._logs: dict[int, EpisodeLog] = {}
+        self._caches: dict[int, Any] = {}
+        self._cfgs: dict[int, Any] = {}
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def frame(self, i: int) -> tuple[Path, int]:
+        """(log path, simulation step) of sample ``i``."""
+        li, step = self.index[i]
+        return self.paths[li], step
+
+    def _log(self, li: int) -> tuple[EpisodeLog, Any, Any]:
+        if li not in self._logs:
+            from pad_sim.envs import frames
+
+            self._logs[li] = load(self.paths[li])
+            self._cfgs[li] = env_config_of(self._logs[li])
+            self._caches[li] = frames.FrameCache() if hasattr(frames, "FrameCache") else {}
+        return self._logs[li], self._cfgs[li], self._caches[li]
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        from pad_sim.envs import frames
+
+        li, step = self.index[i]
+        log, cfg, cache = self._log(li)
+        obs, info = frames.observe(log, step, cfg, cache)
+        labels = info["labels"]
+        expert = np.asarray(labels["expert_future"], dtype=np.float32)
+        if expert.shape != (PLAN_STEPS, 3) or not np.isfinite(expert).all():
+            raise ValueError(f"{self.paths[li]} step {step}: expert future unknown or mis-shaped")
+        sample: dict[str, Any] = {
+            "raster": np.ascontiguousarray(obs, dtype=np.float32),
+            "expert": expert,
+            "index": np.int64(i),
+        }
+        if self.with_negatives:
+            negatives = sample_negatives(info, self.num_negatives, (self.seed, i))
+            sample["negatives"] = negatives.astype(np.float32)
+            sample["violations"] = negative_violations(negatives, labels, cfg).astype(np.float32)
+        if self.targets is not None:
+            sample.update(self.targets(labels, obs, info))
+        return sample
+
+
+def sample_negatives(info: dict[str, Any], n: int, seed: tuple[int, int]) -> np.ndarray:
+    """``n`` sampled trajectories ``(n, T, 3)`` at the frame's ego speed and curvature."""
+    from pad_sim import sampler
+
+    rng = np.random.default_rng(seed)
+    cfg = sampler.SamplerConfig()
+    trajs = np.asarray(sampler.sample_trajectories(
+        float(info["ego_speed_mps"]), float(info.get("ego_curvature_1pm", 0.0)), cfg, rng
+    ))
+    pick = rng.choice(len(trajs), size=n, replace=len(trajs) < n)
+    return trajs[pick]
+
+
+def negative_violations(negatives: np.ndarray, labels: dict[str, Any], cfg: Any) -> np.ndarray:
+    """Per-step traffic-rule violation ``v`` of each negative, ``(N, T)``."""
+    from pad_sim.train import losses
+
+    return np.asarray(losses.violations(negatives, labels), dtype=np.float64)
+
+
+def collate(samples: list[dict[str, Any]]) -> dict[str, torch.Tensor]:
+    """Stack samples into a batch: every key becomes a tensor with a leading batch axis."""
+    if not samples:
+        raise ValueError("collate: empty batch")
+    keys = samples[0].keys()
+    batch: dict[str, torch.Tensor] = {}
+    for k in keys:
+        vals = [s[k] for s in samples]
+        if isinstance(vals[0], torch.Tensor):
+            batch[k] = torch.stack(vals)
+        else:
+            batch[k] = torch.from_numpy(np.stack([np.asarray(v) for v in vals]))
+    return batch
