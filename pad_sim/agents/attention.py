@@ -1,0 +1,107 @@
+"""SA-NMP's attention: a small U-Net giving one logit per 1/2-resolution location, binarised by a
+Gumbel-sigmoid with the straight-through estimator (paper Section III-B).
+
+Binary attention (paper eqs. 4-8), with ``z`` the U-Net logit at a location:
+
+    pi      = sigmoid(z)
+    alpha0  = log pi       + g0        log pi       = logsigmoid(z)   (stable for any z)
+    alpha1  = log (1 - pi) + g1        log (1 - pi) = logsigmoid(-z)
+    A       = 1 if alpha0 >= alpha1 else 0                           (forward: exactly binary)
+    A~      = exp(alpha0/K) / (exp(alpha0/K) + exp(alpha1/K)) = sigmoid((alpha0 - alpha1) / K)
+
+``g = -log(-log u)``, ``u ~ Uniform(0, 1)``, drawn in float32 whatever the logits' dtype. The
+straight-through estimator uses ``A`` in the forward pass and the gradient of ``A~`` in the
+backward pass. Since ``g0 - g1`` is standard logistic noise, ``P(A = 1) = sigmoid(z)``. At
+inference (``training=False``) the mask is deterministic: ``A = [z >= 0]`` (the noise-free
+comparison ``alpha0 >= alpha1``).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from pad_sim.agents.blocks import ConvBNReLU
+
+_EPS = 1e-10  # keeps log(-log u) finite; float32 has resolution to spare at this size
+
+
+def gumbel_noise(
+    shape: torch.Size | tuple[int, ...],
+    *,
+    generator: torch.Generator | None = None,
+    device: torch.device | str | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Two independent standard Gumbel samples ``(g0, g1)`` of ``shape``, float32.
+
+    Drawn as ONE ``torch.rand((2, *shape))`` call (g0 = first half), so a test that seeds a
+    generator the same way reproduces the exact noise :func:`gumbel_sigmoid` used.
+    """
+    u = torch.rand((2, *shape), generator=generator, device=device, dtype=torch.float32)
+    u = u.clamp(_EPS, 1.0 - 1e-7)
+    g = -torch.log(-torch.log(u))
+    return g[0], g[1]
+
+
+def gumbel_sigmoid(
+    logits: torch.Tensor,
+    *,
+    temperature: float,
+    hard: bool = True,
+    generator: torch.Generator | None = None,
+    training: bool,
+) -> torch.Tensor:
+    """Binary attention from logits ``z`` (any shape), see the module docstring.
+
+    training=True: Gumbel noise; ``hard=True`` returns the straight-through mask (forward values
+    exactly 0.0 / 1.0, gradient of ``sigmoid((alpha0 - alpha1) / K)``); ``hard=False`` returns
+    the soft relaxation itself. training=False: the deterministic threshold ``z >= 0``.
+    The result has the logits' dtype (0/1 are exact in bf16); the arithmetic runs in float32.
+    """
+    if not temperature > 0:
+        raise ValueError(f"gumbel_sigmoid: temperature must be > 0, got {temperature}")
+    if not training:
+        return (logits >= 0).to(logits.dtype)
+    z = logits.float()
+    g0, g1 = gumbel_noise(z.shape, generator=generator, device=z.device)
+    alpha0 = F.logsigmoid(z) + g0
+    alpha1 = F.logsigmoid(-z) + g1
+    soft = torch.sigmoid((alpha0 - alpha1) / temperature)
+    if not hard:
+        return soft.to(logits.dtype)
+    binary = (alpha0 >= alpha1).to(torch.float32)
+    # soft - soft.detach() is exactly 0.0 in the forward pass, so the values stay binary.
+    return (binary + (soft - soft.detach())).to(logits.dtype)
+
+
+class AttentionUNet(nn.Module):
+    """Small U-Net: two down / up stages with skip connections, one logit per input location.
+
+    Input ``(B, in_channels, H, W)`` (SA-NMP feeds the stem features at 1/2 raster resolution);
+    output ``(B, 1, H, W)`` logits. H and W must be divisible by 4. The last layer's bias starts
+    at ``init_logit`` (positive: the mask starts mostly on, so fine-tuning from dense weights
+    begins near the dense model and the sparsity loss switches locations off).
+    """
+
+    def __init__(self, *, in_channels: int, width: int = 16, init_logit: float = 2.0) -> None:
+        super().__init__()
+        w = width
+        self.enc1 = ConvBNReLU(in_channels=in_channels, out_channels=w)  # H
+        self.enc2 = ConvBNReLU(in_channels=w, out_channels=2 * w)  # H/2
+        self.mid = ConvBNReLU(in_channels=2 * w, out_channels=2 * w)  # H/4
+        self.dec2 = ConvBNReLU(in_channels=4 * w, out_channels=w)  # H/2, skip from enc2
+        self.dec1 = ConvBNReLU(in_channels=2 * w, out_channels=w)  # H, skip from enc1
+        self.out = nn.Conv2d(w, 1, 1)
+        nn.init.normal_(self.out.weight, 0.0, 0.01)
+        nn.init.constant_(self.out.bias, init_logit)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.shape[-2] % 4 or x.shape[-1] % 4:
+            raise ValueError(f"AttentionUNet needs H, W divisible by 4, got {tuple(x.shape[-2:])}")
+        e1 = self.enc1(x)  # (B, w, H, W)
+        e2 = self.enc2(F.max_pool2d(e1, 2))  # (B, 2w, H/2, W/2)
+        m = self.mid(F.max_pool2d(e2, 2))  # (B, 2w, H/4, W/4)
+        d2 = self.dec2(torch.cat([F.interpolate(m, scale_factor=2, mode="nearest"), e2], 1))
+        d1 = self.dec1(torch.cat([F.interpolate(d2, scale_factor=2, mode="nearest"), e1], 1))
+        return self.out(d1)  # (B, 1, H, W)

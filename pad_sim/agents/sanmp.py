@@ -1,0 +1,527 @@
+"""SA-NMP (paper Section III-B): gated cross-scale backbone, attention, detection/forecasting and
+planning headers; plus the static-mask baselines and the NMP backbone variant.
+
+Data flow (default grid: raster H=160, W=96 at 0.5 m/px):
+
+    raster (B, C, H, W)
+      -> stem: 3x3 conv stride 2 + BN + ReLU                       (B, width, H/2, W/2)
+      -> mask A (B, 1, H/2, W/2): learned (U-Net on the stem features + Gumbel-sigmoid ST),
+         static (road / vehicle / proximity) or None (dense)
+      -> ``depth`` CrossScaleBlocks, each ``x + A * F(x * A)``      (B, width, H/2, W/2)
+      -> down: 3x3 conv stride 2 + BN + ReLU                       (B, feature_width, H/4, W/4)
+      -> detection header: cls_logits (B, A_n, H/4, W/4), reg (B, A_n, T+1, 6, H/4, W/4)
+      -> planning header: convs + 2 deconvs -> cost_volume (B, T, H, W)
+
+``backbone="nmp"`` replaces stem + blocks + down by :class:`~pad_sim.agents.nmp.NMPBackbone`.
+
+Anchors (one set per 1/4-resolution cell): ``num_anchors`` headings ``k * pi / num_anchors``
+(default 0 and pi/2), size ``anchor_length_m x anchor_width_m``, centred on the cell centre in
+the ego frame. Box parameterisation (paper eq. 13) of a box (x, y, w=length, h=width, theta)
+w.r.t. its anchor (x_a, y_a, w_a, h_a, theta_a), per step t = 0 (now) .. T (3 s):
+
+    delta = [(x_a - x) / w_a, (y_a - y) / h_a, log(w / w_a), log(h / h_a),
+             sin(theta_a - theta), cos(theta_a - theta)]
+
+(see :func:`encode_boxes` / :func:`decode_boxes`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from pad_sim.agents.attention import AttentionUNet, gumbel_sigmoid
+from pad_sim.agents.blocks import SCALES, ConvBNReLU, CrossScaleBlock
+from pad_sim.agents.nmp import NMPBackbone
+from pad_sim.conventions import PLAN_STEPS
+from pad_sim.grid import GridSpec
+
+MASKS = ("learned", "none", "road", "vehicle", "proximity")
+STATIC_MASKS = ("road", "vehicle", "proximity")
+BACKBONES = ("cross-scale", "nmp")
+BOX_DIM = 6
+"""Regression targets per box per step: [dx, dy, log w, log h, sin, cos]."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class ModelConfig:
+    """Everything that fixes an SA-NMP / baseline network's shape. Stored in checkpoints and
+    agent cards (``[model]`` table; ``[model.grid]`` for the grid)."""
+
+    in_channels: int
+    """C of the raster: LIDAR_SWEEPS * Z LiDAR channels then ``num_map_channels`` map channels."""
+    grid: GridSpec = field(default_factory=GridSpec)
+    """Raster extent / resolution (H, W must be divisible by 8; by 16 for ``backbone="nmp"``)."""
+    width: int = 32
+    """Channels of the 1/2-resolution backbone (stem and cross-scale blocks)."""
+    branch_width: int = 16
+    """Channels inside each cross-scale branch."""
+    depth: int = 4
+    """Number of gated cross-scale blocks."""
+    feature_width: int = 64
+    """Channels of the 1/4-resolution features fed to the headers."""
+    head_width: int = 32
+    """Channels inside the detection and planning headers."""
+    mask: str = "learned"
+    """One of ``MASKS``: learned attention, none (dense), static road / vehicle / proximity."""
+    backbone: str = "cross-scale"
+    """``"cross-scale"`` (SA-NMP) or ``"nmp"`` (original NMP backbone; requires mask="none")."""
+    temperature: float = 1.0
+    """Gumbel-sigmoid temperature K."""
+    attention_width: int = 8
+    """U-Net base width (its FLOPs are reported separately from the backbone's)."""
+    attention_init_logit: float = 2.0
+    """Initial bias of the attention logit (sigmoid(2) = 0.88: starts mostly on)."""
+    num_anchors: int = 2
+    """Anchor headings k * pi / num_anchors, k = 0 .. num_anchors - 1."""
+    anchor_length_m: float = 4.5
+    anchor_width_m: float = 2.0
+    horizon: int = PLAN_STEPS
+    """T: future steps of the cost volume and of the forecasts (forecasts have T + 1 boxes)."""
+    num_map_channels: int = 5
+    """Map channels at the end of the raster (drivable, centerline, solid, dashed, route)."""
+    proximity_radius_m: float = 8.0
+    """Radius of the proximity mask around the ego [m] (8 m ~ 95% sparsity on the default grid)."""
+    road_threshold: float = 0.5
+    """A 1/2-res cell is in the road mask if any raster pixel under it has drivable >= this."""
+    vehicle_threshold: float = 0.5
+    """VehicleSegNet probability threshold for the vehicle mask."""
+    vehicle_dilation_px: int = 1
+    """Dilation of the thresholded vehicle mask, in 1/2-resolution cells."""
+    vehicle_seg_width: int = 16
+    """VehicleSegNet width."""
+    nmp_widths: tuple[int, int, int, int] = (32, 64, 96, 128)
+    """NMP backbone block widths at 1/2, 1/4, 1/8, 1/16."""
+
+    def __post_init__(self) -> None:
+        ints = (
+            "in_channels",
+            "width",
+            "branch_width",
+            "depth",
+            "feature_width",
+            "head_width",
+            "attention_width",
+            "num_anchors",
+            "horizon",
+            "vehicle_seg_width",
+        )
+        for name in ints:
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < (0 if name == "depth" else 1):
+                raise ValueError(f"ModelConfig.{name} must be a positive int, got {v!r}")
+        if not isinstance(self.grid, GridSpec):
+            raise ValueError(f"ModelConfig.grid must be a GridSpec, got {type(self.grid).__name__}")
+        if self.mask not in MASKS:
+            raise ValueError(f"ModelConfig.mask must be one of {MASKS}, got {self.mask!r}")
+        if self.backbone not in BACKBONES:
+            raise ValueError(
+                f"ModelConfig.backbone must be one of {BACKBONES}, got {self.backbone!r}"
+            )
+        if self.backbone == "nmp" and self.mask != "none":
+            raise ValueError(
+                "ModelConfig.mask must be 'none' with backbone='nmp' (NMP has no mask)"
+            )
+        div = 16 if self.backbone == "nmp" else 2 * SCALES[-1]
+        h, w = self.grid.shape
+        if h % div or w % div:
+            raise ValueError(
+                f"ModelConfig.grid: raster {h}x{w} must be divisible by {div} for {self.backbone!r}"
+            )
+        if not 0 <= self.num_map_channels < self.in_channels:
+            raise ValueError(
+                "ModelConfig.num_map_channels must be in [0, in_channels), "
+                f"got {self.num_map_channels}"
+            )
+        if self.mask == "road" and self.num_map_channels < 1:
+            raise ValueError("ModelConfig.mask='road' needs the drivable map channel")
+        if self.mask == "vehicle" and self.num_map_channels == self.in_channels:
+            raise ValueError("ModelConfig.mask='vehicle' needs LiDAR channels")
+        for name in ("temperature", "anchor_length_m", "anchor_width_m", "proximity_radius_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"ModelConfig.{name} must be > 0, got {getattr(self, name)}")
+        if not 0 < self.vehicle_threshold < 1:
+            raise ValueError(
+                f"ModelConfig.vehicle_threshold must be in (0, 1), got {self.vehicle_threshold}"
+            )
+        if not isinstance(self.vehicle_dilation_px, int) or self.vehicle_dilation_px < 0:
+            raise ValueError(
+                "ModelConfig.vehicle_dilation_px must be an int >= 0, "
+                f"got {self.vehicle_dilation_px}"
+            )
+        if len(self.nmp_widths) != 4 or any(int(v) < 1 for v in self.nmp_widths):
+            raise ValueError(
+                f"ModelConfig.nmp_widths must be 4 positive ints, got {self.nmp_widths}"
+            )
+
+    @property
+    def lidar_channels(self) -> int:
+        """Number of LiDAR channels (the first ones of the raster)."""
+        return self.in_channels - self.num_map_channels
+
+    @property
+    def drivable_channel(self) -> int:
+        """Index of the "drivable" map channel (the first map channel, per the PAD-v0 contract)."""
+        return self.lidar_channels
+
+    @property
+    def half_shape(self) -> tuple[int, int]:
+        """(H/2, W/2): resolution of the mask and of the gated blocks."""
+        return self.grid.height // 2, self.grid.width // 2
+
+    @property
+    def head_shape(self) -> tuple[int, int]:
+        """(H/4, W/4): resolution of the detection outputs."""
+        return self.grid.height // 4, self.grid.width // 4
+
+
+# ----------------------------------------------------------------------------- anchors / deltas
+
+
+def anchor_headings(config: ModelConfig) -> np.ndarray:
+    """``(A,)`` anchor headings [rad]: k * pi / A."""
+    return np.pi * np.arange(config.num_anchors) / config.num_anchors
+
+
+def head_cell_centres(config: ModelConfig) -> np.ndarray:
+    """Ego-frame (x, y) [m] of every 1/4-resolution cell centre, ``(H/4, W/4, 2)``."""
+    h, w = config.head_shape
+    r, c = np.meshgrid(4 * np.arange(h) + 2.0, 4 * np.arange(w) + 2.0, indexing="ij")
+    return config.grid.to_ego(np.stack([r, c], -1))
+
+
+def anchor_boxes(config: ModelConfig) -> np.ndarray:
+    """``(A, H/4, W/4, 5)`` anchors [x, y, heading, length, width] in the ego frame [m, rad]."""
+    xy = head_cell_centres(config)  # (h, w, 2)
+    a = config.num_anchors
+    out = np.empty((a, *xy.shape[:2], 5))
+    out[..., 0:2] = xy[None]
+    out[..., 2] = anchor_headings(config)[:, None, None]
+    out[..., 3] = config.anchor_length_m
+    out[..., 4] = config.anchor_width_m
+    return out
+
+
+def encode_boxes(boxes: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
+    """Boxes ``(..., 5)`` [x, y, heading, length, width] -> deltas ``(..., 6)`` (module doc).
+
+    ``anchors`` broadcasts against ``boxes``. Length plays the paper's w, width its h.
+    """
+    xa, ya, ta, wa, ha = anchors.unbind(-1)
+    x, y, t, w, h = boxes.unbind(-1)
+    return torch.stack(
+        [
+            (xa - x) / wa,
+            (ya - y) / ha,
+            torch.log(w / wa),
+            torch.log(h / ha),
+            torch.sin(ta - t),
+            torch.cos(ta - t),
+        ],
+        -1,
+    )
+
+
+def decode_boxes(deltas: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`encode_boxes`: deltas ``(..., 6)`` -> boxes ``(..., 5)``.
+
+    The heading is ``theta_a - atan2(sin, cos)`` wrapped to [-pi, pi) (sin/cos need not be
+    normalised).
+    """
+    xa, ya, ta, wa, ha = anchors.unbind(-1)
+    dx, dy, lw, lh, s, c = deltas.unbind(-1)
+    t = ta - torch.atan2(s, c)
+    t = torch.remainder(t + math.pi, 2 * math.pi) - math.pi
+    return torch.stack([xa - dx * wa, ya - dy * ha, t, wa * torch.exp(lw), ha * torch.exp(lh)], -1)
+
+
+# ----------------------------------------------------------------------------- static masks
+
+
+def dilate(mask: torch.Tensor, radius: int) -> torch.Tensor:
+    """Binary dilation of ``(B, 1, H, W)`` by a (2r+1)^2 square (max pool, stride 1)."""
+    if radius <= 0:
+        return mask
+    return F.max_pool2d(mask, 2 * radius + 1, stride=1, padding=radius)
+
+
+def road_mask(raster: torch.Tensor, config: ModelConfig) -> torch.Tensor:
+    """``(B, 1, H/2, W/2)`` drivable-area mask from the raster's "drivable" channel (max-pooled)."""
+    d = raster[:, config.drivable_channel : config.drivable_channel + 1]
+    return (F.max_pool2d(d.float(), 2) >= config.road_threshold).to(raster.dtype)
+
+
+def proximity_disc(config: ModelConfig) -> torch.Tensor:
+    """``(1, 1, H/2, W/2)`` disc of radius ``proximity_radius_m`` around the ego origin: a 1/2-res
+    cell is on if its centre is within the radius."""
+    h, w = config.half_shape
+    r, c = np.meshgrid(2 * np.arange(h) + 1.0, 2 * np.arange(w) + 1.0, indexing="ij")
+    xy = config.grid.to_ego(np.stack([r, c], -1))
+    on = np.hypot(xy[..., 0], xy[..., 1]) <= config.proximity_radius_m
+    return torch.from_numpy(on.astype(np.float32))[None, None]
+
+
+class VehicleSegNet(nn.Module):
+    """Small vehicle-occupancy segmentation CNN over the LiDAR channels (the paper's PSPNet role).
+
+    ``(B, lidar_channels, H, W)`` -> logits ``(B, 1, H/2, W/2)``: stride-2 conv, dilated convs
+    (rates 2, 4) and a global-pooling context branch (a minimal pyramid pooling), 1x1 output.
+    It is trained separately (``pad_sim.train.losses.vehicle_seg_loss`` on
+    ``vehicle_seg_targets``) and frozen inside an SA-NMP with ``mask="vehicle"``.
+    """
+
+    def __init__(self, *, in_channels: int, width: int = 16) -> None:
+        super().__init__()
+        w = width
+        self.stem = nn.Sequential(
+            nn.Conv2d(in_channels, w, 3, stride=2, padding=1, bias=False),
+            nn.BatchNorm2d(w),
+            nn.ReLU(inplace=True),
+        )
+        self.ctx = nn.Sequential(
+            nn.Conv2d(w, w, 3, padding=2, dilation=2, bias=False),
+            nn.BatchNorm2d(w),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(w, w, 3, padding=4, dilation=4, bias=False),
+            nn.BatchNorm2d(w),
+            nn.ReLU(inplace=True),
+        )
+        self.pool_proj = nn.Conv2d(w, w, 1)
+        self.out = nn.Conv2d(2 * w, 1, 1)
+
+    def forward(self, lidar: torch.Tensor) -> torch.Tensor:
+        x = self.ctx(self.stem(lidar))  # (B, w, H/2, W/2)
+        g = self.pool_proj(F.adaptive_avg_pool2d(x, 1)).expand_as(x)
+        return self.out(torch.cat([x, g], 1))
+
+    @staticmethod
+    def mask_from_logits(
+        logits: torch.Tensor, *, threshold: float, dilation_px: int
+    ) -> torch.Tensor:
+        """Threshold ``sigmoid(logits) >= threshold`` and dilate by ``dilation_px`` cells."""
+        z = math.log(threshold / (1 - threshold))
+        return dilate((logits >= z).to(logits.dtype), dilation_px)
+
+
+# ----------------------------------------------------------------------------- headers
+
+
+class DetectionHeader(nn.Module):
+    """Features ``(B, Fc, h, w)`` -> cls logits ``(B, A, h, w)``, reg ``(B, A, T+1, 6, h, w)``."""
+
+    def __init__(self, *, in_channels: int, width: int, num_anchors: int, horizon: int) -> None:
+        super().__init__()
+        self.num_anchors, self.horizon = num_anchors, horizon
+        self.trunk = nn.Sequential(
+            ConvBNReLU(in_channels=in_channels, out_channels=width),
+            ConvBNReLU(in_channels=width, out_channels=width),
+        )
+        self.cls = nn.Conv2d(width, num_anchors, 3, padding=1)
+        self.reg = nn.Conv2d(width, num_anchors * (horizon + 1) * BOX_DIM, 3, padding=1)
+        nn.init.constant_(self.cls.bias, -math.log(99.0))  # prior p = 0.01
+        nn.init.normal_(self.reg.weight, 0.0, 0.01)
+        nn.init.zeros_(self.reg.bias)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = self.trunk(x)
+        b, _, hh, ww = h.shape
+        reg = self.reg(h).view(b, self.num_anchors, self.horizon + 1, BOX_DIM, hh, ww)
+        return self.cls(h), reg
+
+
+class PlanningHeader(nn.Module):
+    """Features ``(B, Fc, H/4, W/4)`` -> cost volume ``(B, T, H, W)``: conv, 2 deconvs, conv."""
+
+    def __init__(self, *, in_channels: int, width: int, horizon: int) -> None:
+        super().__init__()
+        w2, w4 = max(width // 2, 1), max(width // 4, 1)
+        self.net = nn.Sequential(
+            ConvBNReLU(in_channels=in_channels, out_channels=width),
+            nn.ConvTranspose2d(width, w2, 2, stride=2, bias=False),
+            nn.BatchNorm2d(w2),
+            nn.ReLU(inplace=True),
+            nn.ConvTranspose2d(w2, w4, 2, stride=2, bias=False),
+            nn.BatchNorm2d(w4),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(w4, horizon, 3, padding=1),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+# ----------------------------------------------------------------------------- the model
+
+
+class CrossScaleBackbone(nn.Module):
+    """Stem (1/2) -> ``depth`` gated CrossScaleBlocks -> stride-2 conv (1/4). Mask-aware."""
+
+    def __init__(self, *, config: ModelConfig) -> None:
+        super().__init__()
+        c = config
+        self.stem = nn.Sequential(
+            nn.Conv2d(c.in_channels, c.width, 3, stride=2, padding=1, bias=False),
+            nn.BatchNorm2d(c.width),
+            nn.ReLU(inplace=True),
+        )
+        self.blocks = nn.ModuleList(
+            CrossScaleBlock(channels=c.width, branch_channels=c.branch_width)
+            for _ in range(c.depth)
+        )
+        self.down = nn.Sequential(
+            nn.Conv2d(c.width, c.feature_width, 3, stride=2, padding=1, bias=False),
+            nn.BatchNorm2d(c.feature_width),
+            nn.ReLU(inplace=True),
+        )
+
+    def gated(self, x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+        """Stem features ``(B, width, H/2, W/2)`` -> after the gated blocks -> 1/4 features."""
+        for blk in self.blocks:
+            x = blk(x, mask)
+        return self.down(x)
+
+    def forward(self, raster: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        return self.gated(self.stem(raster), mask)
+
+
+class SANMP(nn.Module):
+    """SA-NMP and its baselines (``config.mask``, ``config.backbone``); see the module docstring.
+
+    ``forward(raster, *, static_mask=None)`` returns a dict:
+      - ``"cls_logits"`` ``(B, A, H/4, W/4)``: anchor classification logits.
+      - ``"reg"`` ``(B, A, T+1, 6, H/4, W/4)``: deltas per step t = 0..T (see :func:`encode_boxes`).
+      - ``"cost_volume"`` ``(B, T, H, W)``: planning cost of the ego being at each pixel at t=1..T.
+      - ``"attention_logits"`` ``(B, 1, H/2, W/2)`` or None (learned mask only).
+      - ``"mask"`` ``(B, 1, H/2, W/2)`` in {0, 1}, or None when dense: the mask actually used.
+
+    The learned mask is stochastic (Gumbel ST) in ``train()`` mode and the threshold ``z >= 0`` in
+    ``eval()`` mode. ``mask="vehicle"`` holds a frozen :class:`VehicleSegNet` (always eval, no grad;
+    load its separately trained weights into ``model.vehicle_net``) unless ``static_mask`` is given.
+    """
+
+    def __init__(self, *, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        c = config
+        if c.backbone == "nmp":
+            self.backbone: nn.Module = NMPBackbone(
+                in_channels=c.in_channels, widths=tuple(c.nmp_widths), out_channels=c.feature_width
+            )
+        else:
+            self.backbone = CrossScaleBackbone(config=c)
+        self.attention = (
+            AttentionUNet(
+                in_channels=c.width, width=c.attention_width, init_logit=c.attention_init_logit
+            )
+            if c.mask == "learned"
+            else None
+        )
+        self.vehicle_net = (
+            VehicleSegNet(in_channels=c.lidar_channels, width=c.vehicle_seg_width)
+            if c.mask == "vehicle"
+            else None
+        )
+        if self.vehicle_net is not None:
+            self.vehicle_net.requires_grad_(False)
+        self.register_buffer(
+            "proximity",
+            proximity_disc(c) if c.mask == "proximity" else torch.zeros(0),
+            persistent=False,
+        )
+        self.detection = DetectionHeader(
+            in_channels=c.feature_width,
+            width=c.head_width,
+            num_anchors=c.num_anchors,
+            horizon=c.horizon,
+        )
+        self.planning = PlanningHeader(
+            in_channels=c.feature_width, width=c.head_width, horizon=c.horizon
+        )
+        self.generator: torch.Generator | None = None
+        """Optional generator for the Gumbel noise (reproducible training); None = torch default."""
+
+    def train(self, mode: bool = True) -> SANMP:
+        super().train(mode)
+        if self.vehicle_net is not None:
+            self.vehicle_net.eval()  # frozen: BN statistics never update
+        return self
+
+    def static_mask(self, raster: torch.Tensor) -> torch.Tensor:
+        """The configured static mask ``(B, 1, H/2, W/2)`` computed from the raster."""
+        c = self.config
+        if c.mask == "road":
+            return road_mask(raster, c)
+        if c.mask == "proximity":
+            return self.proximity.to(raster.dtype).expand(raster.shape[0], 1, *c.half_shape)
+        if c.mask == "vehicle":
+            assert self.vehicle_net is not None
+            with torch.no_grad():
+                logits = self.vehicle_net(raster[:, : c.lidar_channels])
+            return VehicleSegNet.mask_from_logits(
+                logits, threshold=c.vehicle_threshold, dilation_px=c.vehicle_dilation_px
+            ).to(raster.dtype)
+        raise ValueError(f"mask {c.mask!r} is not a static mask")
+
+    def _check_input(self, raster: torch.Tensor, static_mask: torch.Tensor | None) -> None:
+        c = self.config
+        want = (c.in_channels, *c.grid.shape)
+        if raster.ndim != 4 or tuple(raster.shape[1:]) != want:
+            raise ValueError(
+                f"SANMP: raster must be (B, {want[0]}, {want[1]}, {want[2]}), "
+                f"got {tuple(raster.shape)}"
+            )
+        if static_mask is not None:
+            if c.mask not in STATIC_MASKS:
+                raise ValueError(f"SANMP: static_mask given but config.mask is {c.mask!r}")
+            if tuple(static_mask.shape) != (raster.shape[0], 1, *c.half_shape):
+                raise ValueError(
+                    f"SANMP: static_mask must be (B, 1, {c.half_shape[0]}, {c.half_shape[1]}), "
+                    f"got {tuple(static_mask.shape)}"
+                )
+
+    def features(
+        self, raster: torch.Tensor, *, static_mask: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+        """Backbone: ``(features (B, Fc, H/4, W/4), mask or None, attention logits or None)``."""
+        self._check_input(raster, static_mask)
+        c = self.config
+        if c.backbone == "nmp":
+            return self.backbone(raster), None, None
+        bb: CrossScaleBackbone = self.backbone  # type: ignore[assignment]
+        x = bb.stem(raster)
+        logits = None
+        if c.mask == "learned":
+            assert self.attention is not None
+            logits = self.attention(x)
+            mask = gumbel_sigmoid(
+                logits, temperature=c.temperature, generator=self.generator, training=self.training
+            ).to(x.dtype)
+        elif c.mask == "none":
+            mask = None
+        else:
+            mask = static_mask.to(x.dtype) if static_mask is not None else self.static_mask(raster)
+        return bb.gated(x, mask), mask, logits
+
+    def forward(
+        self, raster: torch.Tensor, *, static_mask: torch.Tensor | None = None
+    ) -> dict[str, torch.Tensor | None]:
+        """raster: ``(B, C, H, W)`` float32 (see the class docstring for the outputs)."""
+        feats, mask, logits = self.features(raster, static_mask=static_mask)
+        cls_logits, reg = self.detection(feats)
+        return {
+            "cls_logits": cls_logits,
+            "reg": reg,
+            "cost_volume": self.planning(feats),
+            "attention_logits": logits,
+            "mask": mask,
+        }
+
+
+def count_parameters(module: nn.Module, *, trainable_only: bool = False) -> int:
+    """Number of parameters of ``module``."""
+    return sum(p.numel() for p in module.parameters() if p.requires_grad or not trainable_only)
