@@ -8,7 +8,9 @@ per step, no re-rasterising.
 Channels (:data:`MAP_CHANNELS`, in observation order): ``drivable`` (filled lane polygons; their
 union is the drivable area), ``centerline`` (lane centre lines), ``solid`` and ``dashed`` (painted
 lane boundaries, drawn as continuous lines: the channel, not a stripe pattern, says which
-kind), ``route`` (the ego's route polyline). Lines are ``line_width_px`` world pixels wide.
+kind), ``route`` (the ego's route polyline). Lines are ``line_width_px`` world pixels wide and
+mark the cells that contain them; polygons mark every cell they touch (Pillow fills inclusively,
+so an area's edge lying exactly on a cell boundary also marks the cell beyond it).
 
 World raster convention (internal): cell ``(i, j)`` covers world
 ``x in [x0 + j res, x0 + (j + 1) res)``, ``y in [y0 + i res, y0 + (i + 1) res)``. The five
@@ -125,8 +127,8 @@ class MapRaster:
             img = Image.new("L", (cols, rows), 0)
             draw = ImageDraw.Draw(img)
             for a in layer:
-                # Pillow puts integer coordinates at pixel centres; cell j's centre is j + 0.5.
-                uv = (a - lo) / res - 0.5
+                # Pillow truncates coordinates: u in [j, j + 1) lands in cell j, as in the grid.
+                uv = (a - lo) / res
                 xy = [tuple(p) for p in uv.tolist()]
                 if bit == 0:
                     if len(xy) >= 3:

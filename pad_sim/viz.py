@@ -134,7 +134,8 @@ def render_rgb(
     draw = ImageDraw.Draw(pil)
 
     def to_img(xy: np.ndarray) -> list[tuple[float, float]]:
-        rc = grid.to_pixel(np.asarray(xy, dtype=np.float64)) * scale - 0.5  # Pillow: centres
+        # Pillow truncates coordinates, so u in [j, j + 1) lands in image pixel j.
+        rc = grid.to_pixel(np.asarray(xy, dtype=np.float64)) * scale
         return [(float(c), float(r)) for r, c in rc]
 
     def boxes(b: np.ndarray) -> np.ndarray:
