@@ -1,0 +1,186 @@
+"""``python -m pad_sim.bench``: the command line, built from the :class:`BenchArgs` dataclass
+(one attribute docstring per field = its ``--help`` text).
+
+Examples::
+
+    python -m pad_sim.bench --agent sa-nmp
+    python -m pad_sim.bench --agent expert --agent constant-velocity --mode all --episodes 20 \\
+        --suite main --backend process --workers 2 --out results/run1
+    python -m pad_sim.bench ... --out results/run1 --resume
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import inspect
+import json
+import shlex
+import sys
+import textwrap
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from pad_sim.bench.backends import BACKENDS
+from pad_sim.bench.records import MODES
+
+MODE_CHOICES = (*MODES, "all")
+
+
+@dataclass(frozen=True)
+class BenchArgs:
+    """Benchmark PAD agents in open loop and closed loop (non-reactive and reactive traffic)."""
+
+    agent: tuple[str, ...] = ("sa-nmp",)
+    """Agent to evaluate (repeat the flag for several); names from pad_sim.agents.agent_names()."""
+    mode: str = "all"
+    """open | closed-nonreactive | closed-reactive | all."""
+    suite: str = "default"
+    """Suite name (benchmarks/<name>.toml) or a path to a suite TOML file."""
+    episodes: int | None = None
+    """Seeds per scenario family (overrides the suite's episodes)."""
+    seed: int | None = None
+    """First seed (overrides the suite's seed); seeds are seed .. seed + episodes - 1."""
+    backend: str = "inline"
+    """inline | process | ray."""
+    workers: int = 1
+    """Parallel episodes (process and ray backends)."""
+    out: str = ""
+    """Output folder (records.jsonl, summary.json, report.md, plots);
+    default results/<suite>-<time>."""
+    resume: bool = False
+    """Continue the run in --out: finished episodes are kept and skipped, none is run twice."""
+    episode_timeout_s: float = 900.0
+    """Wall-clock limit of one episode [s]; a longer one is cut and recorded as a failure."""
+    videos: int = 0
+    """Write videos of this many closed-loop episodes to OUT/videos (mp4 with ffmpeg, else GIF)."""
+    ray_address: str | None = None
+    """Ray cluster address for --backend ray (e.g. auto); default: a local Ray with
+    --workers CPUs."""
+    progress: bool = True
+    """Show progress bars (--no-progress to hide)."""
+
+    def __post_init__(self) -> None:
+        from pad_sim.agents import agent_names
+        from pad_sim.bench.suite import load_suite
+
+        names = agent_names()
+        bad = [a for a in self.agent if a not in names]
+        if bad:
+            raise ValueError(f"unknown agent(s) {bad}; valid agents: {names}")
+        if len(set(self.agent)) != len(self.agent):
+            raise ValueError(f"agent given twice: {list(self.agent)}")
+        if self.mode not in MODE_CHOICES:
+            raise ValueError(f"unknown mode {self.mode!r}; valid modes: {list(MODE_CHOICES)}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"unknown backend {self.backend!r}; valid backends: {list(BACKENDS)}")
+        load_suite(self.suite)  # unknown suite / bad schema -> ValueError with the choices
+        if self.workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {self.workers}")
+        if self.episodes is not None and self.episodes < 1:
+            raise ValueError(f"--episodes must be >= 1, got {self.episodes}")
+        if self.seed is not None and self.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {self.seed}")
+        if self.episode_timeout_s <= 0:
+            raise ValueError(f"--episode-timeout-s must be > 0, got {self.episode_timeout_s}")
+        if self.videos < 0:
+            raise ValueError(f"--videos must be >= 0, got {self.videos}")
+        if self.resume and not self.out:
+            raise ValueError("--resume needs the --out folder of the run to continue")
+
+    @property
+    def modes(self) -> list[str]:
+        return list(MODES) if self.mode == "all" else [self.mode]
+
+
+def _field_docs(cls: type) -> dict[str, str]:
+    """Attribute docstrings (the string literal after each field) of a dataclass."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body
+    docs: dict[str, str] = {}
+    for node, nxt in zip(body, body[1:], strict=False):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)):
+            docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """argparse from the BenchArgs fields (flag = field name with dashes)."""
+    docs = _field_docs(BenchArgs)
+    p = argparse.ArgumentParser(prog="python -m pad_sim.bench", description=BenchArgs.__doc__,
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    for f in dataclasses.fields(BenchArgs):
+        flag = "--" + f.name.replace("_", "-")
+        help_ = docs.get(f.name, "")
+        if f.name == "agent":
+            p.add_argument(flag, action="append", default=None,
+                           help=help_ + " Default: sa-nmp.")
+        elif f.type in ("bool", bool):
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default,
+                           help=help_)
+        else:
+            kind = {"int | None": int, "int": int, "float": float}.get(str(f.type), str)
+            p.add_argument(flag, type=kind, default=f.default, help=help_)
+    return p
+
+
+def parse_args(argv: list[str] | None = None) -> BenchArgs:
+    """Parse and validate; bad values exit at once (status 2) naming the valid choices."""
+    parser = build_parser()
+    ns = vars(parser.parse_args(argv))
+    ns["agent"] = tuple(ns["agent"] or BenchArgs.agent)
+    try:
+        return BenchArgs(**ns)
+    except ValueError as e:
+        parser.error(str(e))
+        raise  # unreachable
+
+
+def check_agents_build(names: tuple[str, ...]) -> None:
+    """Build every agent once so a missing weight file fails now, not in episode 1 of N."""
+    from pad_sim.agents import make_agent
+
+    for name in names:
+        try:
+            make_agent(name)
+        except Exception as e:  # noqa: BLE001 - any reason is reported the same way
+            raise SystemExit(
+                f"error: agent {name!r} cannot be built: {type(e).__name__}: {e}") from None
+
+
+def main(argv: list[str] | None = None) -> int:
+    from pad_sim.bench import report
+    from pad_sim.bench.runner import run_benchmark
+    from pad_sim.bench.suite import load_suite
+
+    args = parse_args(argv)
+    check_agents_build(args.agent)
+    suite = load_suite(args.suite).with_overrides(episodes=args.episodes, seed=args.seed)
+    out = Path(args.out or f"results/{suite.name}-{time.strftime('%Y%m%d-%H%M%S')}")
+    out.mkdir(parents=True, exist_ok=True)
+    command = "python -m pad_sim.bench " + shlex.join(sys.argv[1:] if argv is None else argv)
+    run_file = out / ("run.json" if not args.resume else f"run-resume-{int(time.time())}.json")
+    run_file.write_text(json.dumps({"command": command, "args": dataclasses.asdict(args)},
+                                   indent=1) + "\n")
+    try:
+        records = run_benchmark(
+            agents=list(args.agent), modes=args.modes, suite=suite, out=out,
+            backend=args.backend, workers=args.workers, resume=args.resume,
+            episode_timeout_s=args.episode_timeout_s, videos=args.videos,
+            ray_address=args.ray_address, progress=args.progress,
+        )
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from None
+    rows = report.summarise(records)
+    report.write_report(records, rows, out, command=command, suite_name=suite.name)
+    print(report.terminal_table(rows, scenario="all"))
+    bad = report.failures(records)
+    n_fail = sum(r["status"] == "failed" for r in bad)
+    n_excl = sum(r["status"] == "excluded" for r in bad)
+    print(f"\n{len(records)} records ({n_fail} failed, {n_excl} excluded) in {out}/"
+          f"records.jsonl; report: {out}/report.md")
+    return 0

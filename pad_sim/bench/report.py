@@ -1,0 +1,352 @@
+"""Summary, report and plots from the episode records.
+
+``summarise(records)`` -> the rows of ``summary.json``: one per agent x mode over all scenarios
+(``scenario == "all"``) and one per agent x mode x scenario. Rows are sorted (agent, mode,
+scenario) and are computed from the records sorted by key, so they are identical whichever
+backend or completion order produced the records (timing columns aside: TIMING_COLUMNS).
+
+Row columns: agent, mode, scenario, episodes (ok records), failures, excluded; then each metric
+``m`` as ``m`` (mean), ``m_ci_low``, ``m_ci_high`` (bootstrap 95%, :func:`metrics.bootstrap_ci`):
+``collision_rate``, ``lane_violation_rate`` (both modes); open: ``l2_1s``, ``l2_2s``, ``l2_3s``
+(frame-weighted over logs), ``frames``; closed: ``collision_at_fault_rate``, ``off_road_rate``,
+``comfort_rate``, ``progress_ratio``, ``route_completion``, ``min_ttc_s``, ``mean_speed_mps``,
+``score``; per-plan means ``backbone_gflops``, ``sparsity`` and the timing ``planning_latency_ms``.
+Columns that do not apply to a mode are null.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from collections import defaultdict
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pad_sim.bench import metrics as M
+from pad_sim.bench.records import MODES, clean, sorted_records
+
+SUMMARY_FILE = "summary.json"
+REPORT_FILE = "report.md"
+
+# summary column -> (record metric, modes it applies to)
+RATE_COLUMNS = {
+    "collision_rate": ("collision", ("open", "closed")),
+    "lane_violation_rate": ("lane_violation", ("open", "closed")),
+    "l2_1s": ("l2_1s", ("open",)),
+    "l2_2s": ("l2_2s", ("open",)),
+    "l2_3s": ("l2_3s", ("open",)),
+    "collision_at_fault_rate": ("collision_at_fault", ("closed",)),
+    "off_road_rate": ("off_road", ("closed",)),
+    "comfort_rate": ("comfortable", ("closed",)),
+    "progress_ratio": ("progress_ratio", ("closed",)),
+    "route_completion": ("route_completion", ("closed",)),
+    "min_ttc_s": ("min_ttc_s", ("closed",)),
+    "mean_speed_mps": ("mean_speed_mps", ("closed",)),
+    "score": ("score", ("closed",)),
+}
+STAT_COLUMNS = ("backbone_gflops", "sparsity")
+TIMING_COLUMNS = ("planning_latency_ms",)
+"""Wall-clock columns: differ between runs and backends; everything else is reproducible."""
+
+
+def _kind(mode: str) -> str:
+    return "open" if mode == "open" else "closed"
+
+
+def summarise(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Rows of summary.json (see the module docstring)."""
+    groups: dict[tuple[str, str, str], list[dict]] = defaultdict(list)
+    for r in sorted_records(records):
+        groups[(r["agent"], r["mode"], r["scenario"])].append(r)
+        groups[(r["agent"], r["mode"], "all")].append(r)
+    mode_order = {m: i for i, m in enumerate(MODES)}
+    keys = sorted(groups, key=lambda k: (k[0], mode_order.get(k[1], 99), k[2] != "all", k[2]))
+    return [_row(k, groups[k]) for k in keys]
+
+
+def _row(key: tuple[str, str, str], recs: list[dict]) -> dict[str, Any]:
+    agent, mode, scenario = key
+    ok = [r for r in recs if r["status"] == "ok"]
+    row: dict[str, Any] = {
+        "agent": agent, "mode": mode, "scenario": scenario, "episodes": len(ok),
+        "failures": sum(r["status"] == "failed" for r in recs),
+        "excluded": sum(r["status"] == "excluded" for r in recs),
+    }
+    kind = _kind(mode)
+    weights = (np.array([r["metrics"].get("frames") or 0.0 for r in ok], dtype=np.float64)
+               if kind == "open" else None)
+    if kind == "open":
+        row["frames"] = int(weights.sum()) if len(ok) else 0
+    for col, (metric, kinds) in RATE_COLUMNS.items():
+        if kind in kinds:
+            vals = np.array([_num(r["metrics"].get(metric)) for r in ok], dtype=np.float64)
+            mean, lo, hi = M.bootstrap_ci(vals, weights)
+        else:
+            mean = lo = hi = math.nan
+        row[col], row[f"{col}_ci_low"], row[f"{col}_ci_high"] = mean, lo, hi
+    for col in STAT_COLUMNS:
+        vals = [_num(r["stats"].get(col)) for r in ok]
+        row[col] = _nanmean(vals)
+    row["planning_latency_ms"] = _nanmean(
+        [_num(r.get("timing", {}).get("planning_latency_ms")) for r in ok])
+    return clean(row)
+
+
+def _num(v: Any) -> float:
+    return math.nan if v is None else float(v)
+
+
+def _nanmean(vals: list[float]) -> float:
+    a = np.asarray(vals, dtype=np.float64)
+    return float(np.nanmean(a)) if np.isfinite(a).any() else math.nan
+
+
+def failures(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Failed and excluded records, canonical order."""
+    return [r for r in sorted_records(records) if r["status"] != "ok"]
+
+
+# --- text -----------------------------------------------------------------------------------
+def _fmt(v: Any, digits: int = 3) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return str(v)
+
+
+def _ci(row: dict, col: str, digits: int = 3) -> str:
+    v = row.get(col)
+    if v is None:
+        return "-"
+    lo, hi = row.get(f"{col}_ci_low"), row.get(f"{col}_ci_high")
+    return f"{v:.{digits}f} [{_fmt(lo, digits)}, {_fmt(hi, digits)}]"
+
+
+TABLE_COLUMNS = (
+    ("agent", None), ("mode", None), ("scenario", None), ("episodes", None), ("failures", None),
+    ("excluded", None), ("collision_rate", "ci"), ("lane_violation_rate", "ci"),
+    ("l2_3s", "ci"), ("collision_at_fault_rate", None), ("progress_ratio", None),
+    ("score", "ci"), ("planning_latency_ms", 1),
+)
+
+
+def table_rows(rows: list[dict], *, scenario: str | None = "all") -> tuple[list[str], list[list]]:
+    """(header, cells) of the summary table; ``scenario`` filters rows (None = every row)."""
+    header = [c for c, _ in TABLE_COLUMNS]
+    cells = []
+    for r in rows:
+        if scenario is not None and r["scenario"] != scenario:
+            continue
+        line = []
+        for col, how in TABLE_COLUMNS:
+            if how == "ci":
+                line.append(_ci(r, col))
+            elif isinstance(how, int):
+                line.append(_fmt(r.get(col), how))
+            else:
+                line.append(_fmt(r.get(col)))
+        cells.append(line)
+    return header, cells
+
+
+def terminal_table(rows: list[dict], *, scenario: str | None = "all") -> str:
+    """Fixed-width text table for the terminal."""
+    header, cells = table_rows(rows, scenario=scenario)
+    widths = [max(len(h), *(len(c[i]) for c in cells)) if cells else len(h)
+              for i, h in enumerate(header)]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(header, widths, strict=True))]
+    lines.append("  ".join("-" * w for w in widths))
+    lines += ["  ".join(c.ljust(w) for c, w in zip(line, widths, strict=True)) for line in cells]
+    return "\n".join(lines)
+
+
+def markdown_table(rows: list[dict], *, scenario: str | None = "all") -> str:
+    header, cells = table_rows(rows, scenario=scenario)
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(c) + " |" for c in cells]
+    return "\n".join(out)
+
+
+# --- plots ----------------------------------------------------------------------------------
+def plot_rates(rows: list[dict], path: Path) -> Path:
+    """Bar chart: collision and lane-violation rates per agent and mode, 95% CI error bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in rows if r["scenario"] == "all"]
+    agents = sorted({r["agent"] for r in rows})
+    modes = [m for m in MODES if any(r["mode"] == m for r in rows)]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), squeeze=False)
+    width = 0.8 / max(len(modes), 1)
+    for ax, col in zip(axes[0], ("collision_rate", "lane_violation_rate"), strict=True):
+        for j, mode in enumerate(modes):
+            xs, ys, err = [], [], [[], []]
+            for i, a in enumerate(agents):
+                r = next((r for r in rows if r["agent"] == a and r["mode"] == mode), None)
+                if r is None or r.get(col) is None:
+                    continue
+                xs.append(i + (j - (len(modes) - 1) / 2) * width)
+                ys.append(r[col])
+                err[0].append(max(r[col] - (r[f"{col}_ci_low"] or r[col]), 0))
+                err[1].append(max((r[f"{col}_ci_high"] or r[col]) - r[col], 0))
+            ax.bar(xs, ys, width, yerr=err, capsize=3, label=mode)
+        ax.set_xticks(range(len(agents)), agents, rotation=20)
+        ax.set_ylabel(col.replace("_", " "))
+        ax.set_ylim(0, 1.05)
+        ax.set_title(f"{col.replace('_', ' ')} (95% bootstrap CI)")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def open_vs_closed(rows: list[dict]) -> dict[str, Any]:
+    """Per agent: open-loop collision rate and L2 at 3 s vs the closed-loop (reactive, else
+    non-reactive) collision rate and score; Spearman rank correlations over agents (NaN with
+    fewer than 3 agents with both)."""
+    from scipy.stats import spearmanr
+
+    allrows = {(r["agent"], r["mode"]): r for r in rows if r["scenario"] == "all"}
+    agents = sorted({a for a, _ in allrows})
+    closed_mode = ("closed-reactive" if any(m == "closed-reactive" for _, m in allrows)
+                   else "closed-nonreactive")
+    pts = []
+    for a in agents:
+        o, c = allrows.get((a, "open")), allrows.get((a, closed_mode))
+        if o and c and o.get("collision_rate") is not None and c.get("collision_rate") is not None:
+            pts.append({"agent": a, "open_collision_rate": o["collision_rate"],
+                        "open_l2_3s": o.get("l2_3s"), "closed_collision_rate": c["collision_rate"],
+                        "closed_score": c.get("score")})
+
+    def rho(x: str, y: str) -> float:
+        xs = [p[x] for p in pts if p[x] is not None and p[y] is not None]
+        ys = [p[y] for p in pts if p[x] is not None and p[y] is not None]
+        if len(xs) < 3 or len(set(xs)) < 2 or len(set(ys)) < 2:
+            return math.nan
+        return float(spearmanr(xs, ys).statistic)
+
+    return {"closed_mode": closed_mode, "points": pts,
+            "spearman_collision": rho("open_collision_rate", "closed_collision_rate"),
+            "spearman_l2_vs_score": rho("open_l2_3s", "closed_score")}
+
+
+def plot_open_vs_closed(corr: dict[str, Any], path: Path) -> Path:
+    """Scatter: open-loop vs closed-loop per agent, Spearman rho in the titles."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    specs = (("open_collision_rate", "closed_collision_rate", "spearman_collision"),
+             ("open_l2_3s", "closed_score", "spearman_l2_vs_score"))
+    for ax, (x, y, rk) in zip(axes, specs, strict=True):
+        for p in corr["points"]:
+            if p[x] is None or p[y] is None:
+                continue
+            ax.scatter(p[x], p[y])
+            ax.annotate(p["agent"], (p[x], p[y]), fontsize=8, xytext=(3, 3),
+                        textcoords="offset points")
+        ax.set_xlabel(f"open loop: {x.removeprefix('open_')}")
+        ax.set_ylabel(f"{corr['closed_mode']}: {y.removeprefix('closed_')}")
+        r = corr[rk]
+        ax.set_title(f"Spearman rho = {'n/a (< 3 agents)' if math.isnan(r) else f'{r:.2f}'}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# --- files ----------------------------------------------------------------------------------
+def write_summary(rows: list[dict], out: Path) -> Path:
+    path = Path(out) / SUMMARY_FILE
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(rows, indent=1, sort_keys=True, allow_nan=False) + "\n")
+    tmp.replace(path)
+    return path
+
+
+def write_report(records: list[dict], rows: list[dict], out: Path, *,
+                 command: str = "", suite_name: str = "") -> Path:
+    """summary.json, report.md and the PNG plots in ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_summary(rows, out)
+    plot_rates(rows, out / "rates.png")
+    corr = open_vs_closed(rows)
+    plot_open_vs_closed(corr, out / "open_vs_closed.png")
+    defs = M.metric_definitions()
+    bad = failures(records)
+    lines = [f"# PAD benchmark report{f': suite {suite_name}' if suite_name else ''}", ""]
+    if command:
+        lines += ["Command:", "", f"    {command}", ""]
+    lines += [
+        "Rates are means over episodes (open loop: over planning frames of the expert logs, "
+        "frame-weighted) with bootstrap 95% confidence intervals over episodes in brackets "
+        f"({M.BOOTSTRAP_SAMPLES} resamples, seed {M.BOOTSTRAP_SEED}). "
+        "`excluded`: expert logs in which the expert itself collided (open and "
+        "closed-nonreactive only). `failures`: episodes that crashed or timed out.", "",
+        "## All scenarios", "", markdown_table(rows, scenario="all"), "",
+        "## Per scenario family", "", markdown_table(
+            [r for r in rows if r["scenario"] != "all"], scenario=None), "",
+        "## Plots", "", "![rates](rates.png)", "", "![open vs closed](open_vs_closed.png)", "",
+        f"Open loop vs {corr['closed_mode']} over agents: Spearman rho (collision rate) = "
+        f"{_fmt(corr['spearman_collision'], 2)}, rho (open L2 at 3 s vs closed score) = "
+        f"{_fmt(corr['spearman_l2_vs_score'], 2)} (n/a with fewer than 3 agents).", "",
+        "## Metric definitions", "", "### Open loop (per planning frame of an expert log)", "",
+    ]
+    lines += [f"- **{k}**: {v}" for k, v in defs["open"].items()]
+    lines += ["", "### Closed loop (per episode)", ""]
+    lines += [f"- **{k}**: {v}" for k, v in defs["closed"].items()]
+    lines += ["", "## Failed and excluded episodes", ""]
+    if bad:
+        lines += [f"- `{r['key']}` {r['status']}: {r['error']}" for r in bad]
+    else:
+        lines += ["none"]
+    videos = sorted((out / "videos").glob("*")) if (out / "videos").exists() else []
+    if videos:
+        lines += ["", "## Videos", ""] + [f"- [{v.name}](videos/{v.name})" for v in videos]
+    path = out / REPORT_FILE
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def write_video(frames: list[np.ndarray], path: str | Path, fps: int = 2) -> Path:
+    """Frames (H, W, 3) uint8 -> mp4 (matplotlib + ffmpeg when ffmpeg is on PATH) or GIF
+    (Pillow) next to ``path``; returns the written path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if shutil.which("ffmpeg"):
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.animation as animation
+        import matplotlib.pyplot as plt
+
+        h, w = frames[0].shape[:2]
+        fig = plt.figure(figsize=(w / 100, h / 100), dpi=100)
+        ax = fig.add_axes([0, 0, 1, 1])
+        ax.axis("off")
+        im = ax.imshow(frames[0])
+        writer = animation.FFMpegWriter(fps=fps)
+        target = path.with_suffix(".mp4")
+        with writer.saving(fig, str(target), dpi=100):
+            for f in frames:
+                im.set_data(f)
+                writer.grab_frame()
+        plt.close(fig)
+        return target
+    from PIL import Image
+
+    target = path.with_suffix(".gif")
+    imgs = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
+    imgs[0].save(target, save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0)
+    return target
