@@ -191,7 +191,7 @@ def speed_profile(
     with np.errstate(divide="ignore", invalid="ignore"):
         t_switch = np.where(a < 0, -v0 / a, np.where(a > 0, (v_cap - v0) / a, np.inf))
     tt = np.minimum(t, t_switch)  # time spent accelerating / braking
-    v_switch = v0 + a * tt
+    v_switch = np.maximum(v0 + a * tt, 0.0)  # exactly 0 once stopped (no -1e-16)
     s = v0 * tt + 0.5 * a * tt * tt + v_switch * (t - tt)
     return s, np.broadcast_to(v_switch, s.shape).copy()
 
