@@ -1,0 +1,485 @@
+"""SA-NMP's multi-task objective (paper Section III-C, eq. 9):
+
+    L = lambda_plan L_plan + lambda_cls L_cls + lambda_reg L_reg + lambda_A L_A  (+ lambda ||w||^2)
+
+The weight decay term is NOT computed here: it goes in the optimizer
+(``torch.optim.Adam(params, weight_decay=LossConfig.weight_decay)``, L2 as the paper's eq. 9).
+
+- **Planning** (max-margin, eqs. 10-11), per sample, over N sampled negatives:
+  ``L_plan = max_i sum_t max(0, c_t(expert) - c_t(neg_i) + ||p_t - p_t^i|| + v_t^i)``, where
+  ``c_t(p)`` is the cost volume at step t looked up bilinearly at ego-frame point p (see
+  :func:`lookup_costs`) and ``v_t^i`` the traffic-rule violation of negative i at step t
+  (:func:`violations`: lane / drivable area / collision, weighted by ``LossConfig``).
+  Mean over the batch.
+- **Detection and forecasting** (eqs. 12-14): per 1/4-resolution location, BCE summed over
+  anchors and SmoothL1 summed over the 6 deltas and steps t = 0..T of the positive anchors.
+- **Attention reweighting** (eqs. 15-16): ``gamma1 * sum_ij A_ij L_ij + gamma0 * sum_ij L_ij``
+  with A the mask actually used (learned or static; all ones when dense, so the weight is
+  gamma1 + gamma0 = 1), max-pooled from 1/2 to 1/4 resolution (a 1/4 cell counts as attended if
+  any of its 2x2 children is). ``A`` is detached here by default (``detach_reweight``): the
+  attention learns from the planning loss and the sparsity term only, instead of learning to
+  switch itself off where detection is hard. Both sums are divided by the number of positive
+  anchors in the batch (at least 1) - a normalisation the paper leaves unstated.
+- **Sparsity** (eq. 17): ``L_A = sum_ij A_ij / (H/2 * W/2)``, i.e. the mean of the
+  straight-through mask (gradient via the Gumbel relaxation), averaged over the batch. Because of
+  this normalisation ``lambda_attention`` is NOT on the paper's scale (1e-6 for a sum over
+  a far larger grid).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from pad_sim.agents.sanmp import (
+    ModelConfig,
+    anchor_boxes,
+    anchor_headings,
+    encode_boxes,
+    head_cell_centres,
+)
+from pad_sim.geometry import box_corners, boxes_overlap
+from pad_sim.grid import GridSpec
+
+
+@dataclass(frozen=True, kw_only=True)
+class LossConfig:
+    """Weights and margin terms of the multi-task loss (see the module docstring)."""
+
+    lambda_plan: float = 0.001
+    lambda_cls: float = 1.0
+    lambda_reg: float = 0.5
+    lambda_attention: float = 0.05
+    """Weight of the mean-attention sparsity loss (only for mask="learned")."""
+    gamma1: float = 0.9
+    """Weight of attended locations in the detection losses."""
+    gamma0: float = 0.1
+    """Weight of all locations in the detection losses."""
+    detach_reweight: bool = True
+    """Detach A in the detection reweighting (see the module docstring)."""
+    num_negatives: int = 64
+    """Sampled negative trajectories per frame for the planning loss."""
+    distance_weight: float = 1.0
+    """Scale of the ||p_t - p_t^i|| [m] term of the task loss."""
+    violation_lane: float = 1.0
+    """v for a negative's box crossing a solid lane line at a step."""
+    violation_drivable: float = 1.0
+    """v for a negative's box corner outside the drivable area at a step."""
+    violation_collision: float = 5.0
+    """v for a negative's box overlapping an actor's (future) box at a step."""
+    ego_length_m: float = 5.0
+    """Ego box used for violations (highway-env's vehicle: 5 m x 2 m)."""
+    ego_width_m: float = 2.0
+    smooth_l1_beta: float = 1.0
+    weight_decay: float = 1e-4
+    """For the optimizer (NOT added by :func:`total_loss`)."""
+
+    def __post_init__(self) -> None:
+        for name in (
+            "lambda_plan",
+            "lambda_cls",
+            "lambda_reg",
+            "lambda_attention",
+            "gamma1",
+            "gamma0",
+            "distance_weight",
+            "violation_lane",
+            "violation_drivable",
+            "violation_collision",
+            "weight_decay",
+        ):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and np.isfinite(v) and v >= 0):
+                raise ValueError(f"LossConfig.{name} must be a finite number >= 0, got {v!r}")
+        for name in ("ego_length_m", "ego_width_m", "smooth_l1_beta"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"LossConfig.{name} must be > 0, got {getattr(self, name)}")
+        if not isinstance(self.num_negatives, int) or self.num_negatives < 1:
+            raise ValueError(
+                f"LossConfig.num_negatives must be an int >= 1, got {self.num_negatives}"
+            )
+
+
+# ----------------------------------------------------------------------------- detection targets
+
+
+def _angle_mod_pi(a: np.ndarray) -> np.ndarray:
+    """|a| folded to [0, pi/2]: distance between box axes (boxes are symmetric under pi)."""
+    return np.abs((a + np.pi / 2) % np.pi - np.pi / 2)
+
+
+def frame_detection_targets(
+    labels: Mapping[str, Any], config: ModelConfig
+) -> dict[str, np.ndarray]:
+    """Per-anchor targets for one frame from ``labels`` (PAD-v0 labels, ego frame):
+
+    - ``"cls_target"`` ``(A, H/4, W/4)`` float32 in {0, 1};
+    - ``"reg_target"`` ``(A, T+1, 6, H/4, W/4)`` float32 deltas (:func:`encode_boxes`), 0 where
+      not a target;
+    - ``"reg_valid"``  ``(A, T+1, H/4, W/4)`` bool: positive anchor and box known at step t.
+
+    Assignment: an actor is positive at every 1/4-res cell whose centre lies inside its current
+    box, and always at the cell containing its centre; the anchor is the one whose axis is
+    closest to the actor's heading (mod pi). A cell/anchor claimed by several actors goes to the
+    one whose centre is nearest. Step 0 is the current box (``actor_boxes``), steps 1..T the
+    future boxes (``actor_future_boxes`` where ``actor_future_valid`` and finite), all encoded
+    against the same anchor.
+    """
+    a_n, t_n = config.num_anchors, config.horizon
+    h, w = config.head_shape
+    cls = np.zeros((a_n, h, w), np.float32)
+    reg = np.zeros((a_n, t_n + 1, 6, h, w), np.float32)
+    valid = np.zeros((a_n, t_n + 1, h, w), bool)
+    boxes = np.asarray(labels["actor_boxes"], np.float64).reshape(-1, 5)
+    fut = np.asarray(labels["actor_future_boxes"], np.float64).reshape(len(boxes), -1, 5)
+    fut_valid = np.asarray(labels["actor_future_valid"], bool).reshape(len(boxes), -1)
+    if fut.shape[1] != t_n:
+        raise ValueError(f"labels have {fut.shape[1]} future steps, the model {t_n}")
+    keep = np.isfinite(boxes).all(1)
+    if not keep.any():
+        return {"cls_target": cls, "reg_target": reg, "reg_valid": valid}
+    idx = np.nonzero(keep)[0]
+    grid = config.grid
+    res4 = 4 * grid.resolution_m
+    flat = head_cell_centres(config).reshape(-1, 2)  # (h * w, 2) ego (x, y) of 1/4 cell centres
+    heads = anchor_headings(config)
+    claims: list[tuple[float, int, int, int]] = []  # (distance, cell, anchor, box)
+    for b in idx:
+        x, y, th, ln, wd = boxes[b]
+        d = flat - (x, y)
+        c, s = np.cos(th), np.sin(th)
+        lon, lat = d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c
+        inside = set(np.nonzero((np.abs(lon) <= ln / 2) & (np.abs(lat) <= wd / 2))[0].tolist())
+        r, cc = int(np.floor((grid.x_max_m - x) / res4)), int(np.floor((grid.y_half_m - y) / res4))
+        if 0 <= r < h and 0 <= cc < w:
+            inside.add(r * w + cc)
+        k = int(np.argmin(_angle_mod_pi(th - heads)))
+        for cell in inside:
+            claims.append((float(np.hypot(*d[cell])), cell, k, int(b)))
+    owner: dict[tuple[int, int], int] = {}
+    for _dist, cell, k, b in sorted(claims, reverse=True):  # nearest written last -> wins
+        owner[(cell, k)] = b
+    if not owner:
+        return {"cls_target": cls, "reg_target": reg, "reg_valid": valid}
+    anchors = anchor_boxes(config)  # (A, h, w, 5)
+    keys = np.array(list(owner.keys()))  # (P, 2): cell, anchor
+    bs = np.array(list(owner.values()))
+    rr, cc, kk = keys[:, 0] // w, keys[:, 0] % w, keys[:, 1]
+    seq = np.concatenate([boxes[bs][:, None], fut[bs]], 1)  # (P, T+1, 5)
+    ok = np.concatenate([np.ones((len(bs), 1), bool), fut_valid[bs]], 1) & np.isfinite(seq).all(-1)
+    seq = np.where(ok[..., None], seq, anchors[kk, rr, cc][:, None])  # placeholders encode to ~0
+    deltas = encode_boxes(torch.from_numpy(seq), torch.from_numpy(anchors[kk, rr, cc])[:, None])
+    deltas = deltas.numpy().astype(np.float32) * ok[..., None]  # (P, T+1, 6)
+    cls[kk, rr, cc] = 1.0
+    reg[kk, :, :, rr, cc] = deltas
+    valid[kk, :, rr, cc] = ok
+    return {"cls_target": cls, "reg_target": reg, "reg_valid": valid}
+
+
+def detection_targets(
+    labels_batch: Sequence[Mapping[str, Any]], grid: GridSpec, config: ModelConfig
+) -> dict[str, torch.Tensor]:
+    """:func:`frame_detection_targets` for a batch of labels, stacked into tensors with a leading
+    batch axis (``cls_target`` (B, A, h, w), ``reg_target`` (B, A, T+1, 6, h, w), ``reg_valid``)."""
+    if grid != config.grid:
+        raise ValueError(f"detection_targets: grid {grid} differs from the model's {config.grid}")
+    frames = [frame_detection_targets(lb, config) for lb in labels_batch]
+    if not frames:
+        raise ValueError("detection_targets: empty labels batch")
+    return {k: torch.from_numpy(np.stack([f[k] for f in frames])) for k in frames[0]}
+
+
+def vehicle_seg_targets(labels: Mapping[str, Any], grid: GridSpec) -> np.ndarray:
+    """``(1, H/2, W/2)`` float32 vehicle occupancy for VehicleSegNet: a 1/2-res cell is 1 if its
+    centre lies inside any actor's current box (``labels["actor_boxes"]``, ego frame)."""
+    h, w = grid.height // 2, grid.width // 2
+    r, c = np.meshgrid(2 * np.arange(h) + 1.0, 2 * np.arange(w) + 1.0, indexing="ij")
+    xy = grid.to_ego(np.stack([r, c], -1)).reshape(-1, 2)
+    occ = np.zeros(len(xy), bool)
+    for x, y, th, ln, wd in np.asarray(labels["actor_boxes"], np.float64).reshape(-1, 5):
+        if not np.isfinite([x, y, th, ln, wd]).all():
+            continue
+        d = xy - (x, y)
+        lon = d[:, 0] * np.cos(th) + d[:, 1] * np.sin(th)
+        lat = -d[:, 0] * np.sin(th) + d[:, 1] * np.cos(th)
+        occ |= (np.abs(lon) <= ln / 2) & (np.abs(lat) <= wd / 2)
+    return occ.reshape(1, h, w).astype(np.float32)
+
+
+def vehicle_seg_loss(
+    logits: torch.Tensor, target: torch.Tensor, *, pos_weight: float = 5.0
+) -> torch.Tensor:
+    """Mean BCE of VehicleSegNet logits ``(B, 1, H/2, W/2)`` against :func:`vehicle_seg_targets`
+    (positives up-weighted: vehicles cover a few percent of the grid)."""
+    pw = torch.tensor(pos_weight, dtype=logits.dtype, device=logits.device)
+    return F.binary_cross_entropy_with_logits(logits.float(), target.float(), pos_weight=pw.float())
+
+
+# ----------------------------------------------------------------------------- planning
+
+
+def lookup_costs(cost_volume: torch.Tensor, xy: torch.Tensor, grid: GridSpec) -> torch.Tensor:
+    """Bilinear cost at ego-frame points: ``cost_volume`` ``(B, T, H, W)``, ``xy`` ``(B, K, T, 2)``
+    [m] -> ``(B, K, T)``; point k at step t reads plane t. Differentiable w.r.t. the volume.
+
+    Pixel convention of :meth:`GridSpec.to_pixel`: row = (x_max - x) / res, col = (y_half - y) /
+    res, pixel (r, c) has its centre at (r + 0.5, c + 0.5), so a point at a pixel centre reads that
+    pixel exactly. Points off the grid read the nearest border value.
+    """
+    b, t, h, w = cost_volume.shape
+    if xy.shape[0] != b or xy.shape[2] != t or xy.shape[-1] != 2:
+        raise ValueError(f"lookup_costs: xy must be (B={b}, K, T={t}, 2), got {tuple(xy.shape)}")
+    k = xy.shape[1]
+    row = (grid.x_max_m - xy[..., 0]) / grid.resolution_m
+    col = (grid.y_half_m - xy[..., 1]) / grid.resolution_m
+    # grid_sample (align_corners=False): -1 is the left edge of pixel 0, so u = 2 col / W - 1
+    g = torch.stack([2 * col / w - 1, 2 * row / h - 1], -1)  # (B, K, T, 2) as (x=col, y=row)
+    g = g.permute(0, 2, 1, 3).reshape(b * t, 1, k, 2).to(cost_volume.dtype)
+    planes = cost_volume.reshape(b * t, 1, h, w)
+    out = F.grid_sample(planes, g, mode="bilinear", padding_mode="border", align_corners=False)
+    return out.reshape(b, t, k).permute(0, 2, 1)  # (B, K, T)
+
+
+def planning_loss(
+    cost_volume: torch.Tensor,
+    expert_traj: torch.Tensor,
+    negatives: torch.Tensor,
+    violations: torch.Tensor,
+    grid: GridSpec,
+    *,
+    distance_weight: float = 1.0,
+) -> torch.Tensor:
+    """Max-margin planning loss (module docstring), mean over the batch.
+
+    cost_volume ``(B, T, H, W)``; expert_traj ``(B, T, 3)`` and negatives ``(B, N, T, 3)`` ego
+    frame (x, y, heading) [m, rad]; violations ``(B, N, T)``. Steps where the expert is not finite
+    contribute nothing (a sample with no known step contributes 0).
+    """
+    b, t = cost_volume.shape[:2]
+    if (
+        expert_traj.shape != (b, t, 3)
+        or negatives.ndim != 4
+        or negatives.shape[0] != b
+        or negatives.shape[2:] != (t, 3)
+        or violations.shape != negatives.shape[:3]
+    ):
+        raise ValueError(
+            f"planning_loss: shapes cost {tuple(cost_volume.shape)}, expert "
+            f"{tuple(expert_traj.shape)}, negatives {tuple(negatives.shape)}, violations "
+            f"{tuple(violations.shape)} do not fit (B, T, H, W), (B, T, 3), (B, N, T, 3), (B, N, T)"
+        )
+    cv = cost_volume.float()
+    step_ok = torch.isfinite(expert_traj).all(-1)  # (B, T)
+    exp_xy = torch.where(step_ok[..., None], expert_traj[..., :2].float(), 0.0)
+    neg_xy = negatives[..., :2].float()
+    c_exp = lookup_costs(cv, exp_xy[:, None], grid)[:, 0]  # (B, T)
+    c_neg = lookup_costs(cv, neg_xy, grid)  # (B, N, T)
+    dist = torch.linalg.vector_norm(exp_xy[:, None] - neg_xy, dim=-1)  # (B, N, T)
+    margin = c_exp[:, None] - c_neg + distance_weight * dist + violations.float()
+    per_step = F.relu(margin) * step_ok[:, None].float()
+    return per_step.sum(-1).amax(-1).mean()
+
+
+def _segments_cross(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+    """Whether segments p0-p1 and q0-q1 (broadcasting ``(..., 2)`` arrays) intersect (touching
+    counts; collinear overlaps do not)."""
+
+    def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+    dp, dq = p1 - p0, q1 - q0
+    o1, o2 = cross(dp, q0 - p0), cross(dp, q1 - p0)
+    o3, o4 = cross(dq, p0 - q0), cross(dq, p1 - q0)
+    return (o1 * o2 <= 0) & (o3 * o4 <= 0) & ((o1 != 0) | (o2 != 0))
+
+
+def violation_flags(
+    negatives: np.ndarray, labels: Mapping[str, Any], config: LossConfig | None = None
+) -> dict[str, np.ndarray]:
+    """Per negative and step, ``(N, T)`` bool each, for the ego box (``ego_length_m`` x
+    ``ego_width_m``) at the negative's waypoints (ego frame):
+
+    - ``"lane"``: a box edge crosses a solid line segment (``labels["solid_lines"]``);
+    - ``"drivable"``: a box corner lies outside every lane polygon (``labels["lane_polygons"]``;
+      no polygons -> no drivable-area information -> False);
+    - ``"collision"``: the box overlaps an actor's box at that step
+      (``actor_future_boxes`` where ``actor_future_valid``).
+    """
+    cfg = config or LossConfig()
+    trajs = np.asarray(negatives, np.float64)
+    if trajs.ndim != 3 or trajs.shape[-1] != 3:
+        raise ValueError(f"violation_flags: negatives must be (N, T, 3), got {trajs.shape}")
+    n, t, _ = trajs.shape
+    corners = box_corners(
+        trajs[..., 0], trajs[..., 1], trajs[..., 2], cfg.ego_length_m, cfg.ego_width_m
+    )  # (N, T, 4, 2)
+    flat = corners.reshape(-1, 2)
+    lo, hi = flat.min(0) - 1.0, flat.max(0) + 1.0
+
+    lane = np.zeros((n, t), bool)
+    segs = [
+        np.stack([ln[:-1], ln[1:]], 1)
+        for ln in (np.asarray(x, np.float64).reshape(-1, 2) for x in labels.get("solid_lines", ()))
+        if len(ln) >= 2
+    ]
+    if segs:
+        s = np.concatenate(segs)  # (S, 2, 2)
+        # candidate (box, segment) pairs: bounding circles intersect
+        centres = trajs[..., :2].reshape(-1, 2)  # (N T, 2)
+        mid, half = s.mean(1), 0.5 * np.linalg.norm(s[:, 1] - s[:, 0], axis=-1)
+        reach = 0.5 * np.hypot(cfg.ego_length_m, cfg.ego_width_m) + half  # (S,)
+        d2 = ((centres[:, None] - mid[None]) ** 2).sum(-1)  # (N T, S)
+        bi, si = np.nonzero(d2 <= reach[None] ** 2)
+        if len(bi):
+            c = corners.reshape(-1, 4, 2)[bi]  # (P, 4, 2)
+            hit = _segments_cross(c, np.roll(c, -1, -2), s[si, None, 0], s[si, None, 1])
+            flat_hit = np.zeros(n * t, bool)
+            flat_hit[bi[hit.any(-1)]] = True
+            lane = flat_hit.reshape(n, t)
+
+    drivable = np.zeros((n, t), bool)
+    polys = [np.asarray(p, np.float64).reshape(-1, 2) for p in labels.get("lane_polygons", ())]
+    polys = [p for p in polys if len(p) >= 3]
+    if polys:
+        from matplotlib.path import Path
+
+        inside = np.zeros(len(flat), bool)
+        for p in polys:
+            if (p.max(0) >= lo).all() and (p.min(0) <= hi).all():
+                inside |= Path(p).contains_points(flat, radius=1e-9)
+        drivable = ~inside.reshape(n, t, 4).all(-1)
+
+    collision = np.zeros((n, t), bool)
+    fut = np.asarray(labels.get("actor_future_boxes", np.zeros((0, t, 5))), np.float64)
+    if fut.size:
+        fut = fut.reshape(-1, fut.shape[-2], 5)
+        if fut.shape[1] != t:
+            raise ValueError(f"labels have {fut.shape[1]} future steps, negatives {t}")
+        ok = np.asarray(labels["actor_future_valid"], bool).reshape(fut.shape[:2])
+        ok &= np.isfinite(fut).all(-1)
+        if ok.any():
+            f = np.where(ok[..., None], fut, 0.0)
+            ac = box_corners(f[..., 0], f[..., 1], f[..., 2], f[..., 3], f[..., 4])  # (M, T, 4, 2)
+            # candidates: bounding circles intersect, then the exact separating-axis test
+            r_e = 0.5 * np.hypot(cfg.ego_length_m, cfg.ego_width_m)
+            r_a = 0.5 * np.hypot(f[..., 3], f[..., 4])  # (M, T)
+            d2 = ((trajs[:, None, :, :2] - f[None, ..., :2]) ** 2).sum(-1)  # (N, M, T)
+            ni, mi, ti = np.nonzero((d2 <= (r_e + r_a[None]) ** 2) & ok[None])
+            if len(ni):
+                hit = boxes_overlap(corners[ni, ti], ac[mi, ti])
+                collision[ni[hit], ti[hit]] = True
+    return {"lane": lane, "drivable": drivable, "collision": collision}
+
+
+def violations(
+    negatives: np.ndarray, labels: Mapping[str, Any], config: LossConfig | None = None
+) -> np.ndarray:
+    """``v`` of the task loss, ``(N, T)`` float64: the weighted sum of :func:`violation_flags`
+    (``violation_lane``, ``violation_drivable``, ``violation_collision``)."""
+    cfg = config or LossConfig()
+    f = violation_flags(negatives, labels, cfg)
+    return (
+        cfg.violation_lane * f["lane"]
+        + cfg.violation_drivable * f["drivable"]
+        + cfg.violation_collision * f["collision"]
+    ).astype(np.float64)
+
+
+# ----------------------------------------------------------------------------- PnP + total
+
+
+def head_weights(
+    mask: torch.Tensor | None, head_shape: tuple[int, int], *, detach: bool
+) -> torch.Tensor | None:
+    """The mask at head resolution ``(B, h, w)`` (max-pooled 2x2 from 1/2 res), or None."""
+    if mask is None:
+        return None
+    m = mask.detach() if detach else mask
+    m = F.adaptive_max_pool2d(m.float(), head_shape)
+    return m[:, 0]
+
+
+def detection_losses(
+    outputs: Mapping[str, Any], batch: Mapping[str, torch.Tensor], config: LossConfig
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Attention-reweighted ``(L_cls, L_reg)`` (module docstring)."""
+    cls_logits = outputs["cls_logits"].float()  # (B, A, h, w)
+    reg = outputs["reg"].float()  # (B, A, T+1, 6, h, w)
+    cls_t = batch["cls_target"].float()
+    reg_t = batch["reg_target"].float()
+    valid = batch["reg_valid"].bool()
+    if cls_t.shape != cls_logits.shape or reg_t.shape != reg.shape:
+        raise ValueError(
+            f"detection targets {tuple(cls_t.shape)}, {tuple(reg_t.shape)} do not match outputs "
+            f"{tuple(cls_logits.shape)}, {tuple(reg.shape)}"
+        )
+    l_cls = F.binary_cross_entropy_with_logits(cls_logits, cls_t, reduction="none").sum(1)
+    l_reg = F.smooth_l1_loss(reg, reg_t, reduction="none", beta=config.smooth_l1_beta).sum(3)
+    l_reg = (l_reg * valid.float()).sum((1, 2))  # (B, h, w)
+    a = head_weights(
+        outputs.get("mask"), tuple(cls_logits.shape[-2:]), detach=config.detach_reweight
+    )
+    w = (config.gamma1 + config.gamma0) if a is None else config.gamma1 * a + config.gamma0
+    norm = cls_t.sum().clamp(min=1.0)
+    return (w * l_cls).sum() / norm, (w * l_reg).sum() / norm
+
+
+def attention_loss(outputs: Mapping[str, Any]) -> torch.Tensor | None:
+    """Mean of the learned (straight-through) mask over locations and batch; None when the
+    model has no learned attention."""
+    if outputs.get("attention_logits") is None or outputs.get("mask") is None:
+        return None
+    return outputs["mask"].float().mean()
+
+
+def total_loss(
+    outputs: Mapping[str, Any],
+    batch: Mapping[str, torch.Tensor],
+    config: LossConfig,
+    *,
+    grid: GridSpec,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """The weighted multi-task loss and its parts.
+
+    ``outputs``: :class:`~pad_sim.agents.sanmp.SANMP` output dict. ``batch`` (tensors with a
+    leading batch axis): ``"expert"`` (B, T, 3), ``"negatives"`` (B, N, T, 3), ``"violations"``
+    (B, N, T), ``"cls_target"``, ``"reg_target"``, ``"reg_valid"`` (:func:`detection_targets`).
+    ``grid``: the model's GridSpec (for the cost lookup). Returns ``(loss, parts)`` with parts
+    ``plan``, ``cls``, ``reg``, ``attention`` (unweighted; detached) and ``sparsity`` (1 - mean
+    mask, 0 when dense).
+    """
+    missing = [
+        k
+        for k in ("expert", "negatives", "violations", "cls_target", "reg_target", "reg_valid")
+        if k not in batch
+    ]
+    if missing:
+        raise ValueError(f"total_loss: batch lacks {missing}")
+    l_plan = planning_loss(
+        outputs["cost_volume"],
+        batch["expert"],
+        batch["negatives"],
+        batch["violations"],
+        grid,
+        distance_weight=config.distance_weight,
+    )
+    l_cls, l_reg = detection_losses(outputs, batch, config)
+    loss = config.lambda_plan * l_plan + config.lambda_cls * l_cls + config.lambda_reg * l_reg
+    l_att = attention_loss(outputs)
+    if l_att is not None:
+        loss = loss + config.lambda_attention * l_att
+    mask = outputs.get("mask")
+    zero = torch.zeros((), device=loss.device)
+    parts = {
+        "plan": l_plan.detach(),
+        "cls": l_cls.detach(),
+        "reg": l_reg.detach(),
+        "attention": (l_att.detach() if l_att is not None else zero),
+        "sparsity": (1.0 - mask.detach().float().mean()) if mask is not None else zero,
+    }
+    return loss, parts
