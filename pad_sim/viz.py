@@ -130,7 +130,7 @@ def render_rgb(
         a = np.clip(np.nan_to_num(_upsample(att, out_shape)), 0.0, 1.0)
         _blend(img, a, (255, 30, 30), 0.45)
 
-    pil = Image.fromarray(np.clip(img + 0.5, 0, 255).astype(np.uint8), "RGB")
+    pil = Image.fromarray(np.clip(img + 0.5, 0, 255).astype(np.uint8))  # (h, w, 3) -> RGB
     draw = ImageDraw.Draw(pil)
 
     def to_img(xy: np.ndarray) -> list[tuple[float, float]]:
