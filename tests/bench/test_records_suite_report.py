@@ -1,0 +1,126 @@
+"""Records (crash-safe JSONL), suites (strict schema), summary rows and report files."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from pad_sim.bench import report
+from pad_sim.bench.records import RecordWriter, dumps, read_records, record_key
+from pad_sim.bench.suite import load_suite, parse_suite, suite_names
+
+
+def rec(agent, mode, scenario, seed, status="ok", **metrics):
+    return {"key": record_key(agent, mode, scenario, seed), "agent": agent, "mode": mode,
+            "scenario": scenario, "family": scenario, "seed": seed, "status": status,
+            "error": None if status == "ok" else "why", "metrics": metrics, "stats": {},
+            "timing": {"planning_latency_ms": 1.0}, "config": {}}
+
+
+def test_writer_and_torn_last_line(tmp_path):
+    path = tmp_path / "records.jsonl"
+    with RecordWriter(path) as w:
+        w.write(rec("a", "open", "highway", 0, collision=0.0))
+        w.write(rec("a", "open", "highway", 1, collision=math.nan))
+        with pytest.raises(ValueError, match="duplicate"):
+            w.write(rec("a", "open", "highway", 1))
+    good = path.read_bytes()
+    path.write_bytes(good + b'{"key": "a|open|highway|2", "agent"')  # killed mid-write
+    recs = read_records(path)
+    assert [r["seed"] for r in recs] == [0, 1] and recs[1]["metrics"]["collision"] is None
+    assert path.read_bytes() != good  # read-only by default
+    read_records(path, repair=True)
+    assert path.read_bytes() == good  # torn line truncated away
+    path.write_bytes(b"not json\n" + good)
+    with pytest.raises(ValueError, match="corrupt record on line 1"):
+        read_records(path)
+
+
+def test_dumps_is_canonical():
+    a = dumps({"b": 1.0, "a": [1, (2, 3)], "c": float("inf")})
+    assert a == '{"a":[1,[2,3]],"b":1.0,"c":null}'
+
+
+def test_shipped_suites_load():
+    assert {"default", "main", "smoke"} <= set(suite_names())
+    for name in suite_names():
+        s = load_suite(name)
+        assert s.name == name
+    main = load_suite("main")
+    assert {s.family for s in main.scenarios} == {"highway", "merge", "roundabout", "intersection"}
+    smoke = load_suite("smoke").with_overrides(episodes=1, seed=7)
+    assert smoke.seeds(smoke.scenarios[0]) == [7]
+
+
+def test_suite_schema_is_strict():
+    ok = {"name": "x", "scenarios": [{"family": "highway"}]}
+    assert parse_suite(ok).scenarios[0].name == "highway"
+    with pytest.raises(ValueError, match="seeds"):
+        parse_suite({**ok, "seeds": [1]})
+    with pytest.raises(ValueError, match="famliy"):
+        parse_suite({"name": "x", "scenarios": [{"famliy": "highway"}]})
+    with pytest.raises(ValueError, match="valid: "):
+        parse_suite({"name": "x", "scenarios": [{"family": "moon"}]})
+    with pytest.raises(ValueError, match="duplicate"):
+        parse_suite({"name": "x", "scenarios": [{"family": "highway"}, {"family": "highway"}]})
+    with pytest.raises(ValueError, match="traffic"):
+        parse_suite({"name": "x", "scenarios": [{"family": "highway", "env": {"traffic": "x"}}]})
+    with pytest.raises(ValueError, match="valid suites"):
+        load_suite("no-such-suite")
+
+
+def test_summary_rows_and_report(tmp_path):
+    records = [
+        rec("expert", "open", "highway", 0, collision=0.0, lane_violation=0.0, l2_3s=0.0,
+            frames=10.0),
+        rec("expert", "open", "merge", 0, collision=0.5, lane_violation=0.0, l2_3s=1.0,
+            frames=30.0),
+        rec("expert", "open", "merge", 1, status="excluded"),
+        rec("expert", "closed-reactive", "highway", 0, collision=1.0, lane_violation=0.0,
+            collision_at_fault=1.0, score=0.0),
+        rec("expert", "closed-reactive", "highway", 1, status="failed"),
+    ]
+    rows = report.summarise(list(reversed(records)))
+    assert rows == report.summarise(records)  # order of records does not matter
+    by = {(r["agent"], r["mode"], r["scenario"]): r for r in rows}
+    allopen = by[("expert", "open", "all")]
+    assert allopen["episodes"] == 2 and allopen["excluded"] == 1 and allopen["frames"] == 40
+    assert allopen["collision_rate"] == pytest.approx(0.5 * 30 / 40)  # frame-weighted
+    assert allopen["l2_3s"] == pytest.approx(0.75)
+    assert allopen["collision_rate_ci_low"] <= allopen["collision_rate"]
+    assert allopen["score"] is None  # closed-loop column on an open row
+    closed = by[("expert", "closed-reactive", "all")]
+    assert closed["failures"] == 1 and closed["episodes"] == 1 and closed["l2_3s"] is None
+    for key in ("agent", "mode", "scenario", "episodes", "collision_rate", "lane_violation_rate",
+                "l2_3s", "collision_rate_ci_low", "collision_rate_ci_high", "failures"):
+        assert key in closed
+    path = report.write_report(records, rows, tmp_path, command="python -m pad_sim.bench")
+    text = path.read_text()
+    assert "| expert | open | all |" in text and "Metric definitions" in text
+    assert "value AT t" in text and "excluded" in text
+    assert json.loads((tmp_path / "summary.json").read_text()) == rows
+    assert (tmp_path / "rates.png").stat().st_size > 1000
+    assert (tmp_path / "open_vs_closed.png").stat().st_size > 1000
+    assert "expert" in report.terminal_table(rows)
+
+
+def test_open_vs_closed_rank_correlation():
+    rows = []
+    for i, a in enumerate(["a", "b", "c", "d"]):
+        rows.append({"agent": a, "mode": "open", "scenario": "all", "collision_rate": i / 10,
+                     "l2_3s": float(i)})
+        rows.append({"agent": a, "mode": "closed-reactive", "scenario": "all",
+                     "collision_rate": (3 - i) / 10, "score": 1 - i / 10})
+    corr = report.open_vs_closed(rows)
+    assert corr["spearman_collision"] == pytest.approx(-1.0)
+    assert corr["spearman_l2_vs_score"] == pytest.approx(-1.0)
+
+
+def test_write_video_gif_or_mp4(tmp_path):
+    import numpy as np
+
+    frames = [np.full((32, 48, 3), i * 40, dtype=np.uint8) for i in range(4)]
+    path = report.write_video(frames, tmp_path / "v.mp4")
+    assert path.exists() and path.stat().st_size > 0 and path.suffix in (".mp4", ".gif")
