@@ -20,8 +20,8 @@ from pad_sim.grid import GridSpec
 BACKGROUND = (18, 18, 22)
 MAP_COLOURS: dict[str, tuple[int, int, int]] = {
     "drivable": (62, 62, 68),
-    "route": (40, 90, 50),
     "centerline": (70, 110, 150),
+    "route": (60, 200, 110),
     "dashed": (200, 200, 200),
     "solid": (250, 250, 250),
 }
