@@ -21,7 +21,7 @@ masked computation ``block(x, mask)`` (within float rounding):
    8 tiles, 32 -> 16 channels). ReLU and the mask are applied on the tile rows, which are
    then scattered (``index_copy_``) into the next layer's buffer. All three branches share
    the buffers, so each layer is one gather, one GEMM per branch, one ReLU/mask, one scatter.
-4. Average pooling is a per-tile reshape-sum (the ``1/s^2`` is folded into the weights);
+4. Average pooling runs per tile on the stack (``avg_pool2d`` on a channels-last view);
    nearest upsampling and the concatenation are never materialised: the 1x1 fuse conv is
    split per branch, applied at each branch's own stride and broadcast-added to the
    full-resolution tile (1x1 convs commute with nearest upsampling).
@@ -107,9 +107,10 @@ def _gemm_weight(weight: torch.Tensor) -> torch.Tensor:
 
 @dataclass(frozen=True)
 class FoldedBlock:
-    """A :class:`CrossScaleBlock`'s eval-mode weights in GEMM form (BN folded, pools folded).
+    """A :class:`CrossScaleBlock`'s eval-mode weights in GEMM form (BatchNorm folded).
 
-    conv1[k], conv2[k]: (9 * C_in, Cb) weights of the branch at stride ``scales[k]``;
+    conv1[k], conv2[k]: (9 * C_in, Cb) weights of the branch at stride ``scales[k]``, rows
+        ordered (ky, kx, c_in);
     bias1[k], bias2[k]: (Cb,); fuse[k]: (Cb, C) slice of the 1x1 fuse conv with its BN scale;
     fuse_bias: (C,).
     """
@@ -143,8 +144,7 @@ def fold_block(block: CrossScaleBlock) -> FoldedBlock:
                 raise ValueError("block-sparse execution supports plain bias-free convs")
         w1, b1 = _fold_bn(branch.conv1.conv.weight, branch.conv1.bn)
         w2, b2 = _fold_bn(branch.conv2.conv.weight, branch.conv2.bn)
-        # The branch input is avg_pool(x * A, s) = sum / s^2: fold the 1/s^2 into conv1.
-        conv1.append(_gemm_weight(w1) / float(branch.scale**2))
+        conv1.append(_gemm_weight(w1))
         bias1.append(b1.contiguous())
         conv2.append(_gemm_weight(w2))
         bias2.append(b2.contiguous())
@@ -367,14 +367,40 @@ class _Buffer:
         return self.data
 
 
+class _Workspace:
+    """Per-(plan, C, Cb) scratch tensors and their views, allocated once and reused."""
+
+    def __init__(self, plan: TilePlan, c: int, cb: int, like: torch.Tensor) -> None:
+        n, tile, total = plan.num_active, plan.geometry.tile, plan.rows.shape[0]
+        kw = {"dtype": like.dtype, "device": like.device}
+        self.plan = plan
+        self.stage = torch.empty(total, c, **kw)  # layer-1 inputs, every stride
+        lo, hi = plan.splits[0]
+        self.xa = self.stage[lo:hi]  # (N * tile^2, C)
+        # (N, C, tile, tile) views of channels-last tile stacks (what avg_pool2d reads/writes).
+        self.xa_nchw = self.xa.view(n, tile, tile, c).permute(0, 3, 1, 2)
+        self.pooled = [
+            self.stage[lo:hi].view(n, tile // s, tile // s, c).permute(0, 3, 1, 2)
+            for s, (lo, hi) in zip(plan.geometry.scales[1:], plan.splits[1:], strict=True)
+        ]
+        self.cols_in = torch.empty(total * 9, c, **kw)
+        self.cols_mid = torch.empty(total * 9, cb, **kw)
+        self.im2col_in = [self.cols_in.view(total, 9 * c)[lo:hi] for lo, hi in plan.splits]
+        self.im2col_mid = [self.cols_mid.view(total, 9 * cb)[lo:hi] for lo, hi in plan.splits]
+        self.h = torch.empty(total, cb, **kw)
+        self.h_parts = [self.h[lo:hi] for lo, hi in plan.splits]
+
+
 class BlockSparseExecutor:
     """Runs folded blocks on tile plans, reusing pre-padded buffers across calls.
 
-    One executor per model (not thread-safe: the buffers are shared state).
+    One executor per model (not thread-safe: the buffers are shared state). Buffers are kept
+    per shape; scratch workspaces for the most recent plans only.
     """
 
     def __init__(self) -> None:
         self._buffers: dict[tuple, _Buffer] = {}
+        self._workspaces: dict[tuple, _Workspace] = {}
 
     def _buffer(self, plan: TilePlan, channels: int, like: torch.Tensor, slot: int) -> torch.Tensor:
         key = (plan.geometry.buffer_rows, channels, like.dtype, str(like.device), slot)
@@ -382,6 +408,13 @@ class BlockSparseExecutor:
         if buf is None:
             buf = self._buffers[key] = _Buffer(plan.geometry.buffer_rows, channels, like)
         return buf.use(plan)
+
+    def _workspace(self, plan: TilePlan, c: int, cb: int, like: torch.Tensor) -> _Workspace:
+        key = (c, cb, like.dtype, str(like.device))
+        ws = self._workspaces.get(key)
+        if ws is None or ws.plan is not plan:
+            ws = self._workspaces[key] = _Workspace(plan, c, cb, like)
+        return ws
 
     @torch.no_grad()
     def run_block(self, fb: FoldedBlock, plan: TilePlan, act: torch.Tensor) -> None:
@@ -395,38 +428,31 @@ class BlockSparseExecutor:
         c, cb, tile = fb.channels, fb.branch_channels, plan.geometry.tile
         if fb.scales != plan.geometry.scales:
             raise ValueError(f"block strides {fb.scales} != plan strides {plan.geometry.scales}")
-        total = plan.rows.shape[0]
         buf_in = self._buffer(plan, c, act, 0)
         buf_mid = self._buffer(plan, cb, act, 1)
-        # Layer inputs at every stride: x * A on the tiles, sum-pooled per tile.
-        stage = torch.empty(total, c, dtype=act.dtype, device=act.device)
-        (a0, a1) = plan.splits[0]
-        xa = torch.mul(act.index_select(0, plan.center), plan.mask_full, out=stage[a0:a1])
-        for k, s in enumerate(fb.scales[1:], start=1):
+        ws = self._workspace(plan, c, cb, act)
+        # Layer-1 inputs at every stride: x * A on the tiles, average-pooled per tile.
+        torch.mul(act.index_select(0, plan.center), plan.mask_full, out=ws.xa)
+        for s, pooled in zip(fb.scales[1:], ws.pooled, strict=True):
+            pooled.copy_(F.avg_pool2d(ws.xa_nchw, s))
+        buf_in.index_copy_(0, plan.rows, ws.stage)
+        # Two 3x3 conv-BN-ReLU layers per branch: gather 3x3 neighbourhoods (im2col by flat
+        # index), one GEMM per branch, ReLU and mask on the tile rows, scatter.
+        torch.index_select(buf_in, 0, plan.cols, out=ws.cols_in)
+        for w, b, cols, h in zip(fb.conv1, fb.bias1, ws.im2col_in, ws.h_parts, strict=True):
+            torch.addmm(b, cols, w, out=h)
+        ws.h.relu_().mul_(plan.mask_rows)
+        buf_mid.index_copy_(0, plan.rows, ws.h)
+        torch.index_select(buf_mid, 0, plan.cols, out=ws.cols_mid)
+        for w, b, cols, h in zip(fb.conv2, fb.bias2, ws.im2col_mid, ws.h_parts, strict=True):
+            torch.addmm(b, cols, w, out=h)
+        ws.h.relu_().mul_(plan.mask_rows)
+        # 1x1 fuse at each branch's stride, broadcast-added to the full-resolution tiles
+        # (equal to nearest-upsampling, concatenating and fusing).
+        y = torch.addmm(fb.fuse_bias, ws.h_parts[0], fb.fuse[0])  # (N * tile^2, C)
+        for s, w, h in zip(fb.scales[1:], fb.fuse[1:], ws.h_parts[1:], strict=True):
             t = tile // s
-            lo, hi = plan.splits[k]
-            torch.sum(
-                xa.view(n, t, s, t, s, c), dim=(2, 4), out=stage[lo:hi].view(n, t, t, c)
-            )
-        buf_in.index_copy_(0, plan.rows, stage)
-        # Two 3x3 conv-BN-ReLU layers per branch: gather 3x3 neighbourhoods, GEMM, mask, scatter.
-        h = torch.empty(total, cb, dtype=act.dtype, device=act.device)
-        for layer in (0, 1):
-            src, cin = (buf_in, c) if layer == 0 else (buf_mid, cb)
-            weights, biases = (fb.conv1, fb.bias1) if layer == 0 else (fb.conv2, fb.bias2)
-            cols = src.index_select(0, plan.cols).view(total, 9 * cin)
-            for k, (lo, hi) in enumerate(plan.splits):
-                torch.addmm(biases[k], cols[lo:hi], weights[k], out=h[lo:hi])
-            h.relu_().mul_(plan.mask_rows)
-            if layer == 0:
-                buf_mid.index_copy_(0, plan.rows, h)
-        # 1x1 fuse at each branch's stride, broadcast-added to the full-resolution tiles.
-        y = torch.addmm(fb.fuse_bias, h[a0:a1], fb.fuse[0])  # (N * tile^2, C)
-        for k, s in enumerate(fb.scales[1:], start=1):
-            t = tile // s
-            lo, hi = plan.splits[k]
-            ys = torch.mm(h[lo:hi], fb.fuse[k])
-            y.view(n, t, s, t, s, c).add_(ys.view(n, t, 1, t, 1, c))
+            y.view(n, t, s, t, s, c).add_(torch.mm(h, w).view(n, t, 1, t, 1, c))
         act.index_add_(0, plan.center, y.mul_(plan.mask_full))
 
 
