@@ -182,12 +182,12 @@ def episode_task(task: EpisodeTask) -> dict[str, Any]:
 
 def _open_loop(task: EpisodeTask, agent, meter: _AgentMeter):
     """Score the agent on every scored planning frame of the expert log."""
-    from pad_sim.envs.frames import observe
+    from pad_sim.envs.frames import FrameCache, observe
 
     log = load(task.log_path)
     cfg = env_config(task.family, dict(task.env))
     geometry = M.MapIndex.build(log)
-    cache: dict[str, Any] = {}
+    cache = FrameCache()  # one per log
     frames = []
     for i, step in enumerate(M.open_loop_steps(log)):
         obs, info = observe(log, int(step), cfg, cache)

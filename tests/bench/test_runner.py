@@ -1,0 +1,82 @@
+"""The runner on hand-built expert logs (cached under OUT/logs): open-loop scoring through the
+real frame function, exclusion of logs where the expert collided, resume without duplicates."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import build_log, vehicle_track
+
+from pad_sim.agents.base import AGENT_FACTORIES, Agent, register_agent
+from pad_sim.bench.records import read_records
+from pad_sim.bench.runner import run_benchmark
+from pad_sim.bench.suite import parse_suite
+from pad_sim.conventions import PLAN_TIMES_S
+
+SUITE = parse_suite({"name": "t", "episodes": 2, "scenarios": [
+    {"family": "highway", "env": {"duration_s": 6.0}}]})
+
+
+class SidestepAgent(Agent):
+    """Plans straight ahead at the ego's speed, 1 m to the left per second."""
+
+    name = "test-sidestep"
+
+    def plan(self, obs, info):
+        assert obs.ndim == 3 and obs.dtype == np.float32
+        p = np.zeros((len(PLAN_TIMES_S), 3))
+        p[:, 0] = info["ego_speed_mps"] * PLAN_TIMES_S
+        p[:, 1] = PLAN_TIMES_S
+        return p
+
+
+@pytest.fixture
+def out(tmp_path):
+    register_agent("test-sidestep", "test_runner:SidestepAgent")
+    logs = tmp_path / "logs"
+    build_log([vehicle_track(0.0, 0.0, 0.0, 10.0, 61)], meta={"seed": 0}).save(
+        logs / "highway-0.npz")
+    crash = np.zeros(61)
+    crash[30:] = 1.0
+    build_log([vehicle_track(0.0, 0.0, 0.0, 10.0, 61), vehicle_track(80.0, 0.0, np.pi, 10.0, 61)],
+              events={"collision": crash}, meta={"seed": 1}).save(logs / "highway-1.npz")
+    (tmp_path / "nr").mkdir()
+    (tmp_path / "nr" / "logs").symlink_to(logs)
+    yield tmp_path
+    AGENT_FACTORIES.pop("test-sidestep", None)
+
+
+def test_open_loop_on_cached_logs_and_exclusion(out):
+    records = run_benchmark(agents=["test-sidestep"], modes=["open"], suite=SUITE, out=out,
+                            progress=False, log=lambda s: None)
+    # the non-reactive episode of the collided log is excluded too (never reaches the env)
+    records += run_benchmark(agents=["test-sidestep"], modes=["closed-nonreactive"],
+                             suite=SUITE.with_overrides(episodes=1, seed=1), out=out / "nr",
+                             progress=False, log=lambda s: None)
+    by = {r["key"]: r for r in records}
+    ok = by["test-sidestep|open|highway|0"]
+    assert ok["status"] == "ok", ok["error"]
+    assert ok["metrics"]["frames"] == 7  # plan steps 0..30 with a 3 s future in 61 steps
+    assert ok["metrics"]["l2_1s"] == pytest.approx(1.0)
+    assert ok["metrics"]["l2_3s"] == pytest.approx(3.0)
+    assert ok["metrics"]["collision"] == 0.0 and ok["metrics"]["lane_violation"] == 0.0
+    assert ok["timing"]["plans"] == 7 and ok["config"]["env"] == {"duration_s": 6.0}
+    for mode in ("open", "closed-nonreactive"):
+        ex = by[f"test-sidestep|{mode}|highway|1"]
+        assert ex["status"] == "excluded" and "expert collided" in ex["error"]
+    assert len(records) == 3
+
+
+def test_resume_skips_finished_keys(out):
+    kw = dict(agents=["test-sidestep"], modes=["open"], suite=SUITE, out=out, progress=False,
+              log=lambda s: None)
+    first = run_benchmark(**kw)
+    path = out / "records.jsonl"
+    before = path.read_bytes()
+    with pytest.raises(ValueError, match="--resume"):
+        run_benchmark(**kw)
+    path.write_bytes(before + b'{"key": "torn')
+    again = run_benchmark(**kw, resume=True)
+    assert path.read_bytes() == before  # nothing rerun, torn tail removed
+    assert [r["key"] for r in again] == [r["key"] for r in first]
+    assert len({r["key"] for r in read_records(path)}) == len(read_records(path))
