@@ -1,0 +1,397 @@
+"""Learned planners (SA-NMP and its baselines) as PAD agents, and their agent cards.
+
+``LearnedAgent`` runs an :class:`~pad_sim.agents.sanmp.SANMP` on the observation (eval mode,
+``torch.inference_mode``), samples candidate trajectories with :mod:`pad_sim.sampler` at the ego's
+speed and curvature and returns the one of lowest cost in the predicted cost volume
+(:func:`pad_sim.cost_volume.select`, bilinear lookup). It exposes ``last_attention`` (the
+``(H/2, W/2)`` float32 0/1 mask actually used; None when dense), ``last_cost_volume``
+(``(T, H, W)``) and ``stats()`` = ``{"backbone_gflops", "sparsity"}`` for the mask of the last
+plan (:mod:`pad_sim.agents.flops` convention).
+
+Registry factories ``make_sa_nmp``, ``make_dense``, ``make_road_mask``, ``make_vehicle_mask``,
+``make_proximity_mask``, ``make_nmp`` load the shipped weights named by the agent card
+``agents/<name>.toml`` (or ``card=PATH``), verifying the sha256; or wrap an in-memory model
+(``model=..., config=...``, e.g. during training).
+
+Agent card schema (TOML; for the TRAIN helper's ``pad_sim.train.export``). Unknown keys anywhere
+are errors; ``*`` = required::
+
+    name = "sa-nmp"                 # * registry name; must match the factory
+    agent = "sa-nmp"                #   training task that produced it
+    description = "..."             #   one line
+    weights = "sa-nmp.pt"           # * file next to the card: a state dict (str -> tensor; float16
+                                    #   tensors are cast back to float32); torch.load(weights_only)
+    sha256 = "64 hex digits"        # * of the weights file, verified at every load
+
+    [model]                         # * ModelConfig fields (strict), [model.grid] = GridSpec fields
+    in_channels = 35
+    mask = "learned"                #   must be the factory's mask (sa-nmp: learned, dense: none,
+                                    #   road-mask: road, vehicle-mask: vehicle,
+                                    #   proximity-mask: proximity, nmp: none + backbone "nmp")
+
+    [training]                      # * how to reproduce the weights
+    data_command = "python -m pad_sim.envs.record ..."   # * exact command(s) for the expert logs
+    train_command = "python -m pad_sim.train ..."        # * exact command(s), with the --init chain
+    seed = 0                        # * training seed
+    data_seeds = "highway 0:20"     #   seed range(s) of the logs
+    val_every_nth_seed = 5
+    train_steps = 600
+    batch_size = 4
+    lr = 1e-3
+    init = "runs/dense/last.pt"
+    loss_overrides = ["lambda_attention=0.05"]
+
+    [metrics]                       #   optional: name -> number (e.g. val_plan)
+
+    [planner]                       #   optional: SamplerConfig overrides for planning
+    num_samples = 2000              #   (pad_sim.sampler.SamplerConfig fields, strict)
+    seed = 0                        #   the sampler's seed (not a SamplerConfig field)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pad_sim.agents.base import Agent
+from pad_sim.agents.flops import backbone_flops, sparsity
+from pad_sim.agents.sanmp import SANMP, ModelConfig
+from pad_sim.config import REPO_ROOT, from_mapping, load_toml
+
+AGENTS_DIR = REPO_ROOT / "agents"
+
+EXPECTED: dict[str, dict[str, str]] = {
+    "sa-nmp": {"mask": "learned", "backbone": "cross-scale"},
+    "dense": {"mask": "none", "backbone": "cross-scale"},
+    "road-mask": {"mask": "road", "backbone": "cross-scale"},
+    "vehicle-mask": {"mask": "vehicle", "backbone": "cross-scale"},
+    "proximity-mask": {"mask": "proximity", "backbone": "cross-scale"},
+    "nmp": {"mask": "none", "backbone": "nmp"},
+}
+"""Registry name -> the ModelConfig.mask / backbone its card must have."""
+
+
+class CardError(ValueError):
+    """An agent card or its weights file is missing, malformed or does not match."""
+
+
+def _train_hint(name: str) -> str:
+    return (
+        f"train them with `python -m pad_sim.train --agent {name} --logs data/logs "
+        f"--out runs/{name}` (record logs first: `python -m pad_sim.envs.record ...`), then "
+        f"export with `python -m pad_sim.train.export --checkpoint runs/{name}/last.pt "
+        f"--name {name}`"
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrainingRecord:
+    """The ``[training]`` table of an agent card: how the weights were made."""
+
+    data_command: str
+    train_command: str
+    seed: int
+    data_seeds: str = ""
+    val_every_nth_seed: int | None = None
+    train_steps: int | None = None
+    batch_size: int | None = None
+    lr: float | None = None
+    init: str = ""
+    loss_overrides: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        for name in ("data_command", "train_command"):
+            if not isinstance(getattr(self, name), str) or not getattr(self, name).strip():
+                raise ValueError(
+                    f"[training].{name} must be a non-empty string (the exact command)"
+                )
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool):
+            raise ValueError(f"[training].seed must be an int, got {self.seed!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class AgentCard:
+    """A parsed, validated agent card (schema: module docstring)."""
+
+    name: str
+    weights: str
+    sha256: str
+    model: ModelConfig
+    training: TrainingRecord
+    agent: str = ""
+    description: str = ""
+    metrics: dict[str, float] = field(default_factory=dict)
+    planner: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.name not in EXPECTED:
+            raise ValueError(f"card name {self.name!r} is not a learned agent ({sorted(EXPECTED)})")
+        if not re.fullmatch(r"[0-9a-f]{64}", str(self.sha256)):
+            raise ValueError(f"card sha256 must be 64 lowercase hex digits, got {self.sha256!r}")
+        if not self.weights or Path(self.weights).is_absolute() or ".." in Path(self.weights).parts:
+            raise ValueError(
+                f"card weights must be a file name next to the card, got {self.weights!r}"
+            )
+        want = EXPECTED[self.name]
+        got = {"mask": self.model.mask, "backbone": self.model.backbone}
+        if got != want:
+            raise ValueError(f"card {self.name!r}: [model] must have {want}, got {got}")
+        for k, v in self.metrics.items():
+            if not isinstance(v, int | float) or isinstance(v, bool):
+                raise ValueError(f"[metrics].{k} must be a number, got {v!r}")
+
+
+def parse_card(data: Mapping[str, Any], where: str = "agent card") -> AgentCard:
+    """Strictly validate a card mapping (unknown / missing keys, types) -> :class:`AgentCard`."""
+    allowed = {
+        "name",
+        "agent",
+        "description",
+        "weights",
+        "sha256",
+        "model",
+        "training",
+        "metrics",
+        "planner",
+    }
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise CardError(f"{where}: unknown key(s) {unknown}; valid keys are {sorted(allowed)}")
+    missing = sorted({"name", "weights", "sha256", "model", "training"} - set(data))
+    if missing:
+        raise CardError(f"{where}: missing key(s) {missing}")
+    try:
+        model = from_mapping(ModelConfig, data["model"], f"{where} [model]")
+        training = from_mapping(TrainingRecord, data["training"], f"{where} [training]")
+        planner = dict(data.get("planner", {}))
+        if planner:
+            from pad_sim.sampler import SamplerConfig
+
+            from_mapping(
+                SamplerConfig,
+                {k: v for k, v in planner.items() if k != "seed"},
+                f"{where} [planner]",
+            )
+        return AgentCard(
+            name=data["name"],
+            weights=data["weights"],
+            sha256=data["sha256"],
+            model=model,
+            training=training,
+            agent=data.get("agent", ""),
+            description=data.get("description", ""),
+            metrics=dict(data.get("metrics", {})),
+            planner=planner,
+        )
+    except CardError:
+        raise
+    except (ValueError, TypeError) as e:
+        raise CardError(f"{where}: {e}") from None
+
+
+def load_card(path: str | Path) -> AgentCard:
+    """Read and validate an agent card TOML file."""
+    path = Path(path)
+    if not path.is_file():
+        raise CardError(f"agent card not found: {path}")
+    try:
+        data = load_toml(path)
+    except ValueError as e:
+        raise CardError(str(e)) from None
+    return parse_card(data, str(path))
+
+
+def sha256_of(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with Path(path).open("rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def load_weights(card: AgentCard, card_path: str | Path) -> SANMP:
+    """Build the card's model and load its verified weights (eval mode)."""
+    wpath = Path(card_path).parent / card.weights
+    if not wpath.is_file():
+        raise CardError(
+            f"weights file {wpath} named by {card_path} is missing; " + _train_hint(card.name)
+        )
+    digest = sha256_of(wpath)
+    if digest != card.sha256:
+        raise CardError(
+            f"{wpath}: sha256 {digest} does not match the card's {card.sha256} "
+            "(corrupt, truncated or replaced file); re-export, or " + _train_hint(card.name)
+        )
+    try:
+        state = torch.load(wpath, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any unpickling failure is a bad file
+        raise CardError(f"{wpath}: cannot load weights ({type(e).__name__}: {e})") from None
+    if isinstance(state, Mapping) and "model" in state and isinstance(state["model"], Mapping):
+        state = state["model"]  # a training checkpoint
+    if not isinstance(state, Mapping) or not all(
+        isinstance(v, torch.Tensor) for v in state.values()
+    ):
+        raise CardError(f"{wpath}: expected a state dict of tensors")
+    model = SANMP(config=card.model)
+    try:
+        model.load_state_dict(dict(state), strict=True)
+    except RuntimeError as e:
+        raise CardError(f"{wpath} does not fit the card's [model] config: {e}") from None
+    return model.eval()
+
+
+class LearnedAgent(Agent):
+    """A cost-volume planner around an :class:`SANMP` (module docstring)."""
+
+    privileged = False
+
+    def __init__(
+        self,
+        *,
+        model: SANMP,
+        config: ModelConfig,
+        name: str = "learned",
+        sampler_config: Any = None,
+        sampler_seed: int = 0,
+        channels_last: bool = False,
+    ) -> None:
+        super().__init__()
+        if model.config != config:
+            raise ValueError("LearnedAgent: model.config differs from config")
+        from pad_sim.sampler import TrajectorySampler
+
+        self.name = name
+        self.config = config
+        self.model = model.eval()
+        self.channels_last = channels_last
+        if channels_last:
+            self.model = self.model.to(memory_format=torch.channels_last)
+        self.sampler = TrajectorySampler(sampler_config, sampler_seed)
+        self._mask: torch.Tensor | None = None
+        self._stats: dict[str, float] = {}
+
+    @torch.inference_mode()
+    def forward(self, obs: np.ndarray) -> dict[str, torch.Tensor | None]:
+        """Model outputs for one observation ``(C, H, W)`` (batch of 1)."""
+        obs = np.asarray(obs, dtype=np.float32)
+        want = (self.config.in_channels, *self.config.grid.shape)
+        if obs.shape != want:
+            raise ValueError(f"agent {self.name!r}: observation must be {want}, got {obs.shape}")
+        x = torch.from_numpy(np.ascontiguousarray(obs))[None]
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        self.model.eval()
+        return self.model(x)
+
+    def plan(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        from pad_sim.cost_volume import select
+
+        out = self.forward(obs)
+        cv = out["cost_volume"][0].float().numpy()  # (T, H, W)
+        trajs = self.sampler.sample(
+            float(info["ego_speed_mps"]), float(info.get("ego_curvature_1pm", 0.0))
+        )
+        best, _costs = select(cv, trajs, self.config.grid)
+        mask = out["mask"]
+        self._mask = None if mask is None else mask.detach()
+        self.last_cost_volume = cv
+        self.last_attention = None if mask is None else mask[0, 0].float().numpy()
+        self._stats = {
+            "backbone_gflops": backbone_flops(self.model, self._mask) / 1e9,
+            "sparsity": sparsity(self._mask),
+        }
+        return best
+
+    def stats(self) -> dict[str, float]:
+        """``backbone_gflops`` (per plan, mask-aware) and ``sparsity`` of the last plan's mask
+        (before any plan: the dense count and 0)."""
+        if not self._stats:
+            return {"backbone_gflops": backbone_flops(self.model, None) / 1e9, "sparsity": 0.0}
+        return dict(self._stats)
+
+
+def _make(
+    name: str,
+    *,
+    card: str | Path | None = None,
+    model: SANMP | None = None,
+    config: ModelConfig | None = None,
+    sampler_config: Any = None,
+    sampler_seed: int | None = None,
+    channels_last: bool = False,
+) -> LearnedAgent:
+    if model is not None:
+        if config is None:
+            config = model.config
+        want = EXPECTED[name]
+        if {"mask": config.mask, "backbone": config.backbone} != want:
+            raise ValueError(f"agent {name!r} needs a model with {want}")
+        return LearnedAgent(
+            model=model,
+            config=config,
+            name=name,
+            sampler_config=sampler_config,
+            sampler_seed=sampler_seed or 0,
+            channels_last=channels_last,
+        )
+    card_path = Path(card) if card is not None else AGENTS_DIR / f"{name}.toml"
+    if not card_path.is_file():
+        raise CardError(
+            f"no trained weights for agent {name!r}: agent card {card_path} not found; "
+            + _train_hint(name)
+        )
+    c = load_card(card_path)
+    if c.name != name:
+        raise CardError(f"{card_path} is the card of {c.name!r}, not {name!r}")
+    net = load_weights(c, card_path)
+    planner = dict(c.planner)
+    seed = int(planner.pop("seed", 0))
+    if sampler_config is None and planner:
+        from pad_sim.sampler import SamplerConfig
+
+        sampler_config = from_mapping(SamplerConfig, planner, f"{card_path} [planner]")
+    return LearnedAgent(
+        model=net,
+        config=c.model,
+        name=name,
+        sampler_config=sampler_config,
+        sampler_seed=seed if sampler_seed is None else sampler_seed,
+        channels_last=channels_last,
+    )
+
+
+def make_sa_nmp(**kwargs: Any) -> LearnedAgent:
+    """SA-NMP with learned attention (``agents/sa-nmp.toml``)."""
+    return _make("sa-nmp", **kwargs)
+
+
+def make_dense(**kwargs: Any) -> LearnedAgent:
+    """Dense SA-NMP backbone, no mask (``agents/dense.toml``)."""
+    return _make("dense", **kwargs)
+
+
+def make_road_mask(**kwargs: Any) -> LearnedAgent:
+    """SA-NMP gated by the drivable-area mask (``agents/road-mask.toml``)."""
+    return _make("road-mask", **kwargs)
+
+
+def make_vehicle_mask(**kwargs: Any) -> LearnedAgent:
+    """SA-NMP gated by the VehicleSegNet mask (``agents/vehicle-mask.toml``)."""
+    return _make("vehicle-mask", **kwargs)
+
+
+def make_proximity_mask(**kwargs: Any) -> LearnedAgent:
+    """SA-NMP gated by a disc around the ego (``agents/proximity-mask.toml``)."""
+    return _make("proximity-mask", **kwargs)
+
+
+def make_nmp(**kwargs: Any) -> LearnedAgent:
+    """The original NMP backbone, dense (``agents/nmp.toml``)."""
+    return _make("nmp", **kwargs)
