@@ -1,0 +1,1 @@
+"""PAD-v0 environment: scenarios, bridge to highway-env, observation, labels, events, logs."""
