@@ -92,12 +92,9 @@ def frame_steps(log: EpisodeLog) -> np.ndarray:
 
 def env_config_of(log: EpisodeLog) -> Any:
     """The ``EnvConfig`` that recorded ``log`` (from ``meta["config"]``), for ``observe``."""
-    from pad_sim.envs.config import EnvConfig
+    from pad_sim.envs.config import config_from_dict
 
-    from pad_sim.config import from_mapping
-
-    cfg = dict(log.meta.get("config") or {})
-    return from_mapping(EnvConfig, cfg)
+    return config_from_dict(dict(log.meta.get("config") or {}))
 
 
 class FrameDataset(Dataset):
@@ -115,12 +112,14 @@ class FrameDataset(Dataset):
         targets: TargetFn | None = None,
         max_frames: int = 0,
         with_negatives: bool = True,
+        loss_config: Any = None,
     ) -> None:
         self.paths = [Path(p) for p in logs]
         self.num_negatives = int(num_negatives)
         self.seed = int(seed)
         self.targets = targets
         self.with_negatives = with_negatives
+        self.loss_config = loss_config
         index: list[tuple[int, int]] = []
         for li, p in enumerate(self.paths):
             log = load(p)
@@ -148,7 +147,7 @@ class FrameDataset(Dataset):
 
             self._logs[li] = load(self.paths[li])
             self._cfgs[li] = env_config_of(self._logs[li])
-            self._caches[li] = frames.FrameCache() if hasattr(frames, "FrameCache") else {}
+            self._caches[li] = frames.FrameCache()
         return self._logs[li], self._cfgs[li], self._caches[li]
 
     def __getitem__(self, i: int) -> dict[str, Any]:
@@ -169,30 +168,33 @@ class FrameDataset(Dataset):
         if self.with_negatives:
             negatives = sample_negatives(info, self.num_negatives, (self.seed, i))
             sample["negatives"] = negatives.astype(np.float32)
-            sample["violations"] = negative_violations(negatives, labels, cfg).astype(np.float32)
+            sample["violations"] = negative_violations(negatives, labels,
+                                                     self.loss_config).astype(np.float32)
         if self.targets is not None:
             sample.update(self.targets(labels, obs, info))
         return sample
 
 
 def sample_negatives(info: dict[str, Any], n: int, seed: tuple[int, int]) -> np.ndarray:
-    """``n`` sampled trajectories ``(n, T, 3)`` at the frame's ego speed and curvature."""
+    """``n`` sampled trajectories ``(n, T, 3)`` at the frame's ego speed and curvature (the
+    planner's own sampler families, drawn with a generator seeded by ``seed``)."""
     from pad_sim import sampler
 
     rng = np.random.default_rng(seed)
-    cfg = sampler.SamplerConfig()
-    trajs = np.asarray(sampler.sample_trajectories(
-        float(info["ego_speed_mps"]), float(info.get("ego_curvature_1pm", 0.0)), cfg, rng
-    ))
-    pick = rng.choice(len(trajs), size=n, replace=len(trajs) < n)
-    return trajs[pick]
+    cfg = sampler.SamplerConfig(num_samples=max(int(n), sampler.NUM_ANCHORS + 1))
+    trajs = sampler.TrajectorySampler(cfg, rng).sample(
+        float(info["ego_speed_mps"]), float(info.get("ego_curvature_1pm", 0.0))
+    )
+    return np.asarray(trajs[:n])
 
 
-def negative_violations(negatives: np.ndarray, labels: dict[str, Any], cfg: Any) -> np.ndarray:
-    """Per-step traffic-rule violation ``v`` of each negative, ``(N, T)``."""
+def negative_violations(negatives: np.ndarray, labels: dict[str, Any], loss_config: Any = None
+                        ) -> np.ndarray:
+    """Per-step traffic-rule violation ``v`` of each negative, ``(N, T)``
+    (``pad_sim.train.losses.violations`` with the loss config's weights)."""
     from pad_sim.train import losses
 
-    return np.asarray(losses.violations(negatives, labels), dtype=np.float64)
+    return np.asarray(losses.violations(negatives, labels, loss_config), dtype=np.float64)
 
 
 def collate(samples: list[dict[str, Any]]) -> dict[str, torch.Tensor]:

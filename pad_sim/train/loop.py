@@ -63,8 +63,6 @@ class TrainArgs:
     """Samples per step per process."""
     lr: float = 5e-4
     """Initial Adam learning rate (the paper's 1e-4, scaled up for the short schedule)."""
-    weight_decay: float = 1e-5
-    """L2 weight decay (Adam weight_decay; the paper's lambda ||w||^2)."""
     decay_at: tuple[float, ...] = (0.5, 0.8)
     """Fractions of the steps at which the learning rate is multiplied by 0.1."""
     grad_clip: float = 10.0
@@ -73,8 +71,6 @@ class TrainArgs:
     """Seed of model init, data order and negatives."""
     val_every_nth_seed: int = 5
     """Split by seed: logs with seed % N == N - 1 are validation, the rest training."""
-    num_negatives: int = 32
-    """Sampled negative trajectories per sample for the max-margin planning loss."""
     workers: int = 1
     """DataLoader worker processes that rasterise samples on the fly (0 = in the main process)."""
     threads: int = 0
@@ -82,7 +78,8 @@ class TrainArgs:
     model: tuple[str, ...] = ()
     """ModelConfig overrides KEY=VALUE (TOML values), e.g. --model width=32."""
     loss: tuple[str, ...] = ()
-    """LossConfig overrides KEY=VALUE (TOML values), e.g. --loss lambda_attention=1e-4."""
+    """LossConfig overrides KEY=VALUE (TOML values), e.g. --loss lambda_attention=0.1; its
+    num_negatives sizes the sampled negatives, its weight_decay is Adam's L2 weight decay."""
     seg_checkpoint: str | None = None
     """vehicle-mask only: the trained vehicle-seg checkpoint whose output is the static mask."""
     max_train_frames: int = 0
@@ -95,10 +92,11 @@ class TrainArgs:
     """Write <out>/last.pt every N steps (and at the end)."""
     log_every: int = 10
     """Print and record train losses every N steps."""
-    bf16: bool = True
-    """bf16 autocast for the forward pass on CPU (losses in fp32)."""
-    channels_last: bool = True
-    """channels_last memory format for model and inputs."""
+    bf16: str = "auto"
+    """bf16 autocast of the forward pass on CPU (losses in fp32): auto (where measured to help
+    for this agent, see pad_sim.train.tasks.FAST_PATHS), on or off."""
+    channels_last: str = "auto"
+    """channels_last memory format for model and inputs: auto, on or off."""
     progress: bool = True
     """tqdm progress bar (rank 0)."""
     tensorboard: bool = True
@@ -117,11 +115,13 @@ class TrainArgs:
             raise ValueError(f"TrainArgs.lr must be > 0, got {self.lr}")
         if not all(0 < f < 1 for f in self.decay_at):
             raise ValueError(f"TrainArgs.decay_at must be fractions in (0, 1), got {self.decay_at}")
-        if self.num_negatives < 1:
-            raise ValueError(f"TrainArgs.num_negatives must be >= 1, got {self.num_negatives}")
         for kv in self.model + self.loss:
             if "=" not in kv:
                 raise ValueError(f"TrainArgs.model/loss override {kv!r} is not KEY=VALUE")
+        for name in ("bf16", "channels_last"):
+            if getattr(self, name) not in ("auto", "on", "off"):
+                raise ValueError(f"TrainArgs.{name} must be auto, on or off, got "
+                                 f"{getattr(self, name)!r}")
         if self.agent == "vehicle-mask" and not self.seg_checkpoint:
             raise ValueError("TrainArgs.seg_checkpoint is required for agent vehicle-mask")
 
@@ -206,8 +206,8 @@ def _rng_state(gen: torch.Generator) -> dict[str, torch.Tensor]:
     return {"data": gen.get_state(), "torch": torch.get_rng_state()}
 
 
-def evaluate(task: Any, loader: DataLoader | None, batches: int, args: TrainArgs, d: Dist
-             ) -> dict[str, float]:
+def evaluate(task: Any, loader: DataLoader | None, batches: int, fast: tuple[bool, bool],
+             d: Dist) -> dict[str, float]:
     """Mean validation metrics over ``batches`` batches (``val_*`` keys), averaged over ranks."""
     if loader is None or batches == 0:
         return {}
@@ -219,8 +219,7 @@ def evaluate(task: Any, loader: DataLoader | None, batches: int, args: TrainArgs
         for i, batch in enumerate(loader):
             if i >= batches:
                 break
-            metrics = task.evaluate(model, batch, autocast=args.bf16,
-                                    channels_last=args.channels_last)
+            metrics = task.evaluate(model, batch, autocast=fast[0], channels_last=fast[1])
             for k, v in metrics.items():
                 sums[k] = sums.get(k, 0.0) + float(v)
             n += 1
@@ -230,9 +229,8 @@ def evaluate(task: Any, loader: DataLoader | None, batches: int, args: TrainArgs
 
 def train(args: TrainArgs) -> dict[str, Any]:
     """Run training as ``args`` says; returns the final summary (also ``<out>/summary.json``)."""
-    from pad_sim.train.dataset import FrameDataset, collate, split_logs
-
     from pad_sim.train import tasks
+    from pad_sim.train.dataset import FrameDataset, collate, env_config_of, split_logs
 
     d = _init_dist()
     torch.set_num_threads(args.threads or max(1, (os.cpu_count() or 1) // d.world))
@@ -241,9 +239,20 @@ def train(args: TrainArgs) -> dict[str, Any]:
         out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(args.seed)  # model init; identical on every rank (DDP also broadcasts)
 
-    task = tasks.build_task(args)
+    # --- data (split by seed) and the network sized to it ---
+    train_logs, val_logs = split_logs(args.logs, args.val_every_nth_seed)
+    if not train_logs:
+        raise ValueError(f"{args.logs}: no training logs (all {len(val_logs)} are validation)")
+    probe = FrameDataset(train_logs[:1], num_negatives=1, seed=0, with_negatives=False)
+    if len(probe) == 0:
+        raise ValueError(f"{train_logs[0]}: no planning frame with a full 3 s expert future")
+    in_channels = int(probe[0]["raster"].shape[0])
+    grid = env_config_of(probe._log(0)[0]).grid
+    task = tasks.build_task(args, in_channels=in_channels, grid=grid)
+    use_bf16 = {"on": True, "off": False}.get(args.bf16, task.fast_paths[0])
+    use_cl = {"on": True, "off": False}.get(args.channels_last, task.fast_paths[1])
     model = task.model
-    if args.channels_last:
+    if use_cl:
         model = model.to(memory_format=torch.channels_last)
 
     start_step = 0
@@ -263,7 +272,7 @@ def train(args: TrainArgs) -> dict[str, Any]:
                   f"{init['agent']}); newly initialised: {len(missing)} tensors", file=sys.stderr)
 
     params = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.Adam(params, lr=args.lr, weight_decay=args.weight_decay)
+    optimizer = torch.optim.Adam(params, lr=args.lr, weight_decay=task.loss_config.weight_decay)
     milestones = sorted({max(1, int(round(f * args.steps))) for f in args.decay_at})
     scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones, gamma=0.1)
     data_gen = torch.Generator().manual_seed(args.seed)
@@ -284,10 +293,9 @@ def train(args: TrainArgs) -> dict[str, Any]:
             model, find_unused_parameters=task.find_unused_parameters
         )
 
-    # --- data ---
-    train_logs, val_logs = split_logs(args.logs, args.val_every_nth_seed)
-    ds_kwargs = dict(num_negatives=args.num_negatives, seed=args.seed,
-                     targets=task.targets)
+    ds_kwargs = dict(num_negatives=task.loss_config.num_negatives, seed=args.seed,
+                     targets=task.targets, loss_config=task.loss_config,
+                     with_negatives=args.agent != "vehicle-seg")
     train_ds = FrameDataset(train_logs, max_frames=args.max_train_frames, **ds_kwargs)
     val_ds = FrameDataset(val_logs, **ds_kwargs) if val_logs and args.val_batches else None
     if d.world > 1:
@@ -318,7 +326,8 @@ def train(args: TrainArgs) -> dict[str, Any]:
         writer = SummaryWriter(str(out / "tb"), purge_step=start_step or None)
     metrics_file = (out / "train.jsonl").open("a") if d.main else None
     if d.main:
-        print(f"[train] agent={args.agent} world={d.world} train_frames={len(train_ds)} "
+        print(f"[train] agent={args.agent} world={d.world} bf16={use_bf16} channels_last={use_cl} "
+              f"train_frames={len(train_ds)} "
               f"val_frames={len(val_ds) if val_ds else 0} params="
               f"{sum(p.numel() for p in model.parameters())} steps {start_step}->{args.steps}",
               file=sys.stderr)
@@ -360,8 +369,7 @@ def train(args: TrainArgs) -> dict[str, Any]:
     try:
         while step < args.steps:
             batch = next(batches)
-            loss, parts = task.step(ddp_model, batch, autocast=args.bf16,
-                                    channels_last=args.channels_last)
+            loss, parts = task.step(ddp_model, batch, autocast=use_bf16, channels_last=use_cl)
             check_finite(step + 1, loss, parts, d)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
@@ -385,7 +393,7 @@ def train(args: TrainArgs) -> dict[str, Any]:
                 last["train_sec_per_step"] = (time.perf_counter() - t_start) / (step - start_step)
                 running, n_running = {}, 0
                 if args.val_every and step % args.val_every == 0 and step != args.steps:
-                    last.update(evaluate(task, val_loader, args.val_batches, args, d))
+                    last.update(evaluate(task, val_loader, args.val_batches, (use_bf16, use_cl), d))
                 record(step, last)
                 if d.main and not args.progress:
                     print(f"[train] step {step}/{args.steps} " + " ".join(
@@ -393,7 +401,7 @@ def train(args: TrainArgs) -> dict[str, Any]:
             if step % args.checkpoint_every == 0 and step != args.steps:
                 checkpoint(step, last)
         final = dict(last)
-        final.update(evaluate(task, val_loader, args.val_batches, args, d))
+        final.update(evaluate(task, val_loader, args.val_batches, (use_bf16, use_cl), d))
         record(step, final)
         checkpoint(step, final)
     finally:
