@@ -238,7 +238,9 @@ def bev_occupancy(
         raise ValueError(f"bev_occupancy: got {len(sweeps)} sweeps, cfg.sweeps is {cfg.sweeps}")
     n_z = cfg.z_bins
     h, w = grid.shape
-    out = np.zeros((cfg.sweeps * n_z, h, w), dtype=np.float32)
+    size = cfg.sweeps * n_z * h * w
+    buf = np.zeros(size + 1, dtype=np.float32)  # the extra last cell collects dropped points
+    out = buf[:size].reshape(cfg.sweeps * n_z, h, w)
     pts, ks = [], []
     for k, p in enumerate(sweeps):
         p = np.asarray(p, dtype=np.float64)
@@ -246,11 +248,11 @@ def bev_occupancy(
             raise ValueError(f"bev_occupancy: sweeps[{k}] must be (P, 3), got {p.shape}")
         if p.shape[0]:
             pts.append(p)
-            ks.append(np.full(p.shape[0], k, dtype=np.intp))
+            ks.append(np.full(p.shape[0], k * n_z, dtype=np.float64))
     if not pts:
         return out
     p = np.concatenate(pts)
-    kk = np.concatenate(ks)
+    channel = np.concatenate(ks)  # (P,) k * Z, then + z bin
     # World -> current ego frame -> continuous (row, col), fused (see world_to_ego, to_pixel).
     c, s = np.cos(ego_heading), np.sin(ego_heading)
     dx = p[:, 0] - float(ego_xy[0])
@@ -258,12 +260,11 @@ def bev_occupancy(
     inv = 1.0 / grid.resolution_m
     row = np.floor((grid.x_max_m - (c * dx + s * dy)) * inv)
     col = np.floor((grid.y_half_m - (c * dy - s * dx)) * inv)
-    edges = np.asarray(cfg.z_bin_edges_m)
-    zb = np.searchsorted(edges, p[:, 2], side="right") - 1
-    zb[p[:, 2] == edges[-1]] = n_z - 1  # the last bin includes its top edge
-    keep = (row >= 0) & (row < h) & (col >= 0) & (col < w) & (zb >= 0) & (zb < n_z)
-    flat = ((kk[keep] * n_z + zb[keep]) * h + row[keep].astype(np.intp)) * w + col[
-        keep
-    ].astype(np.intp)
-    out.reshape(-1)[flat] = 1.0
+    z = p[:, 2]
+    edges = cfg.z_bin_edges_m
+    for e in edges[1:-1]:  # z bin = number of inner edges at or below z
+        channel += z >= e
+    keep = (row >= 0) & (row < h) & (col >= 0) & (col < w) & (z >= edges[0]) & (z <= edges[-1])
+    flat = np.where(keep, (channel * h + row) * w + col, size).astype(np.intp)
+    buf[flat] = 1.0
     return out
