@@ -131,7 +131,7 @@ TABLE_COLUMNS = (
     ("agent", None), ("mode", None), ("scenario", None), ("episodes", None), ("failures", None),
     ("excluded", None), ("collision_rate", "ci"), ("lane_violation_rate", "ci"),
     ("l2_3s", "ci"), ("collision_at_fault_rate", None), ("progress_ratio", None),
-    ("score", "ci"), ("planning_latency_ms", 1),
+    ("score", "ci"), ("planning_latency_ms", 3),
 )
 
 

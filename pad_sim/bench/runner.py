@@ -91,16 +91,38 @@ def make_env(family: str, *, traffic: str, log: str | EpisodeLog | None, privile
 
     kwargs: dict[str, Any] = dict(overrides)
     if log is not None:
+        # the road and traffic settings come from the replayed log (recorded with the same
+        # overrides); PAD-v0 refuses them as overrides in non-reactive mode
+        from pad_sim.envs.pad_env import ROAD_BUILDING_KEYS
+
+        kwargs = {k: v for k, v in kwargs.items() if k not in ROAD_BUILDING_KEYS}
         kwargs["log"] = log
     return gymnasium.make("PAD-v0", scenario=family, traffic=traffic, privileged=privileged,
                           render_mode=render_mode, **kwargs)
 
 
 def record_expert_log(family: str, seed: int, overrides: dict[str, Any]) -> EpisodeLog:
-    """The environment's recorder: the privileged expert drives one episode."""
-    from pad_sim.envs import record
+    """The environment's recorder: the privileged expert drives one reactive episode."""
+    try:
+        from pad_sim.envs.record import record_episode
+    except ImportError:  # recorder not available: drive the expert plan of a privileged env
+        record_episode = _drive_expert
+    return record_episode(family, seed, **overrides)
 
-    return record.record_episode(family, seed, **overrides)
+
+def _drive_expert(family: str, seed: int, **overrides: Any) -> EpisodeLog:
+    env = make_env(family, traffic="reactive", log=None, privileged=True, render_mode=None,
+                   overrides=overrides)
+    try:
+        _obs, info = env.reset(seed=seed)
+        done = False
+        while not done:
+            _obs, _r, terminated, truncated, info = env.step(
+                np.asarray(info["expert_plan"], dtype=np.float32))
+            done = terminated or truncated
+        return env.unwrapped.episode_log()
+    finally:
+        env.close()
 
 
 def env_config(family: str, overrides: dict[str, Any]):
@@ -291,15 +313,15 @@ def run_benchmark(
         log(f"resume: {len(done)} records found, {len(todo)} of {len(jobs)} jobs to run")
 
     # 1. expert logs of every (scenario, seed) still needed (all modes use them)
-    needed = sorted({(t.scenario, t.family, t.seed, tuple(sorted(t.env.items()))) for t in todo})
+    needed = {(t.scenario, t.seed): t for t in todo}  # scenario names are unique in a suite
     infos: dict[tuple[str, int], LogInfo] = {}
     log_tasks: list[LogTask] = []
-    for scenario, family, seed, env_items in needed:
+    for (scenario, seed), t in sorted(needed.items()):
         path = out / LOGS_DIR / f"{scenario}-{seed}.npz"
         try:
             infos[(scenario, seed)] = LogInfo(path=str(path), **_log_facts(load(path)))
         except LogError:
-            log_tasks.append(LogTask(scenario, family, seed, dict(env_items), str(path)))
+            log_tasks.append(LogTask(scenario, t.family, seed, dict(t.env), str(path)))
     if log_tasks:
         bar = tqdm(total=len(log_tasks), desc="expert logs", unit="log", disable=not progress)
 
