@@ -179,27 +179,39 @@ def extrapolate_actor_boxes(info: dict[str, Any], times_s: np.ndarray = PLAN_TIM
     return np.where(known[..., None], fut, cv)
 
 
-def _polyline_mask(lines: tuple[np.ndarray, ...], grid: GridSpec) -> np.ndarray:
-    """(H, W) bool: pixels that the polylines (ego frame) pass through (sampled at res / 3)."""
+def _segments(lines: tuple[np.ndarray, ...]) -> np.ndarray:
+    """Polylines -> their segments ``(S, 2, 2)`` (start, end)."""
+    segs = [np.stack([ln[:-1], ln[1:]], 1) for ln in (np.asarray(x, dtype=np.float64)
+                                                      for x in lines) if len(ln) >= 2]
+    return np.concatenate(segs) if segs else np.zeros((0, 2, 2))
+
+
+def _segment_mask(segs: np.ndarray, grid: GridSpec) -> np.ndarray:
+    """(H, W) bool: pixels that ego-frame segments ``(S, 2, 2)`` pass through (sampled at res/3)."""
     mask = np.zeros(grid.shape, dtype=bool)
-    pts = []
-    step = grid.resolution_m / 3.0
-    for line in lines:
-        line = np.asarray(line, dtype=np.float64)
-        if len(line) < 2:
-            continue
-        seg = np.diff(line, axis=0)
-        n = np.maximum(np.ceil(np.linalg.norm(seg, axis=1) / step).astype(int), 1)
-        frac = np.concatenate([np.arange(k) / k for k in n])
-        start = np.repeat(line[:-1], n, axis=0)
-        pts.append(start + np.repeat(seg, n, axis=0) * frac[:, None])
-        pts.append(line[-1:])
-    if not pts:
+    if len(segs) == 0:
         return mask
-    rc = np.floor(grid.to_pixel(np.concatenate(pts))).astype(np.int64)
+    lo, hi = segs.min(1), segs.max(1)  # (S, 2) bounding boxes
+    near = ((hi[:, 0] >= grid.x_min_m) & (lo[:, 0] <= grid.x_max_m)
+            & (hi[:, 1] >= -grid.y_half_m) & (lo[:, 1] <= grid.y_half_m))
+    segs = segs[near]
+    if len(segs) == 0:
+        return mask
+    d = segs[:, 1] - segs[:, 0]
+    n = np.maximum(np.ceil(np.hypot(d[:, 0], d[:, 1]) / (grid.resolution_m / 3.0)), 1).astype(int)
+    first = np.cumsum(n) - n
+    k = np.arange(n.sum()) - np.repeat(first, n)
+    frac = (k / np.repeat(n, n))[:, None]
+    pts = np.concatenate([np.repeat(segs[:, 0], n, 0) + np.repeat(d, n, 0) * frac, segs[:, 1]])
+    rc = np.floor(grid.to_pixel(pts)).astype(np.int64)
     ok = (rc[:, 0] >= 0) & (rc[:, 0] < grid.height) & (rc[:, 1] >= 0) & (rc[:, 1] < grid.width)
     mask[rc[ok, 0], rc[ok, 1]] = True
     return mask
+
+
+def _polyline_mask(lines: tuple[np.ndarray, ...], grid: GridSpec) -> np.ndarray:
+    """(H, W) bool: pixels that the polylines (ego frame) pass through."""
+    return _segment_mask(_segments(lines), grid)
 
 
 def _distance_to(mask: np.ndarray, grid: GridSpec) -> np.ndarray:
@@ -222,13 +234,23 @@ def _drivable_mask(polygons: tuple[np.ndarray, ...], grid: GridSpec) -> np.ndarr
     return shapely.contains_xy(area, xy[..., 0], xy[..., 1])
 
 
-def _ego_frame_lines(info: dict[str, Any], kind: str) -> tuple[np.ndarray, ...]:
-    """``info["map"].<kind>`` in the ego frame (needs info["map"] and info["scene"])."""
+_WORLD_SEGMENTS: dict[tuple[int, str], tuple[Any, np.ndarray]] = {}
+
+
+def _ego_frame_segments(info: dict[str, Any], kind: str) -> np.ndarray:
+    """Segments ``(S, 2, 2)`` of ``info["map"].<kind>`` in the ego frame (needs info["map"] and
+    info["scene"]; the world-frame segments are cached per map object)."""
     world_map, scene = info.get("map"), info.get("scene")
     if world_map is None or scene is None:
-        return ()
-    return tuple(world_to_ego(line, scene.ego_xy, scene.ego_heading)
-                 for line in getattr(world_map, kind) if len(line) >= 2)
+        return np.zeros((0, 2, 2))
+    key = (id(world_map), kind)
+    hit = _WORLD_SEGMENTS.get(key)
+    if hit is None or hit[0] is not world_map:
+        if len(_WORLD_SEGMENTS) > 16:
+            _WORLD_SEGMENTS.clear()
+        hit = (world_map, _segments(tuple(getattr(world_map, kind))))
+        _WORLD_SEGMENTS[key] = hit
+    return world_to_ego(hit[1], scene.ego_xy, scene.ego_heading)
 
 
 def build_cost_volume(
@@ -261,7 +283,7 @@ def build_cost_volume(
     if solid.any():
         static += cfg.solid_line_cost * (_distance_to(solid, grid) < half_w)
     if cfg.centerline_cost_per_m > 0:
-        centre = _polyline_mask(_ego_frame_lines(info, "centerlines"), grid)
+        centre = _segment_mask(_ego_frame_segments(info, "centerlines"), grid)
         if centre.any():
             static += cfg.centerline_cost_per_m * np.minimum(_distance_to(centre, grid), 2.0)
 
