@@ -10,7 +10,9 @@ from pad_sim.agents.attention import AttentionUNet, gumbel_noise, gumbel_sigmoid
 
 def test_forward_is_exactly_binary() -> None:
     z = torch.linspace(-6, 6, 4001, requires_grad=True)
-    a = gumbel_sigmoid(z, temperature=0.7, generator=torch.Generator().manual_seed(0), training=True)
+    a = gumbel_sigmoid(
+        z, temperature=0.7, generator=torch.Generator().manual_seed(0), training=True
+    )
     assert set(a.detach().unique().tolist()) <= {0.0, 1.0}
     assert ((a == 0) | (a == 1)).all()
 
@@ -30,8 +32,9 @@ def test_gradient_is_the_relaxation_gradient(temperature: float) -> None:
     z = torch.randn(3, 7, generator=torch.Generator().manual_seed(2)) * 2
     w = torch.randn(3, 7, generator=torch.Generator().manual_seed(3))  # arbitrary upstream grad
     z1 = z.clone().requires_grad_(True)
-    a = gumbel_sigmoid(z1, temperature=temperature, generator=torch.Generator().manual_seed(4),
-                       training=True)
+    a = gumbel_sigmoid(
+        z1, temperature=temperature, generator=torch.Generator().manual_seed(4), training=True
+    )
     (a * w).sum().backward()
     # the relaxation with the same noise: sigmoid((z + g0 - g1) / K), g0 - g1 ~ Logistic
     g0, g1 = gumbel_noise(z.shape, generator=torch.Generator().manual_seed(4))
@@ -51,8 +54,9 @@ def test_inference_is_deterministic_threshold() -> None:
 
 def test_soft_mode_and_extreme_logits_are_finite() -> None:
     z = torch.tensor([-200.0, -30.0, 0.0, 30.0, 200.0], requires_grad=True)
-    s = gumbel_sigmoid(z, temperature=1.0, hard=False, training=True,
-                       generator=torch.Generator().manual_seed(0))
+    s = gumbel_sigmoid(
+        z, temperature=1.0, hard=False, training=True, generator=torch.Generator().manual_seed(0)
+    )
     assert torch.isfinite(s).all() and ((s >= 0) & (s <= 1)).all()
     s.sum().backward()
     assert torch.isfinite(z.grad).all()
@@ -62,7 +66,9 @@ def test_soft_mode_and_extreme_logits_are_finite() -> None:
 
 def test_bf16_logits_keep_dtype_and_binary() -> None:
     z = torch.randn(64).to(torch.bfloat16)
-    a = gumbel_sigmoid(z, temperature=1.0, training=True, generator=torch.Generator().manual_seed(0))
+    a = gumbel_sigmoid(
+        z, temperature=1.0, training=True, generator=torch.Generator().manual_seed(0)
+    )
     assert a.dtype == torch.bfloat16 and ((a == 0) | (a == 1)).all()
 
 

@@ -134,16 +134,28 @@ def test_delta_known_answer_and_round_trip() -> None:
     anchor = torch.tensor([10.0, 6.0, 0.0, 4.5, 2.0], dtype=torch.float64)
     box = torch.tensor([11.0, 5.0, 0.3, 5.0, 1.8], dtype=torch.float64)
     d = encode_boxes(box, anchor)
-    expect = [(10 - 11) / 4.5, (6 - 5) / 2.0, math.log(5 / 4.5), math.log(1.8 / 2.0),
-              math.sin(-0.3), math.cos(-0.3)]
+    expect = [
+        (10 - 11) / 4.5,
+        (6 - 5) / 2.0,
+        math.log(5 / 4.5),
+        math.log(1.8 / 2.0),
+        math.sin(-0.3),
+        math.cos(-0.3),
+    ]
     torch.testing.assert_close(d, torch.tensor(expect, dtype=torch.float64))
     torch.testing.assert_close(decode_boxes(d, anchor), box)
     # batch round trip, headings all around the circle
     g = torch.Generator().manual_seed(0)
-    boxes = torch.stack([torch.rand(50, generator=g) * 40 - 10, torch.rand(50, generator=g) * 20,
-                         torch.rand(50, generator=g) * 2 * math.pi - math.pi,
-                         torch.rand(50, generator=g) * 3 + 3, torch.rand(50, generator=g) + 1.5],
-                        -1).double()
+    boxes = torch.stack(
+        [
+            torch.rand(50, generator=g) * 40 - 10,
+            torch.rand(50, generator=g) * 20,
+            torch.rand(50, generator=g) * 2 * math.pi - math.pi,
+            torch.rand(50, generator=g) * 3 + 3,
+            torch.rand(50, generator=g) + 1.5,
+        ],
+        -1,
+    ).double()
     anchors = torch.from_numpy(anchor_boxes(tiny_config())[1, 3, 2])[None].expand(50, 5)
     torch.testing.assert_close(decode_boxes(encode_boxes(boxes, anchors), anchors), boxes)
 
