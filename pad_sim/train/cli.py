@@ -3,7 +3,8 @@
 ``parse(cls, argv)`` builds an ``argparse`` parser from the fields of the dataclass ``cls``:
 ``field_name`` becomes ``--field-name``, the attribute docstring (the string literal right after
 the field) is its help, the default is the field default. ``bool`` fields are flags with a
-``--no-`` twin; ``tuple[str, ...]`` fields repeat (``--model width=32 --model depth=2``).
+``--no-`` twin; ``tuple[str, ...]`` fields repeat (``--model width=32 --model depth=2``); a field's
+``metadata={"aliases": (...)}`` adds alternative flags.
 """
 
 from __future__ import annotations
@@ -49,23 +50,23 @@ def build_parser(cls: type, *, prog: str | None = None) -> argparse.ArgumentPars
     docs = field_docs(cls)
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
-        flag = "--" + f.name.replace("_", "-")
+        flags = ["--" + f.name.replace("_", "-"), *f.metadata.get("aliases", ())]
         hint = hints[f.name]
-        help_text = docs.get(f.name, "")
+        help_text = docs.get(f.name, "").replace("%", "%%")
         required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
         default = None if required else (
             f.default if f.default is not dataclasses.MISSING else f.default_factory()
         )
         if hint is bool:
             parser.add_argument(
-                flag, action=argparse.BooleanOptionalAction, default=default, help=help_text
+                *flags, action=argparse.BooleanOptionalAction, default=default, help=help_text
             )
             continue
         origin, args = typing.get_origin(hint), typing.get_args(hint)
         if origin is tuple:
             elem = args[0]
             parser.add_argument(
-                flag, type=elem, action="append", default=None,
+                *flags, type=elem, action="append", default=None, dest=f.name,
                 help=f"{help_text} (repeatable; default {list(default or ())})",
             )
             continue
@@ -73,7 +74,8 @@ def build_parser(cls: type, *, prog: str | None = None) -> argparse.ArgumentPars
             elem = next(a for a in args if a is not type(None))
         else:
             elem = hint
-        parser.add_argument(flag, type=elem, default=default, required=required, help=help_text)
+        parser.add_argument(*flags, type=elem, default=default, required=required, dest=f.name,
+                            help=help_text)
     return parser
 
 

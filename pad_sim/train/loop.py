@@ -2,7 +2,8 @@
 
 ``python -m pad_sim.train --agent sa-nmp --logs data/logs --out runs/sa-nmp --init
 runs/dense/last.pt --steps 600 --batch-size 4`` trains one agent from expert logs. Under
-``torchrun --nproc_per_node=2 -m pad_sim.train ...`` the same command runs data-parallel (gloo on
+``torchrun --nproc_per_node=2 -m pad_sim.train --expert-logs data/logs ...`` (torchrun would
+read ``--logs`` as its own ``--logs-specs``) the same command runs data-parallel (gloo on
 CPU, a ``DistributedSampler`` per rank, rank 0 logs and checkpoints; the checkpoint has the same
 shape). What each agent trains (model, mask, loss) is in :mod:`pad_sim.train.tasks`.
 
@@ -20,7 +21,7 @@ import json
 import os
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -51,8 +52,9 @@ class TrainArgs:
     """What to train: dense, sa-nmp, road-mask, vehicle-mask, proximity-mask, nmp, vehicle-seg."""
     out: str
     """Run folder: last.pt (checkpoint), train.jsonl (metrics), tb/ (TensorBoard)."""
-    logs: str = "data/logs"
-    """Folder of expert EpisodeLog .npz files (python -m pad_sim.envs.record ...)."""
+    logs: str = field(default="data/logs", metadata={"aliases": ("--expert-logs",)})
+    """Folder of expert EpisodeLog .npz files (python -m pad_sim.envs.record ...). Under torchrun
+    (Python 3.11) spell it --expert-logs: torchrun's own parser takes --logs for --logs-specs."""
     init: str | None = None
     """Checkpoint to fine-tune from (e.g. runs/dense/last.pt); keys that match are loaded."""
     resume: bool = False

@@ -1,0 +1,192 @@
+"""The training pipeline on tiny logs and a tiny network: dataset, one step, CLI, resume,
+non-finite stop, torchrun (2 processes, gloo), export."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from train_fixtures import TINY_LOSS, TINY_MODEL
+
+from pad_sim.config import REPO_ROOT
+from pad_sim.train.checkpoint import load_checkpoint
+from pad_sim.train.cli import build_parser, parse
+from pad_sim.train.dataset import FrameDataset, collate, split_logs
+from pad_sim.train.loop import NonFiniteLossError, TrainArgs, train
+
+TINY = ["--batch-size", "2", "--workers", "0", "--val-batches", "1", "--log-every", "1",
+        "--no-progress", *sum((["--model", m] for m in TINY_MODEL), []),
+        *sum((["--loss", m] for m in TINY_LOSS), [])]
+
+
+def _args(tiny_logs: Path, out: Path, **kw) -> TrainArgs:
+    base = dict(agent="dense", logs=str(tiny_logs), out=str(out), steps=2, batch_size=2,
+                workers=0, val_batches=1, log_every=1, progress=False, model=TINY_MODEL,
+                loss=TINY_LOSS, checkpoint_every=1)
+    base.update(kw)
+    return TrainArgs(**base)
+
+
+def _run(cmd: list[str], **kw) -> subprocess.CompletedProcess:
+    return subprocess.run(cmd, capture_output=True, text=True, cwd=REPO_ROOT, timeout=300, **kw)
+
+
+def test_split_is_by_seed_and_drops_expert_collisions(tiny_logs):
+    train_logs, val_logs = split_logs(tiny_logs, 5)
+    assert [p.name for p in train_logs] == [f"highway_{s:03d}.npz" for s in range(4)]
+    assert [p.name for p in val_logs] == ["highway_004.npz"]  # seed 9 collided: excluded
+
+
+def test_frames_and_negatives_are_deterministic(tiny_logs):
+    from pad_sim.train.losses import LossConfig
+
+    paths, _ = split_logs(tiny_logs, 5)
+    a = FrameDataset(paths, num_negatives=8, seed=3, loss_config=LossConfig())
+    b = FrameDataset(paths, num_negatives=8, seed=3, loss_config=LossConfig())
+    # 60-step logs, plan every 5, 30-step horizon: frames at steps 0, 5, ..., 25
+    assert len(a) == 4 * 6 and a.frame(7) == (paths[1], 5)
+    sa, sb = a[7], b[7]
+    np.testing.assert_array_equal(sa["negatives"], sb["negatives"])
+    np.testing.assert_array_equal(sa["raster"], sb["raster"])
+    assert sa["negatives"].shape == (8, 6, 3) and sa["violations"].shape == (8, 6)
+    # expert future of the synthetic ego: 20 m/s straight ahead
+    np.testing.assert_allclose(sa["expert"][:, 0], 10.0 * np.arange(1, 7), atol=1e-4)
+    assert not np.array_equal(a[8]["negatives"], sa["negatives"])
+    batch = collate([sa, a[8]])
+    assert batch["raster"].shape == (2, *sa["raster"].shape)
+
+
+@pytest.mark.parametrize("agent", ["dense", "sa-nmp"])
+def test_one_step_lowers_the_loss_on_a_fixed_batch(tiny_logs, tmp_path, agent):
+    from pad_sim.train import tasks
+    from pad_sim.train.dataset import env_config_of
+
+    args = _args(tiny_logs, tmp_path, agent=agent)
+    paths, _ = split_logs(tiny_logs, 5)
+    probe = FrameDataset(paths[:1], num_negatives=1, seed=0, with_negatives=False)
+    torch.manual_seed(0)
+    task = tasks.build_task(args, in_channels=probe[0]["raster"].shape[0],
+                            grid=env_config_of(probe._log(0)[0]).grid)
+    ds = FrameDataset(paths, num_negatives=8, seed=0, targets=task.targets,
+                      loss_config=task.loss_config)
+    batch = collate([ds[i] for i in (1, 9, 14, 20)])
+    model = task.model.train()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+
+    def loss_now() -> torch.Tensor:
+        if agent == "sa-nmp":
+            model.generator = torch.Generator().manual_seed(5)  # same Gumbel noise each time
+        return task.step(model, batch, autocast=False, channels_last=False)[0]
+
+    before = loss_now()
+    opt.zero_grad()
+    before.backward()
+    opt.step()
+    with torch.no_grad():
+        after = loss_now()
+    assert torch.isfinite(before) and after < before
+
+
+def test_cli_smoke_writes_checkpoint_metrics_and_tensorboard(tiny_logs, tmp_path):
+    out = tmp_path / "run"
+    r = _run([sys.executable, "-m", "pad_sim.train", "--agent", "sa-nmp", "--logs",
+              str(tiny_logs), "--out", str(out), "--steps", "2", *TINY])
+    assert r.returncode == 0, r.stderr[-3000:]
+    ckpt = load_checkpoint(out / "last.pt", agent="sa-nmp")
+    assert ckpt["step"] == 2 and ckpt["model_config"]["mask"] == "learned"
+    assert "val_plan_l2_3s_m" in ckpt["metrics"] and "val_sparsity" in ckpt["metrics"]
+    lines = [json.loads(x) for x in (out / "train.jsonl").read_text().splitlines()]
+    assert [x["step"] for x in lines][-1] == 2 and np.isfinite(lines[-1]["train_loss"])
+    assert list((out / "tb").glob("events.out.tfevents.*"))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["world_size"] == 1 and summary["val_frames"] == 6
+
+
+def test_bad_arguments_fail_by_name(tiny_logs, tmp_path):
+    r = _run([sys.executable, "-m", "pad_sim.train", "--agent", "sa-nmpp", "--out", "x"])
+    assert r.returncode == 2 and "unknown agent 'sa-nmpp'" in r.stderr
+    r = _run([sys.executable, "-m", "pad_sim.train", "--agent", "dense", "--out",
+              str(tmp_path), "--logs", str(tiny_logs), "--model", "widht=3", *TINY[:4]])
+    assert r.returncode == 2 and "widht" in r.stderr
+    assert "Split by seed" in build_parser(TrainArgs).format_help()
+    assert parse(TrainArgs, ["--agent", "nmp", "--out", "o", "--model", "a=1", "--model",
+                             "b=2"]).model == ("a=1", "b=2")
+
+
+def test_resume_continues_from_the_saved_step(tiny_logs, tmp_path):
+    out = tmp_path / "run"
+    train(_args(tiny_logs, out, steps=2))
+    first = load_checkpoint(out / "last.pt")
+    assert first["step"] == 2
+    summary = train(_args(tiny_logs, out, steps=4, resume=True))
+    ckpt = load_checkpoint(out / "last.pt")
+    assert summary["step"] == 4 and ckpt["step"] == 4
+    # the optimizer continued (Adam's step count) rather than restarting
+    assert int(ckpt["optimizer"]["state"][0]["step"]) == 4
+    steps = [json.loads(x)["step"] for x in (out / "train.jsonl").read_text().splitlines()]
+    assert steps == [1, 2, 2, 3, 4, 4]  # per-step records + the final record of each run
+
+
+def test_non_finite_loss_stops_with_the_step_and_part(tiny_logs, tmp_path, monkeypatch):
+    from pad_sim.train import tasks
+
+    original = tasks.Task.step
+    calls = {"n": 0}
+
+    def poisoned(self, model, batch, **kw):
+        loss, parts = original(self, model, batch, **kw)
+        calls["n"] += 1
+        if calls["n"] == 3:
+            parts = dict(parts, plan=torch.tensor(float("nan")))
+            loss = loss + parts["plan"]
+        return loss, parts
+
+    monkeypatch.setattr(tasks.Task, "step", poisoned)
+    with pytest.raises(NonFiniteLossError, match=r"non-finite loss at step 3: plan=nan"):
+        train(_args(tiny_logs, tmp_path / "run", steps=5, checkpoint_every=1))
+    assert load_checkpoint(tmp_path / "run" / "last.pt")["step"] == 2  # last good state kept
+
+
+def test_torchrun_two_processes_produce_a_checkpoint(tiny_logs, tmp_path):
+    out = tmp_path / "ddp"
+    r = _run([sys.executable, "-m", "torch.distributed.run", "--standalone",
+              "--nproc_per_node=2", "-m", "pad_sim.train", "--agent", "dense", "--expert-logs",
+              str(tiny_logs), "--out", str(out), "--steps", "2", "--threads", "1", *TINY])
+    assert r.returncode == 0, r.stderr[-3000:]
+    ckpt = load_checkpoint(out / "last.pt", agent="dense")
+    assert ckpt["step"] == 2
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["world_size"] == 2
+    # same result shape as a single-process run
+    single = tmp_path / "single"
+    train(_args(tiny_logs, single, steps=1))
+    one = load_checkpoint(single / "last.pt")
+    assert one["model"].keys() == ckpt["model"].keys()
+    assert all(one["model"][k].shape == v.shape for k, v in ckpt["model"].items())
+
+
+def test_export_writes_weights_and_a_verifiable_card(tiny_logs, tmp_path):
+    from pad_sim.train.export import ExportArgs, export, sha256_file
+
+    run = tmp_path / "run"
+    train(_args(tiny_logs, run, steps=1, agent="road-mask"))
+    weights, card_path = export(ExportArgs(
+        checkpoint=str(run / "last.pt"), name="road-mask", out_dir=str(tmp_path / "agents"),
+        data_command="python -m pad_sim.envs.record ...", train_command="python -m pad_sim.train",
+        data_seeds="highway 0:5"))
+    card = tomllib.loads(card_path.read_text())
+    assert card["sha256"] == sha256_file(weights) and card["weights"] == "road-mask.pt"
+    assert card["model"]["mask"] == "road" and card["training"]["train_steps"] == 1
+    assert card["training"]["data_command"].startswith("python -m pad_sim.envs.record")
+    state = torch.load(weights, weights_only=True)
+    from pad_sim.agents.sanmp import SANMP, ModelConfig
+    from pad_sim.config import from_mapping
+
+    model = SANMP(config=from_mapping(ModelConfig, card["model"]))
+    model.load_state_dict(state)
