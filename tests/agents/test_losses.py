@@ -1,0 +1,251 @@
+"""Training losses: max-margin planning, detection targets, violations, reweighting, one step."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from pad_sim.agents.sanmp import SANMP, anchor_boxes, decode_boxes
+from pad_sim.cost_volume import waypoint_costs
+from pad_sim.train.losses import (
+    LossConfig,
+    detection_losses,
+    detection_targets,
+    frame_detection_targets,
+    lookup_costs,
+    planning_loss,
+    total_loss,
+    vehicle_seg_targets,
+    violation_flags,
+    violations,
+)
+from tests.agents.conftest import TINY_GRID, tiny_config
+
+T = 6
+
+
+def _centre(r: int, c: int) -> tuple[float, float]:
+    """Ego (x, y) of raster pixel (r, c)'s centre on the tiny grid."""
+    x, y = TINY_GRID.to_ego(np.array([r + 0.5, c + 0.5]))
+    return float(x), float(y)
+
+
+def _traj(x: float, y: float) -> torch.Tensor:
+    return torch.tensor([[x, y, 0.0]] * T, dtype=torch.float32)
+
+
+def test_lookup_matches_numpy_cost_volume() -> None:
+    g = torch.Generator().manual_seed(0)
+    vol = torch.rand(2, T, 32, 32, generator=g)
+    xy = torch.stack(
+        [torch.rand(2, 9, T, generator=g) * 24 - 8, torch.rand(2, 9, T, generator=g) * 24 - 12], -1
+    )  # some off the grid
+    got = lookup_costs(vol, xy, TINY_GRID)
+    for b in range(2):
+        ref = waypoint_costs(vol[b].numpy(), xy[b].numpy(), TINY_GRID, out_of_grid_cost=None)
+        np.testing.assert_allclose(got[b].numpy(), ref, rtol=1e-5, atol=1e-6)
+    # a pixel centre reads that pixel exactly
+    x, y = _centre(5, 17)
+    pt = torch.tensor([x, y]).expand(1, 1, T, 2)
+    torch.testing.assert_close(lookup_costs(vol[:1], pt, TINY_GRID)[0, 0], vol[0, :, 5, 17])
+
+
+def test_planning_loss_zero_when_expert_cheaper_by_the_margin() -> None:
+    ex, ey = _centre(10, 16)
+    nx, ny = _centre(10, 22)  # 3 m to the right
+    dist = math.hypot(ex - nx, ey - ny)
+    viol = torch.full((1, 1, T), 0.5)
+    vol = torch.zeros(1, T, 32, 32)
+    vol[:, :, 10, 22] = dist + 0.5 + 0.25  # negative costs more than expert + margin
+    args = (_traj(ex, ey)[None], _traj(nx, ny)[None, None], viol, TINY_GRID)
+    assert float(planning_loss(vol, *args)) == 0.0
+    vol[:, :, 10, 22] = 1.0  # now the margin is violated by dist + 0.5 - 1 per step
+    assert float(planning_loss(vol, *args)) == pytest.approx(T * (dist + 0.5 - 1.0), rel=1e-5)
+    vol[:, :, 10, 16] = 2.0  # expert costs more than the negative: margin 2 - 1 + dist + 0.5
+    assert float(planning_loss(vol, *args)) == pytest.approx(T * (1.5 + dist), rel=1e-5)
+
+
+def test_planning_loss_takes_the_worst_negative_and_its_gradient() -> None:
+    ex, ey = _centre(10, 16)
+    negs = torch.stack([_traj(*_centre(10, 18)), _traj(*_centre(4, 16))])[None]  # 1 m, 3 m
+    vol = torch.zeros(1, T, 32, 32, requires_grad=True)
+    loss = planning_loss(vol, _traj(ex, ey)[None], negs, torch.zeros(1, 2, T), TINY_GRID)
+    assert float(loss.detach()) == pytest.approx(T * 3.0, rel=1e-5)  # the farther negative's margin
+    loss.backward()
+    g = vol.grad[0, 0]
+    assert g[10, 16] == pytest.approx(1.0) and g[4, 16] == pytest.approx(-1.0)
+    assert g[10, 18] == 0.0
+
+
+def test_planning_loss_ignores_unknown_expert_steps() -> None:
+    exp = _traj(*_centre(10, 16))
+    exp[2:] = float("nan")
+    neg = _traj(*_centre(10, 18))
+    loss = planning_loss(
+        torch.zeros(1, T, 32, 32), exp[None], neg[None, None], torch.zeros(1, 1, T), TINY_GRID
+    )
+    assert float(loss) == pytest.approx(2 * 1.0, rel=1e-5)
+
+
+def _labels() -> dict:
+    boxes = np.array(
+        [
+            [6.9, 2.9, 0.2, 4.8, 2.0],  # cell (2, 2) centre (7, 3); heading ~ 0
+            [-1.0, -5.0, math.pi / 2 - 0.1, 4.5, 1.9],  # cell (6, 6), ~ pi/2 -> anchor 1
+            [np.nan] * 5,
+        ]
+    )
+    fut = np.stack(
+        [
+            np.array([[6.9 + t, 2.9, 0.2, 4.8, 2.0] for t in range(1, T + 1)]),
+            np.full((T, 5), np.nan),
+            np.full((T, 5), np.nan),
+        ]
+    )
+    valid = np.array([[True] * 4 + [False] * 2, [False] * T, [False] * T])
+    return {
+        "actor_ids": np.arange(3),
+        "actor_boxes": boxes,
+        "actor_future_boxes": fut,
+        "actor_future_valid": valid,
+        "solid_lines": (),
+        "lane_polygons": (),
+    }
+
+
+def test_detection_targets_known_answer() -> None:
+    cfg = tiny_config()
+    tg = frame_detection_targets(_labels(), cfg)
+    cls, reg, valid = tg["cls_target"], tg["reg_target"], tg["reg_valid"]
+    assert cls.shape == (2, 8, 8) and reg.shape == (2, T + 1, 6, 8, 8)
+    assert cls[0, 2, 2] == 1.0  # the centre cell, anchor 0
+    assert cls[1].sum() >= 1 and cls[1, 6, 6] == 1.0
+    assert cls[:, 2, 2].tolist() == [1.0, 0.0]
+    assert valid[0, :, 2, 2].tolist() == [True] * 5 + [False] * 2
+    assert valid[1, :, 6, 6].tolist() == [True] + [False] * T
+    anchors = torch.from_numpy(anchor_boxes(cfg))
+    dec = decode_boxes(torch.from_numpy(reg[0, :5, :, 2, 2]).double(), anchors[0, 2, 2])
+    np.testing.assert_allclose(dec[0].numpy(), _labels()["actor_boxes"][0], atol=1e-5)
+    np.testing.assert_allclose(dec[1:].numpy(), _labels()["actor_future_boxes"][0, :4], atol=1e-5)
+    assert not reg[~valid[:, :, None].repeat(6, 2)].any()
+    batch = detection_targets([_labels(), _labels()], TINY_GRID, cfg)
+    assert batch["cls_target"].shape == (2, 2, 8, 8) and batch["reg_valid"].dtype == torch.bool
+
+
+def test_detection_reweighting_by_the_mask() -> None:
+    cfg = tiny_config()
+    tg = detection_targets([_labels()], TINY_GRID, cfg)
+    g = torch.Generator().manual_seed(0)
+    out = {
+        "cls_logits": torch.randn(1, 2, 8, 8, generator=g),
+        "reg": torch.randn(1, 2, T + 1, 6, 8, 8, generator=g),
+    }
+    lc = LossConfig()
+    dense = detection_losses({**out, "mask": None}, tg, lc)
+    on = detection_losses({**out, "mask": torch.ones(1, 1, 16, 16)}, tg, lc)
+    off = detection_losses({**out, "mask": torch.zeros(1, 1, 16, 16)}, tg, lc)
+    for d, a, z in zip(dense, on, off, strict=True):
+        assert float(a) == pytest.approx(float(d))  # gamma1 + gamma0 = 1
+        assert float(z) == pytest.approx(0.1 * float(d))  # gamma0 only
+
+
+def test_violations_hand_built() -> None:
+    straight = np.array([[4.0 * t, 0.0, 0.0] for t in range(1, T + 1)])
+    left = np.array([[4.0 * t, min(1.0 * t, 4.0), 0.0] for t in range(1, T + 1)])
+    ahead = np.array([[1.0 * t, 0.0, 0.0] for t in range(1, T + 1)])
+    fut = np.array([[[20.0 + t, 0.0, 0.0, 4.5, 2.0] for t in range(1, T + 1)]])
+    labels = {
+        "actor_boxes": fut[:, 0],
+        "actor_future_boxes": fut,
+        "actor_future_valid": np.ones((1, T), bool),
+        "solid_lines": (np.array([[-20.0, 2.5], [100.0, 2.5]]),),
+        "lane_polygons": (np.array([[-20.0, -2.0], [100, -2], [100, 2.5], [-20, 2.5]]),),
+    }
+    f = violation_flags(np.stack([straight, left, ahead]), labels)
+    # the ego (5 m x 2 m) at x = 4 t meets the actor at x = 20 + t only at t = 6 (24 vs 26)
+    assert f["collision"][0].tolist() == [False] * 5 + [True]
+    assert not f["collision"][2].any()
+    # the left-drifting one (y = 1, 2, 3, 4, 4, 4): its box [y - 1, y + 1] straddles the solid
+    # line y = 2.5 at t = 2, 3; from t = 4 it is wholly beyond it: off the drivable area instead
+    assert f["lane"][1].tolist() == [False, True, True, False, False, False]
+    assert not f["lane"][0].any()
+    assert f["drivable"][1].tolist() == [False] + [True] * 5 and not f["drivable"][0].any()
+    v = violations(np.stack([straight, left]), labels, LossConfig(violation_collision=5.0))
+    assert v[0].tolist() == [0, 0, 0, 0, 0, 5.0] and v[1, 1] == 2.0
+
+
+def test_vehicle_seg_targets() -> None:
+    occ = vehicle_seg_targets({"actor_boxes": np.array([[7.0, 3.0, 0.0, 4.0, 2.0]])}, TINY_GRID)
+    assert occ.shape == (1, 16, 16)
+    # 1 m cells, centres x = 11.5 - r, y = 7.5 - c: x in [5, 9] -> rows 3..6, y in [2, 4] -> c 4, 5
+    assert occ.sum() == 8 and occ[0, 3:7, 4:6].all()
+
+
+def _batch(cfg, b: int = 2) -> dict:
+    rng = np.random.default_rng(0)
+    labels = _labels()
+    tg = detection_targets([labels] * b, cfg.grid, cfg)
+    expert = np.array([[2.0 * t, 0.0, 0.0] for t in range(1, T + 1)])
+    negs = np.stack([expert + [0, dy, 0] for dy in (-3.0, -1.0, 1.0, 3.0)])
+    negs = negs + rng.normal(0, 0.3, negs.shape) * [1, 1, 0]
+    return {
+        **tg,
+        "expert": torch.tensor(np.stack([expert] * b), dtype=torch.float32),
+        "negatives": torch.tensor(np.stack([negs] * b), dtype=torch.float32),
+        "violations": torch.tensor(np.stack([violations(negs, labels)] * b), dtype=torch.float32),
+    }
+
+
+@pytest.mark.parametrize("mask", ["learned", "none", "proximity"])
+def test_one_optimizer_step_lowers_the_loss(mask: str) -> None:
+    torch.manual_seed(0)
+    cfg = tiny_config(mask=mask)
+    model = SANMP(config=cfg).train()
+    batch = _batch(cfg)
+    x = torch.rand(2, 7, 32, 32, generator=torch.Generator().manual_seed(1))
+    lc = LossConfig(lambda_plan=0.05)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3, weight_decay=lc.weight_decay)
+
+    def loss_now() -> tuple[torch.Tensor, dict]:
+        model.generator = torch.Generator().manual_seed(2)  # same Gumbel noise each time
+        return total_loss(model(x), batch, lc, grid=cfg.grid)
+
+    loss0, parts = loss_now()
+    assert set(parts) == {"plan", "cls", "reg", "attention", "sparsity"}
+    assert all(torch.isfinite(v) for v in parts.values())
+    opt.zero_grad()
+    loss0.backward()
+    opt.step()
+    loss1, _ = loss_now()
+    assert float(loss1) < float(loss0)
+
+
+def test_attention_loss_only_for_learned_masks() -> None:
+    cfg = tiny_config()
+    model = SANMP(config=cfg).train()
+    out = model(torch.rand(2, 7, 32, 32))
+    _, parts = total_loss(out, _batch(cfg), LossConfig(), grid=cfg.grid)
+    assert float(parts["attention"]) == pytest.approx(float(out["mask"].mean()))
+    assert float(parts["sparsity"]) == pytest.approx(1 - float(out["mask"].mean()))
+    cfg_d = tiny_config(mask="road")
+    out = SANMP(config=cfg_d)(torch.rand(2, 7, 32, 32))
+    _, parts = total_loss(out, _batch(cfg_d), LossConfig(), grid=cfg_d.grid)
+    assert float(parts["attention"]) == 0.0
+
+
+def test_config_and_input_validation() -> None:
+    with pytest.raises(ValueError, match="lambda_plan"):
+        LossConfig(lambda_plan=-1.0)
+    with pytest.raises(ValueError, match="lacks"):
+        total_loss({}, {"expert": None}, LossConfig(), grid=TINY_GRID)
+    with pytest.raises(ValueError, match="shapes"):
+        planning_loss(
+            torch.zeros(1, T, 32, 32),
+            torch.zeros(1, T, 3),
+            torch.zeros(1, 2, T, 3),
+            torch.zeros(1, 3, T),
+            TINY_GRID,
+        )
