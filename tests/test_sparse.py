@@ -75,7 +75,7 @@ MASKS = [
 ]
 # (H, W, tile): the default SA-NMP size, maps not divisible by the tile (partial edge tiles),
 # a non-power-of-two tile, the smallest tile.
-SHAPES = [(80, 48, 8), (20, 28, 8), (24, 36, 12), (16, 20, 4)]
+SHAPES = [(80, 48, 8), (20, 28, 8), (24, 36, 12), (16, 20, 4), (36, 44, 4)]
 
 
 @pytest.mark.parametrize("shape", SHAPES, ids=lambda s: "x".join(map(str, s)))
@@ -93,11 +93,12 @@ def test_sparse_block_equals_dense_masked(shape, name, make_mask):
     assert torch.equal(got[off], x[off])
 
 
-def test_default_size_block_and_backbone_equal_dense():
+@pytest.mark.parametrize("tile", [4, 8])
+def test_default_size_block_and_backbone_equal_dense(tile):
     """The SA-NMP default: 4 blocks, 32 channels, branch 16, 80 x 48, batch 1."""
     blocks = [make_block(seed=i) for i in range(4)]
     x = torch.randn(1, 32, 80, 48, generator=torch.Generator().manual_seed(2))
-    backbone = SparseBackbone(blocks, config=SparseConfig(tile=8, break_even=1.0))
+    backbone = SparseBackbone(blocks, config=SparseConfig(tile=tile, break_even=1.0))
     for k, mask in enumerate(
         [clustered_mask(1, 80, 48, a, k) for k, a in enumerate((0.05, 0.1, 0.3, 1.0, 0.0))]
     ):
@@ -107,6 +108,19 @@ def test_default_size_block_and_backbone_equal_dense():
         got = backbone(x, mask)
         assert backbone.last_modes == ("sparse",) * 4, k
         torch.testing.assert_close(got, want, **TOL)
+
+
+def test_chunked_gemm_spans_strides(monkeypatch):
+    """Small im2col chunks (boundaries inside and across strides) give the same result."""
+    import pad_sim.agents.sparse as sp
+
+    block = make_block(channels=8, branch_channels=4)
+    x = torch.randn(1, 8, 24, 32, generator=torch.Generator().manual_seed(6))
+    mask = clustered_mask(1, 24, 32, 0.4, 2)
+    want = block(x, mask)
+    for rows in (7, 64, 10_000):
+        monkeypatch.setattr(sp, "CHUNK_ROWS", rows)
+        torch.testing.assert_close(sparse_block_forward(block, x, mask), want, **TOL)
 
 
 def test_buffers_are_reused_and_stale_tiles_cleared():

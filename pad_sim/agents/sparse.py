@@ -57,7 +57,13 @@ from pad_sim.agents.blocks import SCALES, CrossScaleBlock
 # tiles, so the value is 1.0: always sparse. Override per backbone with ``break_even=``.
 BREAK_EVEN_ACTIVE_TILE_FRACTION = 1.0
 
-DEFAULT_TILE = 8
+DEFAULT_TILE = 4
+"""Tile edge [px at block resolution]. With gathered 3x3 neighbourhoods a tile costs no halo
+compute, so the smallest tile the stride-4 branch allows (4: 4x4 / 2x2 / 1x1) wastes the least
+work on inactive pixels; measured faster than 8 at every sparsity here."""
+
+CHUNK_ROWS = 512
+"""Output rows per im2col gather + GEMM chunk (gathered columns stay in cache)."""
 
 
 @dataclass(frozen=True)
@@ -383,11 +389,21 @@ class _Workspace:
             self.stage[lo:hi].view(n, tile // s, tile // s, c).permute(0, 3, 1, 2)
             for s, (lo, hi) in zip(plan.geometry.scales[1:], plan.splits[1:], strict=True)
         ]
-        self.cols_in = torch.empty(total * 9, c, **kw)
-        self.cols_mid = torch.empty(total * 9, cb, **kw)
-        self.im2col_in = [self.cols_in.view(total, 9 * c)[lo:hi] for lo, hi in plan.splits]
-        self.im2col_mid = [self.cols_mid.view(total, 9 * cb)[lo:hi] for lo, hi in plan.splits]
         self.h = torch.empty(total, cb, **kw)
+        # im2col in chunks of at most CHUNK_ROWS output rows, so that the gathered columns are
+        # still in cache when the GEMM reads them; a chunk may span several strides.
+        step = min(total, CHUNK_ROWS)
+        self.cols_in = torch.empty(step * 9, c, **kw)
+        self.cols_mid = torch.empty(step * 9, cb, **kw)
+        self.chunks: list[tuple[torch.Tensor, int, list[tuple[int, int, int, torch.Tensor]]]] = []
+        for start in range(0, total, step):
+            stop = min(start + step, total)
+            pieces = []
+            for k, (lo, hi) in enumerate(plan.splits):
+                a, b = max(lo, start), min(hi, stop)
+                if a < b:
+                    pieces.append((k, a - start, b - start, self.h[a:b]))
+            self.chunks.append((plan.cols[start * 9 : stop * 9], stop - start, pieces))
         self.h_parts = [self.h[lo:hi] for lo, hi in plan.splits]
 
 
@@ -416,6 +432,22 @@ class BlockSparseExecutor:
             ws = self._workspaces[key] = _Workspace(plan, c, cb, like)
         return ws
 
+    @staticmethod
+    def _conv(
+        src: torch.Tensor,
+        cols: torch.Tensor,
+        weights: tuple[torch.Tensor, ...],
+        biases: tuple[torch.Tensor, ...],
+        ws: _Workspace,
+    ) -> None:
+        """``ws.h = conv3x3(src)`` on the plan's rows: gather 3x3 neighbourhoods, GEMM."""
+        cin = src.shape[1]
+        for index, n, pieces in ws.chunks:
+            torch.index_select(src, 0, index, out=cols[: n * 9])
+            mat = cols[: n * 9].view(n, 9 * cin)
+            for k, a, b, h in pieces:
+                torch.addmm(biases[k], mat[a:b], weights[k], out=h)
+
     @torch.no_grad()
     def run_block(self, fb: FoldedBlock, plan: TilePlan, act: torch.Tensor) -> None:
         """In place: ``act[center] += A * F(x * A)`` on the active tiles.
@@ -438,14 +470,10 @@ class BlockSparseExecutor:
         buf_in.index_copy_(0, plan.rows, ws.stage)
         # Two 3x3 conv-BN-ReLU layers per branch: gather 3x3 neighbourhoods (im2col by flat
         # index), one GEMM per branch, ReLU and mask on the tile rows, scatter.
-        torch.index_select(buf_in, 0, plan.cols, out=ws.cols_in)
-        for w, b, cols, h in zip(fb.conv1, fb.bias1, ws.im2col_in, ws.h_parts, strict=True):
-            torch.addmm(b, cols, w, out=h)
+        self._conv(buf_in, ws.cols_in, fb.conv1, fb.bias1, ws)
         ws.h.relu_().mul_(plan.mask_rows)
         buf_mid.index_copy_(0, plan.rows, ws.h)
-        torch.index_select(buf_mid, 0, plan.cols, out=ws.cols_mid)
-        for w, b, cols, h in zip(fb.conv2, fb.bias2, ws.im2col_mid, ws.h_parts, strict=True):
-            torch.addmm(b, cols, w, out=h)
+        self._conv(buf_mid, ws.cols_mid, fb.conv2, fb.bias2, ws)
         ws.h.relu_().mul_(plan.mask_rows)
         # 1x1 fuse at each branch's stride, broadcast-added to the full-resolution tiles
         # (equal to nearest-upsampling, concatenating and fusing).
