@@ -220,7 +220,7 @@ def test_one_optimizer_step_lowers_the_loss(mask: str) -> None:
     loss0.backward()
     opt.step()
     loss1, _ = loss_now()
-    assert float(loss1) < float(loss0)
+    assert float(loss1.detach()) < float(loss0.detach())
 
 
 def test_attention_loss_only_for_learned_masks() -> None:

@@ -1,0 +1,179 @@
+"""Learned agents: planning through the cost volume, stats, agent cards and verified weights."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from pad_sim.agents.base import make_agent
+from pad_sim.agents.flops import backbone_flops
+from pad_sim.agents.learned import (
+    CardError,
+    LearnedAgent,
+    load_card,
+    make_dense,
+    make_sa_nmp,
+    parse_card,
+)
+from pad_sim.agents.sanmp import SANMP
+from pad_sim.config import to_dict
+from pad_sim.sampler import SamplerConfig
+from tests.agents.conftest import tiny_config
+
+SMALL = SamplerConfig(num_samples=64)
+INFO = {"ego_speed_mps": 8.0, "ego_curvature_1pm": 0.0}
+
+
+def _obs(seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).random((7, 32, 32)).astype(np.float32)
+
+
+def _write_toml(data: dict, path: Path) -> None:
+    from pad_sim.train.export import to_toml  # the TRAIN helper's writer: checks compatibility
+
+    path.write_text(to_toml(data))
+
+
+def _card(tmp_path: Path, name: str = "sa-nmp", mask: str = "learned", **extra) -> Path:
+    torch.manual_seed(0)
+    model = SANMP(config=tiny_config(mask=mask))
+    weights = tmp_path / f"{name}.pt"
+    torch.save(model.state_dict(), weights)
+    data = {
+        "name": name,
+        "weights": weights.name,
+        "sha256": hashlib.sha256(weights.read_bytes()).hexdigest(),
+        "model": to_dict(model.config),
+        "training": {
+            "data_command": "python -m pad_sim.envs.record --seeds 0:2",
+            "train_command": f"python -m pad_sim.train --agent {name}",
+            "seed": 0,
+        },
+        "planner": {"num_samples": 64, "seed": 3},
+        **extra,
+    }
+    path = tmp_path / f"{name}.toml"
+    _write_toml(data, path)
+    return path
+
+
+def test_plan_from_the_cost_volume_matches_select() -> None:
+    from pad_sim.cost_volume import select
+
+    cfg = tiny_config()
+    agent = make_sa_nmp(model=SANMP(config=cfg), sampler_config=SMALL)
+    plan = agent.act(_obs(), INFO)
+    assert plan.shape == (6, 3) and np.isfinite(plan).all()
+    assert agent.last_cost_volume.shape == (6, 32, 32)
+    assert agent.last_attention.shape == (16, 16)
+    assert set(np.unique(agent.last_attention)) <= {0.0, 1.0}
+    trajs = agent.sampler.sample(INFO["ego_speed_mps"], 0.0)
+    best, _ = select(agent.last_cost_volume, trajs, cfg.grid)
+    np.testing.assert_array_equal(plan, best)
+    st = agent.stats()
+    mask = torch.from_numpy(agent.last_attention)[None, None]
+    assert st["sparsity"] == pytest.approx(1 - agent.last_attention.mean())
+    assert st["backbone_gflops"] == pytest.approx(backbone_flops(agent.model, mask) / 1e9)
+
+
+def test_dense_agent_stats_and_no_attention() -> None:
+    agent = make_dense(model=SANMP(config=tiny_config(mask="none")), sampler_config=SMALL)
+    agent.act(_obs(), INFO)
+    assert agent.last_attention is None
+    assert agent.stats()["sparsity"] == 0.0
+    assert agent.stats()["backbone_gflops"] == pytest.approx(
+        backbone_flops(agent.model, None) / 1e9
+    )
+    with pytest.raises(ValueError, match="needs a model"):
+        make_sa_nmp(model=SANMP(config=tiny_config(mask="none")))
+    with pytest.raises(ValueError, match="observation must be"):
+        agent.act(np.zeros((7, 16, 16), np.float32), INFO)
+
+
+def test_channels_last_gives_the_same_plan() -> None:
+    torch.manual_seed(0)
+    model = SANMP(config=tiny_config())
+    a = LearnedAgent(model=model, config=model.config, sampler_config=SMALL)
+    plan_a = a.act(_obs(1), INFO)
+    b = LearnedAgent(model=model, config=model.config, sampler_config=SMALL, channels_last=True)
+    np.testing.assert_allclose(b.act(_obs(1), INFO), plan_a)
+
+
+def test_card_round_trip_through_the_registry(tmp_path: Path) -> None:
+    path = _card(tmp_path)
+    card = load_card(path)
+    assert card.name == "sa-nmp" and card.model == tiny_config() and card.training.seed == 0
+    agent = make_agent("sa-nmp", card=path)
+    assert agent.name == "sa-nmp" and not agent.model.training
+    ref = SANMP(config=tiny_config())
+    ref.load_state_dict(torch.load(tmp_path / "sa-nmp.pt", weights_only=True))
+    for k, v in ref.state_dict().items():
+        assert torch.equal(agent.model.state_dict()[k], v)
+    assert agent.act(_obs(), INFO).shape == (6, 3)
+
+
+def test_missing_card_says_how_to_train(tmp_path: Path) -> None:
+    with pytest.raises(CardError, match=r"python -m pad_sim\.train --agent road-mask"):
+        make_agent("road-mask", card=tmp_path / "nope.toml")
+
+
+def test_corrupt_or_mismatched_weights(tmp_path: Path) -> None:
+    path = _card(tmp_path)
+    w = tmp_path / "sa-nmp.pt"
+    w.write_bytes(w.read_bytes()[:-100])  # truncated
+    with pytest.raises(CardError, match="sha256"):
+        make_sa_nmp(card=path)
+    # a truncated file whose digest was (wrongly) recorded: the load itself fails clearly
+    text = path.read_text()
+    old = load_card(path).sha256
+    path.write_text(text.replace(old, hashlib.sha256(w.read_bytes()).hexdigest()))
+    with pytest.raises(CardError, match="cannot load weights"):
+        make_sa_nmp(card=path)
+    (tmp_path / "sa-nmp.pt").unlink()
+    with pytest.raises(CardError, match="missing"):
+        make_sa_nmp(card=path)
+
+
+def test_weights_that_do_not_fit_the_config(tmp_path: Path) -> None:
+    path = _card(tmp_path)
+    other = SANMP(config=tiny_config(width=16))
+    w = tmp_path / "sa-nmp.pt"
+    torch.save(other.state_dict(), w)
+    text = path.read_text().replace(
+        load_card(path).sha256, hashlib.sha256(w.read_bytes()).hexdigest()
+    )
+    path.write_text(text)
+    with pytest.raises(CardError, match="does not fit"):
+        make_sa_nmp(card=path)
+
+
+def test_strict_card_validation(tmp_path: Path) -> None:
+    good = load_card(_card(tmp_path))
+    base = {
+        "name": "sa-nmp",
+        "weights": "sa-nmp.pt",
+        "sha256": good.sha256,
+        "model": to_dict(good.model),
+        "training": {"data_command": "x", "train_command": "y", "seed": 0},
+    }
+    assert parse_card(base).name == "sa-nmp"
+    with pytest.raises(CardError, match="unknown key"):
+        parse_card({**base, "weigths": "a.pt"})
+    with pytest.raises(CardError, match="missing key"):
+        parse_card({k: v for k, v in base.items() if k != "sha256"})
+    with pytest.raises(CardError, match="widht"):
+        parse_card({**base, "model": {**base["model"], "widht": 3}})
+    with pytest.raises(CardError, match="data_command"):
+        parse_card({**base, "training": {"data_command": "", "train_command": "y", "seed": 0}})
+    with pytest.raises(CardError, match="must have"):
+        parse_card({**base, "name": "dense"})  # a learned-mask model under the dense name
+    with pytest.raises(CardError, match="sha256"):
+        parse_card({**base, "sha256": "abc"})
+    with pytest.raises(CardError, match="weights"):
+        parse_card({**base, "weights": "../elsewhere.pt"})
+    with pytest.raises(CardError, match="planner"):
+        parse_card({**base, "planner": {"num_smaples": 3}})
