@@ -1,0 +1,63 @@
+"""End to end on the real PAD-v0 with the smoke suite: the CLI in a subprocess and resume
+after kill -9."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from pad_sim.bench.records import read_records
+from pad_sim.bench.suite import load_suite
+from pad_sim.config import REPO_ROOT
+
+SMOKE = load_suite("smoke")
+
+
+def cli(*args: str, **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "pad_sim.bench", *args], cwd=REPO_ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def test_cli_smoke(tmp_path):
+    out = tmp_path / "run"
+    p = cli("--agent", "constant-velocity", "--suite", "smoke", "--episodes", "1",
+            "--out", str(out), "--no-progress")
+    stdout, stderr = p.communicate(timeout=300)
+    assert p.returncode == 0, stderr
+    assert "constant-velocity" in stdout and "collision_rate" in stdout
+    rows = json.loads((out / "summary.json").read_text())
+    modes = {r["mode"] for r in rows if r["scenario"] == "all"}
+    assert modes == {"open", "closed-nonreactive", "closed-reactive"}
+    records = read_records(out / "records.jsonl")
+    assert len(records) == 3 and all(r["status"] in ("ok", "excluded") for r in records), records
+    assert (out / "report.md").exists() and (out / "rates.png").exists()
+    assert (out / "logs" / "highway-0.npz").exists()
+
+
+def test_resume_after_kill_9(tmp_path):
+    out = tmp_path / "run"
+    args = ("--agent", "constant-velocity", "--agent", "expert", "--mode", "closed-reactive",
+            "--suite", "smoke", "--episodes", "4", "--out", str(out), "--no-progress")
+    p = cli(*args, start_new_session=True)
+    path = out / "records.jsonl"
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and p.poll() is None:
+        if path.exists() and path.read_bytes().count(b"\n") >= 2:
+            break
+        time.sleep(0.05)
+    assert p.poll() is None, "the run finished before it could be killed"
+    os.killpg(p.pid, signal.SIGKILL)
+    p.wait()
+    before = read_records(path)
+    assert 2 <= len(before) < 8
+    q = cli(*args, "--resume")
+    _, stderr = q.communicate(timeout=300)
+    assert q.returncode == 0, stderr
+    after = read_records(path)
+    keys = [r["key"] for r in after]
+    assert len(keys) == len(set(keys)) == 8  # 2 agents x 4 seeds, no duplicates
+    assert after[: len(before)] == before  # finished episodes kept as they were
