@@ -36,6 +36,9 @@ from typing import Any
 from pad_sim.config import REPO_ROOT
 
 BACKENDS = ("inline", "process", "ray")
+STARTUP_GRACE_S = 300.0
+"""Process backend: extra time a fresh worker gets to start (imports) before its first task's
+clock starts; the task's own timeout starts when the worker reports it has begun."""
 
 OnResult = Callable[[int, dict[str, Any] | None, str | None], None]
 
@@ -109,7 +112,8 @@ def _worker_main(conn) -> None:
             return
         if msg is None:
             return
-        fn, task = msg
+        fn, task = msg  # unpickling imports fn's module: not counted in the task's time
+        conn.send(("start", None))
         try:
             out = ("ok", fn(task))
         except Exception as e:  # noqa: BLE001
@@ -153,7 +157,10 @@ def _run_process(fn, tasks, workers, timeout_s, on_result) -> None:
             for w in pool:
                 if w.index is None and pending:
                     w.index = pending.popleft()
-                    w.deadline = time.monotonic() + timeout_s if timeout_s else float("inf")
+                    # the clock starts when the worker says "start" (after its imports);
+                    # until then a grace period covers a fresh worker's start-up
+                    w.deadline = (time.monotonic() + timeout_s + STARTUP_GRACE_S
+                                  if timeout_s else float("inf"))
                     w.conn.send((fn, tasks[w.index]))
             busy = [w for w in pool if w.index is not None]
             wait_s = max(0.0, min(w.deadline for w in busy) - time.monotonic())
@@ -167,8 +174,12 @@ def _run_process(fn, tasks, workers, timeout_s, on_result) -> None:
                 done = False
                 if w.conn in ready or w.proc.sentinel in ready:
                     try:
-                        if w.conn.poll():
+                        while not done and w.conn.poll():
                             kind, payload = w.conn.recv()
+                            if kind == "start":
+                                w.deadline = (time.monotonic() + timeout_s if timeout_s
+                                              else float("inf"))
+                                continue
                             result, error = (payload, None) if kind == "ok" else (None, payload)
                             done = True
                     except (EOFError, OSError):
