@@ -23,6 +23,15 @@ from pad_sim.agents.sparse import (
 TOL = {"atol": 1e-5, "rtol": 1e-5}
 
 
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Tiny tensors: one intra-op thread avoids OpenMP spin-waits on a busy 2-core runner."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def make_block(channels: int = 32, branch_channels: int = 16, seed: int = 0) -> CrossScaleBlock:
     """Random weights and non-trivial BatchNorm statistics, eval mode."""
     g = torch.Generator().manual_seed(seed)
@@ -160,10 +169,13 @@ def test_refresh_after_weight_change():
     block = make_block(channels=8, branch_channels=4)
     backbone = SparseBackbone([block])
     x, mask = torch.randn(1, 8, 16, 16), clustered_mask(1, 16, 16, 0.3, 0)
-    with torch.no_grad():
-        block.fuse_bn.bias.add_(1.0)
-    backbone.refresh()
     torch.testing.assert_close(backbone(x, mask), block(x, mask), **TOL)
+    with torch.no_grad():
+        block.fuse_bn.bias.add_(1.0)  # in place: re-folded automatically
+    torch.testing.assert_close(backbone(x, mask), block(x, mask), **TOL)
+    other = make_block(channels=8, branch_channels=4, seed=9)
+    block.load_state_dict(other.state_dict())
+    torch.testing.assert_close(backbone(x, mask), other(x, mask), **TOL)
 
 
 def test_inference_only():
@@ -233,9 +245,7 @@ def test_flops_known_answers():
     one = torch.zeros(1, 1, h, w)
     one[0, 0, 40, 20] = 1.0
     assert block_flops(block, one) == pytest.approx(2 * (3 * 9 * cb * (c + cb) + 3 * cb * c))
-    assert block_flops(block, one, tile=8) == pytest.approx(
-        2 * 84 * (9 * cb * (c + cb) + cb * c)
-    )
+    assert block_flops(block, one, tile=8) == pytest.approx(2 * 84 * (9 * cb * (c + cb) + cb * c))
 
 
 def test_folded_weights_shapes_and_float64():
@@ -249,3 +259,55 @@ def test_folded_weights_shapes_and_float64():
     torch.testing.assert_close(
         sparse_block_forward(block, x, mask), block(x, mask), atol=1e-12, rtol=1e-12
     )
+
+
+def test_trained_sa_nmp_masks_if_available():
+    """With a trained SA-NMP (agents/sa-nmp.toml + weights): its own mask and blocks."""
+    from pad_sim.config import REPO_ROOT
+
+    card_path = REPO_ROOT / "agents" / "sa-nmp.toml"
+    if not card_path.is_file():
+        pytest.skip(f"no trained SA-NMP ({card_path} not found)")
+    from pad_sim.agents.learned import load_card, load_weights
+
+    model = load_weights(load_card(card_path), card_path).eval()
+    cfg = model.config
+    blocks = list(model.backbone.blocks)
+    backbone = SparseBackbone(blocks, config=SparseConfig(break_even=1.0))
+    for seed in range(3):
+        g = torch.Generator().manual_seed(seed)
+        raster = torch.rand(1, cfg.in_channels, *cfg.grid.shape, generator=g)
+        with torch.no_grad():
+            mask = model(raster)["mask"]
+            feats = model.backbone.stem(raster)
+            if mask is None:
+                pytest.skip("the trained SA-NMP returned no mask")
+            want = feats
+            for b in blocks:
+                want = b(want, mask)
+        torch.testing.assert_close(backbone(feats, mask), want, **TOL)
+
+
+def test_sa_nmp_backbone_blocks_integration():
+    """SA-NMP's own gated stack (random weights): sparse blocks + its down conv == gated()."""
+    from pad_sim.agents.sanmp import SANMP, ModelConfig
+
+    cfg = ModelConfig(in_channels=15)
+    model = SANMP(config=cfg)
+    g = torch.Generator().manual_seed(7)
+    with torch.no_grad():
+        for mod in model.backbone.modules():
+            if isinstance(mod, nn.BatchNorm2d):
+                mod.running_mean.copy_(torch.randn(mod.num_features, generator=g) * 0.3)
+                mod.running_var.copy_(torch.rand(mod.num_features, generator=g) + 0.5)
+    model.eval()
+    h, w = cfg.half_shape
+    raster = torch.rand(1, 15, *cfg.grid.shape, generator=g)
+    mask = clustered_mask(1, h, w, 0.05, 8)
+    backbone = SparseBackbone(list(model.backbone.blocks))
+    with torch.no_grad():
+        feats = model.backbone.stem(raster)
+        want = model.backbone.gated(feats, mask)
+        got = model.backbone.down(backbone(feats, mask))
+    assert backbone.last_modes == ("sparse",) * cfg.depth
+    torch.testing.assert_close(got, want, **TOL)

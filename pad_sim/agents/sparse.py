@@ -539,10 +539,12 @@ class SparseBackbone:
     """Inference runner for a sequence of gated blocks, sparse or dense per block.
 
     blocks: eval-mode :class:`CrossScaleBlock` s applied in order (``x = block(x, mask)``).
-    Weights are folded at construction: call :meth:`refresh` after changing them (e.g.
-    loading a checkpoint). A block runs block-sparse when its mask's active-tile fraction is
-    at most ``config.break_even``, else dense and masked (``block(x, mask)``). Training must
-    use the blocks directly; calling this with a block in training mode raises.
+    Weights are folded (BatchNorm into conv weight and bias) at construction and re-folded
+    automatically when any parameter or buffer of the blocks changed since (in-place version
+    counter or storage, e.g. ``load_state_dict`` or ``.to(device)``). A block runs block-sparse
+    when its mask's active-tile fraction is at most ``config.break_even``, else dense and
+    masked (``block(x, mask)``). Training must use the blocks directly; calling this with a
+    block in training mode raises. ``last_modes`` records the choice per block.
     """
 
     def __init__(
@@ -557,8 +559,13 @@ class SparseBackbone:
         self.refresh()
 
     def refresh(self) -> None:
-        """Re-fold the blocks' weights (after loading or changing them)."""
+        """Re-fold the blocks' weights (done automatically when they change)."""
         self._folded = [fold_block(b) for b in self.blocks]
+        self._tensors = [t for b in self.blocks for t in (*b.parameters(), *b.buffers())]
+        self._versions = self._weights_key()
+
+    def _weights_key(self) -> tuple[tuple[int, int], ...]:
+        return tuple((t._version, t.data_ptr()) for t in self._tensors)
 
     @torch.no_grad()
     def __call__(
@@ -567,6 +574,8 @@ class SparseBackbone:
         """x: (B, C, H, W); mask: one (B, 1, H, W) mask for every block, or one per block."""
         if any(b.training for b in self.blocks):
             raise ValueError("SparseBackbone is inference-only: call .eval() on the blocks")
+        if self._weights_key() != self._versions:
+            self.refresh()
         masks = [mask] * len(self.blocks) if isinstance(mask, torch.Tensor) else list(mask)
         if len(masks) != len(self.blocks):
             raise ValueError(f"got {len(masks)} masks for {len(self.blocks)} blocks")
