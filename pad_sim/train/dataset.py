@@ -15,7 +15,7 @@ turns frame ``i`` into a sample in the DataLoader worker that asks for it:
   ``pad_sim.train.losses.detection_targets`` for the planners).
 
 Logs are split by seed (:func:`split_logs`), so no episode contributes to both sides. Logs in which
-the expert collided (any ``collision`` event) are excluded.
+the expert collided or went off road (any ``collision`` / ``off_road`` event) are excluded.
 """
 
 from __future__ import annotations
@@ -40,11 +40,13 @@ def log_seed(log: EpisodeLog) -> int:
 
 
 def expert_collided(log: EpisodeLog) -> bool:
-    """True if the ego (the expert) overlapped another vehicle at any step of the log."""
+    """True if the ego (the expert) overlapped another vehicle, or left the road, at any step of
+    the log: such a log is not a demonstration to imitate."""
     summary = log.meta.get("summary") or {}
-    if isinstance(summary, dict) and summary.get("collision"):
+    if isinstance(summary, dict) and (summary.get("collision") or summary.get("off_road")):
         return True
-    return bool(np.nan_to_num(log.event("collision")).any() or (log.collided_with >= 0).any())
+    return bool(np.nan_to_num(log.event("collision")).any() or (log.collided_with >= 0).any()
+                or np.nan_to_num(log.event("off_road")).any())
 
 
 def split_logs(
