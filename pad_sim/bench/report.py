@@ -165,6 +165,10 @@ def terminal_table(rows: list[dict], *, scenario: str | None = "all") -> str:
     return "\n".join(lines)
 
 
+def _rho(r: float) -> str:
+    return "n/a" if r is None or math.isnan(r) else f"{r:.2f}"
+
+
 def markdown_table(rows: list[dict], *, scenario: str | None = "all") -> str:
     header, cells = table_rows(rows, scenario=scenario)
     out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -299,8 +303,9 @@ def write_report(records: list[dict], rows: list[dict], out: Path, *,
             [r for r in rows if r["scenario"] != "all"], scenario=None), "",
         "## Plots", "", "![rates](rates.png)", "", "![open vs closed](open_vs_closed.png)", "",
         f"Open loop vs {corr['closed_mode']} over agents: Spearman rho (collision rate) = "
-        f"{_fmt(corr['spearman_collision'], 2)}, rho (open L2 at 3 s vs closed score) = "
-        f"{_fmt(corr['spearman_l2_vs_score'], 2)} (n/a with fewer than 3 agents).", "",
+        f"{_rho(corr['spearman_collision'])}, rho (open L2 at 3 s vs closed score) = "
+        f"{_rho(corr['spearman_l2_vs_score'])} (n/a with fewer than 3 agents with both modes "
+        "or constant values).", "",
         "## Metric definitions", "", "### Open loop (per planning frame of an expert log)", "",
     ]
     lines += [f"- **{k}**: {v}" for k, v in defs["open"].items()]
