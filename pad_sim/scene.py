@@ -12,6 +12,17 @@ import numpy as np
 
 from pad_sim.conventions import STATE_DIM, State
 
+_MAP_FIELDS = ("centerlines", "solid_lines", "dashed_lines", "lane_polygons", "route")
+
+
+def _arrays_equal(a, b) -> bool:
+    if isinstance(a, tuple):
+        return isinstance(b, tuple) and len(a) == len(b) and all(
+            _arrays_equal(x, y) for x, y in zip(a, b, strict=True))
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and bool(
+        np.array_equal(a, b, equal_nan=a.dtype.kind == "f" and b.dtype.kind == "f"))
+
 
 class LineKind:
     """Kinds of painted lane boundary, as stored in :class:`MapGeometry`."""
@@ -44,6 +55,14 @@ class MapGeometry:
                 if line.ndim != 2 or line.shape[1] != 2:
                     raise ValueError(f"MapGeometry.{name}[{i}] must be (K, 2), got {line.shape}")
 
+    def __eq__(self, other: object) -> bool:
+        """Exact equality of every polyline (dataclass equality cannot compare arrays)."""
+        if not isinstance(other, MapGeometry):
+            return NotImplemented
+        return all(_arrays_equal(getattr(self, k), getattr(other, k)) for k in _MAP_FIELDS)
+
+    __hash__ = None  # type: ignore[assignment]  (mutable arrays inside)
+
     def drivable_area(self):
         """Union of lane polygons as a shapely geometry (computed on demand; cache per episode)."""
         from shapely import Polygon, union_all
@@ -70,6 +89,16 @@ class Scene:
             raise ValueError(f"Scene.actors must be (N, {STATE_DIM}), got {self.actors.shape}")
         if self.actor_ids.shape != (self.actors.shape[0],):
             raise ValueError("Scene.actor_ids must have one id per actor")
+
+    def __eq__(self, other: object) -> bool:
+        """Exact equality (NaN equals NaN); dataclass equality cannot compare arrays."""
+        if not isinstance(other, Scene):
+            return NotImplemented
+        return self.time_s == other.time_s and all(
+            _arrays_equal(getattr(self, k), getattr(other, k))
+            for k in ("ego", "actors", "actor_ids"))
+
+    __hash__ = None  # type: ignore[assignment]
 
     @property
     def ego_xy(self) -> np.ndarray:

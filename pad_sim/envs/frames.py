@@ -1,0 +1,107 @@
+"""The single pure path from a log frame to PAD-v0's ``(obs, info)``.
+
+``observe(log, step, cfg, cache)`` is what the env returns on its running log, what the training
+dataset reads from recorded logs and what open-loop evaluation scores, so the three are the same
+code. ``cache`` (a :class:`FrameCache`) holds what is computed once per episode (the world-frame
+map raster, :meth:`pad_sim.raster.MapRaster.build`) and once per simulation step (LiDAR sweeps);
+use one cache per episode / log (never share it between episodes on the same map).
+
+Observation ``(C, H, W)`` float32 in [0, 1], ego-centred and ego-aligned (:mod:`pad_sim.grid`):
+``LIDAR_SWEEPS * Z`` LiDAR channels (index ``k * Z + z``, ``k = 0`` current sweep) then the map
+channels ``drivable, centerline, solid, dashed, route`` (:data:`pad_sim.raster.MAP_CHANNELS`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from pad_sim import lidar
+from pad_sim.conventions import State, wrap_angle
+from pad_sim.envs.config import EnvConfig
+from pad_sim.envs.labels import frame_labels
+from pad_sim.episode_log import EVENT_NAMES, EpisodeLog
+from pad_sim.raster import MAP_CHANNELS, MapRaster
+from pad_sim.scene import MapGeometry
+
+MAP_MARGIN_M = 80.0
+"""Margin [m] of the world map raster around the map's geometry (the grid reaches 64 m)."""
+
+
+def channel_names(cfg: EnvConfig) -> tuple[str, ...]:
+    """Names of the observation channels, in order."""
+    return lidar.channel_names(cfg.lidar) + MAP_CHANNELS
+
+
+@dataclass
+class FrameCache:
+    """Per-episode cache of :func:`observe` (map raster, LiDAR sweeps by step)."""
+
+    map: MapGeometry | None = None
+    raster: MapRaster | None = None
+    sweeps: dict[int, np.ndarray] = field(default_factory=dict)
+
+    def bind(self, log: EpisodeLog, cfg: EnvConfig) -> None:
+        if self.map is not log.map:
+            self.map = log.map
+            self.raster = MapRaster.build(log.map, cfg.grid.resolution_m, MAP_MARGIN_M)
+            self.sweeps = {}
+
+    def sweep(self, log: EpisodeLog, step: int, cfg: EnvConfig) -> np.ndarray:
+        pts = self.sweeps.get(step)
+        if pts is None:
+            pts = lidar.sweep(log.scene(step), cfg.lidar)
+            self.sweeps[step] = pts
+            for old in [k for k in self.sweeps if k < step - 4 * cfg.lidar.sweeps]:
+                del self.sweeps[old]
+        return pts
+
+
+def ego_kinematics(log: EpisodeLog, step: int) -> tuple[float, float, float]:
+    """(speed [m/s], curvature [1/m], acceleration [m/s^2]) of the ego at ``step`` from the log
+    (backward differences; 0 at the first step)."""
+    ego = log.states[step, 0]
+    speed = float(ego[State.SPEED])
+    if step == 0 or not log.valid[step - 1, 0]:
+        return speed, 0.0, 0.0
+    prev = log.states[step - 1, 0]
+    accel = (speed - float(prev[State.SPEED])) / log.sim_dt_s
+    ds = float(np.hypot(ego[State.X] - prev[State.X], ego[State.Y] - prev[State.Y]))
+    dh = float(wrap_angle(ego[State.HEADING] - prev[State.HEADING]))
+    curvature = dh / ds if ds > 1e-3 else 0.0
+    return speed, curvature, accel
+
+
+def observe(log: EpisodeLog, step: int, cfg: EnvConfig, cache: FrameCache | None = None
+            ) -> tuple[np.ndarray, dict[str, Any]]:
+    """Observation and info of frame ``step`` of ``log`` (see the module docstring)."""
+    if not 0 <= step < log.num_steps or not log.valid[step, 0]:
+        raise ValueError(f"observe: step {step} has no ego state in a {log.num_steps}-step log")
+    cache = cache if cache is not None else FrameCache()
+    cache.bind(log, cfg)
+    scene = log.scene(step)
+    first = max(step - cfg.lidar.sweeps + 1, 0)
+    sweeps = [cache.sweep(log, k, cfg) for k in range(step, first - 1, -1)]  # current first
+    obs = np.concatenate([
+        lidar.bev_occupancy(sweeps, scene.ego_xy, scene.ego_heading, cfg.grid, cfg.lidar),
+        cache.raster.crop(scene.ego_xy, scene.ego_heading, cfg.grid),
+    ])
+    speed, curvature, accel = ego_kinematics(log, step)
+    events = {name: float(log.events[step, i]) for i, name in enumerate(EVENT_NAMES)}
+    events["collided_with"] = int(log.collided_with[step])
+    info = {
+        "scene": scene,
+        "map": log.map,
+        "labels": frame_labels(log, step),
+        "events": events,
+        "ego_speed_mps": speed,
+        "ego_curvature_1pm": curvature,
+        "ego_accel_mps2": accel,
+        "sim_step": int(step),
+        "time_s": float(step * log.sim_dt_s),
+        "scenario": str(log.meta.get("scenario", cfg.scenario)),
+        "seed": int(log.meta.get("seed", -1)),
+    }
+    return obs, info
