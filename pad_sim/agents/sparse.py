@@ -50,12 +50,13 @@ from pad_sim.agents.blocks import SCALES, CrossScaleBlock
 
 # Active-tile fraction (active tiles / all tiles) above which dense masked execution is faster
 # than block-sparse execution on this machine, for the default SA-NMP backbone (4 blocks,
-# 32 channels, branch width 16, 80x48, batch 1, 8x8 tiles, one thread). Measured by
+# 32 channels, branch width 16, 80x48, batch 1, 4x4 tiles, one thread). Measured by
 #     python benchmarks/sparse_speed.py
-# (line ``break_even_active_tile_fraction``). On this 2-core CPU (torch 2.13) the sparse
-# executor was faster than the dense module at every fraction measured, up to 100% active
-# tiles, so the value is 1.0: always sparse. Override per backbone with ``break_even=``.
-BREAK_EVEN_ACTIVE_TILE_FRACTION = 1.0
+# (its line ``break_even_active_tile_fraction``; 2-core CPU, torch 2.13, busy machine): 0.94
+# against the faster dense baseline (channels_last); ``--quick`` runs gave 0.81. Sparse and
+# dense are within ~15% of each other from ~80% active tiles up, so the exact value matters
+# little. Override per backbone with ``SparseConfig(break_even=...)``.
+BREAK_EVEN_ACTIVE_TILE_FRACTION = 0.94
 
 DEFAULT_TILE = 4
 """Tile edge [px at block resolution]. With gathered 3x3 neighbourhoods a tile costs no halo
@@ -189,9 +190,13 @@ class _Geometry:
     offsets: tuple[int, ...]  # first buffer row of each stride's padded maps
     map_rows: tuple[int, ...]  # rows of one sample's padded map at each stride
     map_widths: tuple[int, ...]  # padded map width (W_s + 2) at each stride
-    local: tuple[torch.Tensor, ...]  # (t_s * t_s,) tile-pixel offsets inside a padded map
-    neighbours: tuple[torch.Tensor, ...]  # (9,) 3x3 offsets inside a padded map
-    local_full: torch.Tensor  # (tile * tile,) tile-pixel offsets in the unpadded (Hc, Wc) map
+    # Flat indices are affine in a tile's [b, tile_row, tile_col]: index = const + tile @ coef.
+    rows_const: tuple[torch.Tensor, ...]  # (t_s^2,) buffer rows of tile (0, 0, 0)'s pixels
+    rows_coef: tuple[torch.Tensor, ...]  # (3, t_s^2)
+    cols_const: tuple[torch.Tensor, ...]  # (9 t_s^2,) their 3x3 neighbourhoods
+    cols_coef: tuple[torch.Tensor, ...]  # (3, 9 t_s^2)
+    center_const: torch.Tensor  # (tile^2,) activation rows of tile (0, 0, 0)'s pixels
+    center_coef: torch.Tensor  # (3, tile^2)
     buffer_rows: int
 
 
@@ -206,7 +211,13 @@ def _geometry(
     if geo is not None:
         return geo
     hc, wc = -(-height // tile) * tile, -(-width // tile) * tile
-    offsets, map_rows, map_widths, local, neighbours = [], [], [], [], []
+    offsets, map_rows, map_widths = [], [], []
+    rows_const, rows_coef, cols_const, cols_coef = [], [], [], []
+    d = torch.arange(-1, 2, device=device)
+
+    def coef(per_b: int, per_row: int, per_col: int, n: int) -> torch.Tensor:
+        return torch.tensor([[per_b], [per_row], [per_col]], device=device).expand(3, n).clone()
+
     row = 0
     for s in scales:
         t = tile // s
@@ -215,9 +226,11 @@ def _geometry(
         map_rows.append(hp * wp)
         map_widths.append(wp)
         ar = torch.arange(t, device=device)
-        local.append((ar[:, None] * wp + ar[None, :]).reshape(-1))
-        d = torch.arange(-1, 2, device=device)
-        neighbours.append((d[:, None] * wp + d[None, :]).reshape(-1))
+        rc = (row + wp + 1 + ar[:, None] * wp + ar[None, :]).reshape(-1)  # skip the pad ring
+        rows_const.append(rc)
+        rows_coef.append(coef(hp * wp, t * wp, t, t * t))
+        cols_const.append((rc[:, None] + (d[:, None] * wp + d[None, :]).reshape(1, -1)).reshape(-1))
+        cols_coef.append(coef(hp * wp, t * wp, t, 9 * t * t))
         row += batch * hp * wp
     ar = torch.arange(tile, device=device)
     geo = _Geometry(
@@ -231,9 +244,12 @@ def _geometry(
         offsets=tuple(offsets),
         map_rows=tuple(map_rows),
         map_widths=tuple(map_widths),
-        local=tuple(local),
-        neighbours=tuple(neighbours),
-        local_full=(ar[:, None] * wc + ar[None, :]).reshape(-1),
+        rows_const=tuple(rows_const),
+        rows_coef=tuple(rows_coef),
+        cols_const=tuple(cols_const),
+        cols_coef=tuple(cols_coef),
+        center_const=(ar[:, None] * wc + ar[None, :]).reshape(-1),
+        center_coef=coef(hc * wc, tile * wc, tile, tile * tile),
         buffer_rows=row,
     )
     if len(_GEOMETRY_CACHE) > 64:
@@ -320,27 +336,21 @@ def make_plan(
     b_, _, h, w = mask.shape
     geo = _geometry(b_, h, w, tile, tuple(scales), mask.device)
     hc, wc = geo.padded_height, geo.padded_width
-    tiles = _tile_activity(mask, tile).nonzero()  # (N, 3)
+    tiles = _tile_activity(mask, tile).nonzero()  # (N, 3) [b, tile_row, tile_col]
     n = tiles.shape[0]
-    b, ty, tx = tiles.unbind(1)
     m = mask if (hc, wc) == (h, w) else F.pad(mask, (0, wc - w, 0, hc - h))
-    center = ((b * hc + ty * tile) * wc + tx * tile)[:, None] + geo.local_full[None, :]
-    center = center.reshape(-1)
-    mask_full = m.reshape(-1).index_select(0, center)  # (N * tile^2,)
+    center = torch.addmm(geo.center_const, tiles, geo.center_coef).view(-1)  # (N * tile^2,)
+    mask_full = m.reshape(-1).index_select(0, center)
     mt = mask_full.view(n, tile, tile)
     rows, cols, mrows, splits = [], [], [], []
     start = 0
     for k, s in enumerate(scales):
         t = tile // s
-        wp = geo.map_widths[k]
-        base = geo.offsets[k] + b * geo.map_rows[k] + (ty * t + 1) * wp + (tx * t + 1)
-        r = (base[:, None] + geo.local[k][None, :]).reshape(-1)
-        rows.append(r)
-        cols.append((r[:, None] + geo.neighbours[k][None, :]).reshape(-1))
-        ms = mt if s == 1 else mt.view(n, t, s, t, s).amax(dim=(2, 4))
-        mrows.append(ms.reshape(-1))
-        splits.append((start, start + r.shape[0]))
-        start += r.shape[0]
+        rows.append(torch.addmm(geo.rows_const[k], tiles, geo.rows_coef[k]).view(-1))
+        cols.append(torch.addmm(geo.cols_const[k], tiles, geo.cols_coef[k]).view(-1))
+        mrows.append(mt if s == 1 else mt.view(n, t, s, t, s).amax(dim=(2, 4)))
+        splits.append((start, start + n * t * t))
+        start += n * t * t
     return TilePlan(
         geometry=geo,
         tiles=tiles,
@@ -348,7 +358,7 @@ def make_plan(
         rows=torch.cat(rows),
         cols=torch.cat(cols),
         mask_full=mask_full[:, None],
-        mask_rows=torch.cat(mrows)[:, None],
+        mask_rows=torch.cat([r.reshape(-1) for r in mrows])[:, None],
         splits=tuple(splits),
     )
 
@@ -564,8 +574,10 @@ class SparseBackbone:
         self._tensors = [t for b in self.blocks for t in (*b.parameters(), *b.buffers())]
         self._versions = self._weights_key()
 
-    def _weights_key(self) -> tuple[tuple[int, int], ...]:
-        return tuple((t._version, t.data_ptr()) for t in self._tensors)
+    def _weights_key(self) -> tuple[int, ...]:
+        # In-place writes (optimizer steps, load_state_dict's copy_) bump _version; moving the
+        # module (.to / .cuda / .half) swaps every storage, so one data_ptr catches it.
+        return (self._tensors[0].data_ptr(), *(t._version for t in self._tensors))
 
     @torch.no_grad()
     def __call__(
