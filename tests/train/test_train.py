@@ -184,9 +184,11 @@ def test_export_writes_weights_and_a_verifiable_card(tiny_logs, tmp_path):
     assert card["sha256"] == sha256_file(weights) and card["weights"] == "road-mask.pt"
     assert card["model"]["mask"] == "road" and card["training"]["train_steps"] == 1
     assert card["training"]["data_command"].startswith("python -m pad_sim.envs.record")
-    state = torch.load(weights, weights_only=True)
-    from pad_sim.agents.sanmp import SANMP, ModelConfig
-    from pad_sim.config import from_mapping
+    # the agents' loader accepts the card and verifies the sha256
+    from pad_sim.agents.learned import CardError, load_card, load_weights
 
-    model = SANMP(config=from_mapping(ModelConfig, card["model"]))
-    model.load_state_dict(state)
+    model = load_weights(load_card(card_path), card_path)
+    assert model.config.mask == "road"
+    weights.write_bytes(weights.read_bytes()[:-10])
+    with pytest.raises(CardError, match="sha256"):
+        load_weights(load_card(card_path), card_path)
