@@ -20,13 +20,17 @@ masked computation ``block(x, mask)`` (within float rounding):
    that is 2-3x faster than ``conv2d`` on haloed tile stacks (measured: 61 us vs 146 us for
    8 tiles, 32 -> 16 channels). ReLU and the mask are applied on the tile rows, which are
    then scattered (``index_copy_``) into the next layer's buffer. All three branches share
-   the buffers, so each layer is one gather, one GEMM per branch, one ReLU/mask, one scatter.
+   the buffers, so each layer is one gather, one GEMM per branch, one ReLU/mask, one scatter
+   (gather + GEMM in chunks of ``CHUNK_ROWS`` rows when many tiles are active, for cache).
+   The halo is read, never computed, so small tiles waste least: the default is 4.
 4. Average pooling runs per tile on the stack (``avg_pool2d`` on a channels-last view);
    nearest upsampling and the concatenation are never materialised: the 1x1 fuse conv is
    split per branch, applied at each branch's own stride and broadcast-added to the
    full-resolution tile (1x1 convs commute with nearest upsampling).
 5. The residual is added on the active tiles of a channels-last copy of ``x``, so the output
-   equals ``x`` outside the mask.
+   equals ``x`` outside the mask. That copy (once per backbone call, shared by all blocks)
+   and the one-channel mask -> tile reduction are the only whole-map steps; the output is
+   returned in channels_last memory format.
 
 The executor is inference-only (blocks must be in eval mode; BatchNorm is folded). Training
 stays dense and masked. :class:`SparseBackbone` runs a sequence of gated blocks and picks
