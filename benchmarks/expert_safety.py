@@ -60,6 +60,8 @@ class EpisodeResult:
     progress_m: float
     duration_s: float
     crash_note: str
+    others_crashed: bool
+    """Some other vehicles collided with each other (not with the ego): the road may be blocked."""
 
 
 def _replace_ego(env: gym.Env, driver: type[IDMVehicle]) -> IDMVehicle:
@@ -75,6 +77,10 @@ def _replace_ego(env: gym.Env, driver: type[IDMVehicle]) -> IDMVehicle:
     if type(base.vehicle) is not driver:
         raise RuntimeError("ego replacement failed")
     return new
+
+
+def _touching(a, b) -> bool:
+    return bool(np.linalg.norm(a.position - b.position) < (a.diagonal + b.diagonal) / 2 + 0.5)
 
 
 def _arrived(family: str, base, ego) -> bool:
@@ -113,6 +119,8 @@ def run_episode(family: str, seed: int, driver: type[IDMVehicle], sim_hz: int = 
         done = terminated or truncated or ego.crashed or arrived
         if family == "merge" and base.time >= _MERGE_MAX_S:
             done = True
+    others_crashed = any(v.crashed for v in base.road.vehicles if v is not ego
+                         and not (ego.crashed and _touching(v, ego)))
     note = ""
     if ego.crashed:
         others = [v for v in base.road.vehicles if v is not ego and v.crashed]
@@ -128,6 +136,7 @@ def run_episode(family: str, seed: int, driver: type[IDMVehicle], sim_hz: int = 
         progress_m=progress,
         duration_s=float(base.time),
         crash_note=note,
+        others_crashed=others_crashed,
     )
 
 

@@ -120,6 +120,21 @@ class Conflict:
     speed_mps: float
 
 
+@dataclass(frozen=True)
+class _Zone:
+    """A conflict zone on the ego path (ego-centre arc ``[z_lo, z_hi]``) and its timing."""
+
+    vehicle_id: int
+    z_lo: float
+    z_hi: float
+    t_in: float  # earliest entry of the other vehicle [s]
+    t_out: float  # its exit at its current speed [s] (inf for a merge: it stays)
+    merge: bool
+    ghost_gap: float  # bumper gap to the other placed on the ego path (merges) [m]
+    ghost_speed: float
+    speed: float
+
+
 # ----------------------------------------------------------------------------- lane geometry
 
 
@@ -280,6 +295,7 @@ class YieldingIDMVehicle(IDMVehicle):
         self.last_conflicts: tuple[Conflict, ...] = ()
         self.last_desired_speed = float(self.target_speed)
         self._lane_starts = np.zeros(1)
+        self._t_early = self._t_late = np.zeros(1)
 
     @classmethod
     def create_from(cls, vehicle: ControlledVehicle, config: YieldingConfig | None = None
@@ -355,25 +371,58 @@ class YieldingIDMVehicle(IDMVehicle):
         self._lane_starts = starts
         return sigma, pos, head
 
-    def _curve_speed(self, sigma: np.ndarray, head: np.ndarray) -> float:
+    def _speed_limits(self, sigma: np.ndarray, head: np.ndarray, cruise: float) -> np.ndarray:
+        """Speed limit (M,) [m/s] along the path: cruise speed and lateral acceleration cap."""
         cfg = self.yield_config
-        ahead = sigma >= 0
-        if ahead.sum() < 3:
-            return math.inf
-        s, h = sigma[ahead], np.unwrap(head[ahead])
-        kappa = np.abs(np.gradient(h, s))
+        kappa = np.abs(np.gradient(np.unwrap(head), sigma))
         v_curve = np.sqrt(cfg.max_lateral_accel_mps2 / np.maximum(kappa, 1e-6))
-        v_allowed = np.sqrt(v_curve ** 2 + 2 * cfg.curve_decel_mps2 * np.maximum(s, 0.0))
-        return float(v_allowed.min())
+        return np.minimum(v_curve, cruise)
+
+    def _curve_speed(self, sigma: np.ndarray, v_lim: np.ndarray) -> float:
+        """Highest speed [m/s] now from which every limit ahead is reached at ``curve_decel``."""
+        ahead = sigma >= 0
+        if not ahead.any():
+            return math.inf
+        reach = np.sqrt(v_lim[ahead] ** 2
+                        + 2 * self.yield_config.curve_decel_mps2 * sigma[ahead])
+        return float(reach.min())
+
+    def _arrival_times(self, sigma: np.ndarray, v_lim: np.ndarray, accel: float) -> np.ndarray:
+        """Time (M,) [s] for the ego centre to reach each path sample (0 behind the ego).
+
+        Speed profile: from the current speed, accelerate at ``accel`` but stay under
+        ``v_lim``, braking at ``curve_decel_mps2`` ahead of lower limits.
+        """
+        decel = self.yield_config.curve_decel_mps2
+        times = np.zeros(sigma.size)
+        k0 = int(np.searchsorted(sigma, 0.0))
+        if k0 >= sigma.size:
+            return times
+        ds = np.diff(sigma[k0:])
+        v = np.minimum(v_lim[k0:].astype(float), np.inf)
+        v[0] = max(self.speed, 0.0)
+        for k in range(ds.size):  # forward: acceleration bound
+            v[k + 1] = min(v[k + 1], math.sqrt(v[k] ** 2 + 2 * accel * ds[k]))
+        for k in range(ds.size - 1, 0, -1):  # backward: braking bound (not the current speed)
+            v[k] = min(v[k], math.sqrt(v[k + 1] ** 2 + 2 * decel * ds[k]))
+        mean_v = np.maximum(0.5 * (v[:-1] + v[1:]), 1e-3)
+        times[k0 + 1:] = np.cumsum(ds / mean_v)
+        times[:k0] = 0.0
+        return times
 
     def yielding_acceleration(self) -> float:
         """Longitudinal command [m/s^2]: min of lane IDM, path leaders, ghosts and stop lines."""
         cfg = self.yield_config
         sigma, path_xy, path_head = self.ego_path()
-        v_des = min(self._desired_speed(), self._curve_speed(sigma, path_head))
+        cruise = self._desired_speed()
+        v_lim = self._speed_limits(sigma, path_head, cruise)
+        v_des = min(cruise, self._curve_speed(sigma, v_lim))
         self.last_desired_speed = v_des
+        self._t_early = self._arrival_times(sigma, v_lim, self.COMFORT_ACC_MAX)
+        self._t_late = self._arrival_times(sigma, v_lim, cfg.clear_accel_mps2)
         accelerations = [self._idm(v_des)]
         half_len = self.LENGTH / 2
+        lane_leaders = []
 
         # Lane neighbours exactly as IDMVehicle does (current and target lane).
         for lane_index in {self.lane_index, self.target_lane_index}:
@@ -383,10 +432,12 @@ class YieldingIDMVehicle(IDMVehicle):
                 gap = self.lane_distance_to(front, lane) - half_len - front.LENGTH / 2
                 lead_v = float(np.dot(front.velocity, self.direction))
                 accelerations.append(self._idm(v_des, gap, lead_v))
+                lane_leaders.append((gap, max(lead_v, 0.0)))
 
         tree = cKDTree(path_xy)
         conflicts: list[Conflict] = []
-        v = max(self.speed, 0.0)
+        zones: list[_Zone] = []
+        leaders = list(lane_leaders)
         reach = sigma[-1] + 10.0
         for other in self.road.vehicles + self.road.objects:
             if other is self or not getattr(other, "collidable", True):
@@ -396,20 +447,40 @@ class YieldingIDMVehicle(IDMVehicle):
             travel = _distance_in(cfg.horizon_s, v_o, cfg.other_accel_mps2, v_fast)
             if np.linalg.norm(other.position - self.position) > reach + travel + 10.0:
                 continue
-            decision = self._assess(other, tree, sigma, path_head, v, v_des, v_o, v_fast, travel)
-            if decision is None:
-                continue
-            conflicts.append(decision)
-            if decision.kind in ("leader", "ghost"):
-                accelerations.append(self._idm(v_des, decision.gap_m, decision.speed_mps))
-            elif decision.kind == "yield":
-                accelerations.append(self._idm(v_des, decision.gap_m, 0.0, cfg.stop_gap_m))
+            found = self._assess(other, tree, sigma, path_head, v_o, v_fast, travel)
+            if isinstance(found, Conflict):
+                conflicts.append(found)
+                leaders.append((found.gap_m, found.speed_mps))
+            elif isinstance(found, _Zone):
+                zones.append(found)
+        # The ego cannot clear a zone before its leaders let it: bound its late arrival times.
+        t_late = self._t_late.copy()
+        jam = self.DISTANCE_WANTED - self.LENGTH
+        for gap, lead_v in leaders:
+            free = gap - jam  # ego-centre travel before the jam gap is reached [m]
+            beyond = sigma > free
+            if lead_v > 0.1:
+                t_late[beyond] = np.maximum(t_late[beyond], (sigma[beyond] - free) / lead_v)
+            else:
+                t_late[beyond] = math.inf
+        for zone in zones:
+            conflicts.append(self._decide(zone, sigma, t_late))
+        for c in conflicts:
+            if c.kind in ("leader", "ghost"):
+                accelerations.append(self._idm(v_des, c.gap_m, c.speed_mps))
+            elif c.kind == "yield":
+                accelerations.append(self._idm(v_des, c.gap_m, 0.0, cfg.stop_gap_m))
         self.last_conflicts = tuple(conflicts)
         return min(accelerations)
 
-    def _assess(self, other, tree: cKDTree, sigma: np.ndarray, path_head: np.ndarray, v: float,
-                v_des: float, v_o: float, v_fast: float, travel: float) -> Conflict | None:
-        """Decide about one other vehicle (or static object); None when it does not matter."""
+    def _assess(self, other, tree: cKDTree, sigma: np.ndarray, path_head: np.ndarray,
+                v_o: float, v_fast: float, travel: float) -> Conflict | _Zone | None:
+        """Where one other vehicle (or static object) meets the ego path.
+
+        Returns a "leader" :class:`Conflict` when it is on the path ahead now, a :class:`_Zone`
+        when it will enter the path ahead, None when it does not matter (never on the path,
+        or behind the ego).
+        """
         cfg = self.yield_config
         vid = id(other)
         # Other's predicted centre samples along its own path; sample 0 is where it is now.
@@ -459,18 +530,25 @@ class YieldingIDMVehicle(IDMVehicle):
             return None
         t_in = _time_to_cover(u[i_in], v_o, cfg.other_accel_mps2, v_fast)
         t_out = math.inf if merge else (u[run_end] / v_o if v_o > 0.1 else math.inf)
-        ego_in = _time_to_cover(max(z_lo, 0.0), v, self.COMFORT_ACC_MAX, max(v_des, v))
-        ego_out = _time_to_cover(z_hi, v, cfg.clear_accel_mps2, max(v_des, 0.5))
-        if ego_out + cfg.gap_acceptance_s <= t_in:
-            return Conflict(vid, "pass", float(z_lo), v_o)
-        if merge:
-            ghost = s_hit[i_in] - u[i_in]
-            gap = ghost - half_len - other.LENGTH / 2
-            if gap > 0:
-                return Conflict(vid, "ghost", float(gap), v_o * float(np.cos(dtheta[i_in])))
-        elif t_out + cfg.clearance_s <= ego_in:
-            return Conflict(vid, "after", float(z_lo), v_o)
-        stop = self._stop_line(z_lo)
+        ghost_gap = s_hit[i_in] - u[i_in] - half_len - other.LENGTH / 2
+        return _Zone(vid, float(z_lo), float(z_hi), t_in, t_out, merge, float(ghost_gap),
+                     v_o * float(np.cos(dtheta[i_in])), v_o)
+
+    def _decide(self, zone: _Zone, sigma: np.ndarray, t_late: np.ndarray) -> Conflict:
+        """Gap acceptance for one conflict zone (see the module docstring)."""
+        cfg = self.yield_config
+        v = max(self.speed, 0.0)
+        ego_in = float(np.interp(zone.z_lo, sigma, self._t_early))
+        ego_out = float(np.interp(zone.z_hi, sigma, t_late, right=math.inf))
+        vid, v_o = zone.vehicle_id, zone.speed
+        if ego_out + cfg.gap_acceptance_s <= zone.t_in:
+            return Conflict(vid, "pass", zone.z_lo, v_o)
+        if zone.merge:
+            if zone.ghost_gap > 0:
+                return Conflict(vid, "ghost", zone.ghost_gap, zone.ghost_speed)
+        elif zone.t_out + cfg.clearance_s <= ego_in:
+            return Conflict(vid, "after", zone.z_lo, v_o)
+        stop = self._stop_line(zone.z_lo)
         if stop <= 0 or stop < v * v / (2 * self.ACC_MAX):
             return Conflict(vid, "committed", float(stop), v_o)
         return Conflict(vid, "yield", float(stop), v_o)
