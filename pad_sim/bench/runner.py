@@ -102,27 +102,11 @@ def make_env(family: str, *, traffic: str, log: str | EpisodeLog | None, privile
 
 
 def record_expert_log(family: str, seed: int, overrides: dict[str, Any]) -> EpisodeLog:
-    """The environment's recorder: the privileged expert drives one reactive episode."""
-    try:
-        from pad_sim.envs.record import record_episode
-    except ImportError:  # recorder not available: drive the expert plan of a privileged env
-        record_episode = _drive_expert
+    """The environment's recorder (pad_sim.envs.record): the privileged expert drives one
+    reactive episode."""
+    from pad_sim.envs.record import record_episode
+
     return record_episode(family, seed, **overrides)
-
-
-def _drive_expert(family: str, seed: int, **overrides: Any) -> EpisodeLog:
-    env = make_env(family, traffic="reactive", log=None, privileged=True, render_mode=None,
-                   overrides=overrides)
-    try:
-        _obs, info = env.reset(seed=seed)
-        done = False
-        while not done:
-            _obs, _r, terminated, truncated, info = env.step(
-                np.asarray(info["expert_plan"], dtype=np.float32))
-            done = terminated or truncated
-        return env.unwrapped.episode_log()
-    finally:
-        env.close()
 
 
 def env_config(family: str, overrides: dict[str, Any]):
