@@ -29,7 +29,7 @@ from scipy.spatial import cKDTree
 
 from pad_sim.conventions import State, wrap_angle
 from pad_sim.episode_log import EVENT_NAMES
-from pad_sim.geometry import box_corners, boxes_overlap, world_to_ego
+from pad_sim.geometry import boxes_overlap, world_to_ego
 from pad_sim.scene import MapGeometry
 
 EV = {name: i for i, name in enumerate(EVENT_NAMES)}
@@ -40,9 +40,39 @@ CLOSING_M = 1.0
 
 
 def corners_of(states: np.ndarray) -> np.ndarray:
-    """Box corners ``(..., 4, 2)`` of state rows ``(..., STATE_DIM)``."""
-    return box_corners(states[..., State.X], states[..., State.Y], states[..., State.HEADING],
-                       states[..., State.LENGTH], states[..., State.WIDTH])
+    """Box corners ``(..., 4, 2)`` of state rows ``(..., STATE_DIM)`` (as geometry.box_corners:
+    front-left, rear-left, rear-right, front-right)."""
+    states = np.asarray(states, dtype=np.float64)
+    c, s = np.cos(states[..., State.HEADING]), np.sin(states[..., State.HEADING])
+    hl, hw = 0.5 * states[..., State.LENGTH], 0.5 * states[..., State.WIDTH]
+    lx = np.stack([hl, -hl, -hl, hl], -1)  # (..., 4)
+    ly = np.stack([hw, hw, -hw, -hw], -1)
+    x = states[..., State.X, None] + c[..., None] * lx - s[..., None] * ly
+    y = states[..., State.Y, None] + s[..., None] * lx + c[..., None] * ly
+    return np.stack([x, y], -1)
+
+
+def _segments_cross_box(seg: np.ndarray, box: np.ndarray) -> bool:
+    """Does any segment ``(M, 2, 2)`` intersect or touch the convex quadrilateral ``(4, 2)``?"""
+    if len(seg) == 0:
+        return False
+    a, b = seg[:, 0], seg[:, 1]  # (M, 2)
+    e0, e1 = box, np.roll(box, -1, axis=0)  # (4, 2) box edges
+
+    def orient(p, q, r):  # sign of the cross product (q - p) x (r - p), broadcasting
+        return np.sign((q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1])
+                       - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0]))
+
+    A, B = a[:, None], b[:, None]  # (M, 1, 2)
+    o1 = orient(A, B, e0[None])
+    o2 = orient(A, B, e1[None])
+    o3 = orient(e0[None], e1[None], A)
+    o4 = orient(e0[None], e1[None], B)
+    if np.any((o1 * o2 <= 0) & (o3 * o4 <= 0)):  # proper crossing or touching (collinear: 0)
+        return True
+    # a segment entirely inside the box: its first point is on the inner side of every edge
+    inside = orient(e0[None], e1[None], A)  # (M, 4); box corners are counter-clockwise
+    return bool(np.any(np.all(inside >= 0, axis=1)))
 
 
 def at_fault(ego: np.ndarray, other: np.ndarray) -> bool:
@@ -63,8 +93,11 @@ class EventChecker:
         # where lanes meet (e.g. a roundabout entry joining the ring) and leaves outer edges.
         self.drivable = map.drivable_area().buffer(CLOSING_M).buffer(-CLOSING_M)
         shapely.prepare(self.drivable)
-        self.solid = [shapely.LineString(line) for line in map.solid_lines if len(line) >= 2]
-        self.solid_tree = shapely.STRtree(self.solid)
+        segs = [np.stack([line[:-1], line[1:]], 1) for line in map.solid_lines if len(line) >= 2]
+        self.solid_segments = np.concatenate(segs) if segs else np.zeros((0, 2, 2))  # (M, 2, 2)
+        self.solid_mid = self.solid_segments.mean(1)
+        self.solid_half = 0.5 * np.linalg.norm(
+            self.solid_segments[:, 1] - self.solid_segments[:, 0], axis=1)
         pts, heads = [], []
         for line in map.centerlines:
             if len(line) < 2:
@@ -106,15 +139,18 @@ class EventChecker:
         first = hit[np.argmin(d[hit])]
         return True, at_fault(ego, actors[first]), int(actor_ids[first])
 
-    def off_road(self, ego: np.ndarray) -> bool:
-        c = corners_of(ego)
+    def off_road(self, ego: np.ndarray, corners: np.ndarray | None = None) -> bool:
+        c = corners_of(ego) if corners is None else corners
         return not bool(np.all(shapely.contains_xy(self.drivable, c[:, 0], c[:, 1])))
 
-    def crosses_solid(self, ego: np.ndarray) -> bool:
-        if not self.solid:
+    def crosses_solid(self, ego: np.ndarray, corners: np.ndarray | None = None) -> bool:
+        if len(self.solid_segments) == 0:
             return False
-        box = shapely.Polygon(corners_of(ego))
-        return len(self.solid_tree.query(box, predicate="intersects")) > 0
+        c = corners_of(ego) if corners is None else corners
+        reach = 0.5 * np.hypot(ego[State.LENGTH], ego[State.WIDTH])
+        d = np.hypot(self.solid_mid[:, 0] - ego[State.X], self.solid_mid[:, 1] - ego[State.Y])
+        near = d <= reach + self.solid_half + 1e-9
+        return _segments_cross_box(self.solid_segments[near], c)
 
     def wrong_way(self, ego: np.ndarray) -> bool:
         if self.centre_tree is None:
@@ -148,11 +184,12 @@ class EventChecker:
         """Event row ``(len(EVENT_NAMES),)`` and the id collided with (-1 if none)."""
         row = np.zeros(len(EVENT_NAMES))
         hit, fault, other = self.collision(ego, actors, actor_ids)
-        off = self.off_road(ego)
+        corners = corners_of(ego)
+        off = self.off_road(ego, corners)
         row[EV["collision"]] = hit
         row[EV["collision_at_fault"]] = fault
         row[EV["off_road"]] = off
-        row[EV["lane_violation"]] = off or self.crosses_solid(ego)
+        row[EV["lane_violation"]] = off or self.crosses_solid(ego, corners)
         row[EV["wrong_way"]] = self.wrong_way(ego)
         row[EV["route_progress_m"]] = self.progress(ego, previous_progress_m)
         return row, other

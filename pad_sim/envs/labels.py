@@ -80,6 +80,10 @@ def _bboxes(map: MapGeometry) -> dict[str, np.ndarray]:
         lines = getattr(map, kind)
         out[kind] = (np.array([[*line.min(0), *line.max(0)] for line in lines])
                      if lines else np.zeros((0, 4)))
+        out[kind + "_sizes"] = np.array([len(line) for line in lines], dtype=np.intp)
+        out[kind + "_points"] = np.concatenate(lines) if lines else np.zeros((0, 2))
+        out[kind + "_starts"] = np.concatenate([[0], np.cumsum(out[kind + "_sizes"])[:-1]]
+                                               ).astype(np.intp) if lines else np.zeros(0, np.intp)
     if len(_BBOX_CACHE) > 32:
         _BBOX_CACHE.clear()
     _BBOX_CACHE[id(map)] = (map, out)
@@ -95,8 +99,14 @@ def crop_polylines(map: MapGeometry, kind: str, ego_xy: np.ndarray, ego_heading:
     x, y = float(ego_xy[0]), float(ego_xy[1])
     near = np.flatnonzero((boxes[:, 0] <= x + radius_m) & (boxes[:, 2] >= x - radius_m)
                           & (boxes[:, 1] <= y + radius_m) & (boxes[:, 3] >= y - radius_m))
-    lines = getattr(map, kind)
-    return tuple(world_to_ego(lines[i], ego_xy, ego_heading) for i in near)
+    if near.size == 0:
+        return ()
+    cache = _bboxes(map)
+    sizes, starts = cache[kind + "_sizes"][near], cache[kind + "_starts"][near]
+    idx = np.repeat(starts - np.concatenate([[0], np.cumsum(sizes)[:-1]]), sizes) + np.arange(
+        sizes.sum())
+    pts = world_to_ego(cache[kind + "_points"][idx], ego_xy, ego_heading)
+    return tuple(np.split(pts, np.cumsum(sizes)[:-1]))
 
 
 def future_steps(log: EpisodeLog, step: int) -> np.ndarray:

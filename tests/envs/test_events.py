@@ -88,3 +88,24 @@ def test_route_progress_is_monotone_arc_length():
     assert abs(p - 30.0) < 1e-9
     assert c.progress(row(25.0, -2.0, 0.0), p) == p  # going back does not undo progress
     assert abs(c.progress(row(41.0, -1.0, 0.0), p) - 41.0) < 1e-9
+
+
+def test_solid_line_crossing_agrees_with_shapely_on_random_boxes():
+    rng = np.random.default_rng(1)
+    road = straight_road()
+    c = EventChecker(road)
+    lines = shapely.MultiLineString([list(map(tuple, line)) for line in road.solid_lines])
+    for _ in range(300):
+        ego = row(rng.uniform(0, 200), rng.uniform(-7, 7), rng.uniform(-np.pi, np.pi),
+                  length=rng.uniform(1, 6), width=rng.uniform(0.5, 3))
+        truth = shapely.Polygon(corners_of(ego)).intersects(lines)
+        assert c.crosses_solid(ego) == truth
+
+
+def test_corners_match_geometry_box_corners():
+    from pad_sim.geometry import box_corners
+
+    rng = np.random.default_rng(2)
+    rows = np.stack([row(*rng.uniform(-9, 9, 3), length=rng.uniform(1, 6)) for _ in range(5)])
+    ref = box_corners(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 4], rows[:, 5])
+    assert np.allclose(corners_of(rows), ref) and np.allclose(corners_of(rows[0]), ref[0])
