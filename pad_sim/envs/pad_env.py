@@ -40,7 +40,7 @@ from pad_sim.geometry import poses_to_ego
 ACTION_LOW = np.array([-20.0, -60.0, -np.pi], dtype=np.float32)
 ACTION_HIGH = np.array([150.0, 60.0, np.pi], dtype=np.float32)
 """Bounds of one waypoint (x [m], y [m], heading [rad]) of the action Box."""
-EXPERT_RADIUS_M = 150.0
+EXPERT_RADIUS_M = 100.0
 """The expert rollout simulates the vehicles within this distance of the ego."""
 ROAD_BUILDING_KEYS = ("scenario", "vehicles_count", "density", "spawn_probability", "lanes_count",
                       "road_length_m", "ego_speed_mps", "destination", "drivers", "route_end_m")

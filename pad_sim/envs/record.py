@@ -56,9 +56,13 @@ def record(scenario: str, seeds: list[int], out: Path, **overrides: Any) -> dict
     """Record ``seeds``; write non-colliding logs; return the summary."""
     out.mkdir(parents=True, exist_ok=True)
     written, left_out = [], []
+    off_road = lane_violation = complete = 0
     t0 = time.perf_counter()
     for seed in seeds:
         log = record_episode(scenario, seed, **overrides)
+        off_road += bool(log.event("off_road").any())
+        lane_violation += bool(log.event("lane_violation").any())
+        complete += bool(log.meta["summary"]["route_complete"])
         if log.meta["summary"]["collision"]:
             left_out.append(seed)
             continue
@@ -67,7 +71,9 @@ def record(scenario: str, seeds: list[int], out: Path, **overrides: Any) -> dict
     summary = {
         "scenario": scenario, "seeds": len(seeds), "written": len(written),
         "left_out_expert_collided": len(left_out), "left_out_seeds": left_out,
-        "expert_collision_rate": len(left_out) / len(seeds), "overrides": overrides,
+        "expert_collision_rate": len(left_out) / len(seeds),
+        "expert_off_road_episodes": off_road, "expert_lane_violation_episodes": lane_violation,
+        "expert_route_complete_episodes": complete, "overrides": overrides,
         "wall_s": round(time.perf_counter() - t0, 2),
     }
     (out / f"record_{scenario}.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -97,7 +103,10 @@ def main(argv: list[str] | None = None) -> None:
         s = record(scenario, parse_seeds(args.seeds), args.out, **overrides)
         print(f"{scenario}: {s['written']}/{s['seeds']} logs written to {args.out}, "
               f"{s['left_out_expert_collided']} left out (expert collided: seeds "
-              f"{s['left_out_seeds']}), expert collision rate {s['expert_collision_rate']:.3f}")
+              f"{s['left_out_seeds']}), expert collision rate {s['expert_collision_rate']:.3f}; "
+              f"episodes with off-road {s['expert_off_road_episodes']}, lane violation "
+              f"{s['expert_lane_violation_episodes']}, route complete "
+              f"{s['expert_route_complete_episodes']}")
 
 
 if __name__ == "__main__":
