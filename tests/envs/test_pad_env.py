@@ -186,3 +186,19 @@ def test_render_rgb_array(small):
     env.step(cruise(8.0))
     img = env.render()
     assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
+
+
+def test_record_video_wrapper_works(small, tmp_path):
+    pytest.importorskip("moviepy")
+    from gymnasium.wrappers import RecordVideo
+
+    env = gym.make("PAD-v0", scenario="highway", render_mode="rgb_array",
+                   **small(vehicles_count=2, duration_s=1.0))
+    env = RecordVideo(env, str(tmp_path), episode_trigger=lambda e: True, disable_logger=True)
+    env.reset(seed=0)
+    done = False
+    while not done:
+        _, _, term, trunc, _ = env.step(cruise(20.0))
+        done = term or trunc
+    env.close()
+    assert list(tmp_path.glob("*.mp4"))
