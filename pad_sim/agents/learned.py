@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import hashlib
 import re
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -261,6 +262,7 @@ class LearnedAgent(Agent):
         sampler_config: Any = None,
         sampler_seed: int = 0,
         channels_last: bool = False,
+        sparse: bool = True,
     ) -> None:
         super().__init__()
         if model.config != config:
@@ -274,6 +276,15 @@ class LearnedAgent(Agent):
         if channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
         self.sampler = TrajectorySampler(sampler_config, sampler_seed)
+        # Inference runs the gated blocks block-sparsely where the mask is sparse enough
+        # (pad_sim.agents.sparse: same numbers as the dense masked blocks, chosen per block by
+        # the measured break-even); dense models and the NMP backbone have nothing to skip.
+        self.blocks_runner = None
+        if sparse and config.backbone == "cross-scale" and config.mask != "none":
+            from pad_sim.agents.sparse import SparseBackbone
+
+            self.blocks_runner = SparseBackbone(self.model.backbone.blocks)
+        self.last_backbone_latency_s = float("nan")
         self._mask: torch.Tensor | None = None
         self._stats: dict[str, float] = {}
 
@@ -288,7 +299,10 @@ class LearnedAgent(Agent):
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         self.model.eval()
-        return self.model(x)
+        t0 = time.perf_counter()
+        feats, mask, logits = self.model.features(x, blocks_runner=self.blocks_runner)
+        self.last_backbone_latency_s = time.perf_counter() - t0
+        return self.model.heads(feats, mask, logits)
 
     def plan(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         from pad_sim.cost_volume import select
@@ -306,12 +320,14 @@ class LearnedAgent(Agent):
         self._stats = {
             "backbone_gflops": backbone_flops(self.model, self._mask) / 1e9,
             "sparsity": sparsity(self._mask),
+            "backbone_latency_ms": 1e3 * self.last_backbone_latency_s,
         }
         return best
 
     def stats(self) -> dict[str, float]:
-        """``backbone_gflops`` (per plan, mask-aware) and ``sparsity`` of the last plan's mask
-        (before any plan: the dense count and 0)."""
+        """``backbone_gflops`` (per plan, mask-aware), ``sparsity`` of the last plan's mask and
+        ``backbone_latency_ms`` (measured wall time of stem + mask + blocks + down conv, with
+        block-sparse execution where chosen). Before any plan: the dense count and 0."""
         if not self._stats:
             return {"backbone_gflops": backbone_flops(self.model, None) / 1e9, "sparsity": 0.0}
         return dict(self._stats)

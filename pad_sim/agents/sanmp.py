@@ -28,6 +28,7 @@ w.r.t. its anchor (x_a, y_a, w_a, h_a, theta_a), per step t = 0 (now) .. T (3 s)
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -485,9 +486,18 @@ class SANMP(nn.Module):
                 )
 
     def features(
-        self, raster: torch.Tensor, *, static_mask: torch.Tensor | None = None
+        self,
+        raster: torch.Tensor,
+        *,
+        static_mask: torch.Tensor | None = None,
+        blocks_runner: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
-        """Backbone: ``(features (B, Fc, H/4, W/4), mask or None, attention logits or None)``."""
+        """Backbone: ``(features (B, Fc, H/4, W/4), mask or None, attention logits or None)``.
+
+        ``blocks_runner(x, mask)`` replaces the gated blocks when a mask is in use (inference
+        only): e.g. a :class:`pad_sim.agents.sparse.SparseBackbone` over ``backbone.blocks``,
+        which computes the same numbers block-sparsely.
+        """
         self._check_input(raster, static_mask)
         c = self.config
         if c.backbone == "nmp":
@@ -505,13 +515,29 @@ class SANMP(nn.Module):
             mask = None
         else:
             mask = static_mask.to(x.dtype) if static_mask is not None else self.static_mask(raster)
+        if blocks_runner is not None and mask is not None:
+            if self.training:
+                raise ValueError("SANMP.features: blocks_runner is for inference (call .eval())")
+            return bb.down(blocks_runner(x, mask)), mask, logits
         return bb.gated(x, mask), mask, logits
 
     def forward(
-        self, raster: torch.Tensor, *, static_mask: torch.Tensor | None = None
+        self,
+        raster: torch.Tensor,
+        *,
+        static_mask: torch.Tensor | None = None,
+        blocks_runner: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
     ) -> dict[str, torch.Tensor | None]:
         """raster: ``(B, C, H, W)`` float32 (see the class docstring for the outputs)."""
-        feats, mask, logits = self.features(raster, static_mask=static_mask)
+        feats, mask, logits = self.features(
+            raster, static_mask=static_mask, blocks_runner=blocks_runner
+        )
+        return self.heads(feats, mask, logits)
+
+    def heads(
+        self, feats: torch.Tensor, mask: torch.Tensor | None, logits: torch.Tensor | None
+    ) -> dict[str, torch.Tensor | None]:
+        """Detection and planning headers over backbone features (the output dict of forward)."""
         cls_logits, reg = self.detection(feats)
         return {
             "cls_logits": cls_logits,

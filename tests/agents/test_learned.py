@@ -177,3 +177,18 @@ def test_strict_card_validation(tmp_path: Path) -> None:
         parse_card({**base, "weights": "../elsewhere.pt"})
     with pytest.raises(CardError, match="planner"):
         parse_card({**base, "planner": {"num_smaples": 3}})
+
+
+@pytest.mark.parametrize("mask", ["learned", "proximity", "road"])
+def test_block_sparse_inference_gives_the_dense_masked_outputs(mask: str) -> None:
+    torch.manual_seed(1)
+    model = SANMP(config=tiny_config(mask=mask))
+    sparse = LearnedAgent(model=model, config=model.config, sampler_config=SMALL)
+    dense = LearnedAgent(model=model, config=model.config, sampler_config=SMALL, sparse=False)
+    assert sparse.blocks_runner is not None and dense.blocks_runner is None
+    obs = _obs(3)
+    a, b = sparse.forward(obs), dense.forward(obs)
+    torch.testing.assert_close(a["cost_volume"], b["cost_volume"], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(a["cls_logits"], b["cls_logits"], atol=1e-5, rtol=1e-5)
+    sparse.act(obs, INFO)
+    assert sparse.stats()["backbone_latency_ms"] > 0
