@@ -194,11 +194,12 @@ def test_record_video_wrapper_works(small, tmp_path):
 
     env = gym.make("PAD-v0", scenario="highway", render_mode="rgb_array",
                    **small(vehicles_count=2, duration_s=1.0))
-    env = RecordVideo(env, str(tmp_path), episode_trigger=lambda e: True, disable_logger=True)
+    folder = tmp_path / "videos"  # a new folder: RecordVideo warns when it overwrites one
+    env = RecordVideo(env, str(folder), episode_trigger=lambda e: True, disable_logger=True)
     env.reset(seed=0)
     done = False
     while not done:
         _, _, term, trunc, _ = env.step(cruise(20.0))
         done = term or trunc
     env.close()
-    assert list(tmp_path.glob("*.mp4"))
+    assert list(folder.glob("*.mp4"))
