@@ -63,9 +63,9 @@ class YieldingConfig:
 
     horizon_s: float = 8.0
     """How far ahead in time other vehicles are predicted."""
-    gap_acceptance_s: float = 2.0
+    gap_acceptance_s: float = 1.5
     """The ego must clear a conflict zone this long before another vehicle can enter it."""
-    clearance_s: float = 1.0
+    clearance_s: float = 0.5
     """Another vehicle must have left the zone this long before the ego can reach it."""
     lateral_margin_m: float = 0.6
     """Added to the half widths when testing whether a box occupies the ego path."""
@@ -77,7 +77,7 @@ class YieldingConfig:
     """Below this heading difference at entry, a conflict is a merge (follow), else a crossing."""
     other_accel_mps2: float = 2.0
     """Acceleration assumed for another vehicle's earliest arrival."""
-    clear_accel_mps2: float = 2.0
+    clear_accel_mps2: float = 2.5
     """Acceleration assumed for the ego's latest clearing of a zone."""
     max_lateral_accel_mps2: float = 2.5
     """Curve speed cap: v <= sqrt(a_lat / |curvature|)."""
@@ -506,12 +506,14 @@ class YieldingIDMVehicle(IDMVehicle):
             return None
         s_hit = sigma[k]
         half_len = self.LENGTH / 2
-        if occupied[0]:  # on the ego path now: leader ahead, follower behind
+        if occupied[0]:  # on the ego path now: follower behind, leader (aligned) ahead
             if s_hit[0] <= 0:
                 return None
-            gap = s_hit[0] - e_lon[0] - half_len
-            lead_v = v_o * float(np.cos(dtheta[0]))
-            return Conflict(vid, "leader", float(gap), lead_v)
+            if abs(dtheta[0]) < cfg.merge_angle_rad:
+                gap = s_hit[0] - e_lon[0] - half_len
+                lead_v = v_o * float(np.cos(dtheta[0]))
+                return Conflict(vid, "leader", float(gap), lead_v)
+            # crossing the path right now: a zone it is already in (t_in = 0)
         # First run of occupied samples: the conflict zone.
         i_in = int(np.argmax(occupied))
         run_end = i_in
