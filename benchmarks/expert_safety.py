@@ -38,16 +38,17 @@ except ModuleNotFoundError:  # run from a checkout without `pip install -e .`
 FAMILIES = ("highway", "merge", "roundabout", "intersection")
 DRIVERS = {"idm": IDMVehicle, "yielding": YieldingIDMVehicle}
 
-# Episode lengths [s] long enough to reach the destination while yielding (defaults are 40, -, 11,
-# 13); the same for both drivers.
+# Episode lengths [s]: roundabout/intersection long enough to reach the destination while yielding
+# (highway-env's defaults are 11 and 13 s); highway shortened from 40 s for run time. The same for
+# both drivers.
 _ENV_CONFIG = {
-    "highway": ("highway-v0", {"duration": 30}),
+    "highway": ("highway-v0", {"duration": 20}),
     "merge": ("merge-v0", {}),
     "roundabout": ("roundabout-v0", {"duration": 25}),
     "intersection": ("intersection-v0", {"duration": 25, "destination": None}),
 }
 _MERGE_END_X_M = 370.0  # merge-v0 terminates when the ego passes x = 370 m
-_MERGE_MAX_S = 20.0
+_MERGE_MAX_S = 30.0
 
 
 @dataclass(frozen=True)
@@ -96,7 +97,11 @@ def _arrived(family: str, base, ego) -> bool:
 def run_episode(family: str, seed: int, driver: type[IDMVehicle], sim_hz: int = 10,
                 duration_s: float | None = None, highway_vehicles: int | None = None
                 ) -> EpisodeResult:
-    """Roll one episode of ``family`` with ``seed``; the ego is driven by ``driver``."""
+    """Roll one episode of ``family`` with ``seed``; the ego is driven by ``driver``.
+
+    ``duration_s`` overrides the episode length (not for merge, which ends past the merge);
+    ``highway_vehicles`` overrides highway-v0's ``vehicles_count``.
+    """
     env_id, overrides = _ENV_CONFIG[family]
     cfg = dict(overrides, simulation_frequency=sim_hz, policy_frequency=1)
     if duration_s is not None and family != "merge":
@@ -129,6 +134,8 @@ def run_episode(family: str, seed: int, driver: type[IDMVehicle], sim_hz: int = 
             note = (f"ego {ego.lane_index} v={ego.speed:.1f} | other {o.lane_index} "
                     f"v={o.speed:.1f} at {np.round(ego.position, 1)}")
     env.close()
+    if family == "highway":  # no destination: "arrived" = drove the whole episode unharmed
+        arrived = not ego.crashed
     return EpisodeResult(
         collided=bool(ego.crashed),
         arrived=bool(arrived),
@@ -166,8 +173,6 @@ def main(argv: list[str] | None = None) -> int:
         if d not in DRIVERS:
             raise ValueError(f"unknown driver {d!r}; known: {tuple(DRIVERS)}")
     seeds = range(0, 6) if args.quick else _parse_seeds(args.seeds)
-    duration = 20.0 if args.quick else None
-    hv = 20 if args.quick else None
 
     print(f"seeds {seeds.start}:{seeds.stop}, sim {args.sim_hz} Hz")
     header = (f"{'family':<13}{'driver':<10}{'collide':>9}{'arrive':>9}{'speed m/s':>11}"
@@ -176,7 +181,10 @@ def main(argv: list[str] | None = None) -> int:
     for family in families:
         for d in drivers:
             t0 = time.perf_counter()
-            results = [run_episode(family, s, DRIVERS[d], args.sim_hz, duration, hv)
+            short = args.quick and family == "highway"  # highway-v0 is ~25 ms per sim step
+            results = [run_episode(family, s, DRIVERS[d], args.sim_hz,
+                                   duration_s=10.0 if short else None,
+                                   highway_vehicles=20 if short else None)
                        for s in seeds]
             dt = (time.perf_counter() - t0) / len(results)
             n = len(results)
