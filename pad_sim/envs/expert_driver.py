@@ -425,7 +425,10 @@ class YieldingIDMVehicle(IDMVehicle):
         lane_leaders = []
 
         # Lane neighbours exactly as IDMVehicle does (current and target lane).
-        for lane_index in {self.lane_index, self.target_lane_index}:
+        lanes = [self.lane_index]
+        if self.target_lane_index != self.lane_index:
+            lanes.append(self.target_lane_index)
+        for lane_index in lanes:
             front, _ = self.road.neighbour_vehicles(self, lane_index)
             if front is not None:
                 lane = self.road.network.get_lane(lane_index)

@@ -26,16 +26,18 @@ def _crossing_road() -> Road:
     return Road(network=net, np_random=np.random.RandomState(0))
 
 
-def _crossing_scene(ego_cls: type[IDMVehicle]):
-    """Ego 30 m before the crossing at 8 m/s; a car 25 m before it on the other road at 8 m/s.
-
-    Without yielding both reach the crossing at about 3.5 s.
+def _crossing_scene(ego_cls: type[IDMVehicle], other_before_m: float = 25.0,
+                    other_speed: float = 8.0):
+    """Ego 30 m before the crossing at 8 m/s; a car ``other_before_m`` before it on the other
+    road at ``other_speed``. With the defaults both reach the crossing at about 3.5 s.
     """
     road = _crossing_road()
     ego = ego_cls(road, road.network.get_lane(("w", "e", 0)).position(70.0, 0.0), heading=0.0,
                   speed=8.0, target_speed=8.0, enable_lane_change=False)
-    other = IDMVehicle(road, road.network.get_lane(("s", "n", 0)).position(75.0, 0.0),
-                       heading=np.pi / 2, speed=8.0, target_speed=8.0, enable_lane_change=False)
+    other = IDMVehicle(road, road.network.get_lane(("s", "n", 0)).position(100 - other_before_m,
+                                                                            0.0),
+                       heading=np.pi / 2, speed=other_speed, target_speed=other_speed,
+                       enable_lane_change=False)
     road.vehicles.extend([ego, other])
     return road, ego, other
 
@@ -71,6 +73,22 @@ def test_yields_at_crossing_where_idm_does_not():
     # Plain IDM does not see the crossing car: it keeps its speed into the crossing and collides.
     assert ego.crashed
     assert np.min(states[:, 0, 3][: int(2.5 / DT)]) > 7.9
+
+
+def test_stops_for_slow_crossing_car_then_goes():
+    """A car crawls across (2 m/s from 8 m before the crossing): the expert brakes early, comes
+    to a stop with its front bumper before the crossing road, never reverses, then crosses."""
+    road, ego, other = _crossing_scene(YieldingIDMVehicle, other_before_m=8.0, other_speed=2.0)
+    states = _simulate(road, 15.0)
+    speed, x = states[:, 0, 3], states[:, 0, 0]
+    assert not ego.crashed
+    assert speed.min() < 0.2 and speed.min() >= 0.0
+    stop = int(np.argmin(speed))
+    lane_half_width = 2.0
+    assert x[stop] + ego.LENGTH / 2 < -lane_half_width
+    assert abs(states[stop, 1, 1]) < other.LENGTH / 2 + ego.WIDTH / 2  # the car is crossing
+    assert speed[int(1.0 / DT)] < 7.0  # braking well before plain IDM would see the car
+    assert x[-1] > 20.0
 
 
 def test_free_road_reaches_target_speed():
