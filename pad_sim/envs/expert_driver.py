@@ -15,22 +15,28 @@ and the IDM car-following law, and adds gap acceptance at conflict points:
    ``longitudinal_margin_m`` included), and the arc length ``u_in``/``u_out`` the other vehicle
    travels before it enters/leaves.
 3. **Who goes first.** Arrival times come from simple speed profiles: the other vehicle's
-   earliest entry (it may accelerate at ``other_accel_mps2`` up to its target speed), its exit at
-   its current speed; the ego's earliest arrival (``COMFORT_ACC_MAX``) and latest clearing
-   (``clear_accel_mps2``). The ego goes first only if it clears the zone ``gap_acceptance_s``
-   before the other can enter (a critical gap in the traffic-engineering sense); the other goes
-   first if it has left ``clearance_s`` before the ego can arrive. Otherwise the ego yields: the
-   start of the zone becomes a virtual stopped obstacle for IDM (jam gap ``stop_gap_m``), unless
-   the ego cannot stop before it any more (``v^2 / 2 b`` with ``b = ACC_MAX``), in which case it
-   is committed and clears the zone.
-4. **Following.** A vehicle already on the ego path ahead (a car in the junction, a cut-in) is
-   an IDM leader at its bumper gap with its speed projected on the path; a vehicle merging into
+   earliest entry (it may accelerate at ``other_accel_mps2`` up to its target speed) and its
+   exit at its current speed; the ego's earliest arrival (accelerating at ``COMFORT_ACC_MAX``)
+   and latest clearing (at ``clear_accel_mps2``), both under the curve speed limits of its path,
+   the latest one also behind its leaders (a car cannot clear a zone its leader blocks). The
+   ego goes first only if it clears the zone ``gap_acceptance_s`` before the other can enter
+   (a critical gap in the traffic-engineering sense); the other goes first if it has left
+   ``clearance_s`` before the ego can arrive. Otherwise the ego yields: the start of the zone
+   becomes a virtual stopped obstacle for IDM (jam gap ``stop_gap_m``) -- moved back to the
+   entrance of the zone's lane (the junction's stop line) when the ego has not entered it --
+   unless the ego cannot stop before it any more (``v^2 / 2 b`` with ``b = ACC_MAX``), in which
+   case it is committed and clears the zone.
+4. **Following.** A vehicle already on the ego path ahead and heading its way (a cut-in, a car
+   on the exit lane) is an IDM leader at its bumper gap (jam gap ``DISTANCE_WANTED - LENGTH``)
+   with its speed projected on the path; one crossing the path right now is a zone it is
+   already in (step 3), so the ego waits only until it has left; a vehicle merging into
    the ego path ahead of the ego is followed as a "ghost" leader placed on the ego path at the
    same distance to the merge point. Vehicles on the ego path behind the ego are ignored.
 5. **Curves.** The desired speed is capped so that lateral acceleration stays under
    ``max_lateral_accel_mps2`` on the path ahead, braking at ``curve_decel_mps2`` to reach it.
 
-Everything is deterministic (no random numbers). IDM/MOBIL parameters are class constants of this
+The expert never reverses (its speed is clipped at 0). Everything is deterministic (no random
+numbers). IDM/MOBIL parameters are class constants of this
 class, so highway-env envs that overwrite ``IDMVehicle``'s class attributes (intersection-v0
 does) do not change the expert; tune the gap-acceptance rule through :class:`YieldingConfig`
 passed to the constructor (never by mutating class attributes).
