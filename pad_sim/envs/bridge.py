@@ -7,7 +7,9 @@ per-step crops select whole pieces (see :mod:`pad_sim.envs.labels`).
 
 highway-env line types -> PAD: ``STRIPED`` -> dashed, ``CONTINUOUS`` / ``CONTINUOUS_LINE`` ->
 solid, ``NONE`` -> no line. ``line_types[0]`` is the boundary at lateral ``-width/2``,
-``line_types[1]`` at ``+width/2`` (highway-env lane frame). Where a solid boundary runs inside
+``line_types[1]`` at ``+width/2`` (highway-env lane frame). Where one lane ends and its successor
+starts at an angle, a junction filler (convex hull of both ends) is added to the lane polygons,
+so the drivable area has no notch there. Where a solid boundary runs inside
 another lane (a roundabout's outer line at an entry, a ramp's edge at its merge), that stretch is
 left out: drivers legitimately cross it there, and real roads break the line there.
 """
@@ -27,6 +29,11 @@ CHUNK_M = 20.0
 """Longest piece [m] of a lane polygon or boundary line in a MapGeometry."""
 SAMPLE_M = 1.0
 """Sampling step [m] of curved lanes (straight lanes: 5 m)."""
+JOIN_M = 6.0
+"""Length [m] of lane ends / starts joined by a junction filler polygon."""
+JOIN_GAP_M = 6.0
+"""Largest gap [m] between a lane's end and a successor's start that gets a filler (highway-env's
+roundabout entries end 4.5 m from the ring lane they feed)."""
 VEHICLE_HEIGHT_M = 1.5
 """Height of every highway-env vehicle box [m] (highway-env is 2-D)."""
 
@@ -107,6 +114,26 @@ def _network_geometry(network: RoadNetwork) -> dict:
                 continue
             boundaries.append((pts, kind in (LineType.CONTINUOUS, LineType.CONTINUOUS_LINE),
                                index, s))
+    # Junction fillers: where a lane ends and the next begins at an angle (a roundabout entry
+    # joining the ring), the union of the two lane polygons leaves a notch that a car's box
+    # corner sweeps through. The convex hull of the last JOIN_M of a lane and the first JOIN_M
+    # of each successor is drivable too.
+    for (a_from, a_to, _), lane in lanes.items():
+        for b_to, succ in network.graph.get(a_to, {}).items():
+            for lane_b in succ:
+                end = lane.position(lane.length, 0.0)
+                if np.linalg.norm(lane_b.position(0.0, 0.0) - end) > JOIN_GAP_M:
+                    continue
+                pts = []
+                for ln, s0, s1 in ((lane, max(lane.length - JOIN_M, 0.0), lane.length),
+                                   (lane_b, 0.0, min(JOIN_M, lane_b.length))):
+                    st = np.linspace(s0, s1, 4)
+                    half = ln.width_at(0.0) / 2
+                    pts += [lane_points(ln, st, -half), lane_points(ln, st, half)]
+                hull = shapely.MultiPoint(_pad(np.concatenate(pts))).convex_hull
+                if hull.geom_type == "Polygon":
+                    polygons.append(np.asarray(hull.exterior.coords)[:-1])
+                    polygon_lane.append(("join", a_from, a_to, b_to))
     shrunk = {}
     for poly, index in zip(polygons, polygon_lane, strict=True):
         shrunk.setdefault(index, []).append(shapely.Polygon(poly).buffer(-0.15))

@@ -209,8 +209,7 @@ class PadEnv(gym.Env):
             state = self._ego_state()
             # highway-env's steering angle is clockwise-positive (its y points right): negate.
             accel, steer = control(self._plan, state[[State.X, State.Y, State.HEADING]],
-                                   float(state[State.SPEED]), -float(ego.action["steering"]),
-                                   k * dt, dt, float(ego.LENGTH))
+                                   float(state[State.SPEED]), k * dt, dt, float(ego.LENGTH))
             ego.act({"acceleration": accel, "steering": -steer})
             sc.road.act()
             sc.road.step(dt)

@@ -2,15 +2,19 @@
 
 The vehicle model is highway-env's kinematic bicycle (``Vehicle.step``): the reference point is
 the box centre, half the length ``L`` to each axle, slip angle ``beta = atan(tan(delta) / 2)``,
-velocity along ``heading + beta``, yaw rate ``v sin(beta) / (L / 2)``. A path curvature
-``kappa`` therefore needs ``beta = asin(kappa L / 2)`` and ``delta = atan(2 tan(beta))``.
+velocity along ``heading + beta``, yaw rate ``v sin(beta) / (L / 2)``: with a constant steering
+the centre drives a circle of curvature ``kappa = 2 sin(beta) / L`` tangent to
+``heading + beta``.
 
 A plan is ``T`` ego-frame waypoints ``(x, y, heading)`` at :data:`PLAN_TIMES_S` after the
 planning instant; the path is the polyline from the ego pose at planning time through the
 waypoints (extended straight past the last one). Pure pursuit aims at the path point
-``lookahead`` metres of arc ahead of the vehicle's projection, measured from the velocity
-direction: on a circular path this gives exactly the circle's curvature (the chord-angle
-identity ``kappa = 2 sin(alpha) / d``). The speed target comes from the waypoint spacing:
+``lookahead`` metres of arc ahead of the vehicle's projection, at distance ``d`` and bearing
+``phi`` from the heading, and picks the slip angle whose circle passes through it: the chord
+identity ``kappa = 2 sin(phi - beta) / d`` with ``kappa = 2 sin(beta) / L`` gives
+``beta = atan2(L sin(phi), d + L cos(phi))`` in closed form, then
+``delta = atan(2 tan(beta))``. On a circular path this is exactly the circle's curvature, and it
+needs no memory of the previous steering. The speed target comes from the waypoint spacing:
 the plan's arc length at the waypoint times, ``s_ref(t)``, interpolated linearly. The
 acceleration is the constant one that reaches ``s_ref(t + tau)`` after ``tau`` seconds,
 ``a = 2 (s_ref(t + tau) - s - v tau) / tau^2`` (a PD law on the arc-length error that also
@@ -113,7 +117,6 @@ def control(
     plan: TrackedPlan,
     pose: np.ndarray,
     speed_mps: float,
-    steering_rad: float,
     t_s: float,
     dt_s: float,
     length_m: float,
@@ -121,8 +124,8 @@ def control(
 ) -> tuple[float, float]:
     """Command ``(acceleration [m/s^2], steering [rad])`` for the next ``dt_s``.
 
-    ``pose (3,)`` world (x, y, heading), ``steering_rad`` the current steering (its slip angle
-    sets the velocity direction), ``t_s`` time since the plan was made.
+    ``pose (3,)`` world (x, y, heading), ``t_s`` time since the plan was made. Steering is
+    counter-clockwise positive (ISO); highway-env's is clockwise positive.
     """
     xy = np.asarray(pose[:2], dtype=np.float64)
     s_now = _project(plan.path_xy, plan.path_s, xy)
@@ -130,13 +133,13 @@ def control(
     target = _point_at(plan.path_xy, plan.path_s, s_now + lookahead)
     d = target - xy
     dist = float(np.hypot(d[0], d[1]))
-    beta_now = np.arctan(0.5 * np.tan(steering_rad))
+    max_beta = np.arctan(0.5 * np.tan(cfg.max_steering_rad))
     if dist < 1e-9:
-        kappa = 0.0
+        beta = 0.0
     else:
-        alpha = np.arctan2(d[1], d[0]) - (pose[2] + beta_now)
-        kappa = 2.0 * np.sin(alpha) / dist
-    beta = np.arcsin(np.clip(kappa * length_m / 2.0, -1.0, 1.0))
+        phi = np.arctan2(d[1], d[0]) - pose[2]
+        beta = np.arctan2(length_m * np.sin(phi), dist + length_m * np.cos(phi))
+    beta = float(np.clip(beta, -max_beta, max_beta))
     steering = float(np.clip(np.arctan(2.0 * np.tan(beta)), -cfg.max_steering_rad,
                              cfg.max_steering_rad))
     tau = cfg.speed_horizon_s

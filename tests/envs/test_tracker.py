@@ -42,7 +42,7 @@ def test_straight_constant_speed_is_tracked_exactly():
     plan[:, 0] = 12.0 * PLAN_TIMES_S
     tp = make_plan(plan, car.pose)
     for k in range(30):
-        a, d = control(tp, car.pose, car.v, car.delta, 0.1 * k, 0.1, car.length)
+        a, d = control(tp, car.pose, car.v, 0.1 * k, 0.1, car.length)
         assert abs(a) < 1e-9 and abs(d) < 1e-12
         car.step(a, d, 0.1)
     expected = np.array([3.0, -2.0]) + 12.0 * 3.0 * np.array([np.cos(0.7), np.sin(0.7)])
@@ -61,7 +61,7 @@ def test_circle_plan_converges_to_the_circle_radius():
             world = np.stack([radius * np.cos(phi), radius * np.sin(phi), phi + np.pi / 2], -1)
             tp = make_plan(poses_to_ego(world, car.pose[:2], car.h), car.pose)
             t0 = k
-        a, d = control(tp, car.pose, car.v, car.delta, dt * (k - t0), dt, car.length)
+        a, d = control(tp, car.pose, car.v, dt * (k - t0), dt, car.length)
         car.step(a, d, dt)
         radii.append(np.hypot(car.x, car.y))
     tail = np.array(radii[-200:])
@@ -75,7 +75,7 @@ def test_stop_plan_stops_without_reversing():
     plan[:, 0] = 2.0  # stop 2 m ahead
     tp = make_plan(plan, car.pose)
     for k in range(60):
-        a, d = control(tp, car.pose, car.v, car.delta, 0.1 * k, 0.1, car.length)
+        a, d = control(tp, car.pose, car.v, 0.1 * k, 0.1, car.length)
         car.step(a, d, 0.1)
         assert car.v >= -1e-12
     assert car.v < 1e-6 and car.x < 3.5
