@@ -15,7 +15,9 @@ agent                     network (``pad_sim.agents.sanmp``)
 The planners share one loss, ``pad_sim.train.losses.total_loss`` (max-margin planning over the
 sampled negatives, attention-reweighted detection BCE + SmoothL1, L1 attention sparsity).
 Validation adds the open-loop planning metric: the argmin-cost trajectory among the sample's
-candidates (its negatives and the expert) vs the expert, L2 at 3 s, and the mask's sparsity.
+candidates (its negatives and the expert) vs the expert, L2 at 3 s (``plan_l2_3s_m``), the same
+for the constant-velocity anchor of the sampler (``cv_l2_3s_m``, a reference), and the mask's
+sparsity.
 """
 
 from __future__ import annotations
@@ -82,22 +84,24 @@ def _raster(batch: dict[str, torch.Tensor], channels_last: bool) -> torch.Tensor
     return x.contiguous(memory_format=torch.channels_last) if channels_last else x
 
 
-def bilinear_costs(cost_volume: torch.Tensor, trajs: torch.Tensor, grid: Any) -> torch.Tensor:
-    """Sum over t of ``cost_volume[b, t]`` sampled (bilinear, zero outside) at each trajectory's
-    waypoint t: ``(B, T, H, W)``, ``(B, N, T, 3)`` ego frame -> ``(B, N)``."""
-    b, t, h, w = cost_volume.shape
-    n = trajs.shape[1]
-    # ego (x, y) -> continuous (row, col) -> normalised [-1, 1] (align_corners=False)
-    row = (grid.x_max_m - trajs[..., 0]) / grid.resolution_m
-    col = (grid.y_half_m - trajs[..., 1]) / grid.resolution_m
-    gx = col / w * 2 - 1
-    gy = row / h * 2 - 1
-    g = torch.stack([gx, gy], -1).permute(0, 2, 1, 3).reshape(b * t, 1, n, 2)  # (B*T, 1, N, 2)
-    vals = torch.nn.functional.grid_sample(
-        cost_volume.reshape(b * t, 1, h, w).float(), g.float(), mode="bilinear",
-        padding_mode="zeros", align_corners=False,
-    )  # (B*T, 1, 1, N)
-    return vals.view(b, t, n).sum(1)
+def candidate_costs(cost_volume: torch.Tensor, trajs: torch.Tensor, grid: Any, *,
+                    out_of_grid_cost: float | None = None) -> torch.Tensor:
+    """Total cost of each candidate: ``(B, T, H, W)``, ``(B, N, T, 3)`` ego frame -> ``(B, N)``.
+
+    Bilinear lookup as the planning loss (:func:`pad_sim.train.losses.lookup_costs`, off-grid
+    points read the border); with ``out_of_grid_cost`` every off-grid waypoint costs that instead,
+    as the planner does at inference (:data:`pad_sim.cost_volume.OUT_OF_GRID_COST`).
+    """
+    from pad_sim.train.losses import lookup_costs
+
+    per_step = lookup_costs(cost_volume.float(), trajs[..., :2].float(), grid)  # (B, N, T)
+    if out_of_grid_cost is not None:
+        h, w = grid.shape
+        r = (grid.x_max_m - trajs[..., 0]) / grid.resolution_m
+        c = (grid.y_half_m - trajs[..., 1]) / grid.resolution_m
+        outside = (r < -0.5) | (r > h - 0.5) | (c < -0.5) | (c > w - 0.5)
+        per_step = torch.where(outside, torch.full_like(per_step, out_of_grid_cost), per_step)
+    return per_step.sum(-1)
 
 
 @dataclass
@@ -160,16 +164,25 @@ class Task:
         loss, parts = losses.total_loss(out, batch, self.loss_config,
                                          grid=self.model_config.grid)
         metrics = {"loss": float(loss), **{k: float(v) for k, v in parts.items()}}
-        # open-loop planning: argmin over the candidates (negatives + expert) vs the expert
+        # open-loop planning: argmin over the candidates (negatives + expert) vs the expert, with
+        # the training lookup (off-grid = border) and the planner's (off-grid waypoint = 1000)
+        from pad_sim.cost_volume import OUT_OF_GRID_COST
+
         cands = torch.cat([batch["negatives"], batch["expert"][:, None]], 1)
-        costs = bilinear_costs(out["cost_volume"], cands, self.model_config.grid)
-        best = cands[torch.arange(len(cands)), costs.argmin(1)]
-        err = torch.linalg.vector_norm(best[..., :2] - batch["expert"][..., :2], dim=-1)
-        metrics["plan_l2_3s_m"] = float(err[:, -1].mean())
-        metrics["plan_l2_mean_m"] = float(err.mean())
-        metrics["expert_rank_frac"] = float(
-            (costs < costs[:, -1:]).float().mean()
-        )  # share of candidates the model prefers to the expert (0 = expert is best)
+        rows = torch.arange(len(cands))
+        for suffix, oog in (("", None), ("_planner", OUT_OF_GRID_COST)):
+            costs = candidate_costs(out["cost_volume"], cands, self.model_config.grid,
+                                    out_of_grid_cost=oog)
+            best = cands[rows, costs.argmin(1)]
+            err = torch.linalg.vector_norm(best[..., :2] - batch["expert"][..., :2], dim=-1)
+            metrics[f"plan_l2_3s{suffix}_m"] = float(err[:, -1].mean())
+            metrics[f"plan_l2_mean{suffix}_m"] = float(err.mean())
+            # share of candidates the model prefers to the expert (0 = the expert is cheapest)
+            metrics[f"expert_rank_frac{suffix}"] = float((costs < costs[:, -1:]).float().mean())
+        # reference: the sampler's anchor 0 (straight at constant speed = constant velocity)
+        cv = torch.linalg.vector_norm(batch["negatives"][:, 0, -1, :2] - batch["expert"][:, -1, :2],
+                                      dim=-1)
+        metrics["cv_l2_3s_m"] = float(cv.mean())
         mask = out.get("mask")
         metrics["sparsity"] = 0.0 if mask is None else float(1 - mask.float().mean())
         return metrics

@@ -192,3 +192,21 @@ def test_export_writes_weights_and_a_verifiable_card(tiny_logs, tmp_path):
     weights.write_bytes(weights.read_bytes()[:-10])
     with pytest.raises(CardError, match="sha256"):
         load_weights(load_card(card_path), card_path)
+
+
+def test_candidate_costs_known_answers():
+    from pad_sim.grid import GridSpec
+    from pad_sim.train.tasks import candidate_costs
+
+    grid = GridSpec(x_min_m=-8.0, x_max_m=24.0, y_half_m=8.0, resolution_m=0.5)
+    vol = torch.zeros(1, 6, *grid.shape)
+    r, c = (int(v) for v in np.floor(grid.to_pixel(np.array([10.25, 0.25]))))
+    vol[0, :, r, c] = 2.0  # the pixel containing (10.25, 0.25) at every step
+    inside = torch.zeros(1, 1, 6, 3)
+    inside[..., 0], inside[..., 1] = 10.25, 0.25  # pixel centre: exact bilinear read
+    outside = inside.clone()
+    outside[0, 0, -1, 0] = 40.0  # last waypoint beyond the front edge
+    trajs = torch.cat([inside, outside], 1)
+    np.testing.assert_allclose(candidate_costs(vol, trajs, grid)[0].numpy(), [12.0, 10.0])
+    np.testing.assert_allclose(
+        candidate_costs(vol, trajs, grid, out_of_grid_cost=1000.0)[0].numpy(), [12.0, 1010.0])
