@@ -77,6 +77,39 @@ def _key(k: str) -> str:
     return k if k.replace("_", "").replace("-", "").isalnum() else json.dumps(k)
 
 
+# --- evaluation -----------------------------------------------------------------------------
+def evaluate_checkpoint(path: str | Path, *, logs: str | None = None, batches: int = 0,
+                        batch_size: int = 4) -> dict[str, float]:
+    """Validation metrics (``val_*``) of a training checkpoint on the validation seeds of its
+    training logs (or ``logs``), with the current :meth:`pad_sim.train.tasks.Task.evaluate`;
+    ``batches=0``: the whole validation split."""
+    from torch.utils.data import DataLoader
+
+    from pad_sim.config import from_mapping
+    from pad_sim.train import tasks
+    from pad_sim.train.checkpoint import restore_model
+    from pad_sim.train.dataset import FrameDataset, collate, env_config_of, split_logs
+    from pad_sim.train.loop import Dist, TrainArgs, evaluate
+
+    ckpt = load_checkpoint(path)
+    cfg = dict(ckpt["train_config"], progress=False, tensorboard=False, resume=False, init=None)
+    if logs:
+        cfg["logs"] = logs
+    args = from_mapping(TrainArgs, cfg)
+    _, val = split_logs(args.logs, args.val_every_nth_seed)
+    if not val:
+        raise ValueError(f"{args.logs}: no validation logs")
+    probe = FrameDataset(val[:1], num_negatives=1, seed=0, with_negatives=False)
+    task = tasks.build_task(args, in_channels=int(probe[0]["raster"].shape[0]),
+                            grid=env_config_of(probe._log(0)[0]).grid)
+    restore_model(task.model, ckpt["model"], path)
+    ds = FrameDataset(val, num_negatives=task.loss_config.num_negatives, seed=args.seed,
+                      targets=task.targets, loss_config=task.loss_config,
+                      with_negatives=args.agent != "vehicle-seg")
+    loader = DataLoader(ds, batch_size=batch_size, collate_fn=collate)
+    return evaluate(task, loader, batches or len(loader), task.fast_paths, Dist())
+
+
 # --- export ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ExportArgs:
@@ -98,14 +131,20 @@ class ExportArgs:
     """One line about the agent."""
     half: bool = False
     """Store float tensors as float16 (halves the file; loaded back as float32)."""
+    evaluate: bool = False
+    """Re-run validation with the current code (whole validation split) for the card's metrics."""
 
     def __post_init__(self) -> None:
         if not self.name or "/" in self.name:
             raise ValueError(f"ExportArgs.name must be a plain agent name, got {self.name!r}")
 
 
-def export(args: ExportArgs, *, extra: dict[str, Any] | None = None) -> tuple[Path, Path]:
-    """Write ``<out_dir>/<name>.pt`` (state dict only) and ``<out_dir>/<name>.toml``."""
+def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
+           metrics: dict[str, float] | None = None) -> tuple[Path, Path]:
+    """Write ``<out_dir>/<name>.pt`` (state dict only) and ``<out_dir>/<name>.toml``.
+
+    ``metrics`` (e.g. from :func:`evaluate_checkpoint`) replace the checkpoint's last ``val_*``.
+    """
     ckpt = load_checkpoint(args.checkpoint)
     out_dir = Path(args.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -118,7 +157,8 @@ def export(args: ExportArgs, *, extra: dict[str, Any] | None = None) -> tuple[Pa
     torch.save(state, tmp)
     os.replace(tmp, weights)
     train_cfg = ckpt["train_config"]
-    metrics = {k: v for k, v in ckpt.get("metrics", {}).items() if k.startswith("val_")}
+    if metrics is None:
+        metrics = {k: v for k, v in ckpt.get("metrics", {}).items() if k.startswith("val_")}
     card: dict[str, Any] = {
         "name": args.name,
         "agent": ckpt["agent"],
@@ -156,7 +196,8 @@ def main(argv: list[str] | None = None) -> None:
     from pad_sim.train.cli import parse
 
     args = parse(ExportArgs, argv, prog="python -m pad_sim.train.export")
-    weights, card = export(args)
+    metrics = evaluate_checkpoint(args.checkpoint) if args.evaluate else None
+    weights, card = export(args, metrics=metrics)
     print(f"wrote {weights} ({weights.stat().st_size / 1e6:.2f} MB) and {card}")
 
 
