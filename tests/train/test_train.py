@@ -172,17 +172,21 @@ def test_torchrun_two_processes_produce_a_checkpoint(tiny_logs, tmp_path):
 
 
 def test_export_writes_weights_and_a_verifiable_card(tiny_logs, tmp_path):
-    from pad_sim.train.export import ExportArgs, export, sha256_file
+    from pad_sim.train.export import ExportArgs, evaluate_checkpoint, export, sha256_file
 
     run = tmp_path / "run"
     train(_args(tiny_logs, run, steps=1, agent="road-mask"))
-    weights, card_path = export(ExportArgs(
+    metrics = evaluate_checkpoint(run / "last.pt")
+    assert 0 < metrics["val_sparsity"] < 1 and metrics["val_cv_l2_3s_m"] >= 0
+    assert metrics["val_plan_l2_3s_planner_m"] >= 0
+    weights, card_path = export(metrics=metrics, args=ExportArgs(
         checkpoint=str(run / "last.pt"), name="road-mask", out_dir=str(tmp_path / "agents"),
         data_command="python -m pad_sim.envs.record ...", train_command="python -m pad_sim.train",
         data_seeds="highway 0:5"))
     card = tomllib.loads(card_path.read_text())
     assert card["sha256"] == sha256_file(weights) and card["weights"] == "road-mask.pt"
     assert card["model"]["mask"] == "road" and card["training"]["train_steps"] == 1
+    assert card["metrics"]["val_sparsity"] == pytest.approx(metrics["val_sparsity"])
     assert card["training"]["data_command"].startswith("python -m pad_sim.envs.record")
     # the agents' loader accepts the card and verifies the sha256
     from pad_sim.agents.learned import CardError, load_card, load_weights
