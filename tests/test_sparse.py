@@ -285,7 +285,10 @@ def test_trained_sa_nmp_masks_if_available():
             want = feats
             for b in blocks:
                 want = b(want, mask)
-        torch.testing.assert_close(backbone(feats, mask), want, **TOL)
+        # Trained activations reach O(100): 1e-5 relative to the activation scale is fp32
+        # rounding of a different summation order, not a difference in what is computed.
+        scale = max(1.0, float(want.abs().max()))
+        torch.testing.assert_close(backbone(feats, mask), want, atol=1e-5 * scale, rtol=1e-5)
 
 
 def test_sa_nmp_backbone_blocks_integration():
