@@ -1,0 +1,30 @@
+"""The shipped weights under agents/: every learned agent has a card whose weights verify and
+load, the cards name the exact commands, and all weights together stay small."""
+
+from __future__ import annotations
+
+import pytest
+
+from pad_sim.agents.learned import AGENTS_DIR, EXPECTED, load_card, load_weights
+
+SHIPPED = sorted(EXPECTED)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_card_verifies_and_loads(name):
+    path = AGENTS_DIR / f"{name}.toml"
+    card = load_card(path)
+    assert card.name == name
+    model = load_weights(card, path)  # checks the sha256
+    assert model.config.mask == EXPECTED[name]["mask"]
+    t = card.training
+    assert "python -m pad_sim.train" in t.train_command and f"--agent {card.agent}" in (
+        t.train_command)
+    assert "python -m pad_sim.train.expert_logs" in t.data_command
+    assert t.train_steps and t.train_steps > 0
+    assert "val_plan_l2_3s_m" in card.metrics and "val_sparsity" in card.metrics
+
+
+def test_all_weights_together_are_small():
+    total = sum(p.stat().st_size for p in AGENTS_DIR.glob("*.pt"))
+    assert 0 < total < 50e6
