@@ -7,8 +7,11 @@ map raster, :meth:`pad_sim.raster.MapRaster.build`) and once per simulation step
 use one cache per episode / log (never share it between episodes on the same map).
 
 Observation ``(C, H, W)`` float32 in [0, 1], ego-centred and ego-aligned (:mod:`pad_sim.grid`):
-``LIDAR_SWEEPS * Z`` LiDAR channels (index ``k * Z + z``, ``k = 0`` current sweep) then the map
-channels ``drivable, centerline, solid, dashed, route`` (:data:`pad_sim.raster.MAP_CHANNELS`).
+``LIDAR_SWEEPS * Z`` LiDAR channels (index ``k * Z + z``, ``k = 0`` current sweep), then
+``ego_history`` (the ego's own box at the sweep times, value ``1 - k / sweeps`` for the pose
+``k`` steps ago, in the current ego frame: motion-compensated LiDAR cannot show the ego's own
+motion, so without it a cost volume could not know how far the ego travels in 3 s), then the
+map channels ``drivable, centerline, solid, dashed, route`` (:data:`pad_sim.raster.MAP_CHANNELS`).
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ from pad_sim.conventions import State, wrap_angle
 from pad_sim.envs.config import EnvConfig
 from pad_sim.envs.labels import frame_labels
 from pad_sim.episode_log import EVENT_NAMES, EpisodeLog
+from pad_sim.geometry import box_corners, poses_to_ego
+from pad_sim.grid import GridSpec
 from pad_sim.raster import MAP_CHANNELS, MapRaster
 from pad_sim.scene import MapGeometry
 
@@ -30,9 +35,42 @@ MAP_MARGIN_M = 80.0
 """Margin [m] of the world map raster around the map's geometry (the grid reaches 64 m)."""
 
 
+EGO_HISTORY_CHANNEL = "ego_history"
+
+
 def channel_names(cfg: EnvConfig) -> tuple[str, ...]:
     """Names of the observation channels, in order."""
-    return lidar.channel_names(cfg.lidar) + MAP_CHANNELS
+    return (*lidar.channel_names(cfg.lidar), EGO_HISTORY_CHANNEL, *MAP_CHANNELS)
+
+
+def ego_history(log: EpisodeLog, step: int, sweeps: int, grid: GridSpec) -> np.ndarray:
+    """float32 ``(H, W)``: the ego's footprint at steps ``step - k`` (k < sweeps) drawn in the
+    ego frame at ``step`` with value ``1 - k / sweeps`` (the newest pose on top)."""
+    out = np.zeros(grid.shape, dtype=np.float32)
+    ego = log.states[step, 0]
+    centres = None
+    for k in range(sweeps - 1, -1, -1):  # oldest first, so newer poses overwrite
+        past = step - k
+        if past < 0 or not log.valid[past, 0]:
+            continue
+        pose = poses_to_ego(log.states[past, 0, :3], ego[:2], float(ego[State.HEADING]))
+        corners = box_corners(*pose, log.states[past, 0, State.LENGTH],
+                              log.states[past, 0, State.WIDTH])
+        rc = grid.to_pixel(corners)
+        r0, c0 = np.clip(np.floor(rc.min(0)).astype(int), 0, grid.shape)
+        r1, c1 = np.clip(np.ceil(rc.max(0)).astype(int), 0, grid.shape)
+        if r1 <= r0 or c1 <= c0:
+            continue
+        if centres is None:
+            centres = grid.pixel_centres()
+        local = centres[r0:r1, c0:c1] - pose[:2]
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        along = c * local[..., 0] + s * local[..., 1]
+        across = -s * local[..., 0] + c * local[..., 1]
+        inside = (np.abs(along) <= log.states[past, 0, State.LENGTH] / 2) & (
+            np.abs(across) <= log.states[past, 0, State.WIDTH] / 2)
+        out[r0:r1, c0:c1][inside] = 1.0 - k / sweeps
+    return out
 
 
 @dataclass
@@ -86,6 +124,7 @@ def observe(log: EpisodeLog, step: int, cfg: EnvConfig, cache: FrameCache | None
     sweeps = [cache.sweep(log, k, cfg) for k in range(step, first - 1, -1)]  # current first
     obs = np.concatenate([
         lidar.bev_occupancy(sweeps, scene.ego_xy, scene.ego_heading, cfg.grid, cfg.lidar),
+        ego_history(log, step, cfg.lidar.sweeps, cfg.grid)[None],
         cache.raster.crop(scene.ego_xy, scene.ego_heading, cfg.grid),
     ])
     speed, curvature, accel = ego_kinematics(log, step)
