@@ -312,7 +312,9 @@ class LearnedAgent(Agent):
         trajs = self.sampler.sample(
             float(info["ego_speed_mps"]), float(info.get("ego_curvature_1pm", 0.0))
         )
-        best, _costs = select(cv, trajs, self.config.grid)
+        # Waypoints past the grid (3 s at highway speed reach ~90 m, the grid 64 m) read the
+        # border value, exactly as the training loss looks costs up (losses.lookup_costs).
+        best, _costs = select(cv, trajs, self.config.grid, out_of_grid_cost=None)
         mask = out["mask"]
         self._mask = None if mask is None else mask.detach()
         self.last_cost_volume = cv

@@ -72,7 +72,7 @@ def test_plan_from_the_cost_volume_matches_select() -> None:
     assert agent.last_attention.shape == (16, 16)
     assert set(np.unique(agent.last_attention)) <= {0.0, 1.0}
     trajs = agent.sampler.sample(INFO["ego_speed_mps"], 0.0)
-    best, _ = select(agent.last_cost_volume, trajs, cfg.grid)
+    best, _ = select(agent.last_cost_volume, trajs, cfg.grid, out_of_grid_cost=None)
     np.testing.assert_array_equal(plan, best)
     st = agent.stats()
     mask = torch.from_numpy(agent.last_attention)[None, None]
