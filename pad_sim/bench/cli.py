@@ -11,20 +11,17 @@ Examples::
 
 from __future__ import annotations
 
-import argparse
-import ast
 import dataclasses
-import inspect
 import json
 import shlex
 import sys
-import textwrap
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from pad_sim.bench.backends import BACKENDS
 from pad_sim.bench.records import MODES
+from pad_sim.cli_args import parse
 
 MODE_CHOICES = (*MODES, "all")
 
@@ -95,49 +92,9 @@ class BenchArgs:
         return list(MODES) if self.mode == "all" else [self.mode]
 
 
-def _field_docs(cls: type) -> dict[str, str]:
-    """Attribute docstrings (the string literal after each field) of a dataclass."""
-    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
-    body = tree.body[0].body
-    docs: dict[str, str] = {}
-    for node, nxt in zip(body, body[1:], strict=False):
-        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
-                and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
-                and isinstance(nxt.value.value, str)):
-            docs[node.target.id] = " ".join(nxt.value.value.split())
-    return docs
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """argparse from the BenchArgs fields (flag = field name with dashes)."""
-    docs = _field_docs(BenchArgs)
-    p = argparse.ArgumentParser(prog="python -m pad_sim.bench", description=BenchArgs.__doc__,
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    for f in dataclasses.fields(BenchArgs):
-        flag = "--" + f.name.replace("_", "-")
-        help_ = docs.get(f.name, "")
-        if f.name == "agent":
-            p.add_argument(flag, action="append", default=None,
-                           help=help_ + " Default: sa-nmp.")
-        elif f.type in ("bool", bool):
-            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default,
-                           help=help_)
-        else:
-            kind = {"int | None": int, "int": int, "float": float}.get(str(f.type), str)
-            p.add_argument(flag, type=kind, default=f.default, help=help_)
-    return p
-
-
 def parse_args(argv: list[str] | None = None) -> BenchArgs:
     """Parse and validate; bad values exit at once (status 2) naming the valid choices."""
-    parser = build_parser()
-    ns = vars(parser.parse_args(argv))
-    ns["agent"] = tuple(ns["agent"] or BenchArgs.agent)
-    try:
-        return BenchArgs(**ns)
-    except ValueError as e:
-        parser.error(str(e))
-        raise  # unreachable
+    return parse(BenchArgs, argv, prog="python -m pad_sim.bench")
 
 
 def check_agents_build(names: tuple[str, ...]) -> None:

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import sys
 
+from pad_sim.cli_args import parse
 from pad_sim.train.checkpoint import CheckpointError
-from pad_sim.train.cli import parse
 from pad_sim.train.loop import NonFiniteLossError, TrainArgs, train
 
 

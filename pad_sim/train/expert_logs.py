@@ -76,7 +76,7 @@ def record(args: RecordArgs) -> dict[str, int]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    from pad_sim.train.cli import parse
+    from pad_sim.cli_args import parse
 
     counts = record(parse(RecordArgs, argv, prog="python -m pad_sim.train.expert_logs"))
     print(f"wrote {counts['written']} logs, {counts['expert_collisions']} with an expert "

@@ -11,7 +11,6 @@ the seed range of the data, the training steps and the final validation losses.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -21,16 +20,9 @@ from typing import Any
 
 import torch
 
+from pad_sim.agents.learned import sha256_of
 from pad_sim.config import REPO_ROOT
 from pad_sim.train.checkpoint import load_checkpoint
-
-
-def sha256_file(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with Path(path).open("rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 # --- a small TOML writer (tomllib only reads) --------------------------------------------------
@@ -164,7 +156,7 @@ def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
         "agent": ckpt["agent"],
         "description": args.description or None,
         "weights": weights.name,
-        "sha256": sha256_file(weights),
+        "sha256": sha256_of(weights),
         "model": ckpt["model_config"],
         "training": {
             "data_command": args.data_command or None,
@@ -193,7 +185,7 @@ def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
 
 
 def main(argv: list[str] | None = None) -> None:
-    from pad_sim.train.cli import parse
+    from pad_sim.cli_args import parse
 
     args = parse(ExportArgs, argv, prog="python -m pad_sim.train.export")
     metrics = evaluate_checkpoint(args.checkpoint) if args.evaluate else None

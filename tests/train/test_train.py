@@ -14,9 +14,9 @@ import pytest
 import torch
 from train_fixtures import TINY_LOSS, TINY_MODEL
 
+from pad_sim.cli_args import build_parser, parse
 from pad_sim.config import REPO_ROOT
 from pad_sim.train.checkpoint import load_checkpoint
-from pad_sim.train.cli import build_parser, parse
 from pad_sim.train.dataset import FrameDataset, collate, split_logs
 from pad_sim.train.loop import NonFiniteLossError, TrainArgs, train
 
@@ -172,7 +172,8 @@ def test_torchrun_two_processes_produce_a_checkpoint(tiny_logs, tmp_path):
 
 
 def test_export_writes_weights_and_a_verifiable_card(tiny_logs, tmp_path):
-    from pad_sim.train.export import ExportArgs, evaluate_checkpoint, export, sha256_file
+    from pad_sim.agents.learned import sha256_of
+    from pad_sim.train.export import ExportArgs, evaluate_checkpoint, export
 
     run = tmp_path / "run"
     train(_args(tiny_logs, run, steps=1, agent="road-mask"))
@@ -184,7 +185,7 @@ def test_export_writes_weights_and_a_verifiable_card(tiny_logs, tmp_path):
         data_command="python -m pad_sim.envs.record ...", train_command="python -m pad_sim.train",
         data_seeds="highway 0:5"))
     card = tomllib.loads(card_path.read_text())
-    assert card["sha256"] == sha256_file(weights) and card["weights"] == "road-mask.pt"
+    assert card["sha256"] == sha256_of(weights) and card["weights"] == "road-mask.pt"
     assert card["model"]["mask"] == "road" and card["training"]["train_steps"] == 1
     assert card["metrics"]["val_sparsity"] == pytest.approx(metrics["val_sparsity"])
     assert card["training"]["data_command"].startswith("python -m pad_sim.envs.record")

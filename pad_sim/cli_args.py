@@ -81,11 +81,16 @@ def build_parser(cls: type, *, prog: str | None = None) -> argparse.ArgumentPars
 
 def parse(cls: type[T], argv: list[str] | None = None, *, prog: str | None = None) -> T:
     """Parse ``argv`` into an instance of dataclass ``cls`` (its ``__post_init__`` validates)."""
-    ns = vars(build_parser(cls, prog=prog).parse_args(argv))
+    parser = build_parser(cls, prog=prog)
+    ns = vars(parser.parse_args(argv))
     kwargs: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
         value = ns[f.name]
         if value is None and typing.get_origin(typing.get_type_hints(cls)[f.name]) is tuple:
             continue  # keep the field default
         kwargs[f.name] = tuple(value) if isinstance(value, list) else value
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ValueError as e:  # a bad value: exit at once (status 2) with the reason
+        parser.error(str(e))
+        raise  # unreachable: parser.error exits
