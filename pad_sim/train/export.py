@@ -102,6 +102,35 @@ def evaluate_checkpoint(path: str | Path, *, logs: str | None = None, batches: i
     return evaluate(task, loader, batches or len(loader), task.fast_paths, Dist())
 
 
+# --- command chains -------------------------------------------------------------------------
+def command_chain(checkpoint: str | Path, commands_file: str | Path) -> str:
+    """The exact training commands that produced ``checkpoint``, in order, joined by `` && ``:
+    its own command and, recursively, those of its ``--init`` and ``--seg-checkpoint``
+    checkpoints. ``commands_file`` holds one ``python -m pad_sim.train ...`` line per run (the
+    run is matched by its ``--out`` folder). Raises ``ValueError`` naming a run with no line."""
+    lines = Path(commands_file).read_text().splitlines()
+    by_out: dict[str, str] = {}
+    for line in lines:
+        words = line.split()
+        if "--out" in words:
+            by_out[Path(words[words.index("--out") + 1]).as_posix()] = line.strip()
+    order: list[str] = []
+
+    def visit(ckpt_path: Path) -> None:
+        cfg = load_checkpoint(ckpt_path)["train_config"]
+        for dep in (cfg.get("init"), cfg.get("seg_checkpoint")):
+            if dep:
+                visit(Path(dep))
+        out = Path(cfg["out"]).as_posix()
+        if out not in by_out:
+            raise ValueError(f"{commands_file}: no command line with --out {out}")
+        if by_out[out] not in order:
+            order.append(by_out[out])
+
+    visit(Path(checkpoint))
+    return " && ".join(order)
+
+
 # --- export ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ExportArgs:
@@ -117,6 +146,9 @@ class ExportArgs:
     """The exact command that recorded the expert logs."""
     train_command: str = ""
     """The exact training command(s) that produced the checkpoint (and its --init chain)."""
+    commands_file: str = ""
+    """Instead of --train-command: a file of the training commands run (one per line); the chain
+    of the checkpoint (its --init / --seg-checkpoint ancestors) is composed from it."""
     data_seeds: str = ""
     """Seed range of the expert logs, e.g. 'highway 0:20, merge 0:20'."""
     description: str = ""
@@ -138,6 +170,9 @@ def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
     ``metrics`` (e.g. from :func:`evaluate_checkpoint`) replace the checkpoint's last ``val_*``.
     """
     ckpt = load_checkpoint(args.checkpoint)
+    train_command = args.train_command
+    if not train_command and args.commands_file:
+        train_command = command_chain(args.checkpoint, args.commands_file)
     out_dir = Path(args.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     state = {
@@ -160,7 +195,7 @@ def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
         "model": ckpt["model_config"],
         "training": {
             "data_command": args.data_command or None,
-            "train_command": args.train_command or None,
+            "train_command": train_command or None,
             "data_seeds": args.data_seeds or None,
             "seed": train_cfg.get("seed"),
             "val_every_nth_seed": train_cfg.get("val_every_nth_seed"),

@@ -215,3 +215,22 @@ def test_candidate_costs_known_answers():
     np.testing.assert_allclose(candidate_costs(vol, trajs, grid)[0].numpy(), [12.0, 10.0])
     np.testing.assert_allclose(
         candidate_costs(vol, trajs, grid, out_of_grid_cost=1000.0)[0].numpy(), [12.0, 1010.0])
+
+
+def test_command_chain_follows_init_and_seg_checkpoints(tiny_logs, tmp_path):
+    from pad_sim.train.export import command_chain
+
+    dense, seg, vm = tmp_path / "dense", tmp_path / "seg", tmp_path / "vm"
+    train(_args(tiny_logs, dense, steps=1))
+    train(_args(tiny_logs, seg, steps=1, agent="vehicle-seg"))
+    train(_args(tiny_logs, vm, steps=1, agent="vehicle-mask", init=str(dense / "last.pt"),
+                seg_checkpoint=str(seg / "last.pt")))
+    cmds = tmp_path / "commands.txt"
+    lines = [f"python -m pad_sim.train --agent vehicle-seg --out {seg}",
+             f"python -m pad_sim.train --agent dense --out {dense}",
+             f"python -m pad_sim.train --agent vehicle-mask --out {vm} --init {dense}/last.pt"]
+    cmds.write_text("\n".join(lines) + "\n")
+    assert command_chain(vm / "last.pt", cmds) == " && ".join([lines[1], lines[0], lines[2]])
+    cmds.write_text(lines[2] + "\n")
+    with pytest.raises(ValueError, match="no command line with --out"):
+        command_chain(vm / "last.pt", cmds)
