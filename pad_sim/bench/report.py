@@ -10,7 +10,8 @@ Row columns: agent, mode, scenario, episodes (ok records), failures, excluded; t
 ``collision_rate``, ``lane_violation_rate`` (both modes); open: ``l2_1s``, ``l2_2s``, ``l2_3s``
 (frame-weighted over logs), ``frames``; closed: ``collision_at_fault_rate``, ``off_road_rate``,
 ``comfort_rate``, ``progress_ratio``, ``route_completion``, ``min_ttc_s``, ``mean_speed_mps``,
-``score``; per-plan means ``backbone_gflops``, ``sparsity`` and the timing ``planning_latency_ms``.
+``score``; per-plan means ``backbone_gflops``, ``sparsity`` and the timings ``backbone_latency_ms``,
+``planning_latency_ms``.
 Columns that do not apply to a mode are null.
 """
 
@@ -49,7 +50,7 @@ RATE_COLUMNS = {
     "score": ("score", ("closed",)),
 }
 STAT_COLUMNS = ("backbone_gflops", "sparsity")
-TIMING_COLUMNS = ("planning_latency_ms",)
+TIMING_COLUMNS = ("planning_latency_ms", "backbone_latency_ms")
 """Wall-clock columns: differ between runs and backends; everything else is reproducible."""
 
 
@@ -91,8 +92,8 @@ def _row(key: tuple[str, str, str], recs: list[dict]) -> dict[str, Any]:
     for col in STAT_COLUMNS:
         vals = [_num(r["stats"].get(col)) for r in ok]
         row[col] = _nanmean(vals)
-    row["planning_latency_ms"] = _nanmean(
-        [_num(r.get("timing", {}).get("planning_latency_ms")) for r in ok])
+    for col in TIMING_COLUMNS:
+        row[col] = _nanmean([_num(r.get("timing", {}).get(col)) for r in ok])
     return clean(row)
 
 
@@ -131,7 +132,8 @@ TABLE_COLUMNS = (
     ("agent", None), ("mode", None), ("scenario", None), ("episodes", None), ("failures", None),
     ("excluded", None), ("collision_rate", "ci"), ("lane_violation_rate", "ci"),
     ("l2_3s", "ci"), ("collision_at_fault_rate", None), ("progress_ratio", None),
-    ("score", "ci"), ("planning_latency_ms", 3),
+    ("score", "ci"), ("backbone_gflops", 3), ("sparsity", 3), ("backbone_latency_ms", 2),
+    ("planning_latency_ms", 3),
 )
 
 
