@@ -5,7 +5,7 @@ the expert logs recorded beforehand (a warm-up run whose ``logs/`` both timed ru
 the ratio measures the backends, not the recording. Last line:
 ``process_over_inline_throughput: <ratio>`` (target >= 1.6 on 2 cores).
 
-    python benchmarks/backend_throughput.py            # default suite, constant-velocity + dense
+    python benchmarks/backend_throughput.py            # default suite, 3 agents, all modes
     python benchmarks/backend_throughput.py --quick    # smoke suite, under a minute
 """
 
@@ -27,15 +27,18 @@ def main() -> None:
     p.add_argument("--agent", action="append", default=None)
     p.add_argument("--workers", type=int, default=2)
     args = p.parse_args()
-    agents = args.agent or (["constant-velocity"] if args.quick else ["constant-velocity", "dense"])
+    agents = args.agent or (
+        ["constant-velocity"] if args.quick else ["constant-velocity", "dense", "privileged-cost"]
+    )
     suite = load_suite("smoke" if args.quick else "default")
     if args.quick:
         suite = suite.with_overrides(episodes=4, seed=None)
     modes = ["open", "closed-nonreactive", "closed-reactive"]
     root = Path(tempfile.mkdtemp(prefix="pad-throughput-"))
     quiet = lambda *_: None  # noqa: E731
-    run_benchmark(agents=agents, modes=modes, suite=suite, out=root / "warmup", progress=False,
-                  log=quiet)
+    # Warm-up: record the suite's expert logs once (open loop of the cheapest agent).
+    run_benchmark(agents=["constant-velocity"], modes=["open"], suite=suite, out=root / "warmup",
+                  progress=False, log=quiet)
     times = {}
     for name, backend, workers in (("inline", "inline", 1), ("process", "process", args.workers)):
         out = root / name

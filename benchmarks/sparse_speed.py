@@ -30,7 +30,6 @@ Writes benchmarks/results/sparse_speed.png; the last line is ``backbone_speedup_
 
 from __future__ import annotations
 
-import argparse
 import copy
 import statistics
 import sys
@@ -56,6 +55,7 @@ from pad_sim.agents.sparse import (  # noqa: E402
     active_tile_fraction,
     block_flops,
 )
+from pad_sim.cli_args import parse  # noqa: E402
 
 SPARSITIES = (0.0, 0.5, 0.75, 0.9, 0.95, 0.99)
 
@@ -92,15 +92,7 @@ class Args:
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    for name, f in Args.__dataclass_fields__.items():
-        flag = "--" + name.replace("_", "-")
-        if f.type in ("bool", bool):
-            p.add_argument(flag, action="store_true")
-        else:
-            typ = int if f.type in ("int", int) else str
-            p.add_argument(flag, type=typ, default=f.default)
-    return Args(**vars(p.parse_args(argv)))
+    return parse(Args, argv, prog="python benchmarks/sparse_speed.py")
 
 
 def sanmp_defaults() -> tuple[int, int, int, int, int]:
