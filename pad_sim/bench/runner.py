@@ -225,6 +225,11 @@ def _closed_loop(task: EpisodeTask, agent, meter: _AgentMeter):
                 video.append(env.render())
             plan = agent.act(obs, info)
             meter.add(agent)
+            if task.video_path:  # the next frame shows what this plan attended to and scored
+                grid_cv = agent.last_cost_volume
+                if grid_cv is not None and grid_cv.shape[-2:] != obs.shape[-2:]:
+                    grid_cv = None  # e.g. privileged-cost plans on its own longer grid
+                env.unwrapped.set_overlays(attention=agent.last_attention, cost_volume=grid_cv)
             obs, _reward, terminated, truncated, info = env.step(plan.astype(np.float32))
             done = terminated or truncated
         log = env.unwrapped.episode_log()

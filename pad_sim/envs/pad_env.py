@@ -187,6 +187,7 @@ class PadEnv(gym.Env):
         self._progress: float | None = None
         self._plan: TrackedPlan | None = None
         self._last_plan = None
+        self._overlays: dict[str, np.ndarray | None] = {}
         self._record(0)
         obs, info = self._observe()
         return obs, info
@@ -227,21 +228,25 @@ class PadEnv(gym.Env):
         reward = float((self._progress or 0.0) - start_progress)
         return obs, reward, terminated, truncated, info
 
+    def set_overlays(self, *, attention: np.ndarray | None = None,
+                     cost_volume: np.ndarray | None = None) -> None:
+        """What ``render`` draws over the scene until the next call or reset: a learned agent's
+        attention mask (any resolution, values in [0, 1]) and cost volume ``(T, H, W)`` on the
+        observation grid (e.g. ``agent.last_attention``, ``agent.last_cost_volume``)."""
+        if cost_volume is not None and np.shape(cost_volume)[-2:] != self.cfg.grid.shape:
+            raise ValueError(f"PAD-v0: cost_volume must be on the {self.cfg.grid.shape} grid, "
+                             f"got {np.shape(cost_volume)}")
+        self._overlays = {"attention": attention, "cost_volume": cost_volume}
+
     def render(self):
         if self.render_mode != "rgb_array" or self._last_obs is None:
             return None
-        try:
-            from pad_sim.viz import render_rgb
-        except ImportError:  # viz not installed yet: a plain composite of the layers
-            o = self._last_obs
-            n_map = 5
-            lid = o[:-n_map].max(0)
-            rgb = np.stack([np.maximum(lid, o[-3]), np.maximum(o[-n_map] * 0.3, o[-1]),
-                            np.maximum(o[-4], o[-2])], -1)
-            return (np.clip(rgb, 0, 1) * 255).astype(np.uint8)
+        from pad_sim.viz import render_rgb
+
         labels = self._last_info["labels"]
         return render_rgb(self._last_obs, self.channel_names, self.cfg.grid,
-                          plan=self._last_plan, actor_boxes=labels["actor_boxes"])
+                          plan=self._last_plan, actor_boxes=labels["actor_boxes"],
+                          **self._overlays)
 
     def episode_log(self) -> EpisodeLog:
         """The EpisodeLog of the episode so far (a copy)."""

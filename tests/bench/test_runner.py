@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import build_log, vehicle_track
+from tests.bench.conftest import build_log, vehicle_track
 
 from pad_sim.agents.base import AGENT_FACTORIES, Agent, register_agent
 from pad_sim.bench.records import read_records
