@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tests.bench.conftest import build_log, vehicle_track
 
 from pad_sim.agents.base import AGENT_FACTORIES, Agent, register_agent
 from pad_sim.bench.records import read_records
 from pad_sim.bench.runner import run_benchmark
 from pad_sim.bench.suite import parse_suite
 from pad_sim.conventions import PLAN_TIMES_S
+from tests.bench.conftest import build_log, vehicle_track
 
 SUITE = parse_suite({"name": "t", "episodes": 2, "scenarios": [
     {"family": "highway", "env": {"duration_s": 6.0}}]})
