@@ -56,12 +56,12 @@ from pad_sim.agents.blocks import SCALES, CrossScaleBlock
 # than block-sparse execution on this machine, for the default SA-NMP backbone (4 blocks,
 # 32 channels, branch width 16, 80x48, batch 1, 4x4 tiles, one thread). Measured by
 #     python benchmarks/sparse_speed.py
-# (its line ``break_even_active_tile_fraction``; 2-core CPU, torch 2.13, on a machine shared
-# with other jobs, load average 8-12): 0.69 against the faster dense baseline (channels_last)
-# with this code; earlier runs gave 0.94 (full) and 0.81 (``--quick``). Between ~70% and 100%
-# active tiles sparse and dense are within ~15% of each other, so the exact value matters
+# (its line ``break_even_active_tile_fraction``; 2-core CPU, torch 2.13, otherwise idle
+# machine): 0.88 against the faster dense baseline (channels_last), full run; the --quick run
+# gave 0.89. Under load (load average 8-12) earlier runs gave 0.69 - 0.94. Between ~70% and
+# 100% active tiles sparse and dense are within ~15% of each other, so the exact value matters
 # little. Override per backbone with ``SparseConfig(break_even=...)``.
-BREAK_EVEN_ACTIVE_TILE_FRACTION = 0.69
+BREAK_EVEN_ACTIVE_TILE_FRACTION = 0.88
 
 DEFAULT_TILE = 4
 """Tile edge [px at block resolution]. With gathered 3x3 neighbourhoods a tile costs no halo
