@@ -48,7 +48,6 @@ def ego_history(log: EpisodeLog, step: int, sweeps: int, grid: GridSpec) -> np.n
     ego frame at ``step`` with value ``1 - k / sweeps`` (the newest pose on top)."""
     out = np.zeros(grid.shape, dtype=np.float32)
     ego = log.states[step, 0]
-    centres = None
     for k in range(sweeps - 1, -1, -1):  # oldest first, so newer poses overwrite
         past = step - k
         if past < 0 or not log.valid[past, 0]:
@@ -61,9 +60,8 @@ def ego_history(log: EpisodeLog, step: int, sweeps: int, grid: GridSpec) -> np.n
         r1, c1 = np.clip(np.ceil(rc.max(0)).astype(int), 0, grid.shape)
         if r1 <= r0 or c1 <= c0:
             continue
-        if centres is None:
-            centres = grid.pixel_centres()
-        local = centres[r0:r1, c0:c1] - pose[:2]
+        rows, cols = np.meshgrid(np.arange(r0, r1) + 0.5, np.arange(c0, c1) + 0.5, indexing="ij")
+        local = grid.to_ego(np.stack([rows, cols], -1)) - pose[:2]  # centres in the bbox
         c, s = np.cos(pose[2]), np.sin(pose[2])
         along = c * local[..., 0] + s * local[..., 1]
         across = -s * local[..., 0] + c * local[..., 1]
