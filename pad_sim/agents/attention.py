@@ -14,6 +14,14 @@ straight-through estimator uses ``A`` in the forward pass and the gradient of ``
 backward pass. Since ``g0 - g1`` is standard logistic noise, ``P(A = 1) = sigmoid(z)``. At
 inference (``training=False``) the mask is deterministic: ``A = [z >= 0]`` (the noise-free
 comparison ``alpha0 >= alpha1``).
+
+Noise scale ``s`` (``noise_scale``; 1 = the paper's sampler): ``alpha_i = log pi_i + s g_i``,
+so ``P(A = 1) = sigmoid(z / s)``, and ``s = 0`` gives exactly the inference mask ``[z >= 0]`` in
+the forward pass while the backward pass keeps the relaxation's gradient, d sigmoid(z/K) / dz.
+Training anneals ``s`` towards 0 (``pad_sim.train.loop``) because a model that only ever saw
+sampled masks is evaluated on thresholded ones: locations with ``z`` slightly below 0 are on in
+training a good share of the time and always off at inference, and with the sparsity loss
+pushing many logits just below 0 that gap was 35% of locations on in training vs 7% at inference.
 """
 
 from __future__ import annotations
@@ -51,22 +59,26 @@ def gumbel_sigmoid(
     hard: bool = True,
     generator: torch.Generator | None = None,
     training: bool,
+    noise_scale: float = 1.0,
 ) -> torch.Tensor:
     """Binary attention from logits ``z`` (any shape), see the module docstring.
 
     training=True: Gumbel noise; ``hard=True`` returns the straight-through mask (forward values
     exactly 0.0 / 1.0, gradient of ``sigmoid((alpha0 - alpha1) / K)``); ``hard=False`` returns
     the soft relaxation itself. training=False: the deterministic threshold ``z >= 0``.
+    ``noise_scale`` multiplies the Gumbel noise (see the module docstring; 0 = no noise).
     The result has the logits' dtype (0/1 are exact in bf16); the arithmetic runs in float32.
     """
     if not temperature > 0:
         raise ValueError(f"gumbel_sigmoid: temperature must be > 0, got {temperature}")
+    if not noise_scale >= 0:
+        raise ValueError(f"gumbel_sigmoid: noise_scale must be >= 0, got {noise_scale}")
     if not training:
         return (logits >= 0).to(logits.dtype)
     z = logits.float()
     g0, g1 = gumbel_noise(z.shape, generator=generator, device=z.device)
-    alpha0 = F.logsigmoid(z) + g0
-    alpha1 = F.logsigmoid(-z) + g1
+    alpha0 = F.logsigmoid(z) + noise_scale * g0
+    alpha1 = F.logsigmoid(-z) + noise_scale * g1
     soft = torch.sigmoid((alpha0 - alpha1) / temperature)
     if not hard:
         return soft.to(logits.dtype)

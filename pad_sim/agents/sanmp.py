@@ -445,6 +445,9 @@ class SANMP(nn.Module):
         )
         self.generator: torch.Generator | None = None
         """Optional generator for the Gumbel noise (reproducible training); None = torch default."""
+        self.attention_noise = 1.0
+        """Scale of the Gumbel noise in train() mode (the training loop anneals it; see
+        :func:`~pad_sim.agents.attention.gumbel_sigmoid`). Not part of the state dict."""
 
     def train(self, mode: bool = True) -> SANMP:
         super().train(mode)
@@ -509,7 +512,8 @@ class SANMP(nn.Module):
             assert self.attention is not None
             logits = self.attention(x)
             mask = gumbel_sigmoid(
-                logits, temperature=c.temperature, generator=self.generator, training=self.training
+                logits, temperature=c.temperature, generator=self.generator,
+                training=self.training, noise_scale=self.attention_noise,
             ).to(x.dtype)
         elif c.mask == "none":
             mask = None

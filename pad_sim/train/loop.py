@@ -82,6 +82,10 @@ class TrainArgs:
     loss: tuple[str, ...] = ()
     """LossConfig overrides KEY=VALUE (TOML values), e.g. --loss lambda_attention=0.1; its
     num_negatives sizes the sampled negatives, its weight_decay is Adam's L2 weight decay."""
+    attention_noise_end: float = 1.0
+    """sa-nmp only: scale of the Gumbel noise at the end of training. It falls linearly from 1.0
+    at step 0 to this value at 3/4 of the steps and stays there (0 = the last quarter trains on
+    exactly the thresholded mask used at inference; 1.0 = no annealing)."""
     seg_checkpoint: str | None = None
     """vehicle-mask only: the trained vehicle-seg checkpoint whose output is the static mask."""
     max_train_frames: int = 0
@@ -115,6 +119,9 @@ class TrainArgs:
                 raise ValueError(f"TrainArgs.{name} must be >= 0, got {getattr(self, name)}")
         if not self.lr > 0:
             raise ValueError(f"TrainArgs.lr must be > 0, got {self.lr}")
+        if not 0 <= self.attention_noise_end <= 1:
+            raise ValueError("TrainArgs.attention_noise_end must be in [0, 1], got "
+                             f"{self.attention_noise_end}")
         if not all(0 < f < 1 for f in self.decay_at):
             raise ValueError(f"TrainArgs.decay_at must be fractions in (0, 1), got {self.decay_at}")
         for kv in self.model + self.loss:
@@ -126,6 +133,18 @@ class TrainArgs:
                                  f"{getattr(self, name)!r}")
         if self.agent == "vehicle-mask" and not self.seg_checkpoint:
             raise ValueError("TrainArgs.seg_checkpoint is required for agent vehicle-mask")
+
+
+NOISE_ANNEAL_FRACTION = 0.75
+"""Share of the steps over which the Gumbel noise scale falls to ``attention_noise_end``."""
+
+
+def attention_noise(step: int, steps: int, end: float) -> float:
+    """Gumbel noise scale for optimisation step ``step`` (0-based) of ``steps``: linear from 1.0
+    at step 0 to ``end`` at ``NOISE_ANNEAL_FRACTION * steps``, then ``end``. A pure function of
+    the step, so a resumed run continues the same schedule."""
+    ramp = max(NOISE_ANNEAL_FRACTION * steps, 1.0)
+    return 1.0 + (end - 1.0) * min(step / ramp, 1.0)
 
 
 def parse_overrides(items: tuple[str, ...]) -> dict[str, Any]:
@@ -371,6 +390,9 @@ def train(args: TrainArgs) -> dict[str, Any]:
     try:
         while step < args.steps:
             batch = next(batches)
+            noise = attention_noise(step, args.steps, args.attention_noise_end)
+            if args.agent == "sa-nmp":
+                model.attention_noise = noise
             loss, parts = task.step(ddp_model, batch, autocast=use_bf16, channels_last=use_cl)
             check_finite(step + 1, loss, parts, d)
             optimizer.zero_grad(set_to_none=True)
@@ -392,6 +414,8 @@ def train(args: TrainArgs) -> dict[str, Any]:
             if step % args.log_every == 0 or step == args.steps:
                 last = _all_mean({f"train_{k}": v / n_running for k, v in running.items()}, d)
                 last["train_lr"] = scheduler.get_last_lr()[0]
+                if args.agent == "sa-nmp":
+                    last["train_attention_noise"] = noise
                 last["train_sec_per_step"] = (time.perf_counter() - t_start) / (step - start_step)
                 running, n_running = {}, 0
                 if args.val_every and step % args.val_every == 0 and step != args.steps:
@@ -432,5 +456,5 @@ def train(args: TrainArgs) -> dict[str, Any]:
     return summary
 
 
-__all__ = ["AGENTS", "CheckpointError", "NonFiniteLossError", "TrainArgs", "check_finite",
-           "evaluate", "parse_overrides", "train"]
+__all__ = ["AGENTS", "CheckpointError", "NonFiniteLossError", "TrainArgs", "attention_noise",
+           "check_finite", "evaluate", "parse_overrides", "train"]

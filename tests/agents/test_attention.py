@@ -46,6 +46,30 @@ def test_gradient_is_the_relaxation_gradient(temperature: float) -> None:
     torch.testing.assert_close(a.detach(), (soft.detach() >= 0.5).float())
 
 
+def test_scaled_noise_mean_is_sigmoid_of_z_over_scale() -> None:
+    z = torch.tensor([-1.0, -0.2, 0.3, 1.5])
+    n, scale = 40_000, 0.25
+    a = gumbel_sigmoid(z.expand(n, -1).contiguous(), temperature=1.0, training=True,
+                       generator=torch.Generator().manual_seed(5), noise_scale=scale)
+    p = torch.sigmoid(z / scale)
+    se = (p * (1 - p) / n).sqrt()
+    assert torch.all((a.mean(0) - p).abs() < 5 * se + 1e-4), (a.mean(0), p)
+
+
+@pytest.mark.parametrize("temperature", [0.5, 2.0])
+def test_zero_noise_trains_on_the_inference_mask(temperature: float) -> None:
+    z = torch.tensor([-3.0, -1e-3, 0.0, 1e-3, 0.7, 4.0])
+    z1 = z.clone().requires_grad_(True)
+    a = gumbel_sigmoid(z1, temperature=temperature, training=True, noise_scale=0.0,
+                       generator=torch.Generator().manual_seed(0))
+    assert a.detach().tolist() == gumbel_sigmoid(z, temperature=1.0, training=False).tolist()
+    a.sum().backward()
+    s = torch.sigmoid(z / temperature)
+    torch.testing.assert_close(z1.grad, s * (1 - s) / temperature)
+    with pytest.raises(ValueError, match="noise_scale"):
+        gumbel_sigmoid(z, temperature=1.0, training=True, noise_scale=-0.1)
+
+
 def test_inference_is_deterministic_threshold() -> None:
     z = torch.tensor([-1e-3, 0.0, 1e-3, -5.0, 5.0])
     a = gumbel_sigmoid(z, temperature=1.0, training=False)

@@ -18,7 +18,7 @@ from pad_sim.cli_args import build_parser, parse
 from pad_sim.config import REPO_ROOT
 from pad_sim.train.checkpoint import load_checkpoint
 from pad_sim.train.dataset import FrameDataset, collate, split_logs
-from pad_sim.train.loop import NonFiniteLossError, TrainArgs, train
+from pad_sim.train.loop import NonFiniteLossError, TrainArgs, attention_noise, train
 
 TINY = ["--batch-size", "2", "--workers", "0", "--val-batches", "1", "--log-every", "1",
         "--no-progress", *sum((["--model", m] for m in TINY_MODEL), []),
@@ -117,6 +117,25 @@ def test_bad_arguments_fail_by_name(tiny_logs, tmp_path):
     assert "Split by seed" in build_parser(TrainArgs).format_help()
     assert parse(TrainArgs, ["--agent", "nmp", "--out", "o", "--model", "a=1", "--model",
                              "b=2"]).model == ("a=1", "b=2")
+
+
+def test_attention_noise_schedule_known_answers():
+    assert attention_noise(0, 100, 0.0) == 1.0
+    assert attention_noise(30, 100, 0.0) == pytest.approx(0.6)
+    assert attention_noise(75, 100, 0.0) == 0.0 and attention_noise(99, 100, 0.0) == 0.0
+    assert attention_noise(50, 100, 0.5) == pytest.approx(1.0 - 0.5 * 50 / 75)
+    assert all(attention_noise(k, 10, 1.0) == 1.0 for k in range(10))  # default: no annealing
+    with pytest.raises(ValueError, match="attention_noise_end"):
+        TrainArgs(agent="sa-nmp", out="o", attention_noise_end=1.5)
+
+
+def test_sa_nmp_training_logs_the_annealed_noise(tiny_logs, tmp_path):
+    out = tmp_path / "run"
+    train(_args(tiny_logs, out, agent="sa-nmp", steps=4, attention_noise_end=0.0))
+    lines = [json.loads(x) for x in (out / "train.jsonl").read_text().splitlines()]
+    # logged after step k+1 with the scale used for step k (0-based): 1, 2/3, 1/3, 0
+    got = [x["train_attention_noise"] for x in lines[:4]]
+    assert got == pytest.approx([1.0, 2 / 3, 1 / 3, 0.0])
 
 
 def test_resume_continues_from_the_saved_step(tiny_logs, tmp_path):

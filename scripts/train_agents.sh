@@ -1,0 +1,89 @@
+#!/bin/bash
+# Train and export every shipped learned agent, exactly as agents/*.toml record it.
+#
+#   scripts/train_agents.sh record     # expert logs -> data/logs-v3 (~25 min on 2 cores)
+#   scripts/train_agents.sh train      # all agents -> runs/v3 (~60 min on 2 cores)
+#   scripts/train_agents.sh export     # runs/v3 -> agents/<name>.{pt,toml}, with validation
+#
+# Two jobs run at a time (one torch thread each) on a 2-core machine. Seeds 1000:1040 of every
+# family are disjoint from every benchmark suite's seeds (which start at 0 and 100); the
+# training / validation split is by seed (seed % 5 == 4 is validation).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+LOGS=${LOGS:-data/logs-v3}
+R=${RUNS:-runs/v3}
+SEEDS=1000:1040
+FAMILIES="highway merge roundabout intersection"
+C="--logs $LOGS --batch-size 4 --workers 0 --threads 1 --checkpoint-every 200 --val-batches 40 \
+--log-every 50 --no-progress --lr 1e-3 --loss lambda_plan=0.05"
+DATA="for f in $FAMILIES; do python -m pad_sim.envs.record --scenario \$f --seeds $SEEDS --out $LOGS --set duration_s=20; done"
+SA="--model attention_init_logit=0.0 --attention-noise-end 0.0"
+
+train() {  # name, args...: one logged training run
+  local name=$1; shift
+  mkdir -p "$R/$name"
+  echo "python -m pad_sim.train $* $C" >> "$R/commands.txt"  # export composes the card's chain
+  echo "START $name $(date -u +%FT%TZ)" >> "$R/timing.txt"
+  python -m pad_sim.train "$@" $C > "$R/$name/train.log" 2>&1
+  echo "END $name $(date -u +%FT%TZ)" >> "$R/timing.txt"
+}
+
+best_sa_nmp() {  # the sa-nmp run with val sparsity >= 0.90 and the lowest validation L2 at 3 s
+  python - "$R" <<'PY'
+import json, sys
+from pathlib import Path
+runs = []
+for p in sorted(Path(sys.argv[1]).glob("sa-nmp-*/summary.json")):
+    m = json.loads(p.read_text())["metrics"]
+    runs.append((m["val_sparsity"] < 0.90, m["val_plan_l2_3s_planner_m"], p.parent.name))
+print(min(runs)[2])
+PY
+}
+
+case "${1:-}" in
+record)
+  mkdir -p "$LOGS"
+  (python -m pad_sim.envs.record --scenario highway --seeds $SEEDS --out $LOGS --set duration_s=20
+   python -m pad_sim.envs.record --scenario merge --seeds $SEEDS --out $LOGS --set duration_s=20) &
+  (python -m pad_sim.envs.record --scenario roundabout --seeds $SEEDS --out $LOGS --set duration_s=20
+   python -m pad_sim.envs.record --scenario intersection --seeds $SEEDS --out $LOGS --set duration_s=20) &
+  wait;;
+train)
+  mkdir -p "$R"
+  train dense --agent dense --out $R/dense --steps 3000 &
+  (train vehicle-seg --agent vehicle-seg --out $R/vehicle-seg --steps 300
+   train nmp --agent nmp --out $R/nmp --steps 2400) &
+  wait
+  train sa-nmp-l2 --agent sa-nmp --out $R/sa-nmp-l2 --init $R/dense/last.pt --steps 2000 $SA \
+    --loss lambda_attention=2.0 &
+  train sa-nmp-l3 --agent sa-nmp --out $R/sa-nmp-l3 --init $R/dense/last.pt --steps 2000 $SA \
+    --loss lambda_attention=3.0 &
+  wait
+  # vehicle mask dilated by 3 cells (3 m): its sparsity (~94%) then matches the paper's (93.6%)
+  train road-mask --agent road-mask --out $R/road-mask --init $R/dense/last.pt --steps 1500 &
+  train vehicle-mask --agent vehicle-mask --out $R/vehicle-mask --init $R/dense/last.pt \
+    --steps 1500 --seg-checkpoint $R/vehicle-seg/last.pt --model vehicle_dilation_px=3 &
+  wait
+  # the proximity disc covers SA-NMP's active share of the 80 m x 48 m grid
+  SA_RUN=$(best_sa_nmp)
+  RADIUS=$(python -c "import json,math; m=json.load(open('$R/$SA_RUN/summary.json'))['metrics']; \
+print(round(math.sqrt(max(1-m['val_sparsity'],0.01)*80*48/math.pi),1))")
+  echo "sa-nmp run $SA_RUN, proximity radius $RADIUS m" >> "$R/timing.txt"
+  train proximity-mask --agent proximity-mask --out $R/proximity-mask --init $R/dense/last.pt \
+    --steps 1500 --model proximity_radius_m=$RADIUS
+  echo "ALL DONE $(date -u +%FT%TZ)" >> "$R/timing.txt";;
+export)
+  ex() {  # name, run, description: export with the full command chain that made the run
+    python -m pad_sim.train.export --checkpoint $R/$2/last.pt --name $1 --evaluate \
+      --commands-file $R/commands.txt --data-command "$DATA" --data-seeds "highway, merge, roundabout, intersection $SEEDS, 20 s; validation = seeds with seed % 5 == 4" \
+      --description "$3"
+  }
+  ex dense dense "SA-NMP backbone without a mask (dense pre-training of every masked variant)"
+  ex nmp nmp "the original NMP backbone (5 blocks, multi-scale concatenation at 1/4), CPU-sized"
+  ex road-mask road-mask "SA-NMP backbone gated by the drivable-area mask, fine-tuned from dense"
+  ex vehicle-mask vehicle-mask "SA-NMP backbone gated by a vehicle mask (dilated 3 m) from a separately trained LiDAR segmentation net, fine-tuned from dense"
+  ex sa-nmp "$(best_sa_nmp)" "SA-NMP: learned Gumbel-sigmoid attention gating the backbone, fine-tuned from dense"
+  ex proximity-mask proximity-mask "SA-NMP backbone gated by a disc around the ego sized to SA-NMP's sparsity, fine-tuned from dense";;
+*)
+  echo "usage: $0 record|train|export" >&2; exit 2;;
+esac
