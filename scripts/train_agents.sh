@@ -35,7 +35,7 @@ from pathlib import Path
 runs = []
 for p in sorted(Path(sys.argv[1]).glob("sa-nmp-*/summary.json")):
     m = json.loads(p.read_text())["metrics"]
-    runs.append((m["val_sparsity"] < 0.90, m["val_plan_l2_3s_planner_m"], p.parent.name))
+    runs.append((m["val_sparsity"] < 0.90, m["val_plan_l2_3s_m"], p.parent.name))
 print(min(runs)[2])
 PY
 }

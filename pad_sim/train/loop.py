@@ -91,7 +91,8 @@ class TrainArgs:
     max_train_frames: int = 0
     """Use at most this many training frames (0 = all); for smoke tests."""
     val_batches: int = 8
-    """Validation batches per evaluation (0 = no validation)."""
+    """Validation batches per evaluation (0 = no validation), drawn evenly from every validation
+    log; ``python -m pad_sim.train.export --evaluate`` scores the whole validation split."""
     val_every: int = 0
     """Evaluate every N steps (0 = only at the end)."""
     checkpoint_every: int = 100
@@ -318,7 +319,9 @@ def train(args: TrainArgs) -> dict[str, Any]:
                      targets=task.targets, loss_config=task.loss_config,
                      with_negatives=args.agent != "vehicle-seg")
     train_ds = FrameDataset(train_logs, max_frames=args.max_train_frames, **ds_kwargs)
-    val_ds = FrameDataset(val_logs, **ds_kwargs) if val_logs and args.val_batches else None
+    # validation frames spread evenly over every validation log (not the first few logs' frames)
+    val_ds = (FrameDataset(val_logs, max_frames=args.val_batches * args.batch_size * d.world,
+                           **ds_kwargs) if val_logs and args.val_batches else None)
     if d.world > 1:
         sampler = DistributedSampler(train_ds, num_replicas=d.world, rank=d.rank,
                                      shuffle=True, seed=args.seed, drop_last=True)

@@ -89,8 +89,9 @@ def candidate_costs(cost_volume: torch.Tensor, trajs: torch.Tensor, grid: Any, *
     """Total cost of each candidate: ``(B, T, H, W)``, ``(B, N, T, 3)`` ego frame -> ``(B, N)``.
 
     Bilinear lookup as the planning loss (:func:`pad_sim.train.losses.lookup_costs`, off-grid
-    points read the border); with ``out_of_grid_cost`` every off-grid waypoint costs that instead,
-    as the planner does at inference (:data:`pad_sim.cost_volume.OUT_OF_GRID_COST`).
+    points read the border, as :class:`~pad_sim.agents.learned.LearnedAgent` plans); with
+    ``out_of_grid_cost`` every off-grid waypoint costs that instead (the default of
+    :func:`pad_sim.cost_volume.select`, :data:`pad_sim.cost_volume.OUT_OF_GRID_COST`).
     """
     from pad_sim.train.losses import lookup_costs
 
@@ -129,7 +130,7 @@ class Task:
             if self.agent == "vehicle-seg":
                 out = {"logits": model(x[:, : self.model_config.lidar_channels])}
             else:
-                out = model(x)
+                out = model(x, ego_speed=batch["ego_speed"])
         return _cast_outputs(out)
 
     def step(self, model: nn.Module, batch: dict[str, torch.Tensor], *, autocast: bool,
@@ -165,20 +166,16 @@ class Task:
                                          grid=self.model_config.grid)
         metrics = {"loss": float(loss), **{k: float(v) for k, v in parts.items()}}
         # open-loop planning: argmin over the candidates (negatives + expert) vs the expert, with
-        # the training lookup (off-grid = border) and the planner's (off-grid waypoint = 1000)
-        from pad_sim.cost_volume import OUT_OF_GRID_COST
-
+        # the lookup of the training loss and of LearnedAgent.plan (off-grid points read the border)
         cands = torch.cat([batch["negatives"], batch["expert"][:, None]], 1)
         rows = torch.arange(len(cands))
-        for suffix, oog in (("", None), ("_planner", OUT_OF_GRID_COST)):
-            costs = candidate_costs(out["cost_volume"], cands, self.model_config.grid,
-                                    out_of_grid_cost=oog)
-            best = cands[rows, costs.argmin(1)]
-            err = torch.linalg.vector_norm(best[..., :2] - batch["expert"][..., :2], dim=-1)
-            metrics[f"plan_l2_3s{suffix}_m"] = float(err[:, -1].mean())
-            metrics[f"plan_l2_mean{suffix}_m"] = float(err.mean())
-            # share of candidates the model prefers to the expert (0 = the expert is cheapest)
-            metrics[f"expert_rank_frac{suffix}"] = float((costs < costs[:, -1:]).float().mean())
+        costs = candidate_costs(out["cost_volume"], cands, self.model_config.grid)
+        best = cands[rows, costs.argmin(1)]
+        err = torch.linalg.vector_norm(best[..., :2] - batch["expert"][..., :2], dim=-1)
+        metrics["plan_l2_3s_m"] = float(err[:, -1].mean())
+        metrics["plan_l2_mean_m"] = float(err.mean())
+        # share of candidates the model prefers to the expert (0 = the expert is cheapest)
+        metrics["expert_rank_frac"] = float((costs < costs[:, -1:]).float().mean())
         # reference: the sampler's anchor 0 (straight at constant speed = constant velocity)
         cv = torch.linalg.vector_norm(batch["negatives"][:, 0, -1, :2] - batch["expert"][:, -1, :2],
                                       dim=-1)

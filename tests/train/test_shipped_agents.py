@@ -3,9 +3,12 @@ load, the cards name the exact commands, and all weights together stay small."""
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from pad_sim.agents.learned import AGENTS_DIR, EXPECTED, load_card, load_weights
+from pad_sim.bench.suite import load_suite, suite_names
 
 SHIPPED = sorted(EXPECTED)
 
@@ -20,7 +23,7 @@ def test_shipped_card_verifies_and_loads(name):
     t = card.training
     assert "python -m pad_sim.train" in t.train_command and f"--agent {card.agent}" in (
         t.train_command)
-    assert "python -m pad_sim.train.expert_logs" in t.data_command
+    assert "python -m pad_sim.envs.record" in t.data_command
     assert t.train_steps and t.train_steps > 0
     assert "val_plan_l2_3s_m" in card.metrics and "val_sparsity" in card.metrics
 
@@ -28,3 +31,16 @@ def test_shipped_card_verifies_and_loads(name):
 def test_all_weights_together_are_small():
     total = sum(p.stat().st_size for p in AGENTS_DIR.glob("*.pt"))
     assert 0 < total < 50e6
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_training_seeds_are_disjoint_from_every_suite(name):
+    """The expert logs an agent learned from never share a seed with a benchmark episode."""
+    card = load_card(AGENTS_DIR / f"{name}.toml")
+    ranges = re.findall(r"--seeds (\d+):(\d+)", card.training.data_command)
+    assert ranges, card.training.data_command
+    train_seeds = set().union(*(range(int(a), int(b)) for a, b in ranges))
+    for suite_name in suite_names():
+        suite = load_suite(suite_name)
+        bench = {s for spec in suite.scenarios for s in suite.seeds(spec)}
+        assert not train_seeds & bench, (name, suite_name, sorted(train_seeds & bench)[:5])

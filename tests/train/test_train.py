@@ -105,7 +105,7 @@ def test_cli_smoke_writes_checkpoint_metrics_and_tensorboard(tiny_logs, tmp_path
     assert [x["step"] for x in lines][-1] == 2 and np.isfinite(lines[-1]["train_loss"])
     assert list((out / "tb").glob("events.out.tfevents.*"))
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["world_size"] == 1 and summary["val_frames"] == 6
+    assert summary["world_size"] == 1 and summary["val_frames"] == 2  # 1 batch of 2, spread
 
 
 def test_bad_arguments_fail_by_name(tiny_logs, tmp_path):
@@ -198,7 +198,7 @@ def test_export_writes_weights_and_a_verifiable_card(tiny_logs, tmp_path):
     train(_args(tiny_logs, run, steps=1, agent="road-mask"))
     metrics = evaluate_checkpoint(run / "last.pt")
     assert 0 < metrics["val_sparsity"] < 1 and metrics["val_cv_l2_3s_m"] >= 0
-    assert metrics["val_plan_l2_3s_planner_m"] >= 0
+    assert metrics["val_plan_l2_3s_m"] >= 0 and 0 <= metrics["val_expert_rank_frac"] <= 1
     weights, card_path = export(metrics=metrics, args=ExportArgs(
         checkpoint=str(run / "last.pt"), name="road-mask", out_dir=str(tmp_path / "agents"),
         data_command="python -m pad_sim.envs.record ...", train_command="python -m pad_sim.train",
