@@ -289,9 +289,8 @@ class LearnedAgent(Agent):
         self._stats: dict[str, float] = {}
 
     @torch.inference_mode()
-    def forward(self, obs: np.ndarray, ego_speed_mps: float) -> dict[str, torch.Tensor | None]:
-        """Model outputs for one observation ``(C, H, W)`` at ego speed ``ego_speed_mps``
-        (batch of 1)."""
+    def forward(self, obs: np.ndarray) -> dict[str, torch.Tensor | None]:
+        """Model outputs for one observation ``(C, H, W)`` (batch of 1)."""
         obs = np.asarray(obs, dtype=np.float32)
         want = (self.config.in_channels, *self.config.grid.shape)
         if obs.shape != want:
@@ -303,16 +302,16 @@ class LearnedAgent(Agent):
         t0 = time.perf_counter()
         feats, mask, logits = self.model.features(x, blocks_runner=self.blocks_runner)
         self.last_backbone_latency_s = time.perf_counter() - t0
-        speed = torch.tensor([float(ego_speed_mps)], dtype=torch.float32)
-        return self.model.heads(feats, mask, logits, ego_speed=speed)
+        return self.model.heads(feats, mask, logits)
 
     def plan(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         from pad_sim.cost_volume import select
 
-        speed = float(info["ego_speed_mps"])
-        out = self.forward(obs, speed)
+        out = self.forward(obs)
         cv = out["cost_volume"][0].float().numpy()  # (T, H, W)
-        trajs = self.sampler.sample(speed, float(info.get("ego_curvature_1pm", 0.0)))
+        trajs = self.sampler.sample(
+            float(info["ego_speed_mps"]), float(info.get("ego_curvature_1pm", 0.0))
+        )
         # Waypoints past the grid (3 s at highway speed reach ~90 m, the grid 64 m) read the
         # border value, exactly as the training loss looks costs up (losses.lookup_costs).
         best, _costs = select(cv, trajs, self.config.grid, out_of_grid_cost=None)

@@ -10,8 +10,7 @@ Data flow (default grid: raster H=160, W=96 at 0.5 m/px):
       -> ``depth`` CrossScaleBlocks, each ``x + A * F(x * A)``      (B, width, H/2, W/2)
       -> down: 3x3 conv stride 2 + BN + ReLU                       (B, feature_width, H/4, W/4)
       -> detection header: cls_logits (B, A_n, H/4, W/4), reg (B, A_n, T+1, 6, H/4, W/4)
-      -> planning header: convs + 2 deconvs -> cost_volume (B, T, H, W); with
-         ``ego_state_header`` its input also holds the ego speed and the cells' ego-frame x, y
+      -> planning header: convs + 2 deconvs -> cost_volume (B, T, H, W)
 
 ``backbone="nmp"`` replaces stem + blocks + down by :class:`~pad_sim.agents.nmp.NMPBackbone`.
 
@@ -48,10 +47,6 @@ STATIC_MASKS = ("road", "vehicle", "proximity")
 BACKBONES = ("cross-scale", "nmp")
 BOX_DIM = 6
 """Regression targets per box per step: [dx, dy, log w, log h, sin, cos]."""
-EGO_SPEED_SCALE_MPS = 30.0
-"""The ego speed enters the planning header as ``speed / EGO_SPEED_SCALE_MPS``."""
-EGO_STATE_CHANNELS = 3
-"""Extra planning-header input channels with ``ego_state_header``: speed, x, y."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -103,12 +98,6 @@ class ModelConfig:
     """VehicleSegNet width."""
     nmp_widths: tuple[int, int, int, int] = (32, 64, 96, 128)
     """NMP backbone block widths at 1/2, 1/4, 1/8, 1/16."""
-    ego_state_header: bool = False
-    """The planning header also sees the ego speed (a constant map) and every cell's ego-frame
-    x, y (CoordConv). Not in the paper, whose header sees backbone features only: a cost
-    volume whose minimum at step t lies ~speed x t ahead needs the speed everywhere, and the
-    motion-compensated raster carries it only in the ego's own footprints (``ego_history``),
-    50 m and more from where the 2 - 3 s costs are read. Then ``forward`` needs ``ego_speed``."""
 
     def __post_init__(self) -> None:
         ints = (
@@ -165,10 +154,6 @@ class ModelConfig:
             raise ValueError(
                 "ModelConfig.vehicle_dilation_px must be an int >= 0, "
                 f"got {self.vehicle_dilation_px}"
-            )
-        if not isinstance(self.ego_state_header, bool):
-            raise ValueError(
-                f"ModelConfig.ego_state_header must be true or false, got {self.ego_state_header!r}"
             )
         if len(self.nmp_widths) != 4 or any(int(v) < 1 for v in self.nmp_widths):
             raise ValueError(
@@ -351,10 +336,7 @@ class DetectionHeader(nn.Module):
 
 
 class PlanningHeader(nn.Module):
-    """Features ``(B, Fc, H/4, W/4)`` -> cost volume ``(B, T, H, W)``: conv, 2 deconvs, conv.
-
-    ``in_channels`` counts every input channel (the features plus, with ``ego_state_header``,
-    the :data:`EGO_STATE_CHANNELS` that :meth:`SANMP.heads` appends)."""
+    """Features ``(B, Fc, H/4, W/4)`` -> cost volume ``(B, T, H, W)``: conv, 2 deconvs, conv."""
 
     def __init__(self, *, in_channels: int, width: int, horizon: int) -> None:
         super().__init__()
@@ -372,24 +354,6 @@ class PlanningHeader(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(x)
-
-
-def ego_state_maps(config: ModelConfig, ego_speed: torch.Tensor, like: torch.Tensor
-                   ) -> torch.Tensor:
-    """``(B, 3, H/4, W/4)``: ``speed / EGO_SPEED_SCALE_MPS`` everywhere, then each cell centre's
-    ego-frame x and y divided by the grid's largest |x| and its half-width (so within [-1, 1]).
-    ``ego_speed``: ``(B,)`` [m/s]; ``like``: a tensor whose dtype and device the maps take."""
-    b = like.shape[0]
-    if ego_speed.shape != (b,):
-        raise ValueError(f"ego_speed must have shape ({b},), got {tuple(ego_speed.shape)}")
-    if not torch.isfinite(ego_speed).all():
-        raise ValueError("ego_speed must be finite")
-    g = config.grid
-    xy = head_cell_centres(config) / np.array([max(abs(g.x_min_m), abs(g.x_max_m)), g.y_half_m])
-    coords = torch.from_numpy(xy.astype(np.float32)).permute(2, 0, 1).to(like)  # (2, h, w)
-    h, w = coords.shape[-2:]
-    speed = (ego_speed.to(like) / EGO_SPEED_SCALE_MPS)[:, None, None, None].expand(b, 1, h, w)
-    return torch.cat([speed, coords.expand(b, 2, h, w)], 1)
 
 
 # ----------------------------------------------------------------------------- the model
@@ -477,8 +441,7 @@ class SANMP(nn.Module):
             horizon=c.horizon,
         )
         self.planning = PlanningHeader(
-            in_channels=c.feature_width + (EGO_STATE_CHANNELS if c.ego_state_header else 0),
-            width=c.head_width, horizon=c.horizon,
+            in_channels=c.feature_width, width=c.head_width, horizon=c.horizon
         )
         self.generator: torch.Generator | None = None
         """Optional generator for the Gumbel noise (reproducible training); None = torch default."""
@@ -566,33 +529,24 @@ class SANMP(nn.Module):
         self,
         raster: torch.Tensor,
         *,
-        ego_speed: torch.Tensor | None = None,
         static_mask: torch.Tensor | None = None,
         blocks_runner: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
     ) -> dict[str, torch.Tensor | None]:
-        """raster: ``(B, C, H, W)`` float32; ego_speed: ``(B,)`` [m/s], required with
-        ``ego_state_header`` (see the class docstring for the outputs)."""
+        """raster: ``(B, C, H, W)`` float32 (see the class docstring for the outputs)."""
         feats, mask, logits = self.features(
             raster, static_mask=static_mask, blocks_runner=blocks_runner
         )
-        return self.heads(feats, mask, logits, ego_speed=ego_speed)
+        return self.heads(feats, mask, logits)
 
     def heads(
-        self, feats: torch.Tensor, mask: torch.Tensor | None, logits: torch.Tensor | None,
-        *, ego_speed: torch.Tensor | None = None,
+        self, feats: torch.Tensor, mask: torch.Tensor | None, logits: torch.Tensor | None
     ) -> dict[str, torch.Tensor | None]:
         """Detection and planning headers over backbone features (the output dict of forward)."""
         cls_logits, reg = self.detection(feats)
-        plan_in = feats
-        if self.config.ego_state_header:
-            if ego_speed is None:
-                raise ValueError("SANMP: this model has ego_state_header=true and needs ego_speed "
-                                 "(B,) [m/s] (info['ego_speed_mps'])")
-            plan_in = torch.cat([feats, ego_state_maps(self.config, ego_speed, feats)], 1)
         return {
             "cls_logits": cls_logits,
             "reg": reg,
-            "cost_volume": self.planning(plan_in),
+            "cost_volume": self.planning(feats),
             "attention_logits": logits,
             "mask": mask,
         }

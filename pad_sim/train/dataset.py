@@ -6,7 +6,6 @@ turns frame ``i`` into a sample in the DataLoader worker that asks for it:
 
 - ``raster``      ``(C, H, W)`` float32, ``pad_sim.envs.frames.observe`` (LiDAR sweeps + map);
 - ``expert``      ``(T, 3)`` float32, the expert's future (x, y, heading), ego frame at the frame;
-- ``ego_speed``   float32, the ego's speed [m/s] (``info["ego_speed_mps"]``);
 - ``negatives``   ``(N, T, 3)`` float32, trajectories from ``pad_sim.sampler.sample_trajectories``
   at the ego's speed and curvature, drawn with ``np.random.default_rng((seed, i))`` so sample
   ``i`` always gets the same negatives (whatever worker, epoch or resume);
@@ -166,7 +165,6 @@ class FrameDataset(Dataset):
         sample: dict[str, Any] = {
             "raster": np.ascontiguousarray(obs, dtype=np.float32),
             "expert": expert,
-            "ego_speed": np.float32(info["ego_speed_mps"]),
             "index": np.int64(i),
         }
         if self.with_negatives:

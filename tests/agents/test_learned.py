@@ -187,20 +187,8 @@ def test_block_sparse_inference_gives_the_dense_masked_outputs(mask: str) -> Non
     dense = LearnedAgent(model=model, config=model.config, sampler_config=SMALL, sparse=False)
     assert sparse.blocks_runner is not None and dense.blocks_runner is None
     obs = _obs(3)
-    a, b = sparse.forward(obs, 10.0), dense.forward(obs, 10.0)
+    a, b = sparse.forward(obs), dense.forward(obs)
     torch.testing.assert_close(a["cost_volume"], b["cost_volume"], atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(a["cls_logits"], b["cls_logits"], atol=1e-5, rtol=1e-5)
     sparse.act(obs, INFO)
     assert sparse.stats()["backbone_latency_ms"] > 0
-
-
-def test_ego_state_header_agent_plans_from_info_speed() -> None:
-    torch.manual_seed(2)
-    model = SANMP(config=tiny_config(mask="none", ego_state_header=True))
-    agent = LearnedAgent(model=model, config=model.config, sampler_config=SMALL)
-    obs = _obs(4)
-    plan = agent.act(obs, INFO)
-    assert plan.shape == (6, 3) and np.isfinite(plan).all()
-    slow = agent.last_cost_volume.copy()
-    agent.act(obs, {**INFO, "ego_speed_mps": 20.0})
-    assert not np.allclose(slow, agent.last_cost_volume)  # the cost volume sees the speed

@@ -183,36 +183,3 @@ def test_bf16_autocast_forward() -> None:
         out = model(torch.rand(2, 7, 32, 32))
     m = out["mask"]
     assert ((m == 0) | (m == 1)).all() and torch.isfinite(out["cost_volume"].float()).all()
-
-
-def test_ego_state_maps_known_answer() -> None:
-    from pad_sim.agents.sanmp import ego_state_maps
-
-    cfg = tiny_config(ego_state_header=True)  # grid x in [-4, 12], y in [-8, 8]: 8 x 8 cells of 2 m
-    maps = ego_state_maps(cfg, torch.tensor([15.0, 0.0]), torch.zeros(2, 8, 8, 8))
-    assert maps.shape == (2, 3, 8, 8)
-    assert (maps[0, 0] == 0.5).all() and (maps[1, 0] == 0.0).all()  # 15 / 30 m/s
-    # row 0 is the front edge: cell centre x = 11 m (/ 12); column 0 the left edge: y = 7 m (/ 8)
-    assert maps[0, 1, 0, 0].item() == pytest.approx(11 / 12)
-    assert maps[0, 1, 7, 0].item() == pytest.approx(-3 / 12)
-    assert maps[0, 2, 0, 0].item() == pytest.approx(7 / 8)
-    assert maps[0, 2, 0, 7].item() == pytest.approx(-7 / 8)
-    with pytest.raises(ValueError, match="shape"):
-        ego_state_maps(cfg, torch.tensor([1.0]), torch.zeros(2, 8, 8, 8))
-    with pytest.raises(ValueError, match="finite"):
-        ego_state_maps(cfg, torch.tensor([1.0, float("nan")]), torch.zeros(2, 8, 8, 8))
-
-
-def test_ego_state_header_conditions_only_the_cost_volume_on_speed() -> None:
-    torch.manual_seed(0)
-    x = torch.rand(2, 7, 32, 32, generator=torch.Generator().manual_seed(0))
-    model = SANMP(config=tiny_config(mask="none", ego_state_header=True)).eval()
-    slow = model(x, ego_speed=torch.tensor([5.0, 5.0]))
-    fast = model(x, ego_speed=torch.tensor([25.0, 25.0]))
-    assert not torch.allclose(slow["cost_volume"], fast["cost_volume"])
-    torch.testing.assert_close(slow["cls_logits"], fast["cls_logits"])  # detection ignores it
-    with pytest.raises(ValueError, match="needs ego_speed"):
-        model(x)
-    plain = SANMP(config=tiny_config(mask="none")).eval()
-    torch.testing.assert_close(plain(x)["cost_volume"],
-                               plain(x, ego_speed=torch.tensor([9.0, 1.0]))["cost_volume"])

@@ -12,7 +12,7 @@ LANE_W = 4.0
 TINY_GRID = {"x_min_m": -8.0, "x_max_m": 24.0, "y_half_m": 8.0, "resolution_m": 0.5}
 """A 64 x 32 raster: small enough for fast tests, divisible by 16 for the NMP backbone."""
 TINY_MODEL = ("width=8", "branch_width=8", "depth=1", "feature_width=16", "head_width=8",
-              "attention_width=4", "ego_state_header=true")
+              "attention_width=4")
 """--model overrides of a tiny network."""
 TINY_LOSS = ("num_negatives=8",)
 
