@@ -2,8 +2,8 @@
 # Train and export every shipped learned agent, exactly as agents/*.toml record it.
 #
 #   scripts/train_agents.sh record     # expert logs -> data/logs-v3 (~25 min on 2 cores)
-#   scripts/train_agents.sh train      # all agents -> runs/v3 (~60 min on 2 cores)
-#   scripts/train_agents.sh export     # runs/v3 -> agents/<name>.{pt,toml}, with validation
+#   scripts/train_agents.sh train      # all agents -> runs/agents (~65 min on 2 cores)
+#   scripts/train_agents.sh export     # runs/agents -> agents/<name>.{pt,toml}, with validation
 #
 # Two jobs run at a time (one torch thread each) on a 2-core machine. Seeds 1000:1040 of every
 # family are disjoint from every benchmark suite's seeds (which start at 0 and 100); the
@@ -11,7 +11,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 LOGS=${LOGS:-data/logs-v3}
-R=${RUNS:-runs/v3}
+R=${RUNS:-runs/agents}
 SEEDS=1000:1040
 FAMILIES="highway merge roundabout intersection"
 C="--logs $LOGS --batch-size 4 --workers 0 --threads 1 --checkpoint-every 200 --val-batches 40 \
@@ -50,27 +50,25 @@ record)
   wait;;
 train)
   mkdir -p "$R"
-  train dense --agent dense --out $R/dense --steps 3000 &
+  train dense --agent dense --out $R/dense --steps 6000 &
   (train vehicle-seg --agent vehicle-seg --out $R/vehicle-seg --steps 300
-   train nmp --agent nmp --out $R/nmp --steps 2400) &
+   train nmp --agent nmp --out $R/nmp --steps 5000) &
   wait
-  train sa-nmp-l2 --agent sa-nmp --out $R/sa-nmp-l2 --init $R/dense/last.pt --steps 2000 $SA \
-    --loss lambda_attention=2.0 &
-  train sa-nmp-l3 --agent sa-nmp --out $R/sa-nmp-l3 --init $R/dense/last.pt --steps 2000 $SA \
-    --loss lambda_attention=3.0 &
+  train sa-nmp-l25 --agent sa-nmp --out $R/sa-nmp-l25 --init $R/dense/last.pt --steps 3000 $SA \
+    --loss lambda_attention=2.5 &
+  train road-mask --agent road-mask --out $R/road-mask --init $R/dense/last.pt --steps 3000 &
   wait
   # vehicle mask dilated by 3 cells (3 m): its sparsity (~94%) then matches the paper's (93.6%)
-  train road-mask --agent road-mask --out $R/road-mask --init $R/dense/last.pt --steps 1500 &
   train vehicle-mask --agent vehicle-mask --out $R/vehicle-mask --init $R/dense/last.pt \
-    --steps 1500 --seg-checkpoint $R/vehicle-seg/last.pt --model vehicle_dilation_px=3 &
-  wait
+    --steps 3000 --seg-checkpoint $R/vehicle-seg/last.pt --model vehicle_dilation_px=3 &
   # the proximity disc covers SA-NMP's active share of the 80 m x 48 m grid
   SA_RUN=$(best_sa_nmp)
   RADIUS=$(python -c "import json,math; m=json.load(open('$R/$SA_RUN/summary.json'))['metrics']; \
 print(round(math.sqrt(max(1-m['val_sparsity'],0.01)*80*48/math.pi),1))")
   echo "sa-nmp run $SA_RUN, proximity radius $RADIUS m" >> "$R/timing.txt"
   train proximity-mask --agent proximity-mask --out $R/proximity-mask --init $R/dense/last.pt \
-    --steps 1500 --model proximity_radius_m=$RADIUS
+    --steps 3000 --model proximity_radius_m=$RADIUS &
+  wait
   echo "ALL DONE $(date -u +%FT%TZ)" >> "$R/timing.txt";;
 export)
   ex() {  # name, run, description: export with the full command chain that made the run

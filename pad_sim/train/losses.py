@@ -10,11 +10,7 @@ The weight decay term is NOT computed here: it goes in the optimizer
   ``c_t(p)`` is the cost volume at step t looked up bilinearly at ego-frame point p (see
   :func:`lookup_costs`) and ``v_t^i`` the traffic-rule violation of negative i at step t
   (:func:`violations`: lane / drivable area / collision, weighted by ``LossConfig``).
-  Mean over the batch. ``negatives_reduce="mean"`` replaces ``max_i`` by the mean over the
-  negatives (not the paper's): with max only the single most-violated negative of a frame gets
-  a gradient, which is nearly always a far one (its distance term is large), so the costs never
-  learn to separate the expert from nearby negatives (a slightly different speed) within a
-  short schedule.
+  Mean over the batch.
 - **Detection and forecasting** (eqs. 12-14): per 1/4-resolution location, BCE summed over
   anchors and SmoothL1 summed over the 6 deltas and steps t = 0..T of the positive anchors.
 - **Attention reweighting** (eqs. 15-16): ``gamma1 * sum_ij A_ij L_ij + gamma0 * sum_ij L_ij``
@@ -50,8 +46,6 @@ from pad_sim.agents.sanmp import (
 from pad_sim.geometry import box_corners, boxes_overlap
 from pad_sim.grid import GridSpec
 
-NEGATIVES_REDUCE = ("max", "mean")
-
 
 @dataclass(frozen=True, kw_only=True)
 class LossConfig:
@@ -72,8 +66,6 @@ class LossConfig:
     """Sampled negative trajectories per frame for the planning loss."""
     distance_weight: float = 1.0
     """Scale of the ||p_t - p_t^i|| [m] term of the task loss."""
-    negatives_reduce: str = "max"
-    """How the per-negative hinge sums combine: ``"max"`` (the paper's) or ``"mean"``."""
     violation_lane: float = 1.0
     """v for a negative's box crossing a solid lane line at a step."""
     violation_drivable: float = 1.0
@@ -107,9 +99,6 @@ class LossConfig:
         for name in ("ego_length_m", "ego_width_m", "smooth_l1_beta"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"LossConfig.{name} must be > 0, got {getattr(self, name)}")
-        if self.negatives_reduce not in NEGATIVES_REDUCE:
-            raise ValueError(f"LossConfig.negatives_reduce must be one of {NEGATIVES_REDUCE}, "
-                             f"got {self.negatives_reduce!r}")
         if not isinstance(self.num_negatives, int) or self.num_negatives < 1:
             raise ValueError(
                 f"LossConfig.num_negatives must be an int >= 1, got {self.num_negatives}"
@@ -264,16 +253,12 @@ def planning_loss(
     grid: GridSpec,
     *,
     distance_weight: float = 1.0,
-    reduce: str = "max",
 ) -> torch.Tensor:
-    """Max-margin planning loss (module docstring), mean over the batch; ``reduce`` combines the
-    negatives' hinge sums (``"max"`` as the paper, or ``"mean"``).
+    """Max-margin planning loss (module docstring), mean over the batch.
 
     cost_volume ``(B, T, H, W)``; expert_traj ``(B, T, 3)`` and negatives ``(B, N, T, 3)`` ego
     frame (x, y, heading) [m, rad]; violations ``(B, N, T)``. Steps where the expert is not finite
-    or lies outside the grid contribute nothing (a sample with no such step contributes 0): off
-    the grid the lookup reads the border, a cost that stands for no place, and at highway speed
-    the 3 s waypoint is often past the front edge.
+    contribute nothing (a sample with no known step contributes 0).
     """
     b, t = cost_volume.shape[:2]
     if (
@@ -289,9 +274,7 @@ def planning_loss(
             f"{tuple(violations.shape)} do not fit (B, T, H, W), (B, T, 3), (B, N, T, 3), (B, N, T)"
         )
     cv = cost_volume.float()
-    ex, ey = expert_traj[..., 0], expert_traj[..., 1]
-    inside = (ex >= grid.x_min_m) & (ex <= grid.x_max_m) & (ey.abs() <= grid.y_half_m)
-    step_ok = torch.isfinite(expert_traj).all(-1) & inside  # (B, T)
+    step_ok = torch.isfinite(expert_traj).all(-1)  # (B, T)
     exp_xy = torch.where(step_ok[..., None], expert_traj[..., :2].float(), 0.0)
     neg_xy = negatives[..., :2].float()
     c_exp = lookup_costs(cv, exp_xy[:, None], grid)[:, 0]  # (B, T)
@@ -299,12 +282,7 @@ def planning_loss(
     dist = torch.linalg.vector_norm(exp_xy[:, None] - neg_xy, dim=-1)  # (B, N, T)
     margin = c_exp[:, None] - c_neg + distance_weight * dist + violations.float()
     per_step = F.relu(margin) * step_ok[:, None].float()
-    per_negative = per_step.sum(-1)  # (B, N)
-    if reduce == "max":
-        return per_negative.amax(-1).mean()
-    if reduce == "mean":
-        return per_negative.mean()
-    raise ValueError(f"planning_loss: reduce must be one of {NEGATIVES_REDUCE}, got {reduce!r}")
+    return per_step.sum(-1).amax(-1).mean()
 
 
 def _segments_cross(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
@@ -489,7 +467,6 @@ def total_loss(
         batch["violations"],
         grid,
         distance_weight=config.distance_weight,
-        reduce=config.negatives_reduce,
     )
     l_cls, l_reg = detection_losses(outputs, batch, config)
     loss = config.lambda_plan * l_plan + config.lambda_cls * l_cls + config.lambda_reg * l_reg

@@ -90,28 +90,6 @@ def test_planning_loss_ignores_unknown_expert_steps() -> None:
     assert float(loss) == pytest.approx(2 * 1.0, rel=1e-5)
 
 
-def test_planning_loss_ignores_expert_steps_off_the_grid() -> None:
-    exp = _traj(*_centre(10, 16))
-    exp[4:, 0] = TINY_GRID.x_max_m + 3.0  # past the front edge at steps 4, 5
-    neg = _traj(*_centre(10, 18))  # 1 m to the side
-    loss = planning_loss(
-        torch.zeros(1, T, 32, 32), exp[None], neg[None, None], torch.zeros(1, 1, T), TINY_GRID
-    )
-    assert float(loss) == pytest.approx(4 * 1.0, rel=1e-5)
-
-
-def test_planning_loss_mean_over_negatives() -> None:
-    ex, ey = _centre(10, 16)
-    negs = torch.stack([_traj(*_centre(10, 18)), _traj(*_centre(4, 16))])[None]  # 1 m, 3 m
-    args = (torch.zeros(1, T, 32, 32), _traj(ex, ey)[None], negs, torch.zeros(1, 2, T), TINY_GRID)
-    assert float(planning_loss(*args, reduce="mean")) == pytest.approx(T * 2.0, rel=1e-5)
-    assert float(planning_loss(*args, reduce="max")) == pytest.approx(T * 3.0, rel=1e-5)
-    with pytest.raises(ValueError, match="reduce"):
-        planning_loss(*args, reduce="sum")
-    with pytest.raises(ValueError, match="negatives_reduce"):
-        LossConfig(negatives_reduce="median")
-
-
 def _labels() -> dict:
     boxes = np.array(
         [
