@@ -280,6 +280,41 @@ def write_summary(rows: list[dict], out: Path) -> Path:
     return path
 
 
+SIDE_BY_SIDE = (
+    ("open", "l2_3s", "open: L2 at 3 s [m]", 2),
+    ("open", "collision_rate", "open: collision", 3),
+    ("open", "lane_violation_rate", "open: lane viol.", 3),
+    ("closed-nonreactive", "collision_rate", "closed-nonreactive: collision", 3),
+    ("closed-reactive", "collision_rate", "closed-reactive: collision", 3),
+    ("closed-reactive", "lane_violation_rate", "closed-reactive: lane viol.", 3),
+    ("closed-reactive", "score", "closed-reactive: score", 3),
+)
+"""(mode, column, heading, digits) of :func:`side_by_side_table`, each with its 95% CI."""
+
+
+def side_by_side_table(rows: list[dict], *, scenario: str = "all") -> str:
+    """Markdown table with one line per agent and the modes side by side (open-loop L2, collision
+    and lane violation; closed-loop collision in both traffic modes, reactive lane violation and
+    score; each with its CI), then per-plan backbone GFLOPs, sparsity and backbone ms (from the
+    agent's closed-reactive row, else its first). A mode that was not run shows ``-``."""
+    by = {(r["agent"], r["mode"]): r for r in rows if r["scenario"] == scenario}
+    agents = list(dict.fromkeys(r["agent"] for r in rows if r["scenario"] == scenario))
+    header = ["agent", *(h for _, _, h, _ in SIDE_BY_SIDE), "backbone GFLOPs", "sparsity",
+              "backbone ms"]
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for agent in agents:
+        cells = [f"`{agent}`"]
+        for mode, col, _, digits in SIDE_BY_SIDE:
+            row = by.get((agent, mode))
+            cells.append(_ci(row, col, digits) if row else "-")
+        stats = by.get((agent, "closed-reactive")) or next(
+            r for (a, _), r in by.items() if a == agent)
+        cells += [_fmt(stats.get("backbone_gflops"), 3), _fmt(stats.get("sparsity"), 3),
+                  _fmt(stats.get("backbone_latency_ms"), 1)]
+        out.append("| " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
 def write_report(records: list[dict], rows: list[dict], out: Path, *,
                  command: str = "", suite_name: str = "") -> Path:
     """summary.json, report.md and the PNG plots in ``out``."""
@@ -300,6 +335,7 @@ def write_report(records: list[dict], rows: list[dict], out: Path, *,
         f"({M.BOOTSTRAP_SAMPLES} resamples, seed {M.BOOTSTRAP_SEED}). "
         "`excluded`: expert logs in which the expert itself collided (open and "
         "closed-nonreactive only). `failures`: episodes that crashed or timed out.", "",
+        "## Agents side by side", "", side_by_side_table(rows), "",
         "## All scenarios", "", markdown_table(rows, scenario="all"), "",
         "## Per scenario family", "", markdown_table(
             [r for r in rows if r["scenario"] != "all"], scenario=None), "",

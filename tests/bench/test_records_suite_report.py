@@ -104,6 +104,30 @@ def test_summary_rows_and_report(tmp_path):
     assert (tmp_path / "rates.png").stat().st_size > 1000
     assert (tmp_path / "open_vs_closed.png").stat().st_size > 1000
     assert "expert" in report.terminal_table(rows)
+    assert "## Agents side by side" in text
+
+
+def test_side_by_side_table_known_cells():
+    rows = [
+        {"agent": "a", "mode": "open", "scenario": "all", "l2_3s": 1.234, "l2_3s_ci_low": 1.0,
+         "l2_3s_ci_high": 1.5, "collision_rate": 0.0, "collision_rate_ci_low": 0.0,
+         "collision_rate_ci_high": 0.0},
+        {"agent": "a", "mode": "closed-reactive", "scenario": "all", "collision_rate": 0.25,
+         "collision_rate_ci_low": 0.0, "collision_rate_ci_high": 0.5, "score": None,
+         "backbone_gflops": 0.1764, "sparsity": 0.93, "backbone_latency_ms": 8.26},
+        {"agent": "a", "mode": "closed-reactive", "scenario": "merge", "collision_rate": 1.0},
+        {"agent": "b", "mode": "closed-nonreactive", "scenario": "all", "collision_rate": 0.5,
+         "collision_rate_ci_low": 0.25, "collision_rate_ci_high": 0.75},
+    ]
+    lines = report.side_by_side_table(rows).splitlines()
+    assert len(lines) == 4  # header, rule, one line per agent (the merge row is not "all")
+    a = [c.strip() for c in lines[2].strip("|").split("|")]
+    assert a[:2] == ["`a`", "1.23 [1.00, 1.50]"]
+    assert a[5] == "0.250 [0.000, 0.500]"  # closed-reactive collision
+    assert a[4] == "-" and a[7] == "-"  # closed-nonreactive not run; score missing
+    assert a[-3:] == ["0.176", "0.930", "8.3"]
+    b = [c.strip() for c in lines[3].strip("|").split("|")]
+    assert b[4] == "0.500 [0.250, 0.750]" and b[1] == "-"
 
 
 def test_open_vs_closed_rank_correlation():
