@@ -52,8 +52,9 @@ def record_episode(scenario: str, seed: int, **overrides: Any) -> EpisodeLog:
     return env.episode_log()
 
 
-def record(scenario: str, seeds: list[int], out: Path, **overrides: Any) -> dict[str, Any]:
+def record(scenario: str, seeds: list[int], out: str | Path, **overrides: Any) -> dict[str, Any]:
     """Record ``seeds``; write non-colliding logs; return the summary."""
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     written, left_out = [], []
     off_road = lane_violation = complete = 0

@@ -11,6 +11,7 @@ the exact involution :func:`pad_sim.conventions.to_highway`).
 from __future__ import annotations
 
 import numpy as np
+from highway_env.road.lane import AbstractLane
 from highway_env.road.road import Road
 from highway_env.vehicle.kinematics import Vehicle
 
@@ -23,7 +24,8 @@ class ReplayVehicle(Vehicle):
     """A logged vehicle (id ``log_id``): state set from the log; takes no part in physics."""
 
     def __init__(self, road: Road, state: np.ndarray, log_id: int) -> None:
-        super().__init__(None, np.zeros(2), 0.0, 0.0)  # no lane search: nobody reads its lane
+        self._lane_cache: tuple[tuple[float, float, float], AbstractLane | None] | None = None
+        super().__init__(None, np.zeros(2), 0.0, 0.0)  # no lane search here: see `lane`
         self.road = road
         self.log_id = log_id
         self.LENGTH = float(state[State.LENGTH])
@@ -33,6 +35,23 @@ class ReplayVehicle(Vehicle):
         self.check_collisions = False
         self.solid = False
         set_vehicle_state(self, state)
+
+    @property
+    def lane(self) -> AbstractLane | None:
+        """The lane nearest the logged pose, looked up only when read (highway-env's
+        intersection regulation reads the lane priority of two vehicles that may conflict)."""
+        if self.road is None:
+            return None
+        key = (float(self.position[0]), float(self.position[1]), float(self.heading))
+        if self._lane_cache is None or self._lane_cache[0] != key:
+            network = self.road.network
+            index = network.get_closest_lane_index(self.position, self.heading)
+            self._lane_cache = (key, network.get_lane(index))
+        return self._lane_cache[1]
+
+    @lane.setter
+    def lane(self, value: AbstractLane | None) -> None:  # Vehicle.__init__ assigns None
+        pass
 
     def act(self, action: dict | str | None = None) -> None:
         pass

@@ -76,3 +76,23 @@ def test_parse_seeds():
     assert record.parse_seeds("4,9") == [4, 9]
     with pytest.raises(ValueError, match="seeds"):
         record.parse_seeds("a-b")
+
+
+def test_intersection_replay_survives_priority_rules(tmp_path):
+    """highway-env's intersection regulation reads the lane priority of two vehicles that may
+    conflict; a replayed vehicle must answer with its nearest lane (seed 102 used to crash with
+    "'NoneType' object has no attribute 'priority'") and the replay must still match the log."""
+    record.record("intersection", [102], tmp_path, duration_s=8.0)
+    log = load(tmp_path / "intersection_00102.npz")
+    env = gym.make("PAD-v0", scenario="intersection", traffic="nonreactive", log=log)
+    env.reset()
+    for plan in log.plans:
+        _, _, term, trunc, _ = env.step(plan.astype(np.float32))
+        if term or trunc:
+            break
+    rep = env.unwrapped.episode_log()
+    assert np.array_equal(rep.states, log.states[: rep.num_steps], equal_nan=True)
+    road = env.unwrapped._scenario.road
+    other = next(v for v in road.vehicles if v is not road.vehicles[0])
+    index = road.network.get_closest_lane_index(other.position, other.heading)
+    assert other.lane is road.network.get_lane(index)
