@@ -7,6 +7,7 @@ Examples::
     python -m pad_sim.bench --agent expert --agent constant-velocity --mode all --episodes 20 \\
         --suite main --backend process --workers 2 --out results/run1
     python -m pad_sim.bench ... --out results/run1 --resume
+    python -m pad_sim.bench ... --out results/run1 --resume --retry-failed
 """
 
 from __future__ import annotations
@@ -49,6 +50,9 @@ class BenchArgs:
     default results/<suite>-<time>."""
     resume: bool = False
     """Continue the run in --out: finished episodes are kept and skipped, none is run twice."""
+    retry_failed: bool = False
+    """With --resume: rerun the failed episodes too (their old records move to
+    records.failed.jsonl)."""
     episode_timeout_s: float = 900.0
     """Wall-clock limit of one episode [s]; a longer one is cut and recorded as a failure."""
     videos: int = 0
@@ -86,6 +90,8 @@ class BenchArgs:
             raise ValueError(f"--videos must be >= 0, got {self.videos}")
         if self.resume and not self.out:
             raise ValueError("--resume needs the --out folder of the run to continue")
+        if self.retry_failed and not self.resume:
+            raise ValueError("--retry-failed needs --resume")
 
     @property
     def modes(self) -> list[str]:
@@ -127,6 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         records = run_benchmark(
             agents=list(args.agent), modes=args.modes, suite=suite, out=out,
             backend=args.backend, workers=args.workers, resume=args.resume,
+            retry_failed=args.retry_failed,
             episode_timeout_s=args.episode_timeout_s, videos=args.videos,
             ray_address=args.ray_address, progress=args.progress,
         )

@@ -4,7 +4,8 @@ Each record is written as one line, flushed and fsynced before the next episode 
 as finished, so a ``kill -9`` loses at most the line being written. On ``--resume`` the file is
 read back, a torn (unparsable or unterminated) last line is truncated away, and the keys
 ``(agent, mode, scenario, seed)`` already present are skipped: no finished episode is lost,
-none is duplicated.
+none is duplicated. ``--retry-failed`` also reruns the ``failed`` ones (the old lines move to
+``records.failed.jsonl``: see :func:`set_aside_failed`).
 
 Record schema (keys sorted when written)::
 
@@ -86,6 +87,32 @@ def read_records(path: str | Path, *, repair: bool = False) -> list[dict[str, An
             f.flush()
             os.fsync(f.fileno())
     return records
+
+
+FAILED_FILE = "records.failed.jsonl"
+"""Where ``--retry-failed`` moves the failed records it reruns (kept, not lost)."""
+
+
+def set_aside_failed(path: str | Path) -> list[dict[str, Any]]:
+    """Move the ``failed`` records of a records file to :data:`FAILED_FILE` beside it (appended,
+    fsynced), then rewrite the records file without them (temp file + ``os.replace``, so a
+    crash leaves either the old or the new file). Returns the records set aside."""
+    path = Path(path)
+    records = read_records(path, repair=True)
+    failed = [r for r in records if r.get("status") == "failed"]
+    if not failed:
+        return []
+    with (path.parent / FAILED_FILE).open("a", encoding="utf-8") as f:
+        f.writelines(dumps(r) + "\n" for r in failed)
+        f.flush()
+        os.fsync(f.fileno())
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w", encoding="utf-8") as f:
+        f.writelines(dumps(r) + "\n" for r in records if r.get("status") != "failed")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return failed
 
 
 class RecordWriter:

@@ -32,7 +32,13 @@ import numpy as np
 
 from pad_sim.bench import metrics as M
 from pad_sim.bench.backends import run_tasks
-from pad_sim.bench.records import RECORDS_FILE, RecordWriter, read_records, record_key
+from pad_sim.bench.records import (
+    RECORDS_FILE,
+    RecordWriter,
+    read_records,
+    record_key,
+    set_aside_failed,
+)
 from pad_sim.bench.suite import Suite
 from pad_sim.episode_log import EpisodeLog, LogError, load
 
@@ -282,15 +288,20 @@ def plan_jobs(agents: list[str], modes: list[str], suite: Suite) -> list[Episode
 
 def run_benchmark(
     *, agents: list[str], modes: list[str], suite: Suite, out: Path, backend: str = "inline",
-    workers: int = 1, resume: bool = False, episode_timeout_s: float | None = None,
-    videos: int = 0, ray_address: str | None = None, progress: bool = True,
+    workers: int = 1, resume: bool = False, retry_failed: bool = False,
+    episode_timeout_s: float | None = None, videos: int = 0, ray_address: str | None = None,
+    progress: bool = True,
     log: Callable[[str], None] = print,
 ) -> list[dict[str, Any]]:
-    """Run every job not yet recorded in ``out/records.jsonl``; return all records."""
+    """Run every job not yet recorded in ``out/records.jsonl``; return all records.
+    ``retry_failed`` (with ``resume``): rerun the failed ones too (:func:`set_aside_failed`)."""
     from tqdm import tqdm
 
     out = Path(out)
     records_path = out / RECORDS_FILE
+    if retry_failed and not resume:
+        raise ValueError("--retry-failed needs --resume")
+    retried = set_aside_failed(records_path) if retry_failed else []
     existing = read_records(records_path, repair=True) if resume else []
     if not resume and records_path.exists() and records_path.stat().st_size > 0:
         raise ValueError(f"{records_path} already has records: pass --resume to continue that "
@@ -299,7 +310,8 @@ def run_benchmark(
     jobs = plan_jobs(agents, modes, suite)
     todo = [t for t in jobs if t.key not in done]
     if resume:
-        log(f"resume: {len(done)} records found, {len(todo)} of {len(jobs)} jobs to run")
+        log(f"resume: {len(done)} records found, {len(todo)} of {len(jobs)} jobs to run"
+            + (f" ({len(retried)} failed records set aside to rerun)" if retry_failed else ""))
 
     # 1. expert logs of every (scenario, seed) still needed (all modes use them)
     needed = {(t.scenario, t.seed): t for t in todo}  # scenario names are unique in a suite

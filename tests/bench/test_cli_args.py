@@ -23,6 +23,7 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
     (["--suite", "no-such-suite"], "valid suites"),
     (["--backend", "threads"], "valid backends"),
     (["--resume"], "--out"),
+    (["--retry-failed", "--out", "x"], "--resume"),
 ])
 def test_bad_arguments_fail_at_once_with_choices(args, needle):
     p = run_cli(*args)

@@ -3,11 +3,13 @@ real frame function, exclusion of logs where the expert collided, resume without
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
 from pad_sim.agents.base import AGENT_FACTORIES, Agent, register_agent
-from pad_sim.bench.records import read_records
+from pad_sim.bench.records import FAILED_FILE, dumps, read_records, without_timing
 from pad_sim.bench.runner import run_benchmark
 from pad_sim.bench.suite import parse_suite
 from pad_sim.conventions import PLAN_TIMES_S
@@ -80,3 +82,27 @@ def test_resume_skips_finished_keys(out):
     assert path.read_bytes() == before  # nothing rerun, torn tail removed
     assert [r["key"] for r in again] == [r["key"] for r in first]
     assert len({r["key"] for r in read_records(path)}) == len(read_records(path))
+
+
+def test_retry_failed_reruns_only_the_failed_and_keeps_their_old_lines(out):
+    kw = dict(agents=["test-sidestep"], modes=["open"], suite=SUITE, out=out, progress=False,
+              log=lambda s: None)
+    first = {r["key"]: r for r in run_benchmark(**kw)}
+    path = out / "records.jsonl"
+    key = "test-sidestep|open|highway|0"
+    lines = [json.loads(x) for x in path.read_text().splitlines()]
+    for r in lines:
+        if r["key"] == key:
+            r.update(status="failed", error="boom", metrics={})
+    path.write_text("".join(dumps(r) + "\n" for r in lines))
+    kept = {r["key"]: r for r in run_benchmark(**kw, resume=True)}
+    assert kept[key]["status"] == "failed"  # plain --resume keeps it
+    with pytest.raises(ValueError, match="--resume"):
+        run_benchmark(**kw, retry_failed=True)
+    again = {r["key"]: r for r in run_benchmark(**kw, resume=True, retry_failed=True)}
+    assert set(again) == set(first) and len(read_records(path)) == len(first)
+    assert without_timing(again[key]) == without_timing(first[key])
+    other = "test-sidestep|open|highway|1"
+    assert again[other] == first[other]  # not rerun: the very same line
+    aside = read_records(out / FAILED_FILE)
+    assert [(r["key"], r["error"]) for r in aside] == [(key, "boom")]
