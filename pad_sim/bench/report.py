@@ -315,6 +315,69 @@ def side_by_side_table(rows: list[dict], *, scenario: str = "all") -> str:
     return "\n".join(out)
 
 
+PAIRED = (
+    ("open", "l2_3s", "open: L2 at 3 s [m]", 2),
+    ("closed-nonreactive", "collision", "closed-nonreactive: collision", 3),
+    ("closed-reactive", "collision", "closed-reactive: collision", 3),
+)
+"""(mode, record metric, heading, digits) of :func:`paired_differences`."""
+REFERENCE_AGENT = "constant-velocity"
+
+
+def paired_differences(records: Iterable[dict[str, Any]], *, reference: str = REFERENCE_AGENT,
+                       ) -> list[dict[str, Any]]:
+    """Each agent minus ``reference`` on the very same episodes: for every (mode, metric) of
+    :data:`PAIRED`, the per-episode difference over the (scenario, seed) pairs where both
+    records are ok, its mean (open loop: frame-weighted, as the rows) and a paired bootstrap 95%
+    CI over pairs. Negative is better for every metric here. Pairing removes the variation
+    between scenes that both agents share, so the interval is narrower than comparing the two
+    rows' intervals. Rows: agent, mode, metric, pairs, diff, diff_ci_low, diff_ci_high."""
+    ok = {(r["agent"], r["mode"], r["scenario"], int(r["seed"])): r
+          for r in sorted_records(records) if r["status"] == "ok"}
+    agents = list(dict.fromkeys(a for a, *_ in ok if a != reference))
+    out: list[dict[str, Any]] = []
+    for agent in agents:
+        for mode, metric, _, _ in PAIRED:
+            diffs, weights = [], []
+            for (a, m, scenario, seed), r in ok.items():
+                ref = ok.get((reference, mode, scenario, seed))
+                if a != agent or m != mode or ref is None:
+                    continue
+                v, v_ref = _num(r["metrics"].get(metric)), _num(ref["metrics"].get(metric))
+                if math.isfinite(v) and math.isfinite(v_ref):
+                    diffs.append(v - v_ref)
+                    weights.append((r["metrics"].get("frames") or 0.0) if mode == "open" else 1.0)
+            if not diffs:
+                continue
+            mean, lo, hi = M.bootstrap_ci(np.array(diffs), np.array(weights, dtype=np.float64))
+            out.append(clean({"agent": agent, "mode": mode, "metric": metric,
+                              "pairs": len(diffs), "diff": mean, "diff_ci_low": lo,
+                              "diff_ci_high": hi}))
+    return out
+
+
+def paired_table(diffs: list[dict[str, Any]], *, reference: str = REFERENCE_AGENT) -> str:
+    """Markdown table of :func:`paired_differences`: one line per agent, each cell
+    ``diff [low, high] (pairs)``; a cell whose whole interval is below 0 is marked better."""
+    by = {(d["agent"], d["mode"], d["metric"]): d for d in diffs}
+    agents = list(dict.fromkeys(d["agent"] for d in diffs))
+    header = ["agent", *(f"{h} minus `{reference}`" for _, _, h, _ in PAIRED)]
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for agent in agents:
+        cells = [f"`{agent}`"]
+        for mode, metric, _, digits in PAIRED:
+            d = by.get((agent, mode, metric))
+            if d is None:
+                cells.append("-")
+                continue
+            verdict = (" **better**" if d["diff_ci_high"] < 0 else
+                       " worse" if d["diff_ci_low"] > 0 else "")
+            cells.append(f"{d['diff']:+.{digits}f} [{d['diff_ci_low']:+.{digits}f}, "
+                         f"{d['diff_ci_high']:+.{digits}f}] ({d['pairs']}){verdict}")
+        out.append("| " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
 def write_report(records: list[dict], rows: list[dict], out: Path, *,
                  command: str = "", suite_name: str = "") -> Path:
     """summary.json, report.md and the PNG plots in ``out``."""
@@ -336,6 +399,17 @@ def write_report(records: list[dict], rows: list[dict], out: Path, *,
         "`excluded`: expert logs in which the expert itself collided (open and "
         "closed-nonreactive only). `failures`: episodes that crashed or timed out.", "",
         "## Agents side by side", "", side_by_side_table(rows), "",
+    ]
+    diffs = paired_differences(records)
+    if diffs:
+        lines += [
+            f"## Paired against `{REFERENCE_AGENT}`", "",
+            "Per-episode differences on the same logs / seeds (agent minus "
+            f"`{REFERENCE_AGENT}`; negative is better), mean [paired bootstrap 95% CI] "
+            "(pairs). **better**: the whole interval is below zero; worse: above.", "",
+            paired_table(diffs), "",
+        ]
+    lines += [
         "## All scenarios", "", markdown_table(rows, scenario="all"), "",
         "## Per scenario family", "", markdown_table(
             [r for r in rows if r["scenario"] != "all"], scenario=None), "",

@@ -148,3 +148,30 @@ def test_write_video_gif_or_mp4(tmp_path):
     frames = [np.full((32, 48, 3), i * 40, dtype=np.uint8) for i in range(4)]
     path = report.write_video(frames, tmp_path / "v.mp4")
     assert path.exists() and path.stat().st_size > 0 and path.suffix in (".mp4", ".gif")
+
+
+def test_paired_differences_known_answers():
+    cv, a = "constant-velocity", "a"
+    records = [
+        # open loop: frame-weighted paired mean: (2 * -1 + 6 * -3) / 8 = -2.5
+        rec(cv, "open", "highway", 0, l2_3s=4.0, frames=2),
+        rec(a, "open", "highway", 0, l2_3s=3.0, frames=2),
+        rec(cv, "open", "merge", 0, l2_3s=5.0, frames=6),
+        rec(a, "open", "merge", 0, l2_3s=2.0, frames=6),
+        rec(a, "open", "merge", 1, l2_3s=9.0, frames=6),  # no reference record: unpaired
+        # closed loop: a collides in 0 of 3, cv in 3 of 3 (one cv pair failed: left out)
+        *(rec(cv, "closed-reactive", "highway", s, collision=1.0) for s in range(3)),
+        *(rec(a, "closed-reactive", "highway", s, collision=0.0) for s in range(4)),
+        rec(cv, "closed-reactive", "highway", 3, status="failed"),
+    ]
+    diffs = {(d["agent"], d["mode"]): d for d in report.paired_differences(records)}
+    assert set(diffs) == {("a", "open"), ("a", "closed-reactive")}  # cv is the reference
+    o = diffs[("a", "open")]
+    assert o["pairs"] == 2 and o["diff"] == pytest.approx(-2.5)
+    assert -3.0 <= o["diff_ci_low"] <= o["diff"] <= o["diff_ci_high"] <= -1.0
+    c = diffs[("a", "closed-reactive")]
+    assert (c["pairs"], c["diff"], c["diff_ci_low"], c["diff_ci_high"]) == (3, -1.0, -1.0, -1.0)
+    table = report.paired_table(report.paired_differences(records)).splitlines()
+    cells = [x.strip() for x in table[2].strip("|").split("|")]
+    assert cells[0] == "`a`" and cells[1].startswith("-2.50 [") and cells[1].endswith("**better**")
+    assert cells[2] == "-" and cells[3] == "-1.000 [-1.000, -1.000] (3) **better**"
