@@ -1,9 +1,11 @@
 #!/bin/bash
 # Train and export every shipped learned agent, exactly as agents/*.toml record it.
 #
-#   scripts/train_agents.sh record     # expert logs -> data/logs-v3 (~25 min on 2 cores)
+#   scripts/train_agents.sh record     # expert logs -> data/logs-v3 (~10 min on 2 cores)
 #   scripts/train_agents.sh train      # all agents -> runs/agents (~65 min on 2 cores)
+#   scripts/train_agents.sh train dense vehicle-seg   # named runs, one after another
 #   scripts/train_agents.sh export     # runs/agents -> agents/<name>.{pt,toml}, with validation
+#   scripts/train_agents.sh export sa-nmp   # one agent
 #
 # Two jobs run at a time (one torch thread each) on a 2-core machine. Seeds 1000:1040 of every
 # family are disjoint from every benchmark suite's seeds (which start at 0 and 100); the
@@ -40,6 +42,45 @@ print(min(runs)[2])
 PY
 }
 
+proximity_radius() {  # disc radius [m] covering SA-NMP's active share of the 80 m x 48 m grid
+  python - "$R" <<'PY'
+import json, math, sys, tomllib
+from pathlib import Path
+runs = sorted(Path(sys.argv[1]).glob("sa-nmp-*/summary.json"))
+if runs:  # this training's sa-nmp run (the one export picks)
+    best = min(runs, key=lambda p: (json.loads(p.read_text())["metrics"]["val_sparsity"] < 0.9,
+                                    json.loads(p.read_text())["metrics"]["val_plan_l2_3s_m"]))
+    sparsity, source = json.loads(best.read_text())["metrics"]["val_sparsity"], best
+else:  # the shipped sa-nmp (its card's whole-validation-split sparsity)
+    card = Path("agents/sa-nmp.toml")
+    sparsity, source = tomllib.loads(card.read_text())["metrics"]["val_sparsity"], card
+print(round(math.sqrt(max(1 - sparsity, 0.01) * 80 * 48 / math.pi), 1))
+print(f"proximity radius from {source}: sparsity {sparsity:.3f}", file=sys.stderr)
+PY
+}
+
+recipe() {  # name: one agent's training run; needs what its --init / --seg-checkpoint names
+  case $1 in
+  dense) train dense --agent dense --out $R/dense --steps 6000;;
+  vehicle-seg) train vehicle-seg --agent vehicle-seg --out $R/vehicle-seg --steps 300;;
+  nmp) train nmp --agent nmp --out $R/nmp --steps 5000;;
+  sa-nmp) train sa-nmp-l25 --agent sa-nmp --out $R/sa-nmp-l25 --init $R/dense/last.pt \
+    --steps 3000 $SA --loss lambda_attention=2.5;;
+  road-mask) train road-mask --agent road-mask --out $R/road-mask --init $R/dense/last.pt \
+    --steps 3000;;
+  # vehicle mask dilated by 3 cells (3 m): its sparsity (~94%) then matches the paper's (93.6%)
+  vehicle-mask) train vehicle-mask --agent vehicle-mask --out $R/vehicle-mask \
+    --init $R/dense/last.pt --steps 3000 --seg-checkpoint $R/vehicle-seg/last.pt \
+    --model vehicle_dilation_px=3;;
+  proximity-mask)
+    local radius
+    radius=$(proximity_radius 2>> "$R/timing.txt")
+    train proximity-mask --agent proximity-mask --out $R/proximity-mask \
+      --init $R/dense/last.pt --steps 3000 --model proximity_radius_m=$radius;;
+  *) echo "unknown agent $1" >&2; exit 2;;
+  esac
+}
+
 case "${1:-}" in
 record)
   mkdir -p "$LOGS"
@@ -48,40 +89,40 @@ record)
   (python -m pad_sim.envs.record --scenario roundabout --seeds $SEEDS --out $LOGS --set duration_s=20
    python -m pad_sim.envs.record --scenario intersection --seeds $SEEDS --out $LOGS --set duration_s=20) &
   wait;;
-train)
+train)  # train [NAME ...]: the named runs one after another; no name: all, two at a time
   mkdir -p "$R"
-  train dense --agent dense --out $R/dense --steps 6000 &
-  (train vehicle-seg --agent vehicle-seg --out $R/vehicle-seg --steps 300
-   train nmp --agent nmp --out $R/nmp --steps 5000) &
+  shift
+  if [ $# -gt 0 ]; then
+    for name in "$@"; do recipe "$name"; done
+    exit 0
+  fi
+  recipe dense &
+  (recipe vehicle-seg; recipe nmp) &
   wait
-  train sa-nmp-l25 --agent sa-nmp --out $R/sa-nmp-l25 --init $R/dense/last.pt --steps 3000 $SA \
-    --loss lambda_attention=2.5 &
-  train road-mask --agent road-mask --out $R/road-mask --init $R/dense/last.pt --steps 3000 &
+  recipe sa-nmp & recipe road-mask &
   wait
-  # vehicle mask dilated by 3 cells (3 m): its sparsity (~94%) then matches the paper's (93.6%)
-  train vehicle-mask --agent vehicle-mask --out $R/vehicle-mask --init $R/dense/last.pt \
-    --steps 3000 --seg-checkpoint $R/vehicle-seg/last.pt --model vehicle_dilation_px=3 &
-  # the proximity disc covers SA-NMP's active share of the 80 m x 48 m grid
-  SA_RUN=$(best_sa_nmp)
-  RADIUS=$(python -c "import json,math; m=json.load(open('$R/$SA_RUN/summary.json'))['metrics']; \
-print(round(math.sqrt(max(1-m['val_sparsity'],0.01)*80*48/math.pi),1))")
-  echo "sa-nmp run $SA_RUN, proximity radius $RADIUS m" >> "$R/timing.txt"
-  train proximity-mask --agent proximity-mask --out $R/proximity-mask --init $R/dense/last.pt \
-    --steps 3000 --model proximity_radius_m=$RADIUS &
+  recipe vehicle-mask & recipe proximity-mask &
   wait
   echo "ALL DONE $(date -u +%FT%TZ)" >> "$R/timing.txt";;
-export)
+export)  # export [NAME ...]: every agent by default
   ex() {  # name, run, description: export with the full command chain that made the run
     python -m pad_sim.train.export --checkpoint $R/$2/last.pt --name $1 --evaluate \
-      --commands-file $R/commands.txt --data-command "$DATA" --data-seeds "highway, merge, roundabout, intersection $SEEDS, 20 s; validation = seeds with seed % 5 == 4" \
+      --commands-file $R/commands.txt --data-command "$DATA" \
+      --data-seeds "highway, merge, roundabout, intersection $SEEDS, 20 s; validation = seeds with seed % 5 == 4" \
       --description "$3"
   }
-  ex dense dense "SA-NMP backbone without a mask (dense pre-training of every masked variant)"
-  ex nmp nmp "the original NMP backbone (5 blocks, multi-scale concatenation at 1/4), CPU-sized"
-  ex road-mask road-mask "SA-NMP backbone gated by the drivable-area mask, fine-tuned from dense"
-  ex vehicle-mask vehicle-mask "SA-NMP backbone gated by a vehicle mask (dilated 3 m) from a separately trained LiDAR segmentation net, fine-tuned from dense"
-  ex sa-nmp "$(best_sa_nmp)" "SA-NMP: learned Gumbel-sigmoid attention gating the backbone, fine-tuned from dense"
-  ex proximity-mask proximity-mask "SA-NMP backbone gated by a disc around the ego sized to SA-NMP's sparsity, fine-tuned from dense";;
+  shift
+  for name in ${@:-dense nmp road-mask vehicle-mask sa-nmp proximity-mask}; do
+    case $name in
+    dense) ex dense dense "SA-NMP backbone without a mask (dense pre-training of every masked variant)";;
+    nmp) ex nmp nmp "the original NMP backbone (5 blocks, multi-scale concatenation at 1/4), CPU-sized";;
+    road-mask) ex road-mask road-mask "SA-NMP backbone gated by the drivable-area mask, fine-tuned from dense";;
+    vehicle-mask) ex vehicle-mask vehicle-mask "SA-NMP backbone gated by a vehicle mask (dilated 3 m) from a separately trained LiDAR segmentation net, fine-tuned from dense";;
+    sa-nmp) ex sa-nmp "$(best_sa_nmp)" "SA-NMP: learned Gumbel-sigmoid attention gating the backbone, fine-tuned from dense";;
+    proximity-mask) ex proximity-mask proximity-mask "SA-NMP backbone gated by a disc around the ego sized to SA-NMP's sparsity, fine-tuned from dense";;
+    *) echo "unknown agent $name" >&2; exit 2;;
+    esac
+  done;;
 *)
-  echo "usage: $0 record|train|export" >&2; exit 2;;
+  echo "usage: $0 record | train [NAME ...] | export [NAME ...]" >&2; exit 2;;
 esac
