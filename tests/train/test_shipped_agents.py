@@ -44,3 +44,19 @@ def test_training_seeds_are_disjoint_from_every_suite(name):
         suite = load_suite(suite_name)
         bench = {s for spec in suite.scenarios for s in suite.seeds(spec)}
         assert not train_seeds & bench, (name, suite_name, sorted(train_seeds & bench)[:5])
+
+
+def test_train_agents_script_names_its_choices(tmp_path):
+    """scripts/train_agents.sh (how the shipped weights were made) refuses what it does not know
+    with exit status 2 and says what it takes, before it trains or exports anything."""
+    import os
+    import subprocess
+
+    script = AGENTS_DIR.parent / "scripts" / "train_agents.sh"
+    env = dict(os.environ, RUNS=str(tmp_path / "runs"), LOGS=str(tmp_path / "logs"))
+    for args, says in ((["bogus"], "usage"), (["train", "sa-nmpp"], "unknown agent sa-nmpp"),
+                       (["export", "densee"], "unknown agent densee")):
+        p = subprocess.run(["bash", str(script), *args], capture_output=True, text=True,
+                           env=env, timeout=60)
+        assert p.returncode == 2 and says in p.stderr, (args, p.returncode, p.stderr)
+    assert not (tmp_path / "runs" / "sa-nmpp").exists()
