@@ -43,19 +43,18 @@ PY
 }
 
 proximity_radius() {  # disc radius [m] covering SA-NMP's active share of the 80 m x 48 m grid
-  python - "$R" <<'PY'
+  local source=agents/sa-nmp.toml  # the shipped sa-nmp (its card's whole-validation sparsity)
+  if compgen -G "$R/sa-nmp-*/summary.json" > /dev/null; then
+    source="$R/$(best_sa_nmp)/summary.json"  # this training's sa-nmp run (the one export picks)
+  fi
+  python - "$source" <<'PY'
 import json, math, sys, tomllib
 from pathlib import Path
-runs = sorted(Path(sys.argv[1]).glob("sa-nmp-*/summary.json"))
-if runs:  # this training's sa-nmp run (the one export picks)
-    best = min(runs, key=lambda p: (json.loads(p.read_text())["metrics"]["val_sparsity"] < 0.9,
-                                    json.loads(p.read_text())["metrics"]["val_plan_l2_3s_m"]))
-    sparsity, source = json.loads(best.read_text())["metrics"]["val_sparsity"], best
-else:  # the shipped sa-nmp (its card's whole-validation-split sparsity)
-    card = Path("agents/sa-nmp.toml")
-    sparsity, source = tomllib.loads(card.read_text())["metrics"]["val_sparsity"], card
+path = Path(sys.argv[1])
+text = path.read_text()
+sparsity = (json.loads(text) if path.suffix == ".json" else tomllib.loads(text))["metrics"]["val_sparsity"]
 print(round(math.sqrt(max(1 - sparsity, 0.01) * 80 * 48 / math.pi), 1))
-print(f"proximity radius from {source}: sparsity {sparsity:.3f}", file=sys.stderr)
+print(f"proximity radius from {path}: sparsity {sparsity:.3f}", file=sys.stderr)
 PY
 }
 

@@ -334,21 +334,25 @@ def paired_differences(records: Iterable[dict[str, Any]], *, reference: str = RE
     rows' intervals. Rows: agent, mode, metric, pairs, diff, diff_ci_low, diff_ci_high."""
     ok = {(r["agent"], r["mode"], r["scenario"], int(r["seed"])): r
           for r in sorted_records(records) if r["status"] == "ok"}
+    metric_of = {mode: metric for mode, metric, _, _ in PAIRED}
+    pairs: dict[tuple[str, str], tuple[list[float], list[float]]] = {}  # (agent, mode) -> d, w
+    for (agent, mode, scenario, seed), r in ok.items():  # canonical order: reproducible CIs
+        ref = ok.get((reference, mode, scenario, seed))
+        if agent == reference or mode not in metric_of or ref is None:
+            continue
+        metric = metric_of[mode]
+        v, v_ref = _num(r["metrics"].get(metric)), _num(ref["metrics"].get(metric))
+        if math.isfinite(v) and math.isfinite(v_ref):
+            diffs, weights = pairs.setdefault((agent, mode), ([], []))
+            diffs.append(v - v_ref)
+            weights.append((r["metrics"].get("frames") or 0.0) if mode == "open" else 1.0)
     agents = list(dict.fromkeys(a for a, *_ in ok if a != reference))
     out: list[dict[str, Any]] = []
     for agent in agents:
         for mode, metric, _, _ in PAIRED:
-            diffs, weights = [], []
-            for (a, m, scenario, seed), r in ok.items():
-                ref = ok.get((reference, mode, scenario, seed))
-                if a != agent or m != mode or ref is None:
-                    continue
-                v, v_ref = _num(r["metrics"].get(metric)), _num(ref["metrics"].get(metric))
-                if math.isfinite(v) and math.isfinite(v_ref):
-                    diffs.append(v - v_ref)
-                    weights.append((r["metrics"].get("frames") or 0.0) if mode == "open" else 1.0)
-            if not diffs:
+            if (agent, mode) not in pairs:
                 continue
+            diffs, weights = pairs[(agent, mode)]
             mean, lo, hi = M.bootstrap_ci(np.array(diffs), np.array(weights, dtype=np.float64))
             out.append(clean({"agent": agent, "mode": mode, "metric": metric,
                               "pairs": len(diffs), "diff": mean, "diff_ci_low": lo,
