@@ -10,7 +10,8 @@ Data flow (default grid: raster H=160, W=96 at 0.5 m/px):
       -> ``depth`` CrossScaleBlocks, each ``x + A * F(x * A)``      (B, width, H/2, W/2)
       -> down: 3x3 conv stride 2 + BN + ReLU                       (B, feature_width, H/4, W/4)
       -> detection header: cls_logits (B, A_n, H/4, W/4), reg (B, A_n, T+1, 6, H/4, W/4)
-      -> planning header: convs + 2 deconvs -> cost_volume (B, T, H, W)
+      -> planning header: conv (+ cell position and pooled-scene terms) + 2 deconvs + conv
+         -> cost_volume (B, T, H, W)
 
 ``backbone="nmp"`` replaces stem + blocks + down by :class:`~pad_sim.agents.nmp.NMPBackbone`.
 
@@ -98,6 +99,12 @@ class ModelConfig:
     """VehicleSegNet width."""
     nmp_widths: tuple[int, int, int, int] = (32, 64, 96, 128)
     """NMP backbone block widths at 1/2, 1/4, 1/8, 1/16."""
+    plan_context: bool = True
+    """Planning header adds, at every 1/4-res cell, an encoding of its ego-frame position and of
+    the scene's globally pooled features (see :class:`PlanningHeader`). Without it a cell's cost
+    sees only the backbone features near it: enough for a dense backbone, whose receptive field
+    covers the ego, but a static mask leaves far cells with stem features alone, which cannot
+    tell how far the cell is from the ego or how fast the ego goes."""
 
     def __post_init__(self) -> None:
         ints = (
@@ -155,6 +162,8 @@ class ModelConfig:
                 "ModelConfig.vehicle_dilation_px must be an int >= 0, "
                 f"got {self.vehicle_dilation_px}"
             )
+        if not isinstance(self.plan_context, bool):
+            raise ValueError(f"ModelConfig.plan_context must be a bool, got {self.plan_context!r}")
         if len(self.nmp_widths) != 4 or any(int(v) < 1 for v in self.nmp_widths):
             raise ValueError(
                 f"ModelConfig.nmp_widths must be 4 positive ints, got {self.nmp_widths}"
@@ -336,9 +345,24 @@ class DetectionHeader(nn.Module):
 
 
 class PlanningHeader(nn.Module):
-    """Features ``(B, Fc, H/4, W/4)`` -> cost volume ``(B, T, H, W)``: conv, 2 deconvs, conv."""
+    """Features ``(B, Fc, H/4, W/4)`` -> cost volume ``(B, T, H, W)``: conv, 2 deconvs, conv.
 
-    def __init__(self, *, in_channels: int, width: int, horizon: int) -> None:
+    With ``cell_xy`` (the ego-frame position of every 1/4-res cell, ``(h, w, 2)`` [m]) the trunk
+    output gains two terms before the deconvs, each a two-layer 1x1 MLP: one of the cell's
+    position (x, y scaled by ``position_scale_m``) and one of the features average- and
+    max-pooled over the whole grid, broadcast to every cell. Their last layers start at zero, so
+    a header initialised from one without them computes the same cost volume until trained.
+    """
+
+    def __init__(
+        self,
+        *,
+        in_channels: int,
+        width: int,
+        horizon: int,
+        cell_xy: np.ndarray | None = None,
+        position_scale_m: float = 32.0,
+    ) -> None:
         super().__init__()
         w2, w4 = max(width // 2, 1), max(width // 4, 1)
         self.net = nn.Sequential(
@@ -351,9 +375,27 @@ class PlanningHeader(nn.Module):
             nn.ReLU(inplace=True),
             nn.Conv2d(w4, horizon, 3, padding=1),
         )
+        self.position = self.scene = None
+        if cell_xy is not None:
+            xy = torch.from_numpy(np.asarray(cell_xy, np.float32) / position_scale_m)
+            self.register_buffer("cell_xy", xy.permute(2, 0, 1)[None], persistent=False)
+            self.position = _mlp(2, width)
+            self.scene = _mlp(2 * in_channels, width)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x)
+        h = self.net[0](x)
+        if self.position is not None:
+            pooled = torch.cat([x.mean((2, 3), keepdim=True), x.amax((2, 3), keepdim=True)], 1)
+            h = h + self.position(self.cell_xy.to(h.dtype)) + self.scene(pooled)
+        return self.net[1:](h)
+
+
+def _mlp(in_channels: int, width: int) -> nn.Sequential:
+    """1x1 conv, ReLU, 1x1 conv whose weights and bias start at zero."""
+    out = nn.Conv2d(width, width, 1)
+    nn.init.zeros_(out.weight)
+    nn.init.zeros_(out.bias)
+    return nn.Sequential(nn.Conv2d(in_channels, width, 1), nn.ReLU(inplace=True), out)
 
 
 # ----------------------------------------------------------------------------- the model
@@ -441,7 +483,10 @@ class SANMP(nn.Module):
             horizon=c.horizon,
         )
         self.planning = PlanningHeader(
-            in_channels=c.feature_width, width=c.head_width, horizon=c.horizon
+            in_channels=c.feature_width,
+            width=c.head_width,
+            horizon=c.horizon,
+            cell_xy=head_cell_centres(c) if c.plan_context else None,
         )
         self.generator: torch.Generator | None = None
         """Optional generator for the Gumbel noise (reproducible training); None = torch default."""

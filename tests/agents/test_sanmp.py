@@ -13,10 +13,12 @@ from pad_sim.agents.sanmp import (
     MASKS,
     SANMP,
     ModelConfig,
+    PlanningHeader,
     VehicleSegNet,
     anchor_boxes,
     decode_boxes,
     encode_boxes,
+    head_cell_centres,
     proximity_disc,
     road_mask,
 )
@@ -183,3 +185,52 @@ def test_bf16_autocast_forward() -> None:
         out = model(torch.rand(2, 7, 32, 32))
     m = out["mask"]
     assert ((m == 0) | (m == 1)).all() and torch.isfinite(out["cost_volume"].float()).all()
+
+
+def _headers(cfg: ModelConfig) -> tuple[PlanningHeader, PlanningHeader]:
+    """A header without and one with plan context, sharing every weight they both have."""
+    torch.manual_seed(0)
+    kw = dict(in_channels=cfg.feature_width, width=cfg.head_width, horizon=cfg.horizon)
+    plain = PlanningHeader(**kw).eval()
+    ctx = PlanningHeader(**kw, cell_xy=head_cell_centres(cfg)).eval()
+    missing = ctx.load_state_dict(plain.state_dict(), strict=False).missing_keys
+    assert missing and all(k.startswith(("position.", "scene.")) for k in missing)
+    return plain, ctx
+
+
+def test_plan_context_starts_as_the_plain_header() -> None:
+    # zero-initialised last layers: a header loaded from one without context computes the same
+    plain, ctx = _headers(tiny_config())
+    x = torch.rand(2, 8, 8, 8)
+    torch.testing.assert_close(ctx(x), plain(x), rtol=0, atol=0)
+
+
+def test_plan_context_sees_position_and_the_whole_scene() -> None:
+    plain, ctx = _headers(tiny_config())
+    for mlp in (ctx.position, ctx.scene):
+        torch.nn.init.normal_(mlp[2].weight, 0.0, 0.5)
+    # uniform features: the plain header's cost repeats with the 4-pixel period of its two
+    # stride-2 deconvs everywhere inside the padding border; with the position term it does not
+    x = torch.ones(1, 8, 8, 8)
+    for head, periodic in ((plain, True), (ctx, False)):
+        c = head(x)
+        a, b = c[..., 8:20, 8:20], c[..., 12:24, 12:24]  # clear of the padded border
+        assert torch.allclose(a, b, atol=1e-6) is periodic
+    # a change of the features at one corner cell reaches the far corner's cost only with context
+    y = x.clone()
+    y[..., 0, 0] = 3.0
+    far = (slice(None), slice(None), slice(-4, None), slice(-4, None))
+    torch.testing.assert_close(plain(y)[far], plain(x)[far], rtol=0, atol=0)
+    assert (ctx(y)[far] - ctx(x)[far]).abs().max() > 1e-3
+
+
+def test_plan_context_is_a_config_switch() -> None:
+    on, off = SANMP(config=tiny_config()), SANMP(config=tiny_config(plan_context=False))
+    assert on.planning.position is not None and off.planning.position is None
+    extra = set(on.state_dict()) - set(off.state_dict())
+    assert extra and all(k.startswith(("planning.position.", "planning.scene.")) for k in extra)
+    assert from_mapping(ModelConfig, {**to_dict(tiny_config()), "plan_context": False}) == (
+        tiny_config(plan_context=False)
+    )
+    with pytest.raises(ValueError, match="plan_context"):
+        tiny_config(plan_context=1)

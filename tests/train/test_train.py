@@ -253,3 +253,30 @@ def test_command_chain_follows_init_and_seg_checkpoints(tiny_logs, tmp_path):
     cmds.write_text(lines[2] + "\n")
     with pytest.raises(ValueError, match="no command line with --out"):
         command_chain(vm / "last.pt", cmds)
+
+
+def test_open_loop_checkpoints_script(tiny_logs, tmp_path):
+    """benchmarks/open_loop_checkpoints.py on a fresh checkpoint (subprocess, tiny budget). On the
+    synthetic logs every vehicle drives straight at constant speed: constant-velocity and the
+    expert replay the logged future, so both score L2 = 0 and each planner's paired difference
+    is its own L2."""
+    train(_args(tiny_logs, tmp_path / "run"))
+    out = tmp_path / "records.jsonl"
+    r = _run([sys.executable, str(REPO_ROOT / "benchmarks" / "open_loop_checkpoints.py"),
+              "--logs", str(tiny_logs), "--agent", "expert", "--checkpoint",
+              f"tiny={tmp_path / 'run' / 'last.pt'}", "--every", "2", "--out", str(out)])
+    assert r.returncode == 0, r.stderr[-3000:]
+    records = [json.loads(x) for x in out.read_text().splitlines()]
+    assert {x["agent"] for x in records} == {"constant-velocity", "expert", "tiny"}
+    by = {(x["agent"], x["seed"]): x["metrics"] for x in records}
+    for seed in (0, 4, 9):
+        assert by[("constant-velocity", seed)]["l2_3s"] == pytest.approx(0.0, abs=1e-3)
+        assert by[("expert", seed)]["l2_3s"] == pytest.approx(0.0, abs=1e-6)
+        assert by[("tiny", seed)]["frames"] == 3  # frames 0, 5, .., 25: every 2nd
+    tiny = [m for (a, _), m in by.items() if a == "tiny"]
+    mean = sum(m["l2_3s"] * m["frames"] for m in tiny) / sum(m["frames"] for m in tiny)
+    last = r.stdout.strip().splitlines()[-1]
+    assert last == f"worst_paired_l2_3s_diff_m: {mean:.3f}" and mean > 0.01
+    r = _run([sys.executable, str(REPO_ROOT / "benchmarks" / "open_loop_checkpoints.py"),
+              "--logs", str(tiny_logs), "--checkpoint", "no-path"])
+    assert r.returncode == 2 and "LABEL=PATH" in r.stderr
