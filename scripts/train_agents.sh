@@ -20,6 +20,8 @@ C="--logs $LOGS --batch-size 4 --workers 0 --threads 1 --checkpoint-every 200 --
 --log-every 50 --no-progress --lr 1e-3 --loss lambda_plan=0.05"
 DATA="for f in $FAMILIES; do python -m pad_sim.envs.record --scenario \$f --seeds $SEEDS --out $LOGS --set duration_s=20; done"
 SA="--model attention_init_logit=0.0 --attention-noise-end 0.0"
+NEG="--loss num_negatives=256"  # every run after the first dense stage (which used 64)
+D12=$R/dense-12k/last.pt  # the dense pre-training every masked variant is fine-tuned from
 
 train() {  # name, args...: one logged training run
   local name=$1; shift
@@ -28,6 +30,10 @@ train() {  # name, args...: one logged training run
   echo "START $name $(date -u +%FT%TZ)" >> "$R/timing.txt"
   python -m pad_sim.train "$@" $C > "$R/$name/train.log" 2>&1
   echo "END $name $(date -u +%FT%TZ)" >> "$R/timing.txt"
+}
+
+wait_for() {  # path: block until the other lane has written it (a run writes summary.json last)
+  until [ -e "$1" ]; do sleep 30; done
 }
 
 best_sa_nmp() {  # the sa-nmp run with val sparsity >= 0.90 and the lowest validation L2 at 3 s
@@ -60,22 +66,25 @@ PY
 
 recipe() {  # name: one agent's training run; needs what its --init / --seg-checkpoint names
   case $1 in
-  dense) train dense --agent dense --out $R/dense --steps 6000;;
+  # dense pre-training in two stages: 6,000 steps with the plain planning header and 64
+  # negatives, then 6,000 more with the header's position / scene context (its new layers start
+  # at zero, so the second stage starts from the first one's exact cost volume) and 256 negatives
+  dense) train dense --agent dense --out $R/dense --steps 6000 --model plan_context=false
+    train dense-12k --agent dense --out $R/dense-12k --init $R/dense/last.pt --steps 6000 $NEG;;
   vehicle-seg) train vehicle-seg --agent vehicle-seg --out $R/vehicle-seg --steps 300;;
-  nmp) train nmp --agent nmp --out $R/nmp --steps 5000;;
-  sa-nmp) train sa-nmp-l25 --agent sa-nmp --out $R/sa-nmp-l25 --init $R/dense/last.pt \
-    --steps 3000 $SA --loss lambda_attention=2.5;;
-  road-mask) train road-mask --agent road-mask --out $R/road-mask --init $R/dense/last.pt \
-    --steps 3000;;
+  nmp) train nmp --agent nmp --out $R/nmp --steps 6000 $NEG;;
+  sa-nmp) train sa-nmp-l25 --agent sa-nmp --out $R/sa-nmp-l25 --init $D12 \
+    --steps 3000 $SA --loss lambda_attention=2.5 $NEG;;
+  road-mask) train road-mask --agent road-mask --out $R/road-mask --init $D12 --steps 3000 $NEG;;
   # vehicle mask dilated by 3 cells (3 m): its sparsity (~94%) then matches the paper's (93.6%)
   vehicle-mask) train vehicle-mask --agent vehicle-mask --out $R/vehicle-mask \
-    --init $R/dense/last.pt --steps 3000 --seg-checkpoint $R/vehicle-seg/last.pt \
-    --model vehicle_dilation_px=3;;
+    --init $D12 --steps 3000 --seg-checkpoint $R/vehicle-seg/last.pt \
+    --model vehicle_dilation_px=3 $NEG;;
   proximity-mask)
     local radius
     radius=$(proximity_radius 2>> "$R/timing.txt")
     train proximity-mask --agent proximity-mask --out $R/proximity-mask \
-      --init $R/dense/last.pt --steps 3000 --model proximity_radius_m=$radius;;
+      --init $D12 --steps 3000 --model proximity_radius_m=$radius $NEG;;
   *) echo "unknown agent $1" >&2; exit 2;;
   esac
 }
@@ -95,12 +104,10 @@ train)  # train [NAME ...]: the named runs one after another; no name: all, two 
     for name in "$@"; do recipe "$name"; done
     exit 0
   fi
-  recipe dense &
-  (recipe vehicle-seg; recipe nmp) &
-  wait
-  recipe sa-nmp & recipe road-mask &
-  wait
-  recipe vehicle-mask & recipe proximity-mask &
+  # two lanes; proximity-mask sizes its disc from sa-nmp's sparsity, so it runs last
+  (recipe dense; recipe sa-nmp; recipe vehicle-mask) &
+  (recipe vehicle-seg; recipe nmp; wait_for "$R/dense-12k/summary.json"; recipe road-mask
+   wait_for "$R/sa-nmp-l25/summary.json"; recipe proximity-mask) &
   wait
   echo "ALL DONE $(date -u +%FT%TZ)" >> "$R/timing.txt";;
 export)  # export [NAME ...]: every agent by default
@@ -113,7 +120,7 @@ export)  # export [NAME ...]: every agent by default
   shift
   for name in ${@:-dense nmp road-mask vehicle-mask sa-nmp proximity-mask}; do
     case $name in
-    dense) ex dense dense "SA-NMP backbone without a mask (dense pre-training of every masked variant)";;
+    dense) ex dense dense-12k "SA-NMP backbone without a mask (dense pre-training of every masked variant)";;
     nmp) ex nmp nmp "the original NMP backbone (5 blocks, multi-scale concatenation at 1/4), CPU-sized";;
     road-mask) ex road-mask road-mask "SA-NMP backbone gated by the drivable-area mask, fine-tuned from dense";;
     vehicle-mask) ex vehicle-mask vehicle-mask "SA-NMP backbone gated by a vehicle mask (dilated 3 m) from a separately trained LiDAR segmentation net, fine-tuned from dense";;
