@@ -2,7 +2,7 @@
 # Train and export every shipped learned agent, exactly as agents/*.toml record it.
 #
 #   scripts/train_agents.sh record     # expert logs -> data/logs-v3 (~10 min on 2 cores)
-#   scripts/train_agents.sh train      # all agents -> runs/agents (~65 min on 2 cores)
+#   scripts/train_agents.sh train      # all agents -> runs/agents (~2 h on 2 cores)
 #   scripts/train_agents.sh train dense vehicle-seg   # named runs, one after another
 #   scripts/train_agents.sh export     # runs/agents -> agents/<name>.{pt,toml}, with validation
 #   scripts/train_agents.sh export sa-nmp   # one agent
