@@ -73,8 +73,9 @@ recipe() {  # name: one agent's training run; needs what its --init / --seg-chec
     train dense-12k --agent dense --out $R/dense-12k --init $R/dense/last.pt --steps 6000 $NEG;;
   vehicle-seg) train vehicle-seg --agent vehicle-seg --out $R/vehicle-seg --steps 300;;
   nmp) train nmp --agent nmp --out $R/nmp --steps 6000 $NEG;;
-  sa-nmp) train sa-nmp-l25 --agent sa-nmp --out $R/sa-nmp-l25 --init $D12 \
-    --steps 3000 $SA --loss lambda_attention=2.5 $NEG;;
+  # lambda_attention 4.0: from this dense, 2.5 stopped at 89.3% validation sparsity (L2 2.54 m)
+  sa-nmp) train sa-nmp-l40 --agent sa-nmp --out $R/sa-nmp-l40 --init $D12 \
+    --steps 3000 $SA --loss lambda_attention=4.0 $NEG;;
   road-mask) train road-mask --agent road-mask --out $R/road-mask --init $D12 --steps 3000 $NEG;;
   # vehicle mask dilated by 3 cells (3 m): its sparsity (~94%) then matches the paper's (93.6%)
   vehicle-mask) train vehicle-mask --agent vehicle-mask --out $R/vehicle-mask \
@@ -107,7 +108,7 @@ train)  # train [NAME ...]: the named runs one after another; no name: all, two 
   # two lanes; proximity-mask sizes its disc from sa-nmp's sparsity, so it runs last
   (recipe dense; recipe sa-nmp; recipe vehicle-mask) &
   (recipe vehicle-seg; recipe nmp; wait_for "$R/dense-12k/summary.json"; recipe road-mask
-   wait_for "$R/sa-nmp-l25/summary.json"; recipe proximity-mask) &
+   wait_for "$R/sa-nmp-l40/summary.json"; recipe proximity-mask) &
   wait
   echo "ALL DONE $(date -u +%FT%TZ)" >> "$R/timing.txt";;
 export)  # export [NAME ...]: every agent by default
