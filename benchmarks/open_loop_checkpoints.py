@@ -3,13 +3,14 @@
 Scores each planner exactly as ``python -m pad_sim.bench --mode open`` does (observe a logged
 planning frame, plan, compare with what the expert did in the next 3 s), on every ``--every``-th
 scored frame of each log, and pairs it with ``constant-velocity`` on the same frames: mean
-difference and a paired bootstrap 95% CI over logs (:func:`pad_sim.bench.report.paired_differences`),
-overall and per scenario family. This is how a checkpoint is judged before it is exported and
-benchmarked; the logs are a bench run's ``logs/`` folder (its expert logs, re-recorded
-deterministically by ``--resume``) or any folder that ``python -m pad_sim.envs.record`` wrote.
+difference and a paired bootstrap 95% CI over logs
+(:func:`pad_sim.bench.report.paired_differences`), overall and per scenario family. This is
+how a checkpoint is judged before it is exported and benchmarked; the logs are a bench run's
+``logs/`` folder (its expert logs, re-recorded deterministically by ``--resume``) or any folder
+that ``python -m pad_sim.envs.record`` wrote.
 
     python benchmarks/open_loop_checkpoints.py --logs benchmarks/results/main/logs \\
-        --agent dense --checkpoint dense-12k=runs/exp/b/last.pt --every 2
+        --agent dense --checkpoint dense-12k=runs/agents/dense-12k/last.pt --every 2
     python benchmarks/open_loop_checkpoints.py --logs LOGS --agent sa-nmp --limit 4 --every 8
 
 ``--agent NAME`` is a registered agent (shipped card); ``--checkpoint LABEL=PATH`` a training
@@ -103,8 +104,8 @@ def main(argv: list[str] | None = None) -> float:
         Path(args.out).write_text("".join(json.dumps(r) + "\n" for r in records))
 
     families = [f for f in FAMILY_ORDER if any(r["scenario"] == f for r in records)]
-    print(f"| planner | L2 at 3 s [m] | minus `{REFERENCE_AGENT}` [95% CI] | "
-          + " | ".join(families) + " |")
+    print(f"| planner | L2 at 3 s [m] | all: minus `{REFERENCE_AGENT}` [95% CI] | "
+          + " | ".join(f"{f}: minus" for f in families) + " |")
     print("|---|---|---|" + "---|" * len(families))
     worst = -np.inf
     for label in planners:
