@@ -28,7 +28,6 @@ from pathlib import Path
 
 import numpy as np
 
-from pad_sim.bench import metrics as M
 from pad_sim.bench.report import REFERENCE_AGENT, paired_differences
 
 FAMILY_ORDER = ("highway", "merge", "roundabout", "intersection")
@@ -49,22 +48,21 @@ def checkpoint_agent(path: str):
 
 def score_log(agent, path: Path, every: int) -> dict:
     """Open-loop record (as the bench writes it) of ``agent`` on every ``every``-th frame."""
-    from pad_sim.envs.frames import FrameCache, observe
+    from pad_sim.bench.runner import open_loop_metrics
     from pad_sim.episode_log import load
     from pad_sim.train.dataset import env_config_of
 
     log = load(path)
-    cfg, geometry, cache = env_config_of(log), M.MapIndex.build(log), FrameCache()
-    frames = []
-    for i, step in enumerate(M.open_loop_steps(log)[::every]):
-        obs, info = observe(log, int(step), cfg, cache)
-        if agent.privileged and "expert_plan" not in info:
-            info = dict(info, expert_plan=info["labels"]["expert_future"])
-        if i == 0:
-            agent.reset(info)
-        frames.append(M.open_loop_frame(log, int(step), agent.act(obs, info), geometry))
     return {"mode": "open", "scenario": str(log.meta["scenario"]), "seed": int(log.meta["seed"]),
-            "status": "ok", "metrics": M.open_loop_log_metrics(frames)}
+            "status": "ok", "metrics": open_loop_metrics(log, env_config_of(log), agent,
+                                                         every=every)}
+
+
+def mean_l2(records: list[dict]) -> float:
+    """Frame-weighted mean L2 at 3 s of open-loop records (as the bench rows weight them)."""
+    l2 = np.array([r["metrics"]["l2_3s"] for r in records])
+    w = np.array([r["metrics"]["frames"] for r in records])
+    return float((l2 * w).sum() / w.sum())
 
 
 def main(argv: list[str] | None = None) -> float:
@@ -107,25 +105,20 @@ def main(argv: list[str] | None = None) -> float:
     print(f"| planner | L2 at 3 s [m] | all: minus `{REFERENCE_AGENT}` [95% CI] | "
           + " | ".join(f"{f}: minus" for f in families) + " |")
     print("|---|---|---|" + "---|" * len(families))
-    worst = -np.inf
+    paired = {}  # scope (None: all logs, else a family) -> agent -> paired open-loop row
+    for scope in [None, *families]:
+        subset = [r for r in records if scope is None or r["scenario"] == scope]
+        paired[scope] = {d["agent"]: d for d in paired_differences(subset) if d["mode"] == "open"}
     for label in planners:
+        cells = [f"{d['diff']:+.2f} [{d['diff_ci_low']:+.2f}, {d['diff_ci_high']:+.2f}]"
+                 for d in (paired[scope][label] for scope in [None, *families])]
         mine = [r for r in records if r["agent"] == label]
-        l2 = np.array([r["metrics"]["l2_3s"] for r in mine])
-        w = np.array([r["metrics"]["frames"] for r in mine])
-        cells = []
-        for scope in [None, *families]:
-            subset = [r for r in records if scope is None or r["scenario"] == scope]
-            d = [x for x in paired_differences(subset) if x["agent"] == label
-                 and x["mode"] == "open"][0]
-            cells.append(f"{d['diff']:+.2f} [{d['diff_ci_low']:+.2f}, {d['diff_ci_high']:+.2f}]")
-            if scope is None:
-                worst = max(worst, d["diff"])
-        print(f"| `{label}` | {float((l2 * w).sum() / w.sum()):.2f} | " + " | ".join(cells) + " |")
+        print(f"| `{label}` | {mean_l2(mine):.2f} | " + " | ".join(cells) + " |")
     ref = [r for r in records if r["agent"] == REFERENCE_AGENT]
-    l2 = np.array([r["metrics"]["l2_3s"] for r in ref])
-    w = np.array([r["metrics"]["frames"] for r in ref])
-    print(f"`{REFERENCE_AGENT}` L2 at 3 s: {float((l2 * w).sum() / w.sum()):.2f} m "
-          f"({int(w.sum())} frames of {len(logs)} logs, every {args.every})")
+    print(f"`{REFERENCE_AGENT}` L2 at 3 s: {mean_l2(ref):.2f} m "
+          f"({int(sum(r['metrics']['frames'] for r in ref))} frames of {len(logs)} logs, "
+          f"every {args.every})")
+    worst = max(paired[None][label]["diff"] for label in planners)
     print(f"worst_paired_l2_3s_diff_m: {worst:.3f}")
     return float(worst)
 

@@ -32,10 +32,6 @@ train() {  # name, args...: one logged training run
   echo "END $name $(date -u +%FT%TZ)" >> "$R/timing.txt"
 }
 
-wait_for() {  # path: block until the other lane has written it (a run writes summary.json last)
-  until [ -e "$1" ]; do sleep 30; done
-}
-
 best_sa_nmp() {  # the sa-nmp run with val sparsity >= 0.90 and the lowest validation L2 at 3 s
   python - "$R" <<'PY'
 import json, sys
@@ -105,10 +101,13 @@ train)  # train [NAME ...]: the named runs one after another; no name: all, two 
     for name in "$@"; do recipe "$name"; done
     exit 0
   fi
-  # two lanes; proximity-mask sizes its disc from sa-nmp's sparsity, so it runs last
-  (recipe dense; recipe sa-nmp; recipe vehicle-mask) &
-  (recipe vehicle-seg; recipe nmp; wait_for "$R/dense-12k/summary.json"; recipe road-mask
-   wait_for "$R/sa-nmp-l40/summary.json"; recipe proximity-mask) &
+  recipe dense &
+  (recipe vehicle-seg; recipe nmp) &
+  wait
+  recipe sa-nmp & recipe road-mask &
+  wait
+  # proximity-mask sizes its disc from sa-nmp's sparsity, so it comes after it
+  recipe vehicle-mask & recipe proximity-mask &
   wait
   echo "ALL DONE $(date -u +%FT%TZ)" >> "$R/timing.txt";;
 export)  # export [NAME ...]: every agent by default

@@ -194,23 +194,32 @@ def episode_task(task: EpisodeTask) -> dict[str, Any]:
 
 def _open_loop(task: EpisodeTask, agent, meter: _AgentMeter):
     """Score the agent on every scored planning frame of the expert log."""
-    from pad_sim.envs.frames import FrameCache, observe
-
     log = load(task.log_path)
     cfg = env_config(task.family, dict(task.env))
+    return open_loop_metrics(log, cfg, agent, after_plan=meter.add), _config(task, log)
+
+
+def open_loop_metrics(log: EpisodeLog, cfg, agent, *, every: int = 1,
+                      after_plan: Callable[[Any], None] | None = None) -> dict[str, float]:
+    """Open-loop metrics of ``agent`` on every ``every``-th scored planning frame of an expert
+    ``log`` (observed with the env config ``cfg``): :func:`metrics.open_loop_log_metrics`.
+    ``after_plan(agent)`` runs after each plan (the runner's timing and compute meter)."""
+    from pad_sim.envs.frames import FrameCache, observe
+
     geometry = M.MapIndex.build(log)
     cache = FrameCache()  # one per log
     frames = []
-    for i, step in enumerate(M.open_loop_steps(log)):
+    for i, step in enumerate(M.open_loop_steps(log)[::every]):
         obs, info = observe(log, int(step), cfg, cache)
         if agent.privileged and "expert_plan" not in info:
             info = dict(info, expert_plan=info["labels"]["expert_future"])
         if i == 0:
             agent.reset(info)
         plan = agent.act(obs, info)
-        meter.add(agent)
+        if after_plan is not None:
+            after_plan(agent)
         frames.append(M.open_loop_frame(log, int(step), plan, geometry))
-    return M.open_loop_log_metrics(frames), _config(task, log)
+    return M.open_loop_log_metrics(frames)
 
 
 def _closed_loop(task: EpisodeTask, agent, meter: _AgentMeter):
