@@ -2,8 +2,9 @@
 # Train and export every shipped learned agent, exactly as agents/*.toml record it.
 #
 #   scripts/train_agents.sh record     # expert logs -> data/logs-v3 (~10 min on 2 cores)
-#   scripts/train_agents.sh train      # all agents -> runs/agents (~2 h on 2 cores)
-#   scripts/train_agents.sh train dense vehicle-seg   # named runs, one after another
+#   scripts/train_agents.sh train      # all agents -> runs/agents (~2.5 h on 2 cores)
+#   scripts/train_agents.sh train dense vehicle-seg   # named recipes, one after another
+#   scripts/train_agents.sh train ego-dense           # one stage: ego-NAME is the last stage of NAME
 #   scripts/train_agents.sh export     # runs/agents -> agents/<name>.{pt,toml}, with validation
 #   scripts/train_agents.sh export sa-nmp   # one agent
 #
@@ -22,6 +23,10 @@ DATA="for f in $FAMILIES; do python -m pad_sim.envs.record --scenario \$f --seed
 SA="--model attention_init_logit=0.0 --attention-noise-end 0.0"
 NEG="--loss num_negatives=256"  # every run after the first dense stage (which used 64)
 D12=$R/dense-12k/last.pt  # the dense pre-training every masked variant is fine-tuned from
+OLD="--model plan_ego=false"  # the stages before the ego stage: the header without ego input
+# The last stage of every agent: 1,200 steps with the planning header's ego-motion input
+# (ModelConfig.plan_ego; its new layers start at zero, so each starts from its run's cost volume)
+EGO="--steps 1200 $NEG"
 
 train() {  # name, args...: one logged training run
   local name=$1; shift
@@ -65,23 +70,43 @@ recipe() {  # name: one agent's training run; needs what its --init / --seg-chec
   # dense pre-training in two stages: 6,000 steps with the plain planning header and 64
   # negatives, then 6,000 more with the header's position / scene context (its new layers start
   # at zero, so the second stage starts from the first one's exact cost volume) and 256 negatives
-  dense) train dense --agent dense --out $R/dense --steps 6000 --model plan_context=false
-    train dense-12k --agent dense --out $R/dense-12k --init $R/dense/last.pt --steps 6000 $NEG;;
+  dense) train dense --agent dense --out $R/dense --steps 6000 --model plan_context=false $OLD
+    train dense-12k --agent dense --out $R/dense-12k --init $R/dense/last.pt --steps 6000 $NEG $OLD
+    recipe ego-dense;;
+  ego-dense) train ego-dense --agent dense --out $R/ego-dense --init $D12 $EGO;;
   vehicle-seg) train vehicle-seg --agent vehicle-seg --out $R/vehicle-seg --steps 300;;
-  nmp) train nmp --agent nmp --out $R/nmp --steps 6000 $NEG;;
+  nmp) train nmp --agent nmp --out $R/nmp --steps 6000 $NEG $OLD; recipe ego-nmp;;
+  ego-nmp) train ego-nmp --agent nmp --out $R/ego-nmp --init $R/nmp/last.pt $EGO;;
   # lambda_attention 4.0: from this dense, 2.5 stopped at 89.3% validation sparsity (L2 2.54 m)
   sa-nmp) train sa-nmp-l40 --agent sa-nmp --out $R/sa-nmp-l40 --init $D12 \
-    --steps 3000 $SA --loss lambda_attention=4.0 $NEG;;
-  road-mask) train road-mask --agent road-mask --out $R/road-mask --init $D12 --steps 3000 $NEG;;
+    --steps 3000 $SA --loss lambda_attention=4.0 $NEG $OLD
+    recipe ego-sa-nmp;;
+  ego-sa-nmp) train ego-sa-nmp --agent sa-nmp --out $R/ego-sa-nmp \
+    --init $R/sa-nmp-l40/last.pt $SA --loss lambda_attention=4.0 $EGO;;
+  road-mask) train road-mask --agent road-mask --out $R/road-mask --init $D12 --steps 3000 \
+    $NEG $OLD
+    recipe ego-road-mask;;
+  ego-road-mask) train ego-road-mask --agent road-mask --out $R/ego-road-mask \
+    --init $R/road-mask/last.pt $EGO;;
   # vehicle mask dilated by 3 cells (3 m): its sparsity (~94%) then matches the paper's (93.6%)
   vehicle-mask) train vehicle-mask --agent vehicle-mask --out $R/vehicle-mask \
     --init $D12 --steps 3000 --seg-checkpoint $R/vehicle-seg/last.pt \
-    --model vehicle_dilation_px=3 $NEG;;
+    --model vehicle_dilation_px=3 $NEG $OLD
+    recipe ego-vehicle-mask;;
+  ego-vehicle-mask) train ego-vehicle-mask --agent vehicle-mask --out $R/ego-vehicle-mask \
+    --init $R/vehicle-mask/last.pt --seg-checkpoint $R/vehicle-seg/last.pt \
+    --model vehicle_dilation_px=3 $EGO;;
   proximity-mask)
     local radius
     radius=$(proximity_radius 2>> "$R/timing.txt")
     train proximity-mask --agent proximity-mask --out $R/proximity-mask \
-      --init $D12 --steps 3000 --model proximity_radius_m=$radius $NEG;;
+      --init $D12 --steps 3000 --model proximity_radius_m=$radius $NEG $OLD
+    recipe ego-proximity-mask;;
+  ego-proximity-mask)
+    local radius
+    radius=$(proximity_radius 2>> "$R/timing.txt")
+    train ego-proximity-mask --agent proximity-mask --out $R/ego-proximity-mask \
+      --init $R/proximity-mask/last.pt --model proximity_radius_m=$radius $EGO;;
   *) echo "unknown agent $1" >&2; exit 2;;
   esac
 }
@@ -120,12 +145,12 @@ export)  # export [NAME ...]: every agent by default
   shift
   for name in ${@:-dense nmp road-mask vehicle-mask sa-nmp proximity-mask}; do
     case $name in
-    dense) ex dense dense-12k "SA-NMP backbone without a mask (dense pre-training of every masked variant)";;
-    nmp) ex nmp nmp "the original NMP backbone (5 blocks, multi-scale concatenation at 1/4), CPU-sized";;
-    road-mask) ex road-mask road-mask "SA-NMP backbone gated by the drivable-area mask, fine-tuned from dense";;
-    vehicle-mask) ex vehicle-mask vehicle-mask "SA-NMP backbone gated by a vehicle mask (dilated 3 m) from a separately trained LiDAR segmentation net, fine-tuned from dense";;
-    sa-nmp) ex sa-nmp "$(best_sa_nmp)" "SA-NMP: learned Gumbel-sigmoid attention gating the backbone, fine-tuned from dense";;
-    proximity-mask) ex proximity-mask proximity-mask "SA-NMP backbone gated by a disc around the ego sized to SA-NMP's sparsity, fine-tuned from dense";;
+    dense) ex dense ego-dense "SA-NMP backbone without a mask (dense pre-training of every masked variant)";;
+    nmp) ex nmp ego-nmp "the original NMP backbone (5 blocks, multi-scale concatenation at 1/4), CPU-sized";;
+    road-mask) ex road-mask ego-road-mask "SA-NMP backbone gated by the drivable-area mask, fine-tuned from dense";;
+    vehicle-mask) ex vehicle-mask ego-vehicle-mask "SA-NMP backbone gated by a vehicle mask (dilated 3 m) from a separately trained LiDAR segmentation net, fine-tuned from dense";;
+    sa-nmp) ex sa-nmp ego-sa-nmp "SA-NMP: learned Gumbel-sigmoid attention gating the backbone, fine-tuned from dense";;
+    proximity-mask) ex proximity-mask ego-proximity-mask "SA-NMP backbone gated by a disc around the ego sized to SA-NMP's sparsity, fine-tuned from dense";;
     *) echo "unknown agent $name" >&2; exit 2;;
     esac
   done;;

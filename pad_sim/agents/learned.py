@@ -289,8 +289,10 @@ class LearnedAgent(Agent):
         self._stats: dict[str, float] = {}
 
     @torch.inference_mode()
-    def forward(self, obs: np.ndarray) -> dict[str, torch.Tensor | None]:
-        """Model outputs for one observation ``(C, H, W)`` (batch of 1)."""
+    def forward(self, obs: np.ndarray, ego_state: tuple[float, float]
+                ) -> dict[str, torch.Tensor | None]:
+        """Model outputs for one observation ``(C, H, W)`` (batch of 1) and the ego's
+        ``(speed [m/s], curvature [1/m])`` (used by models with ``plan_ego``)."""
         obs = np.asarray(obs, dtype=np.float32)
         want = (self.config.in_channels, *self.config.grid.shape)
         if obs.shape != want:
@@ -302,16 +304,16 @@ class LearnedAgent(Agent):
         t0 = time.perf_counter()
         feats, mask, logits = self.model.features(x, blocks_runner=self.blocks_runner)
         self.last_backbone_latency_s = time.perf_counter() - t0
-        return self.model.heads(feats, mask, logits)
+        ego = torch.tensor([ego_state], dtype=torch.float32)
+        return self.model.heads(feats, mask, logits, ego_state=ego)
 
     def plan(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         from pad_sim.cost_volume import select
 
-        out = self.forward(obs)
+        ego = (float(info["ego_speed_mps"]), float(info.get("ego_curvature_1pm", 0.0)))
+        out = self.forward(obs, ego)
         cv = out["cost_volume"][0].float().numpy()  # (T, H, W)
-        trajs = self.sampler.sample(
-            float(info["ego_speed_mps"]), float(info.get("ego_curvature_1pm", 0.0))
-        )
+        trajs = self.sampler.sample(*ego)
         # Waypoints past the grid (3 s at highway speed reach ~90 m, the grid 64 m) read the
         # border value, exactly as the training loss looks costs up (losses.lookup_costs).
         best, _costs = select(cv, trajs, self.config.grid, out_of_grid_cost=None)

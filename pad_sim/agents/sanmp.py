@@ -40,7 +40,7 @@ from torch import nn
 from pad_sim.agents.attention import AttentionUNet, gumbel_sigmoid
 from pad_sim.agents.blocks import SCALES, ConvBNReLU, CrossScaleBlock
 from pad_sim.agents.nmp import NMPBackbone
-from pad_sim.conventions import PLAN_STEPS
+from pad_sim.conventions import PLAN_DT_S, PLAN_STEPS
 from pad_sim.grid import GridSpec
 
 MASKS = ("learned", "none", "road", "vehicle", "proximity")
@@ -105,6 +105,16 @@ class ModelConfig:
     sees only the backbone features near it: enough for a dense backbone, whose receptive field
     covers the ego, but a static mask leaves far cells with stem features alone, which cannot
     tell how far the cell is from the ego or how fast the ego goes."""
+    plan_ego: bool = True
+    """Planning header also takes the ego's own motion state, ``ego_state = (speed [m/s],
+    curvature [1/m])`` per frame, through a two-layer 1x1 MLP at every 1/4-res cell of the
+    speed, the curvature and the cell's offsets from the constant-velocity poses at t = 1..T
+    (see :meth:`PlanningHeader.ego_features`). The raster shows the ego's motion only as the
+    ``ego_history`` footprints around the ego, which reach a far cell's cost through the
+    backbone's receptive field; a static mask cuts that path (and the vehicle mask does not
+    even cover the ego, whom the LiDAR never sees), so those models planned blind to their own
+    speed: too slow on highways, too fast where the expert slows to merge. Needs
+    ``plan_context``."""
 
     def __post_init__(self) -> None:
         ints = (
@@ -162,8 +172,11 @@ class ModelConfig:
                 "ModelConfig.vehicle_dilation_px must be an int >= 0, "
                 f"got {self.vehicle_dilation_px}"
             )
-        if not isinstance(self.plan_context, bool):
-            raise ValueError(f"ModelConfig.plan_context must be a bool, got {self.plan_context!r}")
+        for name in ("plan_context", "plan_ego"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"ModelConfig.{name} must be a bool, got {getattr(self, name)!r}")
+        if self.plan_ego and not self.plan_context:
+            raise ValueError("ModelConfig.plan_ego needs plan_context=True (the cell positions)")
         if len(self.nmp_widths) != 4 or any(int(v) < 1 for v in self.nmp_widths):
             raise ValueError(
                 f"ModelConfig.nmp_widths must be 4 positive ints, got {self.nmp_widths}"
@@ -350,8 +363,11 @@ class PlanningHeader(nn.Module):
     With ``cell_xy`` (the ego-frame position of every 1/4-res cell, ``(h, w, 2)`` [m]) the trunk
     output gains two terms before the deconvs, each a two-layer 1x1 MLP: one of the cell's
     position (x, y scaled by ``position_scale_m``) and one of the features average- and
-    max-pooled over the whole grid, broadcast to every cell. Their last layers start at zero, so
-    a header initialised from one without them computes the same cost volume until trained.
+    max-pooled over the whole grid, broadcast to every cell. With ``ego_state=True`` a third
+    one takes, per cell, the ego's speed and curvature (the ``ego_state`` ``(B, 2)`` passed to
+    forward) and the cell's offsets from the constant-velocity poses (:meth:`ego_features`). Their
+    last layers start at zero, so a header initialised from one without them computes the same
+    cost volume until trained.
     """
 
     def __init__(
@@ -361,7 +377,11 @@ class PlanningHeader(nn.Module):
         width: int,
         horizon: int,
         cell_xy: np.ndarray | None = None,
+        ego_state: bool = False,
         position_scale_m: float = 32.0,
+        speed_scale_mps: float = 20.0,
+        curvature_scale_m: float = 10.0,
+        offset_scale_m: float = 8.0,
     ) -> None:
         super().__init__()
         w2, w4 = max(width // 2, 1), max(width // 4, 1)
@@ -375,19 +395,66 @@ class PlanningHeader(nn.Module):
             nn.ReLU(inplace=True),
             nn.Conv2d(w4, horizon, 3, padding=1),
         )
-        self.position = self.scene = None
+        self.position = self.scene = self.ego = None
+        if ego_state and cell_xy is None:
+            raise ValueError("PlanningHeader: ego_state needs cell_xy")
         if cell_xy is not None:
             xy = torch.from_numpy(np.asarray(cell_xy, np.float32) / position_scale_m)
             self.register_buffer("cell_xy", xy.permute(2, 0, 1)[None], persistent=False)
             self.position = _mlp(2, width)
             self.scene = _mlp(2 * in_channels, width)
+        if ego_state:
+            times = torch.as_tensor(PLAN_DT_S * np.arange(1, horizon + 1), dtype=torch.float32)
+            self.register_buffer("times_s", times, persistent=False)
+            self.position_scale_m = position_scale_m
+            self.speed_scale_mps = speed_scale_mps
+            self.curvature_scale_m = curvature_scale_m
+            self.offset_scale_m = offset_scale_m
+            self.ego = _mlp(4 + 2 * horizon, width)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, ego_state: torch.Tensor | None = None) -> torch.Tensor:
+        """``x`` the features; ``ego_state`` ``(B, 2)`` (speed [m/s], curvature [1/m]), required
+        exactly when the header was built with ``ego_state=True``."""
+        if (ego_state is None) != (self.ego is None):
+            want = "needs" if self.ego is not None else "was built without"
+            raise ValueError(f"PlanningHeader {want} ego_state (B, 2) = (speed, curvature)")
         h = self.net[0](x)
         if self.position is not None:
             pooled = torch.cat([x.mean((2, 3), keepdim=True), x.amax((2, 3), keepdim=True)], 1)
-            h = h + self.position(self.cell_xy.to(h.dtype)) + self.scene(pooled)
+            xy = self.cell_xy.to(h.dtype)
+            h = h + self.position(xy) + self.scene(pooled)
+            if self.ego is not None:
+                if ego_state.shape != (x.shape[0], 2) or not torch.isfinite(ego_state).all():
+                    raise ValueError(
+                        f"PlanningHeader: ego_state must be finite ({x.shape[0]}, 2), "
+                        f"got {tuple(ego_state.shape)}"
+                    )
+                h = h + self.ego(self.ego_features(ego_state).to(h.dtype))
         return self.net[1:](h)
+
+    def ego_features(self, ego_state: torch.Tensor) -> torch.Tensor:
+        """``(B, 4 + 2T, h, w)`` float32 input of the ``ego`` MLP at every 1/4-res cell: cell
+        (x, y) / ``position_scale_m``, speed / ``speed_scale_mps``, curvature *
+        ``curvature_scale_m``, then for each t = 1..T the cell's (x, y) offset from where the ego
+        would be at t keeping its speed and curvature (an arc from the origin, heading 0), over
+        ``offset_scale_m``. The offsets let a cost ask "ahead of or behind constant velocity?"
+        without deriving it from speed and position."""
+        state = ego_state.float()
+        v, k = state[:, :1].clamp_min(0.0), state[:, 1:]
+        s = v * self.times_s  # (B, T) arc length
+        half = 0.5 * k * s
+        cv_x = s * torch.sinc(2 * half / math.pi)  # sin(ks) / k, exact at k = 0
+        cv_y = s * half * torch.sinc(half / math.pi) ** 2  # (1 - cos(ks)) / k
+        xy = self.cell_xy.float() * self.position_scale_m  # (1, 2, h, w) [m]
+        b, hh, ww = state.shape[0], xy.shape[2], xy.shape[3]
+        off_x = (xy[:, :1] - cv_x[:, :, None, None]) / self.offset_scale_m
+        off_y = (xy[:, 1:] - cv_y[:, :, None, None]) / self.offset_scale_m
+        scalars = torch.cat([v / self.speed_scale_mps, k * self.curvature_scale_m], 1)
+        return torch.cat([
+            xy.expand(b, -1, -1, -1) / self.position_scale_m,
+            scalars[:, :, None, None].expand(-1, -1, hh, ww),
+            off_x, off_y,
+        ], 1)
 
 
 def _mlp(in_channels: int, width: int) -> nn.Sequential:
@@ -435,7 +502,9 @@ class CrossScaleBackbone(nn.Module):
 class SANMP(nn.Module):
     """SA-NMP and its baselines (``config.mask``, ``config.backbone``); see the module docstring.
 
-    ``forward(raster, *, static_mask=None)`` returns a dict:
+    ``forward(raster, *, ego_state=None, static_mask=None)`` returns a dict (``ego_state``
+    ``(B, 2)`` = (speed [m/s], curvature [1/m]) is required with ``config.plan_ego`` and ignored
+    without it):
       - ``"cls_logits"`` ``(B, A, H/4, W/4)``: anchor classification logits.
       - ``"reg"`` ``(B, A, T+1, 6, H/4, W/4)``: deltas per step t = 0..T (see :func:`encode_boxes`).
       - ``"cost_volume"`` ``(B, T, H, W)``: planning cost of the ego being at each pixel at t=1..T.
@@ -487,6 +556,7 @@ class SANMP(nn.Module):
             width=c.head_width,
             horizon=c.horizon,
             cell_xy=head_cell_centres(c) if c.plan_context else None,
+            ego_state=c.plan_ego,
         )
         self.generator: torch.Generator | None = None
         """Optional generator for the Gumbel noise (reproducible training); None = torch default."""
@@ -574,6 +644,7 @@ class SANMP(nn.Module):
         self,
         raster: torch.Tensor,
         *,
+        ego_state: torch.Tensor | None = None,
         static_mask: torch.Tensor | None = None,
         blocks_runner: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
     ) -> dict[str, torch.Tensor | None]:
@@ -581,17 +652,27 @@ class SANMP(nn.Module):
         feats, mask, logits = self.features(
             raster, static_mask=static_mask, blocks_runner=blocks_runner
         )
-        return self.heads(feats, mask, logits)
+        return self.heads(feats, mask, logits, ego_state=ego_state)
 
     def heads(
-        self, feats: torch.Tensor, mask: torch.Tensor | None, logits: torch.Tensor | None
+        self,
+        feats: torch.Tensor,
+        mask: torch.Tensor | None,
+        logits: torch.Tensor | None,
+        *,
+        ego_state: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor | None]:
         """Detection and planning headers over backbone features (the output dict of forward)."""
+        if self.config.plan_ego and ego_state is None:
+            raise ValueError(
+                "SANMP: config.plan_ego needs ego_state (B, 2) = (speed [m/s], curvature [1/m])"
+            )
         cls_logits, reg = self.detection(feats)
+        ego = ego_state if self.config.plan_ego else None
         return {
             "cls_logits": cls_logits,
             "reg": reg,
-            "cost_volume": self.planning(feats),
+            "cost_volume": self.planning(feats, ego),
             "attention_logits": logits,
             "mask": mask,
         }

@@ -6,6 +6,8 @@ turns frame ``i`` into a sample in the DataLoader worker that asks for it:
 
 - ``raster``      ``(C, H, W)`` float32, ``pad_sim.envs.frames.observe`` (LiDAR sweeps + map);
 - ``expert``      ``(T, 3)`` float32, the expert's future (x, y, heading), ego frame at the frame;
+- ``ego_state``   ``(2,)`` float32, the ego's speed [m/s] and curvature [1/m] at the frame (the
+  planning header's ``ego_state`` input; the same ``info`` values the benchmark plans with);
 - ``negatives``   ``(N, T, 3)`` float32, trajectories from ``pad_sim.sampler.sample_trajectories``
   at the ego's speed and curvature, drawn with ``np.random.default_rng((seed, i))`` so sample
   ``i`` always gets the same negatives (whatever worker, epoch or resume);
@@ -165,6 +167,9 @@ class FrameDataset(Dataset):
         sample: dict[str, Any] = {
             "raster": np.ascontiguousarray(obs, dtype=np.float32),
             "expert": expert,
+            "ego_state": np.array(
+                [info["ego_speed_mps"], info.get("ego_curvature_1pm", 0.0)], dtype=np.float32
+            ),
             "index": np.int64(i),
         }
         if self.with_negatives:

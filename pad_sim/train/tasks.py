@@ -130,7 +130,7 @@ class Task:
             if self.agent == "vehicle-seg":
                 out = {"logits": model(x[:, : self.model_config.lidar_channels])}
             else:
-                out = model(x)
+                out = model(x, ego_state=batch["ego_state"])
         return _cast_outputs(out)
 
     def step(self, model: nn.Module, batch: dict[str, torch.Tensor], *, autocast: bool,

@@ -23,6 +23,7 @@ def tiny_config(**overrides) -> ModelConfig:
         vehicle_seg_width=4,
         nmp_widths=(8, 8, 8, 8),
         proximity_radius_m=4.0,
+        plan_ego=False,  # the ego_state input has its own tests (test_sanmp.py)
     )
     kw.update(overrides)
     return ModelConfig(**kw)

@@ -187,7 +187,7 @@ def test_block_sparse_inference_gives_the_dense_masked_outputs(mask: str) -> Non
     dense = LearnedAgent(model=model, config=model.config, sampler_config=SMALL, sparse=False)
     assert sparse.blocks_runner is not None and dense.blocks_runner is None
     obs = _obs(3)
-    a, b = sparse.forward(obs), dense.forward(obs)
+    a, b = sparse.forward(obs, (8.0, 0.01)), dense.forward(obs, (8.0, 0.01))
     torch.testing.assert_close(a["cost_volume"], b["cost_volume"], atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(a["cls_logits"], b["cls_logits"], atol=1e-5, rtol=1e-5)
     sparse.act(obs, INFO)

@@ -234,3 +234,79 @@ def test_plan_context_is_a_config_switch() -> None:
     )
     with pytest.raises(ValueError, match="plan_context"):
         tiny_config(plan_context=1)
+
+
+def test_plan_ego_starts_as_the_header_without_it() -> None:
+    cfg = tiny_config()
+    kw = dict(in_channels=8, width=8, horizon=6, cell_xy=head_cell_centres(cfg))
+    ctx = PlanningHeader(**kw).eval()
+    ego = PlanningHeader(**kw, ego_state=True).eval()
+    missing = ego.load_state_dict(ctx.state_dict(), strict=False).missing_keys
+    assert missing and all(k.startswith("ego.") for k in missing)
+    x = torch.rand(2, 8, 8, 8)
+    state = torch.tensor([[25.0, 0.0], [5.0, 0.1]])
+    torch.testing.assert_close(ego(x, state), ctx(x), rtol=0, atol=0)
+
+
+def test_plan_ego_cost_follows_each_frames_own_speed_and_curvature() -> None:
+    cfg = tiny_config()
+    head = PlanningHeader(in_channels=8, width=8, horizon=6, cell_xy=head_cell_centres(cfg),
+                          ego_state=True).eval()
+    torch.nn.init.normal_(head.ego[2].weight, 0.0, 0.5)
+    x = torch.rand(1, 8, 8, 8).expand(2, -1, -1, -1)  # the same features for both frames
+    same = head(x, torch.tensor([[10.0, 0.0], [10.0, 0.0]]))
+    torch.testing.assert_close(same[0], same[1], rtol=0, atol=0)
+    for other in ([30.0, 0.0], [10.0, 0.05]):  # speed, then curvature, of frame 1 only
+        c = head(x, torch.tensor([[10.0, 0.0], other]))
+        torch.testing.assert_close(c[0], same[0], rtol=0, atol=0)
+        assert (c[1] - same[1]).abs().max() > 1e-3
+
+
+def test_plan_ego_input_is_checked() -> None:
+    model = SANMP(config=tiny_config(plan_ego=True)).eval()
+    x = torch.rand(2, 7, 32, 32)
+    assert model(x, ego_state=torch.ones(2, 2))["cost_volume"].shape == (2, 6, 32, 32)
+    with pytest.raises(ValueError, match="plan_ego needs ego_state"):
+        model(x)
+    for bad in (torch.ones(2, 3), torch.ones(1, 2), torch.tensor([[1.0, 0.0], [math.nan, 0.0]])):
+        with pytest.raises(ValueError, match="ego_state must be finite"):
+            model(x, ego_state=bad)
+    # ignored by a model without the input; the header alone refuses what it cannot use
+    off = SANMP(config=tiny_config()).eval()
+    torch.testing.assert_close(off(x, ego_state=torch.ones(2, 2))["cost_volume"],
+                               off(x)["cost_volume"])
+    with pytest.raises(ValueError, match="built without ego_state"):
+        off.planning(torch.rand(2, 8, 8, 8), torch.ones(2, 2))
+    with pytest.raises(ValueError, match="plan_ego needs plan_context"):
+        tiny_config(plan_ego=True, plan_context=False)
+    with pytest.raises(ValueError, match="plan_ego must be a bool"):
+        tiny_config(plan_ego=1)
+    extra = set(model.state_dict()) - set(off.state_dict())
+    assert extra and all(k.startswith("planning.ego.") for k in extra)
+
+
+# speeds and curvatures within the sampler's lateral-acceleration limit (4 m/s2), which would
+# otherwise clip the anchor's curvature
+@pytest.mark.parametrize(("speed", "curvature"),
+                         [(0.0, 0.0), (12.0, 0.0), (9.0, 0.03), (6.0, -0.1)])
+def test_plan_ego_offsets_are_from_the_samplers_constant_velocity_arc(speed, curvature) -> None:
+    # parity with an independent implementation: the sampler's anchor 2 is the circle at the
+    # ego's curvature and constant speed; the header's offsets must point at exactly its poses
+    from pad_sim.sampler import SamplerConfig, TrajectorySampler
+
+    cfg = tiny_config()
+    head = PlanningHeader(in_channels=8, width=8, horizon=6, cell_xy=head_cell_centres(cfg),
+                          ego_state=True)
+    feats = head.ego_features(torch.tensor([[speed, curvature]]))[0].double()
+    assert feats.shape == (4 + 12, 8, 8)
+    cells = torch.from_numpy(head_cell_centres(cfg)).permute(2, 0, 1)  # (2, h, w) [m]
+    torch.testing.assert_close(feats[:2] * 32.0, cells)
+    torch.testing.assert_close(feats[2:4, 0, 0], torch.tensor([speed / 20.0, curvature * 10.0],
+                                                              dtype=torch.float64))
+    cv_x = cells[0] - 8.0 * feats[4:10]  # (T, h, w): the same pose at every cell
+    cv_y = cells[1] - 8.0 * feats[10:16]
+    arc = TrajectorySampler(SamplerConfig(num_samples=8), 0).sample(speed, curvature)[2]
+    np.testing.assert_allclose(cv_x.numpy(), np.broadcast_to(arc[:, :1, None], cv_x.shape),
+                               atol=2e-5)
+    np.testing.assert_allclose(cv_y.numpy(), np.broadcast_to(arc[:, 1:2, None], cv_y.shape),
+                               atol=2e-5)

@@ -57,6 +57,7 @@ def test_frames_and_negatives_are_deterministic(tiny_logs):
     assert sa["negatives"].shape == (8, 6, 3) and sa["violations"].shape == (8, 6)
     # expert future of the synthetic ego: 20 m/s straight ahead
     np.testing.assert_allclose(sa["expert"][:, 0], 10.0 * np.arange(1, 7), atol=1e-4)
+    np.testing.assert_allclose(sa["ego_state"], [20.0, 0.0], atol=1e-4)  # (speed, curvature)
     assert not np.array_equal(a[8]["negatives"], sa["negatives"])
     batch = collate([sa, a[8]])
     assert batch["raster"].shape == (2, *sa["raster"].shape)
