@@ -278,7 +278,7 @@ def test_trained_sa_nmp_masks_if_available():
         g = torch.Generator().manual_seed(seed)
         raster = torch.rand(1, cfg.in_channels, *cfg.grid.shape, generator=g)
         with torch.no_grad():
-            mask = model(raster)["mask"]
+            _, mask, _ = model.features(raster)  # the mask only: no planning header
             feats = model.backbone.stem(raster)
             if mask is None:
                 pytest.skip("the trained SA-NMP returned no mask")
