@@ -32,6 +32,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import Any
 
 import numpy as np
 from scipy.special import fresnel
@@ -44,6 +45,7 @@ __all__ = [
     "SamplerConfig",
     "TrajectorySampler",
     "clothoid_local",
+    "ego_motion",
     "piecewise_clothoid",
     "sample_trajectories",
     "speed_profile",
@@ -451,6 +453,12 @@ class TrajectorySampler:
             poses=poses, arclength_m=s, speed_mps=v, accel_mps2=self._accel.copy(),
             family=self.family.copy(), curvature_limit_1pm=k_lim,
         )
+
+
+def ego_motion(info: dict[str, Any]) -> tuple[float, float]:
+    """``(speed [m/s], curvature [1/m])`` of the ego from a PAD-v0 ``info``: the state every
+    candidate starts from (``ego_speed_mps``; ``ego_curvature_1pm``, 0 when absent)."""
+    return float(info["ego_speed_mps"]), float(info.get("ego_curvature_1pm", 0.0))
 
 
 def sample_trajectories(

@@ -309,8 +309,9 @@ class LearnedAgent(Agent):
 
     def plan(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         from pad_sim.cost_volume import select
+        from pad_sim.sampler import ego_motion
 
-        ego = (float(info["ego_speed_mps"]), float(info.get("ego_curvature_1pm", 0.0)))
+        ego = ego_motion(info)
         out = self.forward(obs, ego)
         cv = out["cost_volume"][0].float().numpy()  # (T, H, W)
         trajs = self.sampler.sample(*ego)

@@ -27,7 +27,7 @@ from pad_sim.conventions import PLAN_STEPS, PLAN_TIMES_S, State, Waypoint
 from pad_sim.cost_volume import waypoint_costs
 from pad_sim.geometry import world_to_ego
 from pad_sim.grid import GridSpec
-from pad_sim.sampler import SamplerConfig, TrajectorySampler
+from pad_sim.sampler import SamplerConfig, TrajectorySampler, ego_motion
 
 __all__ = [
     "PRIVILEGED_GRID",
@@ -351,8 +351,7 @@ class PrivilegedCostAgent(Agent):
     def plan(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         _require(info, "labels", self.name)
         vol = build_cost_volume(info, self.grid, self.cost_cfg)
-        cand = self.sampler.sample_detailed(float(info["ego_speed_mps"]),
-                                            float(info.get("ego_curvature_1pm", 0.0)))
+        cand = self.sampler.sample_detailed(*ego_motion(info))
         trajs = cand.poses
         # beyond the grid: the border's value (the grid is long enough for the horizon)
         costs = waypoint_costs(vol, trajs, self.grid, out_of_grid_cost=None).sum(-1,

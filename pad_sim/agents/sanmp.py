@@ -415,9 +415,12 @@ class PlanningHeader(nn.Module):
     def forward(self, x: torch.Tensor, ego_state: torch.Tensor | None = None) -> torch.Tensor:
         """``x`` the features; ``ego_state`` ``(B, 2)`` (speed [m/s], curvature [1/m]), required
         exactly when the header was built with ``ego_state=True``."""
-        if (ego_state is None) != (self.ego is None):
-            want = "needs" if self.ego is not None else "was built without"
-            raise ValueError(f"PlanningHeader {want} ego_state (B, 2) = (speed, curvature)")
+        if ego_state is None and self.ego is not None:
+            raise ValueError(
+                "PlanningHeader: plan_ego needs ego_state (B, 2) = (speed [m/s], curvature [1/m])"
+            )
+        if ego_state is not None and self.ego is None:
+            raise ValueError("PlanningHeader was built without ego_state")
         h = self.net[0](x)
         if self.position is not None:
             pooled = torch.cat([x.mean((2, 3), keepdim=True), x.amax((2, 3), keepdim=True)], 1)
@@ -445,13 +448,14 @@ class PlanningHeader(nn.Module):
         half = 0.5 * k * s
         cv_x = s * torch.sinc(2 * half / math.pi)  # sin(ks) / k, exact at k = 0
         cv_y = s * half * torch.sinc(half / math.pi) ** 2  # (1 - cos(ks)) / k
-        xy = self.cell_xy.float() * self.position_scale_m  # (1, 2, h, w) [m]
+        cell = self.cell_xy.float()  # (1, 2, h, w), over position_scale_m
+        xy = cell * self.position_scale_m  # [m]
         b, hh, ww = state.shape[0], xy.shape[2], xy.shape[3]
         off_x = (xy[:, :1] - cv_x[:, :, None, None]) / self.offset_scale_m
         off_y = (xy[:, 1:] - cv_y[:, :, None, None]) / self.offset_scale_m
         scalars = torch.cat([v / self.speed_scale_mps, k * self.curvature_scale_m], 1)
         return torch.cat([
-            xy.expand(b, -1, -1, -1) / self.position_scale_m,
+            cell.expand(b, -1, -1, -1),
             scalars[:, :, None, None].expand(-1, -1, hh, ww),
             off_x, off_y,
         ], 1)
@@ -663,12 +667,8 @@ class SANMP(nn.Module):
         ego_state: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor | None]:
         """Detection and planning headers over backbone features (the output dict of forward)."""
-        if self.config.plan_ego and ego_state is None:
-            raise ValueError(
-                "SANMP: config.plan_ego needs ego_state (B, 2) = (speed [m/s], curvature [1/m])"
-            )
         cls_logits, reg = self.detection(feats)
-        ego = ego_state if self.config.plan_ego else None
+        ego = ego_state if self.config.plan_ego else None  # the header checks it is there
         return {
             "cls_logits": cls_logits,
             "reg": reg,

@@ -156,6 +156,7 @@ class FrameDataset(Dataset):
 
     def __getitem__(self, i: int) -> dict[str, Any]:
         from pad_sim.envs import frames
+        from pad_sim.sampler import ego_motion
 
         li, step = self.index[i]
         log, cfg, cache = self._log(li)
@@ -167,9 +168,7 @@ class FrameDataset(Dataset):
         sample: dict[str, Any] = {
             "raster": np.ascontiguousarray(obs, dtype=np.float32),
             "expert": expert,
-            "ego_state": np.array(
-                [info["ego_speed_mps"], info.get("ego_curvature_1pm", 0.0)], dtype=np.float32
-            ),
+            "ego_state": np.array(ego_motion(info), dtype=np.float32),
             "index": np.int64(i),
         }
         if self.with_negatives:
@@ -189,9 +188,7 @@ def sample_negatives(info: dict[str, Any], n: int, seed: tuple[int, int]) -> np.
 
     rng = np.random.default_rng(seed)
     cfg = sampler.SamplerConfig(num_samples=max(int(n), sampler.NUM_ANCHORS + 1))
-    trajs = sampler.TrajectorySampler(cfg, rng).sample(
-        float(info["ego_speed_mps"]), float(info.get("ego_curvature_1pm", 0.0))
-    )
+    trajs = sampler.TrajectorySampler(cfg, rng).sample(*sampler.ego_motion(info))
     return np.asarray(trajs[:n])
 
 
