@@ -82,4 +82,22 @@ def load_toml(path: str | Path) -> dict[str, Any]:
 
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-"""Checkout root: holds the data folders ``envs/``, ``agents/``, ``benchmarks/``."""
+"""Checkout root: holds the data folders ``envs/``, ``agents/``, ``benchmarks/`` (in a
+non-editable install this is site-packages: use :func:`data_dir` for the data)."""
+
+PACKAGE_DATA = Path(__file__).resolve().parent / "_data"
+"""Where a built wheel carries the data folders (``setup.py`` copies them in at build time)."""
+
+DATA_FOLDERS = ("envs", "agents", "benchmarks")
+
+
+def data_dir(name: str) -> Path:
+    """The data folder ``name`` (``envs``: scenario presets, ``agents``: cards and weights,
+    ``benchmarks``: suites): the checkout's own folder when this package runs from a pad-sim
+    checkout (editable install, tests), else the copy installed with the package
+    (``pad_sim/_data/<name>``)."""
+    if name not in DATA_FOLDERS:
+        raise ValueError(f"unknown data folder {name!r}; valid: {list(DATA_FOLDERS)}")
+    if (REPO_ROOT / "pyproject.toml").is_file() and (REPO_ROOT / name).is_dir():
+        return REPO_ROOT / name
+    return PACKAGE_DATA / name

@@ -66,7 +66,13 @@ def agent_names() -> list[str]:
 
 
 def make_agent(name: str, **kwargs: Any) -> Agent:
-    """Build a registered agent; unknown names fail with the valid choices."""
+    """Build a registered agent; unknown names fail with the valid choices. ``"NAME@vK"`` is
+    version K of a learned agent's weights (``version=K``; :mod:`pad_sim.agents.versions`)."""
+    from pad_sim.agents.versions import split_spec
+
+    name, version = split_spec(name)
+    if version is not None:
+        kwargs["version"] = version
     if name not in AGENT_FACTORIES:
         raise ValueError(f"unknown agent {name!r}; valid agents: {agent_names()}")
     module, attr = AGENT_FACTORIES[name].split(":")

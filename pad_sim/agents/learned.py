@@ -10,7 +10,8 @@ plan (:mod:`pad_sim.agents.flops` convention).
 
 Registry factories ``make_sa_nmp``, ``make_dense``, ``make_road_mask``, ``make_vehicle_mask``,
 ``make_proximity_mask``, ``make_nmp`` load the shipped weights named by the agent card
-``agents/<name>.toml`` (or ``card=PATH``), verifying the sha256; or wrap an in-memory model
+``agents/<name>.toml`` (or ``version=K``: ``agents/<name>/v<K>.toml``, or ``card=PATH``;
+:mod:`pad_sim.agents.versions`), verifying the sha256; or wrap an in-memory model
 (``model=..., config=...``, e.g. during training).
 
 Agent card schema (TOML; for the TRAIN helper's ``pad_sim.train.export``). Unknown keys anywhere
@@ -19,8 +20,8 @@ are errors; ``*`` = required::
     name = "sa-nmp"                 # * registry name; must match the factory
     agent = "sa-nmp"                #   training task that produced it
     description = "..."             #   one line
-    weights = "sa-nmp.pt"           # * file next to the card: a state dict (str -> tensor; float16
-                                    #   tensors are cast back to float32); torch.load(weights_only)
+    weights = "sa-nmp/v2.pt"        # * path relative to the card: a state dict (str -> tensor;
+                                    #   float16 tensors are cast back to float32); weights_only
     sha256 = "64 hex digits"        # * of the weights file, verified at every load
 
     [model]                         # * ModelConfig fields (strict), [model.grid] = GridSpec fields
@@ -46,6 +47,15 @@ are errors; ``*`` = required::
     [planner]                       #   optional: SamplerConfig overrides for planning
     num_samples = 2000              #   (pad_sim.sampler.SamplerConfig fields, strict)
     seed = 0                        #   the sampler's seed (not a SamplerConfig field)
+
+    version = 2                     #   the weights' version (pad_sim.agents.versions: cards
+                                    #   live at agents/<name>/v<k>.toml, the current one is
+                                    #   copied to agents/<name>.toml)
+    [provenance]                    #   optional: where the weights come from
+    commit = "40 hex digits"        #   the code commit that trained and exported them
+    dirty = false                   #   that tree had uncommitted edits
+    source = "..."                  #   how the card was made (export, recovered from git)
+    [provenance.versions]           #   package versions at export (pad-sim, torch, ...)
 """
 
 from __future__ import annotations
@@ -61,12 +71,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from pad_sim.agents import versions
 from pad_sim.agents.base import Agent
 from pad_sim.agents.flops import backbone_flops, sparsity
 from pad_sim.agents.sanmp import SANMP, ModelConfig
-from pad_sim.config import REPO_ROOT, from_mapping, load_toml
+from pad_sim.config import from_mapping, load_toml
 
-AGENTS_DIR = REPO_ROOT / "agents"
+AGENTS_DIR = versions.AGENTS_DIR  # cards and weights (pad_sim.config.data_dir)
 
 EXPECTED: dict[str, dict[str, str]] = {
     "sa-nmp": {"mask": "learned", "backbone": "cross-scale"},
@@ -130,6 +141,10 @@ class AgentCard:
     description: str = ""
     metrics: dict[str, float] = field(default_factory=dict)
     planner: dict[str, Any] = field(default_factory=dict)
+    version: int | None = None
+    """Version of the weights (None: a card from before versions)."""
+    provenance: dict[str, Any] = field(default_factory=dict)
+    """``commit`` (that trained and exported the weights), ``dirty``, ``source``, ``versions``."""
 
     def __post_init__(self) -> None:
         if self.name not in EXPECTED:
@@ -161,6 +176,8 @@ def parse_card(data: Mapping[str, Any], where: str = "agent card") -> AgentCard:
         "training",
         "metrics",
         "planner",
+        "version",
+        "provenance",
     }
     unknown = sorted(set(data) - allowed)
     if unknown:
@@ -190,11 +207,33 @@ def parse_card(data: Mapping[str, Any], where: str = "agent card") -> AgentCard:
             description=data.get("description", ""),
             metrics=dict(data.get("metrics", {})),
             planner=planner,
+            version=_version(data.get("version")),
+            provenance=_provenance(data.get("provenance", {})),
         )
     except CardError:
         raise
     except (ValueError, TypeError) as e:
         raise CardError(f"{where}: {e}") from None
+
+
+def _version(v: Any) -> int | None:
+    if v is None:
+        return None
+    if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+        raise ValueError(f"version must be an int >= 1, got {v!r}")
+    return v
+
+
+def _provenance(p: Any) -> dict[str, Any]:
+    if not isinstance(p, Mapping):
+        raise ValueError("[provenance] must be a table")
+    unknown = sorted(set(p) - {"commit", "dirty", "source", "versions"})
+    if unknown:
+        raise ValueError(f"[provenance]: unknown key(s) {unknown}; valid keys are "
+                         "['commit', 'dirty', 'source', 'versions']")
+    if "commit" in p and not re.fullmatch(r"[0-9a-f]{40}", str(p["commit"])):
+        raise ValueError(f"[provenance].commit must be 40 hex digits, got {p['commit']!r}")
+    return dict(p)
 
 
 def load_card(path: str | Path) -> AgentCard:
@@ -347,7 +386,10 @@ def _make(
     sampler_config: Any = None,
     sampler_seed: int | None = None,
     channels_last: bool = False,
+    version: int | None = None,
 ) -> LearnedAgent:
+    if card is not None and version is not None:
+        raise ValueError("give card= or version=, not both")
     if model is not None:
         if config is None:
             config = model.config
@@ -362,7 +404,7 @@ def _make(
             sampler_seed=sampler_seed or 0,
             channels_last=channels_last,
         )
-    card_path = Path(card) if card is not None else AGENTS_DIR / f"{name}.toml"
+    card_path = Path(card) if card is not None else versions.card_path(name, version)
     if not card_path.is_file():
         raise CardError(
             f"no trained weights for agent {name!r}: agent card {card_path} not found; "

@@ -21,9 +21,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pad_sim.config import REPO_ROOT, load_toml
+from pad_sim.config import data_dir, load_toml
 
-SUITES_DIR = REPO_ROOT / "benchmarks"
+SUITES_DIR = data_dir("benchmarks")
 FAMILIES = ("highway", "merge", "roundabout", "intersection")
 """Scenario families a suite may name (PAD-v0's scenario argument)."""
 

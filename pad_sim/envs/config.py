@@ -11,14 +11,14 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from pad_sim.config import REPO_ROOT, from_mapping, load_toml, merge, to_dict
+from pad_sim.config import data_dir, from_mapping, load_toml, merge, to_dict
 from pad_sim.grid import GridSpec
 from pad_sim.lidar import LidarConfig
 
 SCENARIOS = ("highway", "merge", "roundabout", "intersection")
 """Scenario families; each has a preset ``envs/<name>.toml``."""
 TRAFFIC_MODES = ("reactive", "nonreactive")
-PRESET_DIR = REPO_ROOT / "envs"
+PRESET_DIR = data_dir("envs")
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ def test_shipped_card_verifies_and_loads(name):
 
 
 def test_all_weights_together_are_small():
-    total = sum(p.stat().st_size for p in AGENTS_DIR.glob("*.pt"))
+    total = sum(p.stat().st_size for p in AGENTS_DIR.rglob("*.pt"))
     assert 0 < total < 50e6
 
 

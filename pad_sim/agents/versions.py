@@ -1,0 +1,74 @@
+"""Versioned weights of the learned agents: where each version's card lives (no torch here).
+
+Layout of the agents folder (``agents/`` in a checkout, ``pad_sim/_data/agents`` in an installed
+wheel: :func:`pad_sim.config.data_dir`)::
+
+    agents/<name>.toml         the current card: a copy of the newest version's card whose
+                               ``weights = "<name>/v<K>.pt"``
+    agents/<name>/v<k>.toml    the card of version k (``version = k``, ``weights = "v<k>.pt"``,
+    agents/<name>/v<k>.pt      ``[provenance].commit``); written once, never rewritten
+
+Versions are integers counted per agent (1, 2, ...); ``pad_sim.train.export`` adds the next one.
+An agent spec names one: ``"sa-nmp"`` is the current version, ``"sa-nmp@v1"`` version 1 (also
+``make_agent("sa-nmp", version=1)``). Benchmark records keep the spec as the agent's name, so
+two versions of one agent are two agents in a report.
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from pad_sim.config import data_dir
+
+AGENTS_DIR = data_dir("agents")
+_SPEC = re.compile(r"(?P<name>[^@]+)@v(?P<version>[1-9][0-9]*)")
+
+
+def split_spec(spec: str) -> tuple[str, int | None]:
+    """``"sa-nmp@v2"`` -> ``("sa-nmp", 2)``; ``"sa-nmp"`` -> ``("sa-nmp", None)``."""
+    if "@" not in spec:
+        return spec, None
+    m = _SPEC.fullmatch(spec)
+    if m is None:
+        raise ValueError(f"bad agent spec {spec!r}: write NAME or NAME@vK (e.g. sa-nmp@v1)")
+    return m["name"], int(m["version"])
+
+
+def versions(name: str, agents_dir: str | Path | None = None) -> list[int]:
+    """The versions of ``name`` present (sorted); empty for agents without versioned weights."""
+    folder = Path(agents_dir or AGENTS_DIR) / name
+    found = (re.fullmatch(r"v([1-9][0-9]*)\.toml", p.name) for p in folder.glob("v*.toml"))
+    return sorted(int(m[1]) for m in found if m)
+
+
+def card_path(name: str, version: int | None = None,
+              agents_dir: str | Path | None = None) -> Path:
+    """The card of ``version`` of ``name`` (None: the current card). An unknown version is a
+    ``ValueError`` that lists the versions there are."""
+    agents_dir = Path(agents_dir or AGENTS_DIR)
+    if version is None:
+        return agents_dir / f"{name}.toml"
+    path = agents_dir / name / f"v{int(version)}.toml"
+    if not path.is_file():
+        have = versions(name, agents_dir)
+        raise ValueError(f"agent {name!r} has no version {version} in {agents_dir / name}; "
+                         f"versions: {have or 'none'}")
+    return path
+
+
+def card_info(spec: str, agents_dir: str | Path | None = None) -> dict[str, Any] | None:
+    """``{"path", "sha256", "version"}`` of the card an agent spec loads; None when there is no
+    card (reference agents, untrained learned agents)."""
+    name, version = split_spec(spec)
+    try:
+        path = card_path(name, version, agents_dir)
+    except ValueError:
+        return None
+    if not path.is_file():
+        return None
+    with path.open("rb") as f:
+        data = tomllib.load(f)
+    return {"path": str(path), "sha256": data.get("sha256"), "version": data.get("version")}
