@@ -243,6 +243,9 @@ class EpisodeExtras:
     latencies_s: tuple[float, ...] = ()
     reference_progress_m: float = math.nan
     meta: dict[str, Any] = field(default_factory=dict)
+    reference_log: EpisodeLog | None = None
+    """The expert log of the same scenario and seed (the traffic divergence metrics compare
+    the other vehicles' paths with it); None: those metrics are NaN."""
 
 
 def _any_event(name: str, doc: str) -> Callable[[EpisodeLog, EpisodeExtras], float]:
@@ -388,6 +391,56 @@ def planning_latency_ms(log: EpisodeLog, extras: EpisodeExtras) -> float:
     return float(lat.mean() * 1e3) if len(lat) else math.nan
 
 
+DEPARTED_THRESHOLD_M = 0.5
+"""A vehicle 'departed' from its replayed path if it was ever farther than this from it [m]."""
+
+
+def traffic_displacement_m(log: EpisodeLog, reference: EpisodeLog) -> np.ndarray:
+    """(S', V') displacement [m] of every other vehicle (ids 1..) from its position in
+    ``reference`` at the same step, vehicles matched by id (the column of the log), over the
+    steps both logs have; NaN where either log lacks the vehicle."""
+    s = min(log.num_steps, reference.num_steps)
+    v = min(log.valid.shape[1], reference.valid.shape[1])
+    both = log.valid[:s, 1:v] & reference.valid[:s, 1:v]
+    d = np.hypot(*(log.states[:s, 1:v, :2] - reference.states[:s, 1:v, :2]).transpose(2, 0, 1))
+    return np.where(both, d, np.nan)
+
+
+def _divergence(log: EpisodeLog, extras: EpisodeExtras) -> np.ndarray | None:
+    if extras.reference_log is None:
+        return None
+    d = traffic_displacement_m(log, extras.reference_log)
+    return d if np.isfinite(d).any() else None
+
+
+def traffic_divergence_mean_m(log: EpisodeLog, extras: EpisodeExtras) -> float:
+    """Traffic divergence, mean [m]: the displacement between each other vehicle's position and
+    its position in the expert log of the same scenario and seed (what non-reactive traffic
+    replays), matched by vehicle id, averaged over vehicles and the steps both logs have it.
+    0 in non-reactive replay by construction; in reactive traffic it measures how far the
+    drivers reacted to this ego. NaN without the expert log or without a common vehicle."""
+    d = _divergence(log, extras)
+    return math.nan if d is None else float(np.nanmean(d))
+
+
+def traffic_divergence_max_m(log: EpisodeLog, extras: EpisodeExtras) -> float:
+    """Traffic divergence, max [m]: the largest such displacement over vehicles and steps."""
+    d = _divergence(log, extras)
+    return math.nan if d is None else float(np.nanmax(d))
+
+
+def traffic_departed_share(log: EpisodeLog, extras: EpisodeExtras) -> float:
+    """Share of other vehicles in [0, 1] that departed from their replayed path: of the vehicles
+    present in both this episode and the expert log, those ever displaced by more than
+    DEPARTED_THRESHOLD_M (0.5 m)."""
+    d = _divergence(log, extras)
+    if d is None:
+        return math.nan
+    seen = np.isfinite(d).any(0)
+    worst = np.nanmax(np.where(np.isfinite(d), d, -1.0), axis=0)
+    return float((worst[seen] > DEPARTED_THRESHOLD_M).mean())
+
+
 def closed_loop_score(m: dict[str, float]) -> float:
     """Composite score in [0, 1], in the style of nuPlan's closed-loop score (CLS):
     product of multipliers x weighted average.
@@ -431,6 +484,9 @@ CLOSED_LOOP_METRICS: dict[str, Callable[[EpisodeLog, EpisodeExtras], float]] = {
     "mean_speed_mps": mean_speed_mps,
     "duration_s": duration_s,
     "planning_latency_ms": planning_latency_ms,
+    "traffic_divergence_mean_m": traffic_divergence_mean_m,
+    "traffic_divergence_max_m": traffic_divergence_max_m,
+    "traffic_departed_share": traffic_departed_share,
 }
 """Closed-loop metrics per episode; ``score`` (:func:`closed_loop_score`) is added from them."""
 
