@@ -1,4 +1,8 @@
-"""Export a training checkpoint to a shipped agent: ``agents/<name>.pt`` + ``agents/<name>.toml``.
+"""Export a training checkpoint as the next version of a shipped agent.
+
+Writes ``agents/<name>/v<k>.pt`` and its card ``agents/<name>/v<k>.toml`` with ``k`` one more than
+the newest version there (versions are never overwritten: :mod:`pad_sim.agents.versions`), then
+copies the card to ``agents/<name>.toml`` (the current version, ``weights = "<name>/v<k>.pt"``).
 
 ``python -m pad_sim.train.export --checkpoint runs/sa-nmp/last.pt --name sa-nmp
 --data-command "python -m pad_sim.envs.record ..." --train-command "python -m pad_sim.train ..."``
@@ -6,7 +10,10 @@
 The ``.pt`` file holds only the model's state dict (tensors; loads with ``weights_only=True``).
 The agent card (TOML, schema of :mod:`pad_sim.agents.learned`) names the weights file and its
 sha256 (verified at load), the model config, the exact data and training commands, the seeds,
-the seed range of the data, the training steps and the final validation losses.
+the seed range of the data, the training steps and the final validation losses, and its
+``[provenance]``: the commit the export ran at (``dirty`` when the tree had uncommitted edits)
+and the package versions (:mod:`pad_sim.provenance`). Train and export on one commit
+(``scripts/train_agents.sh`` does), so that this commit is also the one that trained.
 """
 
 from __future__ import annotations
@@ -21,7 +28,8 @@ from typing import Any
 import torch
 
 from pad_sim.agents.learned import sha256_of
-from pad_sim.config import REPO_ROOT
+from pad_sim.agents.versions import versions
+from pad_sim.config import data_dir
 from pad_sim.train.checkpoint import load_checkpoint
 
 
@@ -134,13 +142,14 @@ def command_chain(checkpoint: str | Path, commands_file: str | Path) -> str:
 # --- export ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ExportArgs:
-    """Export a training checkpoint to agents/<name>.pt and the agent card agents/<name>.toml."""
+    """Export a training checkpoint as the next version agents/<name>/v<k>.pt + its card (also
+    copied to agents/<name>.toml, the current version)."""
 
     checkpoint: str
     """Training checkpoint (runs/<name>/last.pt)."""
     name: str
     """Agent name (the registry name: sa-nmp, dense, ...)."""
-    out_dir: str = str(REPO_ROOT / "agents")
+    out_dir: str = str(data_dir("agents"))
     """Folder of shipped agents."""
     data_command: str = ""
     """The exact command that recorded the expert logs."""
@@ -165,7 +174,9 @@ class ExportArgs:
 
 def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
            metrics: dict[str, float] | None = None) -> tuple[Path, Path]:
-    """Write ``<out_dir>/<name>.pt`` (state dict only) and ``<out_dir>/<name>.toml``.
+    """Write version ``k`` (the next one): ``<out_dir>/<name>/v<k>.pt`` (state dict only) and
+    ``<out_dir>/<name>/v<k>.toml``, then the current card ``<out_dir>/<name>.toml``. Returns the
+    weights and the current card. An existing version file is never replaced.
 
     ``metrics`` (e.g. from :func:`evaluate_checkpoint`) replace the checkpoint's last ``val_*``.
     """
@@ -173,13 +184,19 @@ def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
     train_command = args.train_command
     if not train_command and args.commands_file:
         train_command = command_chain(args.checkpoint, args.commands_file)
+    from pad_sim.provenance import run_provenance
+
     out_dir = Path(args.out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    version = max(versions(args.name, out_dir), default=0) + 1
+    (out_dir / args.name).mkdir(parents=True, exist_ok=True)
     state = {
         k: (v.half() if args.half and v.is_floating_point() else v).contiguous()
         for k, v in ckpt["model"].items()
     }
-    weights = out_dir / f"{args.name}.pt"
+    weights = out_dir / args.name / f"v{version}.pt"
+    version_card = weights.with_suffix(".toml")
+    if weights.exists() or version_card.exists():
+        raise FileExistsError(f"{weights} or its card already exists: versions are not rewritten")
     tmp = weights.with_name(weights.name + ".tmp")
     torch.save(state, tmp)
     os.replace(tmp, weights)
@@ -190,6 +207,7 @@ def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
         "name": args.name,
         "agent": ckpt["agent"],
         "description": args.description or None,
+        "version": version,
         "weights": weights.name,
         "sha256": sha256_of(weights),
         "model": ckpt["model_config"],
@@ -206,17 +224,37 @@ def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
             "loss_overrides": list(train_cfg.get("loss") or []),
         },
         "metrics": metrics,
+        "provenance": _provenance(run_provenance(), args.checkpoint),
     }
     if extra:
         card.update(extra)
+    header = (f"# Agent card for {args.name!r} v{version}, written by pad_sim.train.export from "
+              f"{Path(args.checkpoint).as_posix()}\n")
+    _write_new(version_card, header + to_toml(card))
     path = out_dir / f"{args.name}.toml"
+    card["weights"] = f"{args.name}/{weights.name}"
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(
-        f"# Agent card for {args.name!r}, written by pad_sim.train.export from "
-        f"{Path(args.checkpoint).as_posix()}\n" + to_toml(card)
-    )
+    tmp.write_text(header + to_toml(card))
     os.replace(tmp, path)
     return weights, path
+
+
+def _provenance(prov: dict[str, Any], checkpoint: str) -> dict[str, Any]:
+    """The card's ``[provenance]``: the exporting commit (absent outside a checkout), whether
+    the tree was dirty, the package versions (only the installed ones: TOML has no null)."""
+    return {"commit": prov["commit"], "dirty": prov["dirty"],
+            "source": f"pad_sim.train.export --checkpoint {Path(checkpoint).as_posix()}",
+            "versions": {k: v for k, v in prov["versions"].items() if v is not None}}
+
+
+def _write_new(path: Path, text: str) -> None:
+    """Write a file that must not exist yet (exclusive create, then rename into place)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    try:
+        os.link(tmp, path)  # fails if path exists, unlike os.replace
+    finally:
+        tmp.unlink()
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -225,7 +263,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parse(ExportArgs, argv, prog="python -m pad_sim.train.export")
     metrics = evaluate_checkpoint(args.checkpoint) if args.evaluate else None
     weights, card = export(args, metrics=metrics)
-    print(f"wrote {weights} ({weights.stat().st_size / 1e6:.2f} MB) and {card}")
+    print(f"wrote {weights} ({weights.stat().st_size / 1e6:.2f} MB), its card and {card}")
 
 
 if __name__ == "__main__":

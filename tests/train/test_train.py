@@ -205,7 +205,17 @@ def test_export_writes_weights_and_a_verifiable_card(tiny_logs, tmp_path):
         data_command="python -m pad_sim.envs.record ...", train_command="python -m pad_sim.train",
         data_seeds="highway 0:5"))
     card = tomllib.loads(card_path.read_text())
-    assert card["sha256"] == sha256_of(weights) and card["weights"] == "road-mask.pt"
+    assert card["sha256"] == sha256_of(weights) and card["weights"] == "road-mask/v1.pt"
+    prov = card["provenance"]  # the exporting commit and the package versions
+    assert card["version"] == 1 and len(prov["commit"]) == 40 and prov["versions"]["torch"]
+    # a second export is version 2; version 1 stays as it was, the current card moves on
+    v1 = (weights.read_bytes(), (weights.parent / "v1.toml").read_text())
+    weights2, _ = export(args=ExportArgs(
+        checkpoint=str(run / "last.pt"), name="road-mask", out_dir=str(tmp_path / "agents"),
+        data_command="python -m pad_sim.envs.record ...", train_command="python -m pad_sim.train"))
+    assert weights2.name == "v2.pt" and tomllib.loads(card_path.read_text())["version"] == 2
+    assert (weights.read_bytes(), (weights.parent / "v1.toml").read_text()) == v1
+    weights = weights2  # the current card's
     assert card["model"]["mask"] == "road" and card["training"]["train_steps"] == 1
     assert card["metrics"]["val_sparsity"] == pytest.approx(metrics["val_sparsity"])
     assert card["training"]["data_command"].startswith("python -m pad_sim.envs.record")
