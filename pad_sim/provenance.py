@@ -145,6 +145,13 @@ def is_mixed(records: Iterable[dict[str, Any]]) -> bool:
     return any(len(v) > 1 for v in weights.values())
 
 
+def summary_of(records: Iterable[dict[str, Any]]) -> dict[str, Any]:
+    """The ``provenance`` column of a summary row: ``{"states": {state: records}, "mixed"}``."""
+    records = list(records)
+    by_state = Counter(state_key(r.get("provenance")) for r in records)
+    return {"states": dict(sorted(by_state.items())), "mixed": is_mixed(records)}
+
+
 def resume_conflicts(existing: Iterable[dict[str, Any]], agents: Iterable[str]) -> list[str]:
     """Why records already in a run do not match what this process would write: one line per
     differing state (records without provenance are ``unknown``); empty when they match. A

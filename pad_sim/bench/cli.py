@@ -32,7 +32,8 @@ class BenchArgs:
     """Benchmark PAD agents in open loop and closed loop (non-reactive and reactive traffic)."""
 
     agent: tuple[str, ...] = ("sa-nmp",)
-    """Agent to evaluate (repeat the flag for several); names from pad_sim.agents.agent_names()."""
+    """Agent to evaluate (repeat the flag for several); names from pad_sim.agents.agent_names();
+    NAME@vK: version K of a learned agent's weights (e.g. sa-nmp@v1)."""
     mode: str = "all"
     """open | closed-nonreactive | closed-reactive | all."""
     suite: str = "default"
@@ -53,6 +54,9 @@ class BenchArgs:
     retry_failed: bool = False
     """With --resume: rerun the failed episodes too (their old records move to
     records.failed.jsonl)."""
+    allow_mixed: bool = False
+    """With --resume: continue a run whose records came from another commit, package versions
+    or weights (or carry no provenance); the report then says the records are mixed."""
     episode_timeout_s: float = 900.0
     """Wall-clock limit of one episode [s]; a longer one is cut and recorded as a failure."""
     videos: int = 0
@@ -65,10 +69,11 @@ class BenchArgs:
 
     def __post_init__(self) -> None:
         from pad_sim.agents import agent_names
+        from pad_sim.agents.versions import split_spec
         from pad_sim.bench.suite import load_suite
 
         names = agent_names()
-        bad = [a for a in self.agent if a not in names]
+        bad = [a for a in self.agent if split_spec(a)[0] not in names]
         if bad:
             raise ValueError(f"unknown agent(s) {bad}; valid agents: {names}")
         if len(set(self.agent)) != len(self.agent):
@@ -127,13 +132,17 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     command = "python -m pad_sim.bench " + shlex.join(sys.argv[1:] if argv is None else argv)
     run_file = out / ("run.json" if not args.resume else f"run-resume-{int(time.time())}.json")
-    run_file.write_text(json.dumps({"command": command, "args": dataclasses.asdict(args)},
+    from pad_sim.provenance import run_provenance, weights_of
+
+    run_file.write_text(json.dumps({"command": command, "args": dataclasses.asdict(args),
+                                    "provenance": {**run_provenance(), "agents": {
+                                        a: weights_of(a) for a in args.agent}}},
                                    indent=1) + "\n")
     try:
         records = run_benchmark(
             agents=list(args.agent), modes=args.modes, suite=suite, out=out,
             backend=args.backend, workers=args.workers, resume=args.resume,
-            retry_failed=args.retry_failed,
+            retry_failed=args.retry_failed, allow_mixed=args.allow_mixed,
             episode_timeout_s=args.episode_timeout_s, videos=args.videos,
             ray_address=args.ray_address, progress=args.progress,
         )

@@ -17,6 +17,9 @@ Record schema (keys sorted when written)::
     stats     {backbone_gflops, sparsity, ...}  mean over the episode's plans (agent.stats())
     config    {suite, env overrides, sim settings}: what is needed to rerun the episode
     timing    {planning_latency_ms, backbone_latency_ms, wall_s}: wall-clock, NOT reproducible
+    provenance {commit, dirty, versions: {pad-sim, torch, highway-env, gymnasium, numpy},
+              weights_sha256, weights_version}   what produced it (pad_sim.provenance; absent
+              in records written before provenance existed: "unknown")
 
 Everything except ``timing`` is identical, bit for bit, on every backend. Lines are in
 completion order (which differs between backends); compare them as a set, or sorted by key.

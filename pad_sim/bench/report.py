@@ -11,8 +11,10 @@ Row columns: agent, mode, scenario, episodes (ok records), failures, excluded; t
 (frame-weighted over logs), ``frames``; closed: ``collision_at_fault_rate``, ``off_road_rate``,
 ``comfort_rate``, ``progress_ratio``, ``route_completion``, ``min_ttc_s``, ``mean_speed_mps``,
 ``score``; per-plan means ``backbone_gflops``, ``sparsity`` and the timings ``backbone_latency_ms``,
-``planning_latency_ms``.
-Columns that do not apply to a mode are null.
+``planning_latency_ms``; ``provenance`` (:func:`pad_sim.provenance.summary_of`: the code /
+package / weights states of the row's records with their counts, and whether they are mixed).
+Columns that do not apply to a mode are null. The report's header lists the provenance states
+and says so when the records are mixed (records without provenance count as ``unknown``).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from pad_sim import provenance
 from pad_sim.bench import metrics as M
 from pad_sim.bench.records import MODES, clean, sorted_records
 
@@ -94,6 +97,7 @@ def _row(key: tuple[str, str, str], recs: list[dict]) -> dict[str, Any]:
         row[col] = _nanmean(vals)
     for col in TIMING_COLUMNS:
         row[col] = _nanmean([_num(r.get("timing", {}).get(col)) for r in ok])
+    row["provenance"] = provenance.summary_of(recs)
     return clean(row)
 
 
@@ -396,6 +400,7 @@ def write_report(records: list[dict], rows: list[dict], out: Path, *,
     lines = [f"# PAD benchmark report{f': suite {suite_name}' if suite_name else ''}", ""]
     if command:
         lines += ["Command:", "", f"    {command}", ""]
+    lines += provenance.report_lines(records)
     lines += [
         "Rates are means over episodes (open loop: over planning frames of the expert logs, "
         "frame-weighted) with bootstrap 95% confidence intervals over episodes in brackets "

@@ -269,7 +269,10 @@ def base_record(task: EpisodeTask, *, status: str, metrics: dict | None = None,
                 stats: dict | None = None, timing: dict | None = None,
                 config: dict | None = None, error: str | None = None) -> dict[str, Any]:
     """A record for ``task`` (schema in :mod:`pad_sim.bench.records`)."""
+    from pad_sim.provenance import for_agent
+
     return {
+        "provenance": for_agent(task.agent),
         "key": task.key, "agent": task.agent, "mode": task.mode, "scenario": task.scenario,
         "family": task.family, "seed": int(task.seed), "status": status, "error": error,
         "metrics": metrics or {}, "stats": stats or {}, "timing": timing or {},
@@ -300,16 +303,20 @@ def run_benchmark(
     workers: int = 1, resume: bool = False, retry_failed: bool = False,
     episode_timeout_s: float | None = None, videos: int = 0, ray_address: str | None = None,
     progress: bool = True,
-    log: Callable[[str], None] = print,
+    log: Callable[[str], None] = print, allow_mixed: bool = False,
 ) -> list[dict[str, Any]]:
     """Run every job not yet recorded in ``out/records.jsonl``; return all records.
-    ``retry_failed`` (with ``resume``): rerun the failed ones too (:func:`set_aside_failed`)."""
+    ``retry_failed`` (with ``resume``): rerun the failed ones too (:func:`set_aside_failed`).
+    ``resume`` refuses records of another commit, package versions or weights (or without
+    provenance) unless ``allow_mixed`` (:func:`pad_sim.provenance.resume_conflicts`)."""
     from tqdm import tqdm
 
     out = Path(out)
     records_path = out / RECORDS_FILE
     if retry_failed and not resume:
         raise ValueError("--retry-failed needs --resume")
+    if resume and not allow_mixed:
+        _check_same_provenance(records_path, agents)
     retried = set_aside_failed(records_path) if retry_failed else []
     existing = read_records(records_path, repair=True) if resume else []
     if not resume and records_path.exists() and records_path.stat().st_size > 0:
@@ -380,6 +387,18 @@ def run_benchmark(
     finally:
         writer.close()
     return read_records(records_path)
+
+
+def _check_same_provenance(records_path: Path, agents: list[str]) -> None:
+    """Refuse to resume a run whose records another code state wrote (ValueError)."""
+    from pad_sim.provenance import resume_conflicts
+
+    conflicts = resume_conflicts(read_records(records_path, repair=True), agents)
+    if conflicts:
+        raise ValueError(
+            f"{records_path} holds records of another code state than this run: "
+            + "; ".join(conflicts) + ". Pass --allow-mixed to add this run's records anyway "
+            "(the report will say the records are mixed), or choose another --out")
 
 
 def _video_keys(tasks: list[EpisodeTask], k: int) -> set[str]:
