@@ -54,18 +54,21 @@ class Agent(ABC):
 # name -> "module:factory". Factories are imported on first use, so importing pad_sim never
 # imports torch; learned agents register here too.
 AGENT_FACTORIES: dict[str, str] = {}
+_BOUND: dict[str, dict[str, Any]] = {}
 
 
-def register_agent(name: str, target: str) -> None:
-    """Register ``target`` ("module:callable") under ``name``."""
+def register_agent(name: str, target: str, /, **bound: Any) -> None:
+    """Register ``target`` ("module:callable") under ``name``; ``bound`` keyword arguments are
+    passed to every call (e.g. ``name=`` for the one factory of the learned agents)."""
     AGENT_FACTORIES[name] = target
+    _BOUND[name] = dict(bound)
 
 
 def agent_names() -> list[str]:
     return sorted(AGENT_FACTORIES)
 
 
-def make_agent(name: str, **kwargs: Any) -> Agent:
+def make_agent(name: str, /, **kwargs: Any) -> Agent:
     """Build a registered agent; unknown names fail with the valid choices. ``"NAME@vK"`` is
     version K of a learned agent's weights (``version=K``; :mod:`pad_sim.agents.versions`)."""
     from pad_sim.agents.versions import split_spec
@@ -76,4 +79,4 @@ def make_agent(name: str, **kwargs: Any) -> Agent:
     if name not in AGENT_FACTORIES:
         raise ValueError(f"unknown agent {name!r}; valid agents: {agent_names()}")
     module, attr = AGENT_FACTORIES[name].split(":")
-    return getattr(importlib.import_module(module), attr)(**kwargs)
+    return getattr(importlib.import_module(module), attr)(**_BOUND.get(name, {}), **kwargs)

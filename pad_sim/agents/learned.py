@@ -8,11 +8,22 @@ speed and curvature and returns the one of lowest cost in the predicted cost vol
 (``(T, H, W)``) and ``stats()`` = ``{"backbone_gflops", "sparsity"}`` for the mask of the last
 plan (:mod:`pad_sim.agents.flops` convention).
 
-Registry factories ``make_sa_nmp``, ``make_dense``, ``make_road_mask``, ``make_vehicle_mask``,
-``make_proximity_mask``, ``make_nmp`` load the shipped weights named by the agent card
+The registry factory ``make_learned(name=...)`` (one per :data:`pad_sim.agents.registry.LEARNED`
+entry) loads the shipped weights named by the agent card
 ``agents/<name>.toml`` (or ``version=K``: ``agents/<name>/v<K>.toml``, or ``card=PATH``;
 :mod:`pad_sim.agents.versions`), verifying the sha256; or wrap an in-memory model
 (``model=..., config=...``, e.g. during training).
+
+Raster contract: the card's ``[model]`` records the grid (``[model.grid]``) and the channel names
+(``channel_names``) the weights were trained on. At its first plan of an episode an agent checks
+the observation's shape and, when ``info`` names them (``info["grid"]``,
+``info["channel_names"]``), the env's grid and channel names against the card; a mismatch is a
+:class:`RasterContractError` naming both (:meth:`LearnedAgent.check_observation`, which a caller
+holding the env can also call with ``env.cfg.grid`` and ``env.channel_names``).
+
+Planning (:func:`plan_from_cost_volume`) is shared with training's validation metric
+(:mod:`pad_sim.train.tasks`): the sampler's candidates for the frame's (speed, curvature) and the
+argmin of the cost volume, with nothing else among the candidates.
 
 Agent card schema (TOML; for the TRAIN helper's ``pad_sim.train.export``). Unknown keys anywhere
 are errors; ``*`` = required::
@@ -25,7 +36,8 @@ are errors; ``*`` = required::
     sha256 = "64 hex digits"        # * of the weights file, verified at every load
 
     [model]                         # * ModelConfig fields (strict), [model.grid] = GridSpec fields
-    in_channels = 35
+    in_channels = 36
+    channel_names = ["lidar_t0_z0", "...", "route"]  # the trained-on channels (checked at plan)
     mask = "learned"                #   must be the factory's mask (sa-nmp: learned, dense: none,
                                     #   road-mask: road, vehicle-mask: vehicle,
                                     #   proximity-mask: proximity, nmp: none + backbone "nmp")
@@ -74,24 +86,52 @@ import torch
 from pad_sim.agents import versions
 from pad_sim.agents.base import Agent
 from pad_sim.agents.flops import backbone_flops, sparsity
+from pad_sim.agents.registry import LEARNED, SHIPPED_LEARNED
 from pad_sim.agents.sanmp import SANMP, ModelConfig
 from pad_sim.config import from_mapping, load_toml
 
 AGENTS_DIR = versions.AGENTS_DIR  # cards and weights (pad_sim.config.data_dir)
 
-EXPECTED: dict[str, dict[str, str]] = {
-    "sa-nmp": {"mask": "learned", "backbone": "cross-scale"},
-    "dense": {"mask": "none", "backbone": "cross-scale"},
-    "road-mask": {"mask": "road", "backbone": "cross-scale"},
-    "vehicle-mask": {"mask": "vehicle", "backbone": "cross-scale"},
-    "proximity-mask": {"mask": "proximity", "backbone": "cross-scale"},
-    "nmp": {"mask": "none", "backbone": "nmp"},
-}
-"""Registry name -> the ModelConfig.mask / backbone its card must have."""
+EXPECTED: dict[str, dict[str, str]] = {n: LEARNED[n].model_keys for n in SHIPPED_LEARNED}
+"""Registry name -> the ModelConfig.mask / backbone its card must have (from the registry)."""
 
 
 class CardError(ValueError):
     """An agent card or its weights file is missing, malformed or does not match."""
+
+
+class RasterContractError(ValueError):
+    """The env's observation (shape, grid or channel names) is not what the weights were trained
+    on; the message names both."""
+
+
+def plan_from_cost_volume(cost_volume: np.ndarray, ego: tuple[float, float], sampler: Any,
+                          grid: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The learned planners' plan: ``(best (T, 3), candidates (N, T, 3), costs (N,))``.
+
+    ``candidates = sampler.sample(speed, curvature)`` (a :class:`pad_sim.sampler.TrajectorySampler`
+    at the ego's motion, :func:`pad_sim.sampler.ego_motion`) and ``best`` their argmin in the
+    ``(T, H, W)`` cost volume. Waypoints past the grid (3 s at highway speed reach ~90 m, the grid
+    64 m) read the border value, exactly as the training loss looks costs up
+    (``losses.lookup_costs``). :meth:`LearnedAgent.plan` and training's validation metric both
+    call this, so they are one planner.
+    """
+    from pad_sim.cost_volume import select
+
+    trajs = sampler.sample(*ego)
+    best, costs = select(cost_volume, trajs, grid, out_of_grid_cost=None)
+    return best, trajs, costs
+
+
+def _grid_key(grid: Any) -> tuple[float, float, float, float]:
+    return (float(grid.x_min_m), float(grid.x_max_m), float(grid.y_half_m),
+            float(grid.resolution_m))
+
+
+def _grid_text(grid: Any) -> str:
+    h, w = grid.shape
+    return (f"x {grid.x_min_m:g}..{grid.x_max_m:g} m, y +-{grid.y_half_m:g} m at "
+            f"{grid.resolution_m:g} m/px ({h} x {w} px)")
 
 
 def _train_hint(name: str) -> str:
@@ -324,6 +364,7 @@ class LearnedAgent(Agent):
 
             self.blocks_runner = SparseBackbone(self.model.backbone.blocks)
         self.last_backbone_latency_s = float("nan")
+        self._checked = False
         self._mask: torch.Tensor | None = None
         self._stats: dict[str, float] = {}
 
@@ -346,17 +387,47 @@ class LearnedAgent(Agent):
         ego = torch.tensor([ego_state], dtype=torch.float32)
         return self.model.heads(feats, mask, logits, ego_state=ego)
 
+    def check_observation(self, obs_shape: tuple[int, ...], *, grid: Any = None,
+                          channel_names: tuple[str, ...] | None = None) -> None:
+        """Raise :class:`RasterContractError` if an observation of ``obs_shape`` (and, when
+        given, the env's ``grid`` / ``channel_names``: ``PadEnv.cfg.grid``,
+        ``PadEnv.channel_names``) is not what the weights were trained on (``self.config``).
+        Channel names a card does not record (``channel_names = ()``) are not compared."""
+        c = self.config
+        trained = (c.in_channels, *c.grid.shape)
+        where = f"agent {self.name!r}"
+        if tuple(obs_shape) != trained:
+            raise RasterContractError(
+                f"{where}: the env's observation is {tuple(obs_shape)} but the weights were "
+                f"trained on {trained} (grid {_grid_text(c.grid)})")
+        if grid is not None and _grid_key(grid) != _grid_key(c.grid):
+            raise RasterContractError(
+                f"{where}: the env's raster grid is {_grid_text(grid)} but the weights were "
+                f"trained on {_grid_text(c.grid)} (the same pixel count is not enough: the "
+                "cost volume, the anchors and the masks are in metres)")
+        names = None if channel_names is None else tuple(channel_names)
+        if names is not None and c.channel_names and names != tuple(c.channel_names):
+            first = next((i for i, (a, b) in enumerate(zip(names, c.channel_names, strict=False))
+                          if a != b), min(len(names), len(c.channel_names)))
+            raise RasterContractError(
+                f"{where}: the env's channels differ from the trained ones at index {first}: "
+                f"env {names[first:first + 3]} ({len(names)} channels), trained "
+                f"{tuple(c.channel_names)[first:first + 3]} ({len(c.channel_names)} channels)")
+
+    def reset(self, info: dict[str, Any]) -> None:
+        self._checked = False
+
     def plan(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        from pad_sim.cost_volume import select
         from pad_sim.sampler import ego_motion
 
+        if not self._checked:  # the first plan of an episode checks the raster contract
+            self.check_observation(np.shape(obs), grid=info.get("grid"),
+                                   channel_names=info.get("channel_names"))
+            self._checked = True
         ego = ego_motion(info)
         out = self.forward(obs, ego)
         cv = out["cost_volume"][0].float().numpy()  # (T, H, W)
-        trajs = self.sampler.sample(*ego)
-        # Waypoints past the grid (3 s at highway speed reach ~90 m, the grid 64 m) read the
-        # border value, exactly as the training loss looks costs up (losses.lookup_costs).
-        best, _costs = select(cv, trajs, self.config.grid, out_of_grid_cost=None)
+        best, _trajs, _costs = plan_from_cost_volume(cv, ego, self.sampler, self.config.grid)
         mask = out["mask"]
         self._mask = None if mask is None else mask.detach()
         self.last_cost_volume = cv
@@ -377,9 +448,9 @@ class LearnedAgent(Agent):
         return dict(self._stats)
 
 
-def _make(
-    name: str,
+def make_learned(
     *,
+    name: str,
     card: str | Path | None = None,
     model: SANMP | None = None,
     config: ModelConfig | None = None,
@@ -388,6 +459,10 @@ def _make(
     channels_last: bool = False,
     version: int | None = None,
 ) -> LearnedAgent:
+    """The learned agent ``name`` (a :data:`~pad_sim.agents.registry.LEARNED` entry): from its
+    card, or around an in-memory ``model`` (``config`` defaults to ``model.config``)."""
+    if name not in EXPECTED:
+        raise ValueError(f"{name!r} is not a learned agent ({sorted(EXPECTED)})")
     if card is not None and version is not None:
         raise ValueError("give card= or version=, not both")
     if model is not None:
@@ -428,33 +503,3 @@ def _make(
         sampler_seed=seed if sampler_seed is None else sampler_seed,
         channels_last=channels_last,
     )
-
-
-def make_sa_nmp(**kwargs: Any) -> LearnedAgent:
-    """SA-NMP with learned attention (``agents/sa-nmp.toml``)."""
-    return _make("sa-nmp", **kwargs)
-
-
-def make_dense(**kwargs: Any) -> LearnedAgent:
-    """Dense SA-NMP backbone, no mask (``agents/dense.toml``)."""
-    return _make("dense", **kwargs)
-
-
-def make_road_mask(**kwargs: Any) -> LearnedAgent:
-    """SA-NMP gated by the drivable-area mask (``agents/road-mask.toml``)."""
-    return _make("road-mask", **kwargs)
-
-
-def make_vehicle_mask(**kwargs: Any) -> LearnedAgent:
-    """SA-NMP gated by the VehicleSegNet mask (``agents/vehicle-mask.toml``)."""
-    return _make("vehicle-mask", **kwargs)
-
-
-def make_proximity_mask(**kwargs: Any) -> LearnedAgent:
-    """SA-NMP gated by a disc around the ego (``agents/proximity-mask.toml``)."""
-    return _make("proximity-mask", **kwargs)
-
-
-def make_nmp(**kwargs: Any) -> LearnedAgent:
-    """The original NMP backbone, dense (``agents/nmp.toml``)."""
-    return _make("nmp", **kwargs)

@@ -42,6 +42,7 @@ from pad_sim.agents.blocks import SCALES, ConvBNReLU, CrossScaleBlock
 from pad_sim.agents.nmp import NMPBackbone
 from pad_sim.conventions import PLAN_DT_S, PLAN_STEPS
 from pad_sim.grid import GridSpec
+from pad_sim.raster import MAP_CHANNELS
 
 MASKS = ("learned", "none", "road", "vehicle", "proximity")
 STATIC_MASKS = ("road", "vehicle", "proximity")
@@ -58,7 +59,15 @@ class ModelConfig:
     in_channels: int
     """C of the raster: LIDAR_SWEEPS * Z LiDAR channels then ``num_map_channels`` map channels."""
     grid: GridSpec = field(default_factory=GridSpec)
-    """Raster extent / resolution (H, W must be divisible by 8; by 16 for ``backbone="nmp"``)."""
+    """Raster extent / resolution the network was trained on (H, W must be divisible by 8; by 16
+    for ``backbone="nmp"``). A learned agent refuses an env whose grid differs
+    (:meth:`pad_sim.agents.learned.LearnedAgent.check_observation`)."""
+    channel_names: tuple[str, ...] = ()
+    """Names of the raster channels in order, as the env that made the training data names them
+    (``PadEnv.channel_names`` / :func:`pad_sim.envs.frames.channel_names`); ``()`` = not recorded
+    (cards from before the raster contract). When given: ``in_channels`` names, the map channels
+    (:data:`pad_sim.raster.MAP_CHANNELS`) are the last ``num_map_channels``, and the road mask
+    reads the channel named ``drivable``; a learned agent refuses an env whose names differ."""
     width: int = 32
     """Channels of the 1/2-resolution backbone (stem and cross-scale blocks)."""
     branch_width: int = 16
@@ -116,6 +125,16 @@ class ModelConfig:
     speed: too slow on highways, too fast where the expert slows to merge. Needs
     ``plan_context``."""
 
+    plan_position_scale_m: float = 32.0
+    """Planning header input scale: a cell's ego-frame (x, y) [m] is divided by this."""
+    plan_speed_scale_mps: float = 20.0
+    """Planning header input scale: the ego speed [m/s] is divided by this (``plan_ego``)."""
+    plan_curvature_scale_m: float = 10.0
+    """Planning header input scale: the ego curvature [1/m] is multiplied by this [m]."""
+    plan_offset_scale_m: float = 8.0
+    """Planning header input scale: a cell's offsets [m] from the constant-velocity poses are
+    divided by this (``plan_ego``)."""
+
     def __post_init__(self) -> None:
         ints = (
             "in_channels",
@@ -160,7 +179,11 @@ class ModelConfig:
             raise ValueError("ModelConfig.mask='road' needs the drivable map channel")
         if self.mask == "vehicle" and self.num_map_channels == self.in_channels:
             raise ValueError("ModelConfig.mask='vehicle' needs LiDAR channels")
-        for name in ("temperature", "anchor_length_m", "anchor_width_m", "proximity_radius_m"):
+        self._check_channel_names()
+        scales = ("plan_position_scale_m", "plan_speed_scale_mps", "plan_curvature_scale_m",
+                  "plan_offset_scale_m")
+        for name in ("temperature", "anchor_length_m", "anchor_width_m", "proximity_radius_m",
+                     *scales):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ModelConfig.{name} must be > 0, got {getattr(self, name)}")
         if not 0 < self.vehicle_threshold < 1:
@@ -182,14 +205,36 @@ class ModelConfig:
                 f"ModelConfig.nmp_widths must be 4 positive ints, got {self.nmp_widths}"
             )
 
+    def _check_channel_names(self) -> None:
+        names = self.channel_names
+        if not names:
+            return
+        if not all(isinstance(n, str) and n for n in names) or len(set(names)) != len(names):
+            raise ValueError(f"ModelConfig.channel_names must be distinct strings, got {names!r}")
+        if len(names) != self.in_channels:
+            raise ValueError(f"ModelConfig.channel_names names {len(names)} channels but "
+                             f"in_channels is {self.in_channels}")
+        head, tail = names[: self.lidar_channels], names[self.lidar_channels:]
+        if any(n in MAP_CHANNELS for n in head) or any(n not in MAP_CHANNELS for n in tail):
+            raise ValueError(
+                f"ModelConfig.channel_names: the map channels {MAP_CHANNELS} must be the last "
+                f"num_map_channels={self.num_map_channels}, got "
+                f"{names[-self.num_map_channels - 1:]}"
+            )
+        if self.mask == "road" and "drivable" not in names:
+            raise ValueError("ModelConfig.mask='road' needs a channel named 'drivable'")
+
     @property
     def lidar_channels(self) -> int:
-        """Number of LiDAR channels (the first ones of the raster)."""
+        """Number of sensor channels (LiDAR and ``ego_history``: all before the map channels)."""
         return self.in_channels - self.num_map_channels
 
     @property
     def drivable_channel(self) -> int:
-        """Index of the "drivable" map channel (the first map channel, per the PAD-v0 contract)."""
+        """Index of the "drivable" map channel: by name when ``channel_names`` are recorded, else
+        the first map channel (the PAD-v0 order)."""
+        if self.channel_names:
+            return self.channel_names.index("drivable")
         return self.lidar_channels
 
     @property
@@ -561,6 +606,10 @@ class SANMP(nn.Module):
             horizon=c.horizon,
             cell_xy=head_cell_centres(c) if c.plan_context else None,
             ego_state=c.plan_ego,
+            position_scale_m=c.plan_position_scale_m,
+            speed_scale_mps=c.plan_speed_scale_mps,
+            curvature_scale_m=c.plan_curvature_scale_m,
+            offset_scale_m=c.plan_offset_scale_m,
         )
         self.generator: torch.Generator | None = None
         """Optional generator for the Gumbel noise (reproducible training); None = torch default."""
@@ -676,8 +725,3 @@ class SANMP(nn.Module):
             "attention_logits": logits,
             "mask": mask,
         }
-
-
-def count_parameters(module: nn.Module, *, trainable_only: bool = False) -> int:
-    """Number of parameters of ``module``."""
-    return sum(p.numel() for p in module.parameters() if p.requires_grad or not trainable_only)

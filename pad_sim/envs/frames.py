@@ -140,5 +140,9 @@ def observe(log: EpisodeLog, step: int, cfg: EnvConfig, cache: FrameCache | None
         "time_s": float(step * log.sim_dt_s),
         "scenario": str(log.meta.get("scenario", cfg.scenario)),
         "seed": int(log.meta.get("seed", -1)),
+        # the raster contract: what the obs channels are and the grid they are drawn on (a
+        # learned agent compares them with what its weights were trained on)
+        "grid": cfg.grid,
+        "channel_names": channel_names(cfg),
     }
     return obs, info

@@ -8,6 +8,8 @@ turns frame ``i`` into a sample in the DataLoader worker that asks for it:
 - ``expert``      ``(T, 3)`` float32, the expert's future (x, y, heading), ego frame at the frame;
 - ``ego_state``   ``(2,)`` float32, the ego's speed [m/s] and curvature [1/m] at the frame (the
   planning header's ``ego_state`` input; the same ``info`` values the benchmark plans with);
+- ``ego_motion``  ``(2,)`` float64, the same values unrounded (:func:`pad_sim.sampler.ego_motion`):
+  what the validation planner samples its candidates from, as inference does;
 - ``negatives``   ``(N, T, 3)`` float32, trajectories from ``pad_sim.sampler.sample_trajectories``
   at the ego's speed and curvature, drawn with ``np.random.default_rng((seed, i))`` so sample
   ``i`` always gets the same negatives (whatever worker, epoch or resume);
@@ -18,11 +20,14 @@ turns frame ``i`` into a sample in the DataLoader worker that asks for it:
 
 Logs are split by seed (:func:`split_logs`), so no episode contributes to both sides. Logs in which
 the expert collided or went off road (any ``collision`` / ``off_road`` event) are excluded.
+Every log of a dataset must have the same raster contract (:func:`raster_spec`: channel names and
+grid), which the trained model records in its config and agent card.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -101,6 +106,37 @@ def env_config_of(log: EpisodeLog) -> Any:
     return config_from_dict(dict(log.meta.get("config") or {}))
 
 
+@dataclass(frozen=True)
+class RasterSpec:
+    """The raster contract of a dataset: channel names in order and the grid (a ``GridSpec``)."""
+
+    channel_names: tuple[str, ...]
+    grid: Any
+
+    @classmethod
+    def of_log(cls, log: EpisodeLog) -> RasterSpec:
+        from pad_sim.envs.frames import channel_names
+
+        cfg = env_config_of(log)
+        return cls(channel_names=tuple(channel_names(cfg)), grid=cfg.grid)
+
+
+def raster_spec(logs: Sequence[str | Path]) -> RasterSpec:
+    """The :class:`RasterSpec` shared by every log in ``logs``; ``ValueError`` naming the first
+    log whose channels or grid differ from the first log's."""
+    if not logs:
+        raise ValueError("raster_spec: no logs")
+    first = RasterSpec.of_log(load(logs[0]))
+    for p in logs[1:]:
+        other = RasterSpec.of_log(load(p))
+        if other != first:
+            raise ValueError(
+                f"{p}: its raster (grid {other.grid}, {len(other.channel_names)} channels) differs "
+                f"from {logs[0]}'s (grid {first.grid}, {len(first.channel_names)} channels); "
+                "one dataset has one raster contract")
+    return first
+
+
 class FrameDataset(Dataset):
     """Planning frames of expert logs, rasterised when indexed (see the module docstring).
 
@@ -169,6 +205,7 @@ class FrameDataset(Dataset):
             "raster": np.ascontiguousarray(obs, dtype=np.float32),
             "expert": expert,
             "ego_state": np.array(ego_motion(info), dtype=np.float32),
+            "ego_motion": np.array(ego_motion(info), dtype=np.float64),
             "index": np.int64(i),
         }
         if self.with_negatives:

@@ -88,8 +88,8 @@ def evaluate_checkpoint(path: str | Path, *, logs: str | None = None, batches: i
     from pad_sim.config import from_mapping
     from pad_sim.train import tasks
     from pad_sim.train.checkpoint import restore_model
-    from pad_sim.train.dataset import FrameDataset, collate, env_config_of, split_logs
-    from pad_sim.train.loop import Dist, TrainArgs, evaluate
+    from pad_sim.train.dataset import FrameDataset, collate, raster_spec, split_logs
+    from pad_sim.train.loop import TrainArgs, evaluate
 
     ckpt = load_checkpoint(path)
     cfg = dict(ckpt["train_config"], progress=False, tensorboard=False, resume=False, init=None)
@@ -99,15 +99,13 @@ def evaluate_checkpoint(path: str | Path, *, logs: str | None = None, batches: i
     _, val = split_logs(args.logs, args.val_every_nth_seed)
     if not val:
         raise ValueError(f"{args.logs}: no validation logs")
-    probe = FrameDataset(val[:1], num_negatives=1, seed=0, with_negatives=False)
-    task = tasks.build_task(args, in_channels=int(probe[0]["raster"].shape[0]),
-                            grid=env_config_of(probe._log(0)[0]).grid)
+    task = tasks.build_task(args, raster_spec(val))
     restore_model(task.model, ckpt["model"], path)
     ds = FrameDataset(val, num_negatives=task.loss_config.num_negatives, seed=args.seed,
                       targets=task.targets, loss_config=task.loss_config,
-                      with_negatives=args.agent != "vehicle-seg")
+                      with_negatives=task.needs_negatives)
     loader = DataLoader(ds, batch_size=batch_size, collate_fn=collate)
-    return evaluate(task, loader, batches or len(loader), task.fast_paths, Dist())
+    return evaluate(task, loader, batches or len(loader))
 
 
 # --- command chains -------------------------------------------------------------------------

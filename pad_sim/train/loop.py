@@ -29,15 +29,20 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, SequentialSampler
 
+from pad_sim.agents.registry import LEARNED
 from pad_sim.config import to_dict
+from pad_sim.train import tasks
 from pad_sim.train.checkpoint import (
     CheckpointError,
     load_checkpoint,
     restore_model,
     save_checkpoint,
 )
+from pad_sim.train.dataset import FrameDataset, RasterSpec, collate, raster_spec, split_logs
+from pad_sim.train.tasks import Task, attention_noise, parse_overrides
 
-AGENTS = ("dense", "sa-nmp", "road-mask", "vehicle-mask", "proximity-mask", "nmp", "vehicle-seg")
+AGENTS = tuple(LEARNED)
+"""Everything ``--agent`` trains (:data:`pad_sim.agents.registry.LEARNED`)."""
 
 
 class NonFiniteLossError(RuntimeError):
@@ -49,7 +54,8 @@ class TrainArgs:
     """Train a PAD learned planner (or the vehicle segmentation net) from expert logs."""
 
     agent: str
-    """What to train: dense, sa-nmp, road-mask, vehicle-mask, proximity-mask, nmp, vehicle-seg."""
+    """What to train: a pad_sim.agents.registry.LEARNED name (dense, sa-nmp, road-mask,
+    vehicle-mask, proximity-mask, nmp, vehicle-seg)."""
     out: str
     """Run folder: last.pt (checkpoint), train.jsonl (metrics), tb/ (TensorBoard)."""
     logs: str = field(default="data/logs", metadata={"aliases": ("--expert-logs",)})
@@ -101,7 +107,7 @@ class TrainArgs:
     """Print and record train losses every N steps."""
     bf16: str = "auto"
     """bf16 autocast of the forward pass on CPU (losses in fp32): auto (where measured to help
-    for this agent, see pad_sim.train.tasks.FAST_PATHS), on or off."""
+    for this agent: pad_sim.agents.registry.LearnedSpec.fast_paths), on or off."""
     channels_last: str = "auto"
     """channels_last memory format for model and inputs: auto, on or off."""
     progress: bool = True
@@ -132,35 +138,8 @@ class TrainArgs:
             if getattr(self, name) not in ("auto", "on", "off"):
                 raise ValueError(f"TrainArgs.{name} must be auto, on or off, got "
                                  f"{getattr(self, name)!r}")
-        if self.agent == "vehicle-mask" and not self.seg_checkpoint:
-            raise ValueError("TrainArgs.seg_checkpoint is required for agent vehicle-mask")
-
-
-NOISE_ANNEAL_FRACTION = 0.75
-"""Share of the steps over which the Gumbel noise scale falls to ``attention_noise_end``."""
-
-
-def attention_noise(step: int, steps: int, end: float) -> float:
-    """Gumbel noise scale for optimisation step ``step`` (0-based) of ``steps``: linear from 1.0
-    at step 0 to ``end`` at ``NOISE_ANNEAL_FRACTION * steps``, then ``end``. A pure function of
-    the step, so a resumed run continues the same schedule."""
-    ramp = max(NOISE_ANNEAL_FRACTION * steps, 1.0)
-    return 1.0 + (end - 1.0) * min(step / ramp, 1.0)
-
-
-def parse_overrides(items: tuple[str, ...]) -> dict[str, Any]:
-    """``("a=1", "b=[2, 3]", "c='x'")`` -> ``{"a": 1, "b": [2, 3], "c": "x"}`` (TOML values;
-    a bare word that is not valid TOML is taken as a string)."""
-    import tomllib
-
-    out: dict[str, Any] = {}
-    for kv in items:
-        key, value = kv.split("=", 1)
-        try:
-            out[key.strip()] = tomllib.loads(f"v = {value}")["v"]
-        except tomllib.TOMLDecodeError:
-            out[key.strip()] = value
-    return out
+        if LEARNED[self.agent].needs_seg_checkpoint and not self.seg_checkpoint:
+            raise ValueError(f"TrainArgs.seg_checkpoint is required for agent {self.agent}")
 
 
 # --- distributed helpers ---------------------------------------------------------------------
@@ -228,9 +207,13 @@ def _rng_state(gen: torch.Generator) -> dict[str, torch.Tensor]:
     return {"data": gen.get_state(), "torch": torch.get_rng_state()}
 
 
-def evaluate(task: Any, loader: DataLoader | None, batches: int, fast: tuple[bool, bool],
-             d: Dist) -> dict[str, float]:
-    """Mean validation metrics over ``batches`` batches (``val_*`` keys), averaged over ranks."""
+def evaluate(task: Task, loader: DataLoader | None, batches: int, fast: Any = None,
+             d: Dist | None = None) -> dict[str, float]:
+    """Mean validation metrics over ``batches`` batches (``val_*`` keys), averaged over ranks.
+
+    The network runs in fp32 without channels_last, as at inference (``fast`` is accepted for
+    callers of the old signature and ignored)."""
+    d = d or Dist()
     if loader is None or batches == 0:
         return {}
     model = task.model
@@ -241,7 +224,7 @@ def evaluate(task: Any, loader: DataLoader | None, batches: int, fast: tuple[boo
         for i, batch in enumerate(loader):
             if i >= batches:
                 break
-            metrics = task.evaluate(model, batch, autocast=fast[0], channels_last=fast[1])
+            metrics = task.evaluate(model, batch)
             for k, v in metrics.items():
                 sums[k] = sums.get(k, 0.0) + float(v)
             n += 1
@@ -249,79 +232,159 @@ def evaluate(task: Any, loader: DataLoader | None, batches: int, fast: tuple[boo
     return _all_mean({f"val_{k}": v / max(n, 1) for k, v in sums.items()}, d)
 
 
-def train(args: TrainArgs) -> dict[str, Any]:
-    """Run training as ``args`` says; returns the final summary (also ``<out>/summary.json``)."""
-    from pad_sim.train import tasks
-    from pad_sim.train.dataset import FrameDataset, collate, env_config_of, split_logs
+@dataclass
+class _Run:
+    """What one training run holds while it runs (built step by step by :func:`train`)."""
 
+    args: TrainArgs
+    d: Dist
+    out: Path
+    task: Task
+    bf16: bool
+    channels_last: bool
+    train_logs: list[Path]
+    val_logs: list[Path]
+    start_step: int = 0
+    resumed: dict[str, Any] | None = None
+
+    @property
+    def model(self) -> torch.nn.Module:
+        return self.task.model
+
+    @property
+    def ckpt_path(self) -> Path:
+        return self.out / "last.pt"
+
+
+def train(args: TrainArgs) -> dict[str, Any]:
+    """Run training as ``args`` says; returns the final summary (also ``<out>/summary.json``).
+
+    The steps, in order: processes and threads; the logs, split by seed, and their raster
+    contract; the task (network, targets, loss) sized to it; the starting weights (resume,
+    ``--init`` or fresh); optimizer and schedule; data loaders; the optimisation loop with
+    logging, validation and checkpoints; the summary.
+    """
     d = _init_dist()
     torch.set_num_threads(args.threads or max(1, (os.cpu_count() or 1) // d.world))
+    run = _setup(args, d)
+    _load_start_weights(run)
+    params = [p for p in run.model.parameters() if p.requires_grad]
+    optimizer, scheduler, data_gen = _optimizer(run, params)
+    train_ds, train_loader, val_ds, val_loader = _loaders(run, data_gen)
+    ddp_model: torch.nn.Module = run.model
+    if d.world > 1:
+        ddp_model = torch.nn.parallel.DistributedDataParallel(
+            run.model, find_unused_parameters=run.task.find_unused_parameters)
+    if d.main:
+        print(f"[train] agent={args.agent} world={d.world} bf16={run.bf16} "
+              f"channels_last={run.channels_last} train_frames={len(train_ds)} "
+              f"val_frames={len(val_ds) if val_ds else 0} "
+              f"params={sum(p.numel() for p in run.model.parameters())} "
+              f"steps {run.start_step}->{args.steps}", file=sys.stderr)
+
+    def checkpoint(step: int, metrics: dict[str, float]) -> None:
+        if d.main:
+            save_checkpoint(
+                run.ckpt_path, agent=args.agent, step=step, model_state=run.model.state_dict(),
+                model_config=run.task.model_config_dict, train_config=to_dict(args),
+                optimizer_state=optimizer.state_dict(), scheduler_state=scheduler.state_dict(),
+                rng=_rng_state(data_gen), metrics=metrics,
+            )
+
+    t_start = time.perf_counter()
+    with _Recorder(run) as recorder:
+        final, step = _optimise(run, ddp_model, params, optimizer, scheduler, train_loader,
+                                val_loader, recorder, checkpoint)
+    summary = {
+        "agent": args.agent, "step": step, "world_size": d.world,
+        "train_frames": len(train_ds), "val_frames": len(val_ds) if val_ds else 0,
+        "train_logs": [str(p) for p in run.train_logs],
+        "val_logs": [str(p) for p in run.val_logs],
+        "wall_s": time.perf_counter() - t_start, "metrics": final,
+        "checkpoint": str(run.ckpt_path),
+    }
+    if d.main:
+        tmp = run.out / "summary.json.tmp"
+        tmp.write_text(json.dumps(summary, indent=2, default=str))
+        os.replace(tmp, run.out / "summary.json")
+        print(f"[train] done: {json.dumps({k: round(v, 5) for k, v in final.items()})}",
+              file=sys.stderr)
+    if d.world > 1:
+        dist.barrier()
+        dist.destroy_process_group()
+    return summary
+
+
+def _setup(args: TrainArgs, d: Dist) -> _Run:
+    """The run folder, the logs split by seed, their raster contract and the task sized to it."""
     out = Path(args.out)
     if d.main:
         out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(args.seed)  # model init; identical on every rank (DDP also broadcasts)
-
-    # --- data (split by seed) and the network sized to it ---
     train_logs, val_logs = split_logs(args.logs, args.val_every_nth_seed)
     if not train_logs:
         raise ValueError(f"{args.logs}: no training logs (all {len(val_logs)} are validation)")
-    probe = FrameDataset(train_logs[:1], num_negatives=1, seed=0, with_negatives=False)
-    if len(probe) == 0:
-        raise ValueError(f"{train_logs[0]}: no planning frame with a full 3 s expert future")
-    in_channels = int(probe[0]["raster"].shape[0])
-    grid = env_config_of(probe._log(0)[0]).grid
-    task = tasks.build_task(args, in_channels=in_channels, grid=grid)
-    use_bf16 = {"on": True, "off": False}.get(args.bf16, task.fast_paths[0])
-    use_cl = {"on": True, "off": False}.get(args.channels_last, task.fast_paths[1])
-    model = task.model
-    if use_cl:
-        model = model.to(memory_format=torch.channels_last)
+    spec: RasterSpec = raster_spec(train_logs + val_logs)
+    task = tasks.build_task(args, spec)
+    bf16 = {"on": True, "off": False}.get(args.bf16, task.fast_paths[0])
+    channels_last = {"on": True, "off": False}.get(args.channels_last, task.fast_paths[1])
+    if channels_last:
+        task.model = task.model.to(memory_format=torch.channels_last)
+    return _Run(args=args, d=d, out=out, task=task, bf16=bf16, channels_last=channels_last,
+                train_logs=train_logs, val_logs=val_logs)
 
-    start_step = 0
-    ckpt_path = out / "last.pt"
-    resumed: dict[str, Any] | None = None
-    if args.resume and ckpt_path.exists():
-        resumed = load_checkpoint(ckpt_path, agent=args.agent, model_config=task.model_config_dict)
-        restore_model(model, resumed["model"], ckpt_path)
-        start_step = int(resumed["step"])
+
+def _load_start_weights(run: _Run) -> None:
+    """Resume from ``<out>/last.pt`` (``--resume``), else initialise from ``--init``, else keep
+    the fresh initialisation."""
+    args, d = run.args, run.d
+    if args.resume and run.ckpt_path.exists():
+        run.resumed = load_checkpoint(run.ckpt_path, agent=args.agent,
+                                      model_config=run.task.model_config_dict)
+        restore_model(run.model, run.resumed["model"], run.ckpt_path)
+        run.start_step = int(run.resumed["step"])
     elif args.resume and d.main:
-        print(f"[train] --resume: no {ckpt_path} yet, starting from step 0", file=sys.stderr)
+        print(f"[train] --resume: no {run.ckpt_path} yet, starting from step 0", file=sys.stderr)
     elif args.init:
         init = load_checkpoint(args.init)
-        missing = restore_model(model, init["model"], args.init, strict=False)
+        missing = restore_model(run.model, init["model"], args.init, strict=False)
         if d.main:
             print(f"[train] initialised from {args.init} (step {init['step']}, agent "
                   f"{init['agent']}); newly initialised: {len(missing)} tensors", file=sys.stderr)
 
-    params = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.Adam(params, lr=args.lr, weight_decay=task.loss_config.weight_decay)
+
+def _optimizer(run: _Run, params: list[torch.nn.Parameter]):
+    """Adam with L2 weight decay, the step schedule and the data-order generator (restored from
+    the resumed checkpoint, if any)."""
+    args = run.args
+    optimizer = torch.optim.Adam(params, lr=args.lr,
+                                 weight_decay=run.task.loss_config.weight_decay)
     milestones = sorted({max(1, int(round(f * args.steps))) for f in args.decay_at})
     scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones, gamma=0.1)
     data_gen = torch.Generator().manual_seed(args.seed)
-    if resumed is not None:
-        if resumed.get("optimizer"):
-            optimizer.load_state_dict(resumed["optimizer"])
-        if resumed.get("scheduler"):
-            scheduler.load_state_dict(resumed["scheduler"])
-        rng = resumed.get("rng", {})
+    if run.resumed is not None:
+        if run.resumed.get("optimizer"):
+            optimizer.load_state_dict(run.resumed["optimizer"])
+        if run.resumed.get("scheduler"):
+            scheduler.load_state_dict(run.resumed["scheduler"])
+        rng = run.resumed.get("rng", {})
         if "data" in rng:
             data_gen.set_state(rng["data"])
         if "torch" in rng:
             torch.set_rng_state(rng["torch"])
+    return optimizer, scheduler, data_gen
 
-    ddp_model: torch.nn.Module = model
-    if d.world > 1:
-        ddp_model = torch.nn.parallel.DistributedDataParallel(
-            model, find_unused_parameters=task.find_unused_parameters
-        )
 
+def _loaders(run: _Run, data_gen: torch.Generator):
+    """``(train_ds, train_loader, val_ds, val_loader)``; validation frames are spread evenly over
+    every validation log (not the first few logs' frames)."""
+    args, d, task = run.args, run.d, run.task
     ds_kwargs = dict(num_negatives=task.loss_config.num_negatives, seed=args.seed,
                      targets=task.targets, loss_config=task.loss_config,
-                     with_negatives=args.agent != "vehicle-seg")
-    train_ds = FrameDataset(train_logs, max_frames=args.max_train_frames, **ds_kwargs)
-    # validation frames spread evenly over every validation log (not the first few logs' frames)
-    val_ds = (FrameDataset(val_logs, max_frames=args.val_batches * args.batch_size * d.world,
-                           **ds_kwargs) if val_logs and args.val_batches else None)
+                     with_negatives=task.needs_negatives)
+    train_ds = FrameDataset(run.train_logs, max_frames=args.max_train_frames, **ds_kwargs)
+    val_ds = (FrameDataset(run.val_logs, max_frames=args.val_batches * args.batch_size * d.world,
+                           **ds_kwargs) if run.val_logs and args.val_batches else None)
     if d.world > 1:
         sampler = DistributedSampler(train_ds, num_replicas=d.world, rank=d.rank,
                                      shuffle=True, seed=args.seed, drop_last=True)
@@ -342,121 +405,109 @@ def train(args: TrainArgs) -> dict[str, Any]:
         val_sampler = (DistributedSampler(val_ds, num_replicas=d.world, rank=d.rank, shuffle=False)
                        if d.world > 1 else SequentialSampler(val_ds))
         val_loader = DataLoader(val_ds, sampler=val_sampler, **loader_kwargs)
+    return train_ds, train_loader, val_ds, val_loader
 
-    writer = None
-    if d.main and args.tensorboard:
-        from torch.utils.tensorboard import SummaryWriter
 
-        writer = SummaryWriter(str(out / "tb"), purge_step=start_step or None)
-    metrics_file = (out / "train.jsonl").open("a") if d.main else None
-    if d.main:
-        print(f"[train] agent={args.agent} world={d.world} bf16={use_bf16} channels_last={use_cl} "
-              f"train_frames={len(train_ds)} "
-              f"val_frames={len(val_ds) if val_ds else 0} params="
-              f"{sum(p.numel() for p in model.parameters())} steps {start_step}->{args.steps}",
-              file=sys.stderr)
+class _Recorder:
+    """Rank 0's metric sinks: ``train.jsonl``, TensorBoard and the progress bar."""
 
-    def checkpoint(step: int, metrics: dict[str, float]) -> None:
-        if not d.main:
+    def __init__(self, run: _Run) -> None:
+        self.run = run
+        self.writer = None
+        self.file = None
+        self.bar = None
+
+    def __enter__(self) -> _Recorder:
+        run, args = self.run, self.run.args
+        if not run.d.main:
+            return self
+        if args.tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(run.out / "tb"), purge_step=run.start_step or None)
+        self.file = (run.out / "train.jsonl").open("a")
+        if args.progress:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=args.steps, initial=run.start_step, desc=args.agent,
+                            file=sys.stderr, dynamic_ncols=True, mininterval=2.0)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for sink in (self.bar, self.writer, self.file):
+            if sink is not None:
+                sink.close()
+
+    def tick(self, loss: torch.Tensor) -> None:
+        if self.bar is not None:
+            self.bar.update(1)
+            self.bar.set_postfix(loss=f"{float(loss.detach()):.4g}", refresh=False)
+
+    def record(self, step: int, metrics: dict[str, float]) -> None:
+        if not self.run.d.main:
             return
-        save_checkpoint(
-            ckpt_path, agent=args.agent, step=step, model_state=model.state_dict(),
-            model_config=task.model_config_dict, train_config=to_dict(args),
-            optimizer_state=optimizer.state_dict(), scheduler_state=scheduler.state_dict(),
-            rng=_rng_state(data_gen), metrics=metrics,
-        )
-
-    def record(step: int, metrics: dict[str, float]) -> None:
-        if not d.main:
-            return
-        if writer is not None:
+        if self.writer is not None:
             for k, v in metrics.items():
-                writer.add_scalar(k.replace("_", "/", 1), v, step)
-        metrics_file.write(json.dumps({"step": step, **metrics}) + "\n")
-        metrics_file.flush()
+                self.writer.add_scalar(k.replace("_", "/", 1), v, step)
+        self.file.write(json.dumps({"step": step, **metrics}) + "\n")
+        self.file.flush()
+        if not self.run.args.progress:
+            print(f"[train] step {step}/{self.run.args.steps} " + " ".join(
+                f"{k}={v:.4g}" for k, v in metrics.items()), file=sys.stderr, flush=True)
 
-    bar = None
-    if d.main and args.progress:
-        from tqdm import tqdm
 
-        bar = tqdm(total=args.steps, initial=start_step, desc=args.agent, file=sys.stderr,
-                   dynamic_ncols=True, mininterval=2.0)
+def _optimise(run: _Run, ddp_model: torch.nn.Module, params, optimizer, scheduler,
+              train_loader: DataLoader, val_loader: DataLoader | None, recorder: _Recorder,
+              checkpoint) -> tuple[dict[str, float], int]:
+    """The optimisation loop from ``run.start_step`` to ``args.steps``: one batch, the task's
+    per-step hook, loss, finiteness check, backward, clip, step; log means every ``log_every``
+    steps (with validation every ``val_every``), checkpoint every ``checkpoint_every``; at the
+    end a full validation, the last record and the last checkpoint. Returns (final metrics,
+    step)."""
+    args, d, task = run.args, run.d, run.task
+    evaluate_now = lambda: evaluate(task, val_loader, args.val_batches, d=d)  # noqa: E731
     # epochs consumed so far, so a resumed run continues the same data order
-    epoch0 = start_step // len(train_loader)
-    batches = _infinite(train_loader, epoch0)
+    batches = _infinite(train_loader, run.start_step // len(train_loader))
     last: dict[str, float] = {}
     running: dict[str, float] = {}
     n_running = 0
     t_start = time.perf_counter()
-    step = start_step
+    step = run.start_step
     ddp_model.train()
-    try:
-        while step < args.steps:
-            batch = next(batches)
-            noise = attention_noise(step, args.steps, args.attention_noise_end)
-            if args.agent == "sa-nmp":
-                model.attention_noise = noise
-            loss, parts = task.step(ddp_model, batch, autocast=use_bf16, channels_last=use_cl)
-            check_finite(step + 1, loss, parts, d)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if args.grad_clip > 0:
-                gnorm = torch.nn.utils.clip_grad_norm_(params, args.grad_clip)
-            else:
-                gnorm = torch.zeros(())
-            optimizer.step()
-            scheduler.step()
-            step += 1
-            for k, v in {"loss": loss, **parts}.items():
-                running[k] = running.get(k, 0.0) + float(v.detach().float().mean())
-            running["grad_norm"] = running.get("grad_norm", 0.0) + float(gnorm)
-            n_running += 1
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(loss=f"{float(loss.detach()):.4g}", refresh=False)
-            if step % args.log_every == 0 or step == args.steps:
-                last = _all_mean({f"train_{k}": v / n_running for k, v in running.items()}, d)
-                last["train_lr"] = scheduler.get_last_lr()[0]
-                if args.agent == "sa-nmp":
-                    last["train_attention_noise"] = noise
-                last["train_sec_per_step"] = (time.perf_counter() - t_start) / (step - start_step)
-                running, n_running = {}, 0
-                if args.val_every and step % args.val_every == 0 and step != args.steps:
-                    last.update(evaluate(task, val_loader, args.val_batches, (use_bf16, use_cl), d))
-                record(step, last)
-                if d.main and not args.progress:
-                    print(f"[train] step {step}/{args.steps} " + " ".join(
-                        f"{k}={v:.4g}" for k, v in last.items()), file=sys.stderr, flush=True)
-            if step % args.checkpoint_every == 0 and step != args.steps:
-                checkpoint(step, last)
-        final = dict(last)
-        final.update(evaluate(task, val_loader, args.val_batches, (use_bf16, use_cl), d))
-        record(step, final)
-        checkpoint(step, final)
-    finally:
-        if bar is not None:
-            bar.close()
-        if writer is not None:
-            writer.close()
-        if metrics_file is not None:
-            metrics_file.close()
-    summary = {
-        "agent": args.agent, "step": step, "world_size": d.world,
-        "train_frames": len(train_ds), "val_frames": len(val_ds) if val_ds else 0,
-        "train_logs": [str(p) for p in train_logs], "val_logs": [str(p) for p in val_logs],
-        "wall_s": time.perf_counter() - t_start, "metrics": final,
-        "checkpoint": str(ckpt_path),
-    }
-    if d.main:
-        tmp = out / "summary.json.tmp"
-        tmp.write_text(json.dumps(summary, indent=2, default=str))
-        os.replace(tmp, out / "summary.json")
-        print(f"[train] done: {json.dumps({k: round(v, 5) for k, v in final.items()})}",
-              file=sys.stderr)
-    if d.world > 1:
-        dist.barrier()
-        dist.destroy_process_group()
-    return summary
+    while step < args.steps:
+        batch = next(batches)
+        logged = task.before_step(step, args.steps)
+        loss, parts = task.step(ddp_model, batch, autocast=run.bf16,
+                                channels_last=run.channels_last)
+        check_finite(step + 1, loss, parts, d)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        gnorm = (torch.nn.utils.clip_grad_norm_(params, args.grad_clip) if args.grad_clip > 0
+                 else torch.zeros(()))
+        optimizer.step()
+        scheduler.step()
+        step += 1
+        for k, v in {"loss": loss, **parts}.items():
+            running[k] = running.get(k, 0.0) + float(v.detach().float().mean())
+        running["grad_norm"] = running.get("grad_norm", 0.0) + float(gnorm)
+        n_running += 1
+        recorder.tick(loss)
+        if step % args.log_every == 0 or step == args.steps:
+            last = _all_mean({f"train_{k}": v / n_running for k, v in running.items()}, d)
+            last["train_lr"] = scheduler.get_last_lr()[0]
+            last.update({f"train_{k}": v for k, v in logged.items()})
+            last["train_sec_per_step"] = (time.perf_counter() - t_start) / (step - run.start_step)
+            running, n_running = {}, 0
+            if args.val_every and step % args.val_every == 0 and step != args.steps:
+                last.update(evaluate_now())
+            recorder.record(step, last)
+        if step % args.checkpoint_every == 0 and step != args.steps:
+            checkpoint(step, last)
+    final = dict(last)
+    final.update(evaluate_now())
+    recorder.record(step, final)
+    checkpoint(step, final)
+    return final, step
 
 
 __all__ = ["AGENTS", "CheckpointError", "NonFiniteLossError", "TrainArgs", "attention_noise",

@@ -1,29 +1,34 @@
-"""What each trainable agent is: its network, its mask, its targets and its loss.
+"""What each trainable network is: its model, its per-frame targets, its loss and its metrics.
+
+One :class:`Task` subclass per kind of network (:attr:`pad_sim.agents.registry.LearnedSpec.task`):
 
 ========================  ===========================================================
-agent                     network (``pad_sim.agents.sanmp``)
+task                      agents (``pad_sim.agents.registry.LEARNED``)
 ========================  ===========================================================
-``dense``                 SANMP, ``mask="none"`` (pre-training for the masked variants)
-``sa-nmp``                SANMP, ``mask="learned"`` (attention U-Net + Gumbel-sigmoid ST)
-``road-mask``             SANMP, ``mask="road"`` (drivable area from the map channels)
-``vehicle-mask``          SANMP, ``mask="vehicle"`` (a frozen, separately trained VehicleSegNet)
-``proximity-mask``        SANMP, ``mask="proximity"`` (a disc of ``proximity_radius_m``)
-``nmp``                   SANMP, ``backbone="nmp"`` (the original NMP backbone, no mask)
-``vehicle-seg``           VehicleSegNet alone (vehicle occupancy from the LiDAR channels)
+:class:`PlannerTask`      ``dense``, ``road-mask``, ``vehicle-mask``, ``proximity-mask``,
+                          ``nmp``: an SANMP (``pad_sim.agents.sanmp``) with the mask / backbone
+                          its registry entry fixes
+:class:`AttentionTask`    ``sa-nmp``: a planner whose Gumbel noise is annealed per step
+:class:`SegmentationTask` ``vehicle-seg``: the VehicleSegNet alone (vehicle occupancy from the
+                          LiDAR channels; the frozen mask of ``vehicle-mask``)
 ========================  ===========================================================
 
 The planners share one loss, ``pad_sim.train.losses.total_loss`` (max-margin planning over the
 sampled negatives, attention-reweighted detection BCE + SmoothL1, L1 attention sparsity).
-Validation adds the open-loop planning metric: the argmin-cost trajectory among the sample's
-candidates (its negatives and the expert) vs the expert, L2 at 3 s (``plan_l2_3s_m``), the same
-for the constant-velocity anchor of the sampler (``cv_l2_3s_m``, a reference), and the mask's
-sparsity.
+
+Validation planning metric (:func:`planning_metrics`): the plan the agent would drive, computed
+by the inference planner itself (:func:`pad_sim.agents.learned.plan_from_cost_volume`: the
+:class:`pad_sim.sampler.TrajectorySampler` candidates at the frame's speed and curvature, argmin
+of the predicted cost volume), never a candidate set that holds the expert. ``plan_l2_3s_m`` /
+``plan_l2_mean_m``: that plan vs the expert; ``expert_rank_frac``: the share of the planner's
+candidates cheaper than the expert's own trajectory; ``cv_l2_3s_m``: the sampler's anchor 0
+(straight at constant speed) vs the expert, a reference; and the mask's ``sparsity``. The
+network runs in fp32 for validation, as at inference.
 """
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,41 +38,48 @@ from torch import nn
 
 from pad_sim.config import from_mapping, merge, to_dict
 
-AGENT_MODEL = {
-    "dense": {"mask": "none"},
-    "sa-nmp": {"mask": "learned"},
-    "road-mask": {"mask": "road"},
-    "vehicle-mask": {"mask": "vehicle"},
-    "proximity-mask": {"mask": "proximity"},
-    "nmp": {"mask": "none", "backbone": "nmp"},
-    "vehicle-seg": {"mask": "none"},
-}
-"""ModelConfig keys each agent fixes (the CLI's --model overrides the rest)."""
 
-FAST_PATHS = {
-    # measured on the 2-core CPU, batch 4, default grid (s/step fp32 / +channels_last / +both):
-    # dense 0.18 / 0.11 / 0.106; learned 0.32 / 1.5 / 12 (mask broadcasts break the layout).
-    "dense": (True, True),
-    "nmp": (True, True),
-    "proximity-mask": (False, False),
-    "road-mask": (False, False),
-    "vehicle-mask": (False, False),
-    "sa-nmp": (False, False),
-    "vehicle-seg": (False, True),
-}
-"""agent -> (bf16 autocast, channels_last) used when the CLI says ``auto``."""
+def parse_overrides(items: tuple[str, ...]) -> dict[str, Any]:
+    """``("a=1", "b=[2, 3]", "c='x'")`` -> ``{"a": 1, "b": [2, 3], "c": "x"}`` (TOML values;
+    a bare word that is not valid TOML is taken as a string)."""
+    import tomllib
+
+    out: dict[str, Any] = {}
+    for kv in items:
+        key, value = kv.split("=", 1)
+        try:
+            out[key.strip()] = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[key.strip()] = value
+    return out
 
 
-def model_config_for(args: Any, in_channels: int, grid: Any) -> Any:
-    """The ``ModelConfig`` of ``args.agent`` for rasters of ``in_channels`` on ``grid``."""
+NOISE_ANNEAL_FRACTION = 0.75
+"""Share of the steps over which the Gumbel noise scale falls to ``attention_noise_end``."""
+
+
+def attention_noise(step: int, steps: int, end: float) -> float:
+    """Gumbel noise scale for optimisation step ``step`` (0-based) of ``steps``: linear from 1.0
+    at step 0 to ``end`` at ``NOISE_ANNEAL_FRACTION * steps``, then ``end``. A pure function of
+    the step, so a resumed run continues the same schedule."""
+    ramp = max(NOISE_ANNEAL_FRACTION * steps, 1.0)
+    return 1.0 + (end - 1.0) * min(step / ramp, 1.0)
+
+
+def model_config_for(args: Any, spec: Any) -> Any:
+    """The ``ModelConfig`` of ``args.agent`` for rasters of ``spec`` (a
+    :class:`~pad_sim.train.dataset.RasterSpec`; ``--model`` overrides the
+    keys the agent's registry entry does not fix)."""
+    from pad_sim.agents.registry import LEARNED
     from pad_sim.agents.sanmp import ModelConfig
-    from pad_sim.train.loop import parse_overrides
 
-    base = {"in_channels": int(in_channels), "grid": to_dict(grid), **AGENT_MODEL[args.agent]}
+    fixed = LEARNED[args.agent].model_keys
+    base = {"in_channels": len(spec.channel_names), "channel_names": list(spec.channel_names),
+            "grid": to_dict(spec.grid), **fixed}
     overrides = parse_overrides(args.model)
-    fixed = set(AGENT_MODEL[args.agent]) & set(overrides)
-    if fixed:
-        raise ValueError(f"--model cannot override {sorted(fixed)} for agent {args.agent!r}")
+    clash = set(fixed) & set(overrides)
+    if clash:
+        raise ValueError(f"--model cannot override {sorted(clash)} for agent {args.agent!r}")
     return from_mapping(ModelConfig, merge(base, overrides), "ModelConfig")
 
 
@@ -84,53 +96,77 @@ def _raster(batch: dict[str, torch.Tensor], channels_last: bool) -> torch.Tensor
     return x.contiguous(memory_format=torch.channels_last) if channels_last else x
 
 
-def candidate_costs(cost_volume: torch.Tensor, trajs: torch.Tensor, grid: Any, *,
-                    out_of_grid_cost: float | None = None) -> torch.Tensor:
-    """Total cost of each candidate: ``(B, T, H, W)``, ``(B, N, T, 3)`` ego frame -> ``(B, N)``.
+def planning_metrics(cost_volumes: torch.Tensor, ego_motion: torch.Tensor, expert: torch.Tensor,
+                     sampler: Any, grid: Any) -> dict[str, float]:
+    """Open-loop planning metrics of a batch, planned exactly as at inference.
 
-    Bilinear lookup as the planning loss (:func:`pad_sim.train.losses.lookup_costs`, off-grid
-    points read the border, as :class:`~pad_sim.agents.learned.LearnedAgent` plans); with
-    ``out_of_grid_cost`` every off-grid waypoint costs that instead (the default of
-    :func:`pad_sim.cost_volume.select`, :data:`pad_sim.cost_volume.OUT_OF_GRID_COST`).
+    ``cost_volumes`` ``(B, T, H, W)``, ``ego_motion`` ``(B, 2)`` (speed [m/s], curvature [1/m]:
+    :func:`pad_sim.sampler.ego_motion` of each frame), ``expert`` ``(B, T, 3)``; ``sampler`` the
+    planner's :class:`~pad_sim.sampler.TrajectorySampler`. Each frame's plan is
+    :func:`pad_sim.agents.learned.plan_from_cost_volume`; the expert is never a candidate.
+    Returns batch means of ``plan_l2_3s_m``, ``plan_l2_mean_m``, ``expert_rank_frac`` and
+    ``cv_l2_3s_m`` (module docstring).
     """
-    from pad_sim.train.losses import lookup_costs
+    from pad_sim.agents.learned import plan_from_cost_volume
+    from pad_sim.cost_volume import trajectory_costs
 
-    per_step = lookup_costs(cost_volume.float(), trajs[..., :2].float(), grid)  # (B, N, T)
-    if out_of_grid_cost is not None:
-        h, w = grid.shape
-        r = (grid.x_max_m - trajs[..., 0]) / grid.resolution_m
-        c = (grid.y_half_m - trajs[..., 1]) / grid.resolution_m
-        outside = (r < -0.5) | (r > h - 0.5) | (c < -0.5) | (c > w - 0.5)
-        per_step = torch.where(outside, torch.full_like(per_step, out_of_grid_cost), per_step)
-    return per_step.sum(-1)
+    l2_3s, l2_mean, rank, cv = [], [], [], []
+    volumes = cost_volumes.detach().float().cpu().numpy()
+    egos = ego_motion.detach().double().cpu().numpy()
+    experts = expert.detach().double().cpu().numpy()
+    for vol, ego, exp in zip(volumes, egos, experts, strict=True):
+        best, trajs, costs = plan_from_cost_volume(vol, (float(ego[0]), float(ego[1])), sampler,
+                                                   grid)
+        err = np.linalg.norm(best[:, :2] - exp[:, :2], axis=-1)
+        l2_3s.append(err[-1])
+        l2_mean.append(err.mean())
+        expert_cost = trajectory_costs(vol, exp[None], grid, out_of_grid_cost=None)[0]
+        rank.append(float((costs < expert_cost).mean()))
+        cv.append(float(np.linalg.norm(trajs[0, -1, :2] - exp[-1, :2])))
+    return {"plan_l2_3s_m": float(np.mean(l2_3s)), "plan_l2_mean_m": float(np.mean(l2_mean)),
+            "expert_rank_frac": float(np.mean(rank)), "cv_l2_3s_m": float(np.mean(cv))}
 
 
 @dataclass
 class Task:
-    """A trainable network with its per-frame targets, training step and validation metrics."""
+    """A trainable network with its per-frame targets, training step and validation metrics.
+
+    Subclasses say what differs; the training loop (:func:`pad_sim.train.loop.train`) calls
+    only these methods and never asks which agent it trains.
+    """
 
     agent: str
     model: nn.Module
     model_config: Any
     loss_config: Any
-    targets: Callable[[dict[str, Any], np.ndarray, dict[str, Any]], dict[str, np.ndarray]] | None
-    find_unused_parameters: bool = False
     fast_paths: tuple[bool, bool] = (False, False)
+    """(bf16 autocast, channels_last) used when the CLI says ``auto``."""
     extra: dict[str, Any] = field(default_factory=dict)
+
+    needs_negatives = True
+    """Samples carry sampled negatives and their violations (the planning loss)."""
+    find_unused_parameters = True
+    """DDP: some parameters get no gradient in some steps (e.g. the frozen vehicle net)."""
 
     @property
     def model_config_dict(self) -> dict[str, Any]:
         return to_dict(self.model_config)
 
-    # --- planners ----------------------------------------------------------------------------
+    @property
+    def targets(self) -> Any:
+        """Picklable per-frame target function ``(labels, obs, info) -> {name: array}``."""
+        return _DetTargets(self.model_config)
+
+    def before_step(self, step: int, steps: int) -> dict[str, float]:
+        """Called before optimisation step ``step`` (0-based) of ``steps``; returns values to log
+        (``train_<key>``) with that step's losses."""
+        return {}
+
     def forward(self, model: nn.Module, batch: dict[str, torch.Tensor], *, autocast: bool,
                 channels_last: bool) -> dict[str, Any]:
         x = _raster(batch, channels_last)
         with _autocast(autocast):
-            if self.agent == "vehicle-seg":
-                out = {"logits": model(x[:, : self.model_config.lidar_channels])}
-            else:
-                out = model(x, ego_state=batch["ego_state"])
+            out = model(x, ego_state=batch["ego_state"])
         return _cast_outputs(out)
 
     def step(self, model: nn.Module, batch: dict[str, torch.Tensor], *, autocast: bool,
@@ -139,79 +175,130 @@ class Task:
         from pad_sim.train import losses
 
         out = self.forward(model, batch, autocast=autocast, channels_last=channels_last)
-        if self.agent == "vehicle-seg":
-            loss = losses.vehicle_seg_loss(out["logits"], batch["vehicle_occupancy"])
-            return loss, {"seg_bce": loss}
         return losses.total_loss(out, batch, self.loss_config, grid=self.model_config.grid)
 
-    def evaluate(self, model: nn.Module, batch: dict[str, torch.Tensor], *, autocast: bool,
-                 channels_last: bool) -> dict[str, float]:
-        """Validation losses and metrics of one batch (model in eval mode, no grad)."""
+    def evaluate(self, model: nn.Module, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        """Validation losses and metrics of one batch (model in eval mode, no grad, fp32)."""
+        raise NotImplementedError
+
+
+@dataclass
+class PlannerTask(Task):
+    """An SANMP cost-volume planner (module docstring)."""
+
+    _sampler: Any = None
+
+    @property
+    def sampler(self) -> Any:
+        """The inference planner's sampler (what :class:`~pad_sim.agents.learned.LearnedAgent`
+        builds without a card ``[planner]`` table: default config, seed 0)."""
+        if self._sampler is None:
+            from pad_sim.sampler import TrajectorySampler
+
+            self._sampler = TrajectorySampler(None, 0)
+        return self._sampler
+
+    def evaluate(self, model: nn.Module, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         from pad_sim.train import losses
 
-        out = self.forward(model, batch, autocast=autocast, channels_last=channels_last)
-        if self.agent == "vehicle-seg":
-            logits, target = out["logits"], batch["vehicle_occupancy"]
-            pred = logits >= 0
-            tgt = target >= 0.5
-            inter = (pred & tgt).sum().item()
-            union = (pred | tgt).sum().item()
-            return {
-                "seg_bce": float(losses.vehicle_seg_loss(logits, target)),
-                "seg_iou": inter / union if union else 1.0,
-                "seg_recall": inter / max(tgt.sum().item(), 1),
-                "mask_density": pred.float().mean().item(),
-            }
+        out = self.forward(model, batch, autocast=False, channels_last=False)
         loss, parts = losses.total_loss(out, batch, self.loss_config,
-                                         grid=self.model_config.grid)
+                                        grid=self.model_config.grid)
         metrics = {"loss": float(loss), **{k: float(v) for k, v in parts.items()}}
-        # open-loop planning: argmin over the candidates (negatives + expert) vs the expert, with
-        # the lookup of the training loss and of LearnedAgent.plan (off-grid points read the border)
-        cands = torch.cat([batch["negatives"], batch["expert"][:, None]], 1)
-        rows = torch.arange(len(cands))
-        costs = candidate_costs(out["cost_volume"], cands, self.model_config.grid)
-        best = cands[rows, costs.argmin(1)]
-        err = torch.linalg.vector_norm(best[..., :2] - batch["expert"][..., :2], dim=-1)
-        metrics["plan_l2_3s_m"] = float(err[:, -1].mean())
-        metrics["plan_l2_mean_m"] = float(err.mean())
-        # share of candidates the model prefers to the expert (0 = the expert is cheapest)
-        metrics["expert_rank_frac"] = float((costs < costs[:, -1:]).float().mean())
-        # reference: the sampler's anchor 0 (straight at constant speed = constant velocity)
-        cv = torch.linalg.vector_norm(batch["negatives"][:, 0, -1, :2] - batch["expert"][:, -1, :2],
-                                      dim=-1)
-        metrics["cv_l2_3s_m"] = float(cv.mean())
+        metrics.update(planning_metrics(out["cost_volume"], batch["ego_motion"], batch["expert"],
+                                        self.sampler, self.model_config.grid))
         mask = out.get("mask")
         metrics["sparsity"] = 0.0 if mask is None else float(1 - mask.float().mean())
         return metrics
 
 
-def build_task(args: Any, *, in_channels: int, grid: Any) -> Task:
-    """The :class:`Task` of ``args.agent`` (``args``: a :class:`~pad_sim.train.loop.TrainArgs`)."""
+@dataclass
+class AttentionTask(PlannerTask):
+    """SA-NMP: the Gumbel noise scale falls from 1 to ``noise_end`` over the first 3/4 of the
+    steps (:func:`attention_noise`) and is logged as ``attention_noise``."""
+
+    noise_end: float = 1.0
+
+    def before_step(self, step: int, steps: int) -> dict[str, float]:
+        noise = attention_noise(step, steps, self.noise_end)
+        self.model.attention_noise = noise
+        return {"attention_noise": noise}
+
+
+@dataclass
+class SegmentationTask(Task):
+    """The VehicleSegNet alone: BCE on vehicle occupancy at 1/2 resolution."""
+
+    needs_negatives = False
+    find_unused_parameters = False
+
+    @property
+    def targets(self) -> Any:
+        return _SegTargets(self.model_config)
+
+    def forward(self, model: nn.Module, batch: dict[str, torch.Tensor], *, autocast: bool,
+                channels_last: bool) -> dict[str, Any]:
+        x = _raster(batch, channels_last)
+        with _autocast(autocast):
+            out = {"logits": model(x[:, : self.model_config.lidar_channels])}
+        return _cast_outputs(out)
+
+    def step(self, model: nn.Module, batch: dict[str, torch.Tensor], *, autocast: bool,
+             channels_last: bool) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        from pad_sim.train import losses
+
+        out = self.forward(model, batch, autocast=autocast, channels_last=channels_last)
+        loss = losses.vehicle_seg_loss(out["logits"], batch["vehicle_occupancy"])
+        return loss, {"seg_bce": loss}
+
+    def evaluate(self, model: nn.Module, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        from pad_sim.train import losses
+
+        out = self.forward(model, batch, autocast=False, channels_last=False)
+        logits, target = out["logits"], batch["vehicle_occupancy"]
+        pred = logits >= 0
+        tgt = target >= 0.5
+        inter = (pred & tgt).sum().item()
+        union = (pred | tgt).sum().item()
+        return {
+            "seg_bce": float(losses.vehicle_seg_loss(logits, target)),
+            "seg_iou": inter / union if union else 1.0,
+            "seg_recall": inter / max(tgt.sum().item(), 1),
+            "mask_density": pred.float().mean().item(),
+        }
+
+
+TASKS: dict[str, type[Task]] = {"planner": PlannerTask, "attention": AttentionTask,
+                                "segmentation": SegmentationTask}
+"""``LearnedSpec.task`` -> the Task class."""
+
+
+def build_task(args: Any, spec: Any) -> Task:
+    """The :class:`Task` of ``args.agent`` (``args``: a :class:`~pad_sim.train.loop.TrainArgs`)
+    for rasters of ``spec`` (a :class:`~pad_sim.train.dataset.RasterSpec`)."""
+    from pad_sim.agents.registry import LEARNED
     from pad_sim.agents.sanmp import SANMP, VehicleSegNet
     from pad_sim.train import losses
     from pad_sim.train.checkpoint import load_checkpoint, restore_model
-    from pad_sim.train.loop import parse_overrides
 
-    mcfg = model_config_for(args, in_channels, grid)
+    entry = LEARNED[args.agent]
+    cls = TASKS[entry.task]
+    mcfg = model_config_for(args, spec)
     lcfg = from_mapping(losses.LossConfig, parse_overrides(args.loss), "LossConfig")
-    if args.agent == "vehicle-seg":
-        model: nn.Module = VehicleSegNet(in_channels=mcfg.lidar_channels,
-                                         width=mcfg.vehicle_seg_width)
-        targets = _SegTargets(mcfg)
-    else:
-        model = SANMP(config=mcfg)
-        targets = _DetTargets(mcfg)
-        if args.agent == "vehicle-mask":
-            seg = load_checkpoint(args.seg_checkpoint, agent="vehicle-seg")
-            restore_model(model.vehicle_net, seg["model"], args.seg_checkpoint)
-            model.vehicle_net.requires_grad_(False)
-        if args.agent == "sa-nmp":
-            model.generator = torch.Generator().manual_seed(int(args.seed))
-    return Task(
-        agent=args.agent, model=model, model_config=mcfg, loss_config=lcfg, targets=targets,
-        find_unused_parameters=args.agent != "vehicle-seg",
-        fast_paths=FAST_PATHS[args.agent],
-    )
+    common = dict(agent=args.agent, model_config=mcfg, loss_config=lcfg,
+                  fast_paths=entry.fast_paths)
+    if cls is SegmentationTask:
+        seg = VehicleSegNet(in_channels=mcfg.lidar_channels, width=mcfg.vehicle_seg_width)
+        return SegmentationTask(model=seg, **common)
+    model = SANMP(config=mcfg)
+    if entry.needs_seg_checkpoint:
+        seg_ckpt = load_checkpoint(args.seg_checkpoint, agent="vehicle-seg")
+        restore_model(model.vehicle_net, seg_ckpt["model"], args.seg_checkpoint)
+        model.vehicle_net.requires_grad_(False)
+    if cls is AttentionTask:
+        model.generator = torch.Generator().manual_seed(int(args.seed))
+        return AttentionTask(model=model, noise_end=args.attention_noise_end, **common)
+    return cls(model=model, **common)
 
 
 class _DetTargets:

@@ -15,8 +15,7 @@ from pad_sim.agents.learned import (
     CardError,
     LearnedAgent,
     load_card,
-    make_dense,
-    make_sa_nmp,
+    make_learned,
     parse_card,
 )
 from pad_sim.agents.sanmp import SANMP
@@ -65,7 +64,7 @@ def test_plan_from_the_cost_volume_matches_select() -> None:
     from pad_sim.cost_volume import select
 
     cfg = tiny_config()
-    agent = make_sa_nmp(model=SANMP(config=cfg), sampler_config=SMALL)
+    agent = make_learned(name="sa-nmp", model=SANMP(config=cfg), sampler_config=SMALL)
     plan = agent.act(_obs(), INFO)
     assert plan.shape == (6, 3) and np.isfinite(plan).all()
     assert agent.last_cost_volume.shape == (6, 32, 32)
@@ -81,7 +80,8 @@ def test_plan_from_the_cost_volume_matches_select() -> None:
 
 
 def test_dense_agent_stats_and_no_attention() -> None:
-    agent = make_dense(model=SANMP(config=tiny_config(mask="none")), sampler_config=SMALL)
+    agent = make_learned(name="dense", model=SANMP(config=tiny_config(mask="none")),
+                         sampler_config=SMALL)
     agent.act(_obs(), INFO)
     assert agent.last_attention is None
     assert agent.stats()["sparsity"] == 0.0
@@ -89,7 +89,7 @@ def test_dense_agent_stats_and_no_attention() -> None:
         backbone_flops(agent.model, None) / 1e9
     )
     with pytest.raises(ValueError, match="needs a model"):
-        make_sa_nmp(model=SANMP(config=tiny_config(mask="none")))
+        make_learned(name="sa-nmp", model=SANMP(config=tiny_config(mask="none")))
     with pytest.raises(ValueError, match="observation must be"):
         agent.act(np.zeros((7, 16, 16), np.float32), INFO)
 
@@ -126,16 +126,16 @@ def test_corrupt_or_mismatched_weights(tmp_path: Path) -> None:
     w = tmp_path / "sa-nmp.pt"
     w.write_bytes(w.read_bytes()[:-100])  # truncated
     with pytest.raises(CardError, match="sha256"):
-        make_sa_nmp(card=path)
+        make_learned(name="sa-nmp", card=path)
     # a truncated file whose digest was (wrongly) recorded: the load itself fails clearly
     text = path.read_text()
     old = load_card(path).sha256
     path.write_text(text.replace(old, hashlib.sha256(w.read_bytes()).hexdigest()))
     with pytest.raises(CardError, match="cannot load weights"):
-        make_sa_nmp(card=path)
+        make_learned(name="sa-nmp", card=path)
     (tmp_path / "sa-nmp.pt").unlink()
     with pytest.raises(CardError, match="missing"):
-        make_sa_nmp(card=path)
+        make_learned(name="sa-nmp", card=path)
 
 
 def test_weights_that_do_not_fit_the_config(tmp_path: Path) -> None:
@@ -148,7 +148,7 @@ def test_weights_that_do_not_fit_the_config(tmp_path: Path) -> None:
     )
     path.write_text(text)
     with pytest.raises(CardError, match="does not fit"):
-        make_sa_nmp(card=path)
+        make_learned(name="sa-nmp", card=path)
 
 
 def test_strict_card_validation(tmp_path: Path) -> None:

@@ -66,14 +66,12 @@ def test_frames_and_negatives_are_deterministic(tiny_logs):
 @pytest.mark.parametrize("agent", ["dense", "sa-nmp"])
 def test_one_step_lowers_the_loss_on_a_fixed_batch(tiny_logs, tmp_path, agent):
     from pad_sim.train import tasks
-    from pad_sim.train.dataset import env_config_of
+    from pad_sim.train.dataset import raster_spec
 
     args = _args(tiny_logs, tmp_path, agent=agent)
     paths, _ = split_logs(tiny_logs, 5)
-    probe = FrameDataset(paths[:1], num_negatives=1, seed=0, with_negatives=False)
     torch.manual_seed(0)
-    task = tasks.build_task(args, in_channels=probe[0]["raster"].shape[0],
-                            grid=env_config_of(probe._log(0)[0]).grid)
+    task = tasks.build_task(args, raster_spec(paths))
     ds = FrameDataset(paths, num_negatives=8, seed=0, targets=task.targets,
                       loss_config=task.loss_config)
     batch = collate([ds[i] for i in (1, 9, 14, 20)])
@@ -227,24 +225,6 @@ def test_export_writes_weights_and_a_verifiable_card(tiny_logs, tmp_path):
     weights.write_bytes(weights.read_bytes()[:-10])
     with pytest.raises(CardError, match="sha256"):
         load_weights(load_card(card_path), card_path)
-
-
-def test_candidate_costs_known_answers():
-    from pad_sim.grid import GridSpec
-    from pad_sim.train.tasks import candidate_costs
-
-    grid = GridSpec(x_min_m=-8.0, x_max_m=24.0, y_half_m=8.0, resolution_m=0.5)
-    vol = torch.zeros(1, 6, *grid.shape)
-    r, c = (int(v) for v in np.floor(grid.to_pixel(np.array([10.25, 0.25]))))
-    vol[0, :, r, c] = 2.0  # the pixel containing (10.25, 0.25) at every step
-    inside = torch.zeros(1, 1, 6, 3)
-    inside[..., 0], inside[..., 1] = 10.25, 0.25  # pixel centre: exact bilinear read
-    outside = inside.clone()
-    outside[0, 0, -1, 0] = 40.0  # last waypoint beyond the front edge
-    trajs = torch.cat([inside, outside], 1)
-    np.testing.assert_allclose(candidate_costs(vol, trajs, grid)[0].numpy(), [12.0, 10.0])
-    np.testing.assert_allclose(
-        candidate_costs(vol, trajs, grid, out_of_grid_cost=1000.0)[0].numpy(), [12.0, 1010.0])
 
 
 def test_command_chain_follows_init_and_seg_checkpoints(tiny_logs, tmp_path):

@@ -17,7 +17,8 @@ TINY_MODEL = ("width=8", "branch_width=8", "depth=1", "feature_width=16", "head_
 TINY_LOSS = ("num_negatives=8",)
 
 
-def synthetic_log(seed: int, *, steps: int = 60, collide: bool = False) -> EpisodeLog:
+def synthetic_log(seed: int, *, steps: int = 60, collide: bool = False,
+                  grid: dict | None = None) -> EpisodeLog:
     """A straight 3-lane road (lanes centred at y = 0, 4, 8 m), ego in lane 0 at 20 m/s and three
     actors at constant speed. ``collide`` marks an expert collision at the last step."""
     from pad_sim.envs.config import make_config
@@ -54,7 +55,7 @@ def synthetic_log(seed: int, *, steps: int = 60, collide: bool = False) -> Episo
     if collide:
         events[-1, EVENT_NAMES.index("collision")] = 1.0
         collided[-1] = 1
-    cfg = make_config("highway", duration_s=steps * dt, grid=TINY_GRID)
+    cfg = make_config("highway", duration_s=steps * dt, grid=grid or TINY_GRID)
     plan_steps = np.arange(0, steps, 5)
     return EpisodeLog(
         states=states, valid=np.ones((steps, v), bool),
