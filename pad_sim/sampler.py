@@ -1,11 +1,22 @@
 """The NMP trajectory sampler: straight lines, circles and clothoids x speed profiles.
 
-Every candidate starts at the ego-frame origin with heading 0, the ego's current speed and
-(for clothoids and lane changes) its current curvature, and is returned as ``(x, y, heading)``
-waypoints at :data:`~pad_sim.conventions.PLAN_TIMES_S`, columns
+Every candidate starts at the ego-frame origin with the ego's current speed and (for the circle
+anchor, clothoids and lane changes) its current curvature ``kappa0``, and is returned as
+``(x, y, heading)`` waypoints at :data:`~pad_sim.conventions.PLAN_TIMES_S`, columns
 :class:`~pad_sim.conventions.Waypoint`. Batches are ``(N, T, 3)`` float64 arrays.
 
-Path families (curvature ``kappa`` as a function of arc length ``s``, all in the ego frame):
+Frames (:mod:`pad_sim.bicycle`): on highway-env's kinematic bicycle the box centre does not move
+along the body heading but at the slip angle ``asin(kappa L / 2)`` from it, less half the turn of
+one Euler step (``v kappa dt / 2``): :func:`pad_sim.bicycle.travel_slip`. The steering is set at
+once, so a path whose first curvature is ``kappa(0)`` starts along
+``beta0 = travel_slip(kappa(0), v0)`` from the body heading (``kappa(0)`` is the ego's curvature
+for the circle anchor, clothoids and lane changes: its current direction of travel), and the
+waypoint heading is the body heading there: the path's tangent minus ``travel_slip`` of the
+curvature and speed at that point. (Plans that start along the body heading instead are
+executed rotated by ``beta0``: 0.1 rad on a 20 m ring at 10 m/s.) Paths are first built in the
+frame of their start direction and then rotated by ``beta0``.
+
+Path families (curvature ``kappa`` as a function of arc length ``s``):
 
 - ``STRAIGHT``: ``kappa = 0``.
 - ``CIRCLE``: ``kappa = const``.
@@ -18,14 +29,22 @@ Path families (curvature ``kappa`` as a function of arc length ``s``, all in the
 
 Speed profiles: constant acceleration ``a`` in ``[-max_decel, max_accel]`` from the current
 speed, held at ``max_speed`` once reached, and stopping at ``v = 0`` (never reversing).
-Curvature is clipped per candidate so that ``|kappa| <= max_curvature`` and
-``v_peak^2 |kappa| <= max_lat_accel``, with ``v_peak`` the candidate's highest speed; since
-curvature is piecewise linear in ``s`` its extremes are at the knots, so clipping the knots
-bounds it everywhere.
+
+Limits by the speed at each point: a candidate's curvature is ``kappa0 a(s) + k g(s)`` with a
+fixed shape ``g`` and a sampled ``k``. The constraints ``|kappa(s)| <= min(max_curvature,
+max_lat_accel / v(s)^2)`` at 31 points evenly spaced in arc length (and at a lane change's
+knots), ``v(s)`` the candidate's own speed there, bound ``k`` to an interval; the sampled
+``u in [-1, 1]`` is placed across it (lane changes clip the ``k`` that reaches their offset to
+it). A braking candidate may therefore tighten its curve as it slows (a clothoid), while a
+circle is bounded by its fastest point. The ego's current curvature is a state, not a choice:
+it is only clipped to ``max_curvature``; where it leaves no ``k`` within the limits (a tight
+curve and an accelerating profile), the candidate takes the least violating ``k`` and is marked
+in ``within_limits``.
 
 Everything is vectorised over candidates; the only Python loops run over the (at most four)
 clothoid pieces of a lane change. Random draws are made once per :class:`TrajectorySampler`
-(deterministic for a seed) and rescaled to the ego's state at every call.
+(deterministic for a seed) and rescaled to the ego's state at every call, so a sampler with
+finer ``times_s`` ending at the same horizon gives the same candidates at finer times.
 """
 
 from __future__ import annotations
@@ -37,6 +56,7 @@ from typing import Any
 import numpy as np
 from scipy.special import fresnel
 
+from pad_sim.bicycle import VEHICLE_LENGTH_M, travel_slip
 from pad_sim.conventions import PLAN_TIMES_S, Waypoint
 
 __all__ = [
@@ -48,6 +68,7 @@ __all__ = [
     "ego_motion",
     "piecewise_clothoid",
     "sample_trajectories",
+    "speed_at_arclength",
     "speed_profile",
     "trajectory_arclength",
 ]
@@ -60,6 +81,9 @@ _SMALL_SHARPNESS_1PM2 = 1e-8
 """Below this |c| (or when the Fresnel argument would be huge) a clothoid is a circle plus a
 second-order series correction in c (error ~ c^3 s^7 / 336)."""
 _MAX_FRESNEL_ARG = 2.0e4
+_LIMIT_POINTS = 31
+"""Points (evenly in arc length over the horizon, ends included) at which each candidate's
+curvature is held within its limits (lane changes: also at their knots)."""
 _GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(16)
 
 
@@ -86,8 +110,10 @@ class SamplerConfig:
     """Largest sampled deceleration, a positive number [m/s^2]."""
     max_curvature_1pm: float = 0.2
     """Largest |curvature| [1/m] (0.2: 5 m turning radius)."""
-    max_lat_accel_mps2: float = 4.0
-    """Largest lateral acceleration v^2 |kappa| [m/s^2]."""
+    max_lat_accel_mps2: float = 6.0
+    """Largest lateral acceleration v^2 |kappa| at any point of a candidate [m/s^2]: above what
+    the expert drivers use (peaks of 4.4 - 4.5 m/s^2 on the roundabout ring: 0.05 1/m at about
+    9.5 m/s; dev seeds 500-502), below tyre limits (~8)."""
     frac_straight: float = 0.15
     """Share of the non-anchor candidates that are straight lines."""
     frac_circle: float = 0.25
@@ -104,6 +130,9 @@ class SamplerConfig:
     """Range of the fraction of the horizon's arc length over which a lane change completes."""
     include_anchors: bool = True
     """Make candidates 0-2 the deterministic anchors (see :data:`NUM_ANCHORS`)."""
+    sim_dt_s: float = 0.1
+    """Euler step of the simulation that executes the plans (PAD-v0's 1 / sim_hz) [s]: sets the
+    direction of travel (:func:`pad_sim.bicycle.travel_slip`)."""
 
     def __post_init__(self) -> None:
         if isinstance(self.num_samples, bool) or not isinstance(self.num_samples, int | np.integer):
@@ -114,7 +143,7 @@ class SamplerConfig:
                 f"SamplerConfig.num_samples must be >= {min_n}, got {self.num_samples}"
             )
         for name in ("max_speed_mps", "max_accel_mps2", "max_decel_mps2", "max_curvature_1pm",
-                     "max_lat_accel_mps2"):
+                     "max_lat_accel_mps2", "sim_dt_s"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"SamplerConfig.{name} must be finite and > 0, got {value}")
@@ -168,8 +197,22 @@ class SampledTrajectories:
     """``(N,)`` the profile's acceleration (before holding at max speed / stopping)."""
     family: np.ndarray
     """``(N,)`` int8 :class:`Family` of each candidate."""
-    curvature_limit_1pm: np.ndarray
-    """``(N,)`` the |curvature| bound applied to each candidate."""
+    curvature_1pm: np.ndarray
+    """``(N, T)`` curvature of the path at each waypoint [1/m]."""
+    curvature_range_1pm: np.ndarray
+    """``(N, 2)`` the range ``[lo, hi]`` the candidate's sampled curvature ``k`` (circle, clothoid
+    end, lane change knot) could take within the limits at every check point (``[0, 0]`` where
+    nothing is sampled)."""
+    within_limits: np.ndarray
+    """``(N,)`` bool: False where the ego's own curvature and the speed profile leave no ``k``
+    within the limits (the candidate then takes the least violating one)."""
+    tangent_rad: np.ndarray
+    """``(N, T)`` direction of the path (of travel) at each waypoint, ego frame [rad]."""
+    start_slip_rad: np.ndarray
+    """``(N,)`` direction of travel at the origin, from the body heading [rad]: the path starts
+    along it (:func:`pad_sim.bicycle.travel_slip` of the path's first curvature at the current
+    speed: the ego's curvature for the circle anchor, clothoids and lane changes, the sampled
+    one for circles, 0 for straight lines)."""
 
 
 def speed_profile(
@@ -388,12 +431,17 @@ class TrajectorySampler:
         """``(N, T, 3)`` float64 candidates for the ego's current speed and curvature."""
         return self.sample_detailed(speed_mps, curvature_1pm).poses
 
-    def sample_detailed(self, speed_mps: float, curvature_1pm: float = 0.0) -> SampledTrajectories:
-        """Like :meth:`sample`, with the arc lengths, speeds and limits of every candidate.
+    def sample_detailed(self, speed_mps: float, curvature_1pm: float = 0.0, *,
+                        length_m: float = VEHICLE_LENGTH_M) -> SampledTrajectories:
+        """Like :meth:`sample`, with the arc lengths, speeds, curvatures and limits of every
+        candidate.
 
         Args:
             speed_mps: current ego speed [m/s]; negative values are treated as 0 (no reversing).
-            curvature_1pm: current ego curvature [1/m], + = turning left; clipped to the limits.
+            curvature_1pm: current curvature of the ego's path [1/m], + = turning left (clipped to
+                ``max_curvature_1pm``, the steering limit, but not to the lateral-acceleration
+                limit: it is the state the ego is in).
+            length_m: the ego's length, the bicycle's axle distance (sets the slip angle).
         """
         cfg = self.cfg
         v0 = float(speed_mps)
@@ -401,58 +449,153 @@ class TrajectorySampler:
         if not (np.isfinite(v0) and np.isfinite(k0)):
             raise ValueError(f"speed_mps and curvature_1pm must be finite, got {v0}, {k0}")
         v0 = max(v0, 0.0)
+        k0 = float(np.clip(k0, -cfg.max_curvature_1pm, cfg.max_curvature_1pm))
+        n = cfg.num_samples
         s, v = speed_profile(v0, self._accel, cfg.max_speed_mps, self.times_s)  # (N, T)
-        v_peak = np.maximum(v0, v[:, -1])
-        k_lim = np.minimum(cfg.max_curvature_1pm,
-                           cfg.max_lat_accel_mps2 / np.maximum(v_peak * v_peak, 1e-12))
-        k_start = np.clip(k0, -k_lim, k_lim)
-        poses = np.zeros(s.shape + (3,))
-        poses[..., Waypoint.X] = s  # straight lines (anchors 0-1 and the straight block)
+        s_end = s[:, -1]
+        # Where each candidate's curvature is checked against its limit: evenly in arc length,
+        # plus the lane-change knots (set below); the same points whatever times_s is.
+        frac = np.linspace(0.0, 1.0, _LIMIT_POINTS)
+        s_chk = s_end[:, None] * frac[None, :]  # (N, P)
 
-        if cfg.include_anchors:  # anchor 2: circle at the ego's (clipped) curvature
-            x, y = _arc(s[2], k_start[2])
-            poses[2, :, 0], poses[2, :, 1], poses[2, :, 2] = x, y, k_start[2] * s[2]
-
+        # kappa(s) = k0 a(s) + k g(s): a(s) carries the ego's curvature, g(s) the sampled shape
+        a_t, g_t = np.zeros_like(s), np.zeros_like(s)  # at the waypoints
+        a_c, g_c = np.zeros_like(s_chk), np.zeros_like(s_chk)  # at the check points
+        u = self._u_curv.copy()  # sampled k as a fraction of its limit, per candidate
+        shaped = np.zeros(n, dtype=bool)  # candidates whose k is sampled (and limited)
+        if cfg.include_anchors:  # anchor 2: circle at the ego's curvature
+            a_t[2], a_c[2] = 1.0, 1.0
         blk = self._block[Family.CIRCLE]
-        if blk.stop > blk.start:
-            kc = (self._u_curv[blk] * k_lim[blk])[:, None]
-            x, y = _arc(s[blk], kc)
-            poses[blk, :, Waypoint.X] = x
-            poses[blk, :, Waypoint.Y] = y
-            poses[blk, :, Waypoint.HEADING] = kc * s[blk]
+        g_t[blk], g_c[blk] = 1.0, 1.0
+        shaped[blk] = True
+        blk = self._block[Family.CLOTHOID]  # k0 -> k at the horizon's arc length
+        with np.errstate(divide="ignore", invalid="ignore"):
+            f_t = np.where(s_end[blk, None] > 0, s[blk] / s_end[blk, None], 0.0)
+        a_t[blk], g_t[blk] = 1.0 - f_t, f_t
+        a_c[blk], g_c[blk] = 1.0 - frac, frac
+        shaped[blk] = True
+        blk = self._block[Family.LANE_CHANGE]  # knots k0 -> k -> 0 -> -k -> 0
+        piece = np.maximum(s_end[blk] * self._span[blk] / 4.0, 1e-9)  # (n,)
+        knot_s = piece[:, None] * self._knot_steps[None, :]
+        s_chk_lc = np.concatenate([s_chk[blk], knot_s], axis=1)
+        a_t[blk], g_t[blk] = _lane_change_shape(s[blk], piece)
+        a_lc, g_lc = _lane_change_shape(s_chk_lc, piece)
+        shaped[blk] = True
+
+        # the range of k keeping |kappa(s)| <= min(max_curvature, max_lat_accel / v(s)^2): at
+        # each check point -lim - k0 a <= k g <= lim - k0 a, intersected over the points
+        k_lo, k_hi = np.full(n, -np.inf), np.full(n, np.inf)
+        rest = np.ones(n, dtype=bool)
+        rest[blk] = False
+        groups = ((rest, s_chk[rest], a_c[rest], g_c[rest]), (blk, s_chk_lc, a_lc, g_lc))
+        for sel, s_pts, a_pts, g_pts in groups:
+            v_pts = speed_at_arclength(v0, self._accel[sel], cfg.max_speed_mps, s_pts)
+            lim = np.minimum(cfg.max_curvature_1pm,
+                             cfg.max_lat_accel_mps2 / np.maximum(v_pts * v_pts, 1e-12))
+            shape = np.abs(g_pts) > 1e-12
+            with np.errstate(divide="ignore", invalid="ignore"):
+                one = np.where(shape, (lim - k0 * a_pts) / g_pts, np.inf)
+                two = np.where(shape, (-lim - k0 * a_pts) / g_pts, -np.inf)
+            hi = np.where(g_pts > 0, one, np.where(shape, two, np.inf))
+            lo = np.where(g_pts > 0, two, np.where(shape, one, -np.inf))
+            if hi.shape[1]:
+                k_hi[sel], k_lo[sel] = hi.min(1), lo.max(1)
+        k_hi = np.minimum(k_hi, cfg.max_curvature_1pm)
+        k_lo = np.maximum(k_lo, -cfg.max_curvature_1pm)
+        feasible = k_lo <= k_hi
+        # where the ego's own curvature leaves no k within the limits, the least violating one
+        mid = np.where(feasible, 0.0, 0.5 * (k_lo + k_hi))
+        k_lo, k_hi = np.where(feasible, k_lo, mid), np.where(feasible, k_hi, mid)
+        k_lo, k_hi = np.where(shaped, k_lo, 0.0), np.where(shaped, k_hi, 0.0)
+        k = k_lo + 0.5 * (u + 1.0) * (k_hi - k_lo)  # u in [-1, 1] across the range
+        lc = self._block[Family.LANE_CHANGE]
+        if lc.stop > lc.start:  # the knot curvature that reaches the offset (small angles)
+            wanted = self._offset[lc] / (2.0 * piece * piece)
+            k[lc] = np.clip(wanted, k_lo[lc], k_hi[lc])
+        kappa = k0 * a_t + k[:, None] * g_t  # (N, T) curvature at the waypoints
+
+        poses = np.zeros(s.shape + (3,))  # in the frame of the direction of travel
+        poses[..., Waypoint.X] = s  # straight lines (anchors 0-1 and the straight block)
+        arcs = np.zeros(n, dtype=bool)
+        arcs[self._block[Family.CIRCLE]] = True
+        if cfg.include_anchors:
+            arcs[2] = True
+        kc = np.where(arcs, k0 * a_t[:, 0] + k * g_t[:, 0], 0.0)[arcs, None]
+        x, y = _arc(s[arcs], kc)
+        poses[arcs, :, Waypoint.X], poses[arcs, :, Waypoint.Y] = x, y
+        poses[arcs, :, Waypoint.HEADING] = kc * s[arcs]
 
         blk = self._block[Family.CLOTHOID]
         if blk.stop > blk.start:
             sc = s[blk]
-            s_end = sc[:, -1:]
-            kc0 = k_start[blk][:, None]
-            k_end = (self._u_curv[blk] * k_lim[blk])[:, None]
+            kc0 = np.full((sc.shape[0], 1), k0)
             with np.errstate(divide="ignore", invalid="ignore"):
-                c = np.where(s_end > 0, (k_end - kc0) / s_end, 0.0)  # reaches k_end at s_end
+                c = np.where(s_end[blk, None] > 0, (k[blk, None] - kc0) / s_end[blk, None], 0.0)
             p = _pieces(kc0, c)
             if p["any_small"]:
-                p = {k: np.broadcast_to(v, sc.shape) if isinstance(v, np.ndarray) else v
-                     for k, v in p.items()}
+                p = {key: np.broadcast_to(val, sc.shape) if isinstance(val, np.ndarray) else val
+                     for key, val in p.items()}
             x, y = _eval(sc, p)
             poses[blk, :, Waypoint.X] = x
             poses[blk, :, Waypoint.Y] = y
             poses[blk, :, Waypoint.HEADING] = kc0 * sc + 0.5 * c * sc * sc
 
-        blk = self._block[Family.LANE_CHANGE]
-        if blk.stop > blk.start:
-            sl = s[blk]
-            piece = np.maximum(sl[:, -1] * self._span[blk] / 4.0, 1e-9)  # (n,)
-            # small-angle S-curve: offset = 2 k_peak piece^2
-            k_peak = np.clip(self._offset[blk] / (2.0 * piece * piece), -k_lim[blk], k_lim[blk])
-            zero = np.zeros_like(k_peak)
-            knot_s = piece[:, None] * self._knot_steps[None, :]
-            knot_k = np.stack([k_start[blk], k_peak, zero, -k_peak, zero], axis=1)
-            poses[blk] = piecewise_clothoid(sl, knot_s, knot_k)
+        if lc.stop > lc.start:
+            knot_k = np.stack([np.full(lc.stop - lc.start, k0), k[lc], np.zeros_like(k[lc]),
+                               -k[lc], np.zeros_like(k[lc])], axis=1)
+            poses[lc] = piecewise_clothoid(s[lc], knot_s, knot_k)
+
+        # Into the ego (body) frame: each path starts along the direction of travel that its
+        # first curvature gives (the steering is set at once), and the body heading lags the
+        # path's tangent by the travel slip of the curvature and speed there.
+        kappa_start = k.copy()  # circles start at their curvature, straight lines at 0 (k = 0)
+        kappa_start[self._block[Family.CLOTHOID]] = k0
+        kappa_start[lc] = k0
+        if cfg.include_anchors:
+            kappa_start[2] = k0
+        beta0 = travel_slip(kappa_start, v0, cfg.sim_dt_s, length_m)  # (N,)
+        cb, sb = np.cos(beta0)[:, None], np.sin(beta0)[:, None]
+        x, y = poses[..., Waypoint.X].copy(), poses[..., Waypoint.Y].copy()
+        poses[..., Waypoint.X] = cb * x - sb * y
+        poses[..., Waypoint.Y] = sb * x + cb * y
+        tangent = poses[..., Waypoint.HEADING] + beta0[:, None]
+        poses[..., Waypoint.HEADING] = tangent - travel_slip(kappa, v, cfg.sim_dt_s, length_m)
 
         return SampledTrajectories(
             poses=poses, arclength_m=s, speed_mps=v, accel_mps2=self._accel.copy(),
-            family=self.family.copy(), curvature_limit_1pm=k_lim,
+            family=self.family.copy(), curvature_1pm=kappa,
+            curvature_range_1pm=np.stack([k_lo, k_hi], 1), within_limits=feasible | ~shaped,
+            tangent_rad=tangent, start_slip_rad=beta0,
         )
+
+
+def _lane_change_shape(s: np.ndarray, piece: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(a, g)`` of a lane change's curvature ``k0 a(s) + k g(s)`` at arc lengths ``s (n, P)``:
+    ``a`` falls from 1 to 0 over the first piece, ``g`` runs 0 -> 1 -> 0 -> -1 -> 0 over the four
+    pieces of length ``piece (n,)`` and stays 0 after."""
+    u = s / piece[:, None]  # arc length in pieces
+    a = np.clip(1.0 - u, 0.0, 1.0)
+    g = np.interp(u, np.arange(5.0), np.array([0.0, 1.0, 0.0, -1.0, 0.0]))
+    return a, g
+
+
+def speed_at_arclength(speed_mps: float, accel_mps2: np.ndarray, max_speed_mps: float,
+                       s: np.ndarray) -> np.ndarray:
+    """Speed [m/s] of the profiles of :func:`speed_profile` once they have covered ``s`` metres.
+
+    Args:
+        speed_mps: current speed (>= 0).
+        accel_mps2: ``(N,)`` accelerations.
+        max_speed_mps: speed cap of accelerating profiles (the current speed if higher).
+        s: ``(N, P)`` arc lengths [m] (>= 0).
+
+    ``v^2 = v0^2 + 2 a s`` until the profile stops or reaches the cap; then 0 or the cap.
+    """
+    a = np.asarray(accel_mps2, dtype=np.float64)[:, None]
+    v0 = float(speed_mps)
+    v_cap = max(float(max_speed_mps), v0)
+    v2 = np.maximum(v0 * v0 + 2.0 * a * np.asarray(s, dtype=np.float64), 0.0)
+    return np.minimum(np.sqrt(v2), v_cap)
 
 
 def ego_motion(info: dict[str, Any]) -> tuple[float, float]:

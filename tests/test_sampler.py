@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from pad_sim import bicycle
 from pad_sim.conventions import PLAN_DT_S, PLAN_STEPS, PLAN_TIMES_S, Waypoint
 from pad_sim.sampler import (
     NUM_ANCHORS,
@@ -20,6 +21,15 @@ from pad_sim.sampler import (
     speed_profile,
     trajectory_arclength,
 )
+
+
+def _travel(d):
+    """Poses of sampled candidates in the frame of the direction of travel at the origin, with the
+    path's tangent as heading: the frame the path families are defined in."""
+    b = d.start_slip_rad[:, None]
+    c, s = np.cos(-b), np.sin(-b)
+    x, y = d.poses[..., 0], d.poses[..., 1]
+    return np.stack([c * x - s * y, s * x + c * y, d.tangent_rad - b], -1)
 
 
 def _integrate(s_end: float, kappa0: float, c: float, s_eval: np.ndarray) -> np.ndarray:
@@ -88,23 +98,25 @@ def test_straight_anchor_is_x_equals_vt_and_brake_anchor_stops():
     cfg = SamplerConfig(num_samples=50)
     d = TrajectorySampler(cfg, 0).sample_detailed(12.0, 0.02)
     assert d.poses.shape == (50, PLAN_STEPS, 3) and d.poses.dtype == np.float64
-    np.testing.assert_allclose(d.poses[0, :, Waypoint.X], 12.0 * PLAN_TIMES_S)
-    np.testing.assert_allclose(d.poses[0, :, 1:], 0.0)
+    p = _travel(d)
+    np.testing.assert_allclose(p[0, :, Waypoint.X], 12.0 * PLAN_TIMES_S)
+    np.testing.assert_allclose(p[0, :, 1:], 0.0, atol=1e-12)
     stop = 12.0**2 / (2 * cfg.max_decel_mps2)
-    np.testing.assert_allclose(d.poses[1, -1, Waypoint.X], stop)
-    # anchor 2: circle at the ego's curvature (within limits at 12 m/s: 0.02 * 144 < 4)
+    np.testing.assert_allclose(p[1, -1, Waypoint.X], stop)
+    # anchor 2: circle at the ego's curvature; its body heading turns by kappa s
+    np.testing.assert_allclose(p[2, :, Waypoint.HEADING], 0.02 * 12.0 * PLAN_TIMES_S)
     np.testing.assert_allclose(d.poses[2, :, Waypoint.HEADING], 0.02 * 12.0 * PLAN_TIMES_S)
-    # ... and clipped where the ego's curvature breaks the lateral-acceleration limit
+    # ... not clipped where the ego's curvature breaks the lateral-acceleration limit: it is the
+    # state the ego is in (0.05 * 144 > 4 m/s^2)
     d = TrajectorySampler(cfg, 0).sample_detailed(12.0, 0.05)
-    np.testing.assert_allclose(d.poses[2, :, Waypoint.HEADING],
-                               cfg.max_lat_accel_mps2 / 144 * 12.0 * PLAN_TIMES_S)
+    np.testing.assert_allclose(d.poses[2, :, Waypoint.HEADING], 0.05 * 12.0 * PLAN_TIMES_S)
 
 
 def test_straight_family_has_x_equal_integrated_speed():
     cfg = SamplerConfig(num_samples=40, frac_straight=1.0, frac_circle=0.0, frac_clothoid=0.0,
                         frac_lane_change=0.0, include_anchors=False)
     d = TrajectorySampler(cfg, 3).sample_detailed(8.0)
-    assert (d.family == Family.STRAIGHT).all()
+    assert (d.family == Family.STRAIGHT).all() and (d.start_slip_rad == 0.0).all()
     np.testing.assert_allclose(d.poses[..., 0], d.arclength_m)
     np.testing.assert_allclose(d.poses[..., 1:], 0.0)
     a = d.accel_mps2[:, None]
@@ -120,12 +132,18 @@ def test_circles_lie_on_their_circle_with_heading_s_kappa():
     d = TrajectorySampler(cfg, 1).sample_detailed(6.0)
     assert (d.family == Family.CIRCLE).all()
     s = d.arclength_m
-    heading = d.poses[..., Waypoint.HEADING]
+    heading = d.tangent_rad - d.start_slip_rad[:, None]
     kappa = heading[:, -1] / s[:, -1]
     np.testing.assert_allclose(heading, kappa[:, None] * s, atol=1e-12)
+    np.testing.assert_allclose(d.curvature_1pm, np.broadcast_to(kappa[:, None], s.shape))
+    # the body lags the tangent by the travel slip
+    np.testing.assert_allclose(d.start_slip_rad, bicycle.travel_slip(kappa, 6.0, 0.1))
+    slip = bicycle.travel_slip(kappa[:, None], d.speed_mps, 0.1)
+    np.testing.assert_allclose(d.poses[..., Waypoint.HEADING], d.tangent_rad - slip)
+    p = _travel(d)
     ok = np.abs(kappa) > 1e-6
     r = 1.0 / kappa[ok]
-    x, y = d.poses[ok, :, 0], d.poses[ok, :, 1]
+    x, y = p[ok, :, 0], p[ok, :, 1]
     np.testing.assert_allclose(np.hypot(x, y - r[:, None]),
                                np.broadcast_to(np.abs(r)[:, None], x.shape), rtol=1e-10)
 
@@ -136,13 +154,14 @@ def test_clothoid_family_starts_at_ego_curvature():
     k0 = 0.01
     d = TrajectorySampler(cfg, 2).sample_detailed(10.0, k0)
     s = d.arclength_m
-    th = d.poses[..., 2]
+    p = _travel(d)
+    th = p[..., 2]
     # theta = k0 s + c s^2 / 2 -> theta / s - k0 is linear in s through the origin
     c_est = 2 * (th[:, -1] / s[:, -1] - k0) / s[:, -1]
     np.testing.assert_allclose(th, k0 * s + 0.5 * c_est[:, None] * s * s, atol=1e-9)
     for i in range(0, 100, 25):
         ref = _integrate(s[i, -1], k0, c_est[i], s[i])
-        np.testing.assert_allclose(d.poses[i, :, :2], ref, atol=1e-6)
+        np.testing.assert_allclose(p[i, :, :2], ref, atol=1e-6)
 
 
 def test_lane_change_reaches_offset_and_straightens():
@@ -156,7 +175,7 @@ def test_lane_change_reaches_offset_and_straightens():
     assert (d.poses[..., Waypoint.Y] >= -1e-9).all()  # to the left only
     piece = d.arclength_m[:, -1] / 4
     k_needed = 3.5 / (2 * piece**2)
-    unclipped = k_needed < d.curvature_limit_1pm
+    unclipped = k_needed < d.curvature_range_1pm[:, 1] - 1e-12
     assert unclipped.sum() > 10
     np.testing.assert_allclose(final[unclipped, Waypoint.Y], 3.5, rtol=0.05)  # small-angle
     assert (final[~unclipped, Waypoint.Y] < 3.5).all()
@@ -174,14 +193,19 @@ def _check_limits(d, cfg, v0):
     v_all = np.concatenate([np.full((len(v), 1), v0), v], 1)
     dv = np.diff(v_all, axis=1) / PLAN_DT_S
     assert (dv <= cfg.max_accel_mps2 + 1e-9).all() and (dv >= -cfg.max_decel_mps2 - 1e-9).all()
-    # mean curvature over each interval within both curvature limits (peak speed for lateral)
-    th = np.concatenate([np.zeros((len(s), 1)), p[..., 2]], 1)
+    # the path's mean curvature over each interval (from its tangent) is within the steering
+    # limit, and the curvature at every waypoint within both limits at the waypoint's own speed
+    # (checked at 31 points in arc length, so allow 5% between them); the circle anchor carries
+    # the ego's own curvature, which is a state, not a choice
+    th = np.concatenate([d.start_slip_rad[:, None], d.tangent_rad], 1)
     dth = np.abs(np.diff(th, axis=1))
     moving = ds > 1e-6
     kappa_mean = np.where(moving, dth / np.where(moving, ds, 1.0), 0.0)
     assert (kappa_mean <= cfg.max_curvature_1pm + 1e-9).all()
-    v_peak = np.maximum(v0, v.max(1, keepdims=True))
-    assert (v_peak**2 * kappa_mean <= cfg.max_lat_accel_mps2 + 1e-6).all()
+    kappa = np.abs(d.curvature_1pm)
+    assert (kappa <= cfg.max_curvature_1pm + 1e-9).all()
+    check = d.within_limits & (np.arange(len(v)) != 2)
+    assert (v * v * kappa)[check].max() <= 1.05 * cfg.max_lat_accel_mps2 + 1e-6
 
 
 @pytest.mark.parametrize(("v0", "k0"), [(0.0, 0.0), (0.3, 0.5), (4.0, -0.1), (15.0, 0.01),
