@@ -1,0 +1,490 @@
+"""Training recipes as data: a graph of stages run in dependency order, resumable.
+
+``python -m pad_sim.train.recipes record | train | export [NAME ...]`` runs the stages of one
+group of a recipe (default: ``pad_sim/train/recipes.toml``, the chain that made the shipped
+weights); ``list`` prints them; ``radius`` is the proximity-disc helper stage. Named targets run
+only what they need: ``train sa-nmp`` runs every missing stage up to ``ego-sa-nmp``.
+
+A stage (``[[stage]]`` in the TOML) has a ``name``, a ``group``, a ``command`` (argument list),
+an ``output`` (the path it creates), ``inputs`` (paths that must exist before it starts) and
+``depends_on`` (stage names). The rules:
+
+- a stage is *done* when its output exists and is not older than its inputs and its
+  dependencies' outputs; done stages are skipped, so an interrupted chain resumes where it
+  stopped (a train stage's output is its ``summary.json``, which the trainer writes last and
+  atomically; a half-finished run folder is moved aside to ``<folder>.interrupted-<k>`` before
+  the stage runs again);
+- a stage starts when its dependencies are done and its inputs exist; a dependency of another
+  group that is not done is an error naming it (``train`` does not record logs, ``export`` does
+  not train);
+- up to ``--jobs`` stages run at once (subprocesses, each in its own process group); when one
+  fails, the others are stopped and :class:`StageFailed` names the stage and its exit status
+  (the CLI prints it and exits 1).
+
+Substitution in a stage's strings (see the TOML's header): ``{var}``, list splicing,
+``{read:STAGE}``, ``{chain:STAGE}``, ``{description:AGENT}`` (the registry's one line).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pad_sim.config import REPO_ROOT
+
+DEFAULT_RECIPE = Path(__file__).with_name("recipes.toml")
+TRAIN_PREFIX = ("python", "-m", "pad_sim.train")
+"""A stage whose command starts with this is a training run: part of the cards' command chain."""
+_TOKEN = re.compile(r"\{([a-z_]+)(?::([A-Za-z0-9_.-]+))?\}")
+_STAGE_KEYS = {"name", "group", "command", "output", "inputs", "depends_on", "log"}
+
+
+class RecipeError(ValueError):
+    """A recipe file is malformed, or a stage cannot start (missing input, unknown name)."""
+
+
+class StageFailed(RuntimeError):
+    """A stage exited with a non-zero status; the chain stopped."""
+
+    def __init__(self, stage: str, status: int, log: str | None) -> None:
+        where = f" (log: {log})" if log else ""
+        super().__init__(f"stage {stage!r} failed with exit status {status}{where}; "
+                         "the chain stopped")
+        self.stage, self.status = stage, status
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One stage with its variables expanded (``{read:..}`` / ``{chain:..}`` stay until run)."""
+
+    name: str
+    group: str
+    command: tuple[str, ...]
+    output: str
+    inputs: tuple[str, ...] = ()
+    depends_on: tuple[str, ...] = ()
+    log: str | None = None
+
+    @property
+    def is_training(self) -> bool:
+        return self.command[:3] == TRAIN_PREFIX
+
+
+@dataclass
+class Recipe:
+    """A parsed recipe: stages by name (in file order), variables, per-group targets."""
+
+    stages: dict[str, Stage]
+    vars: dict[str, Any]
+    targets: dict[str, dict[str, str]] = field(default_factory=dict)
+    root: Path = REPO_ROOT
+    """Relative paths in the recipe are relative to this folder (commands run in it)."""
+
+    # --- paths and late substitution ---------------------------------------------------------
+    def path(self, p: str) -> Path:
+        q = Path(p)
+        return q if q.is_absolute() else self.root / q
+
+    def resolve(self, stage: Stage, reads: Mapping[str, str] | None = None) -> list[str]:
+        """The stage's command with ``{read:..}``, ``{chain:..}`` filled in (``reads`` overrides
+        the text of a read stage's output, e.g. for a dry run)."""
+        return [self._late(stage, a, reads) for a in stage.command]
+
+    def _late(self, stage: Stage, text: str, reads: Mapping[str, str] | None) -> str:
+        def sub(m: re.Match) -> str:
+            kind, arg = m.group(1), m.group(2)
+            if kind not in ("read", "chain"):
+                return m.group(0)
+            if arg not in self.stages:
+                raise RecipeError(f"stage {stage.name!r}: {{{kind}:{arg}}} names no stage")
+            if kind == "chain":
+                return self.chain(arg, reads)
+            if arg not in stage.depends_on:
+                raise RecipeError(f"stage {stage.name!r} reads {arg!r}, which is not in its "
+                                  "depends_on")
+            if reads is not None and arg in reads:
+                return reads[arg]
+            out = self.path(self.stages[arg].output)
+            if not out.is_file():
+                raise RecipeError(f"stage {stage.name!r} reads {out}, the output of {arg!r}, "
+                                  "which does not exist yet")
+            return out.read_text().strip()
+
+        return _TOKEN.sub(sub, text)
+
+    def chain(self, name: str, reads: Mapping[str, str] | None = None) -> str:
+        """The training commands that led to stage ``name`` in the order a card records them
+        (depth first over training dependencies, in ``depends_on`` order: ``--init`` before
+        ``--seg-checkpoint``), joined by `` && ``."""
+        order: list[str] = []
+
+        def visit(n: str) -> None:
+            st = self.stages[n]
+            for dep in st.depends_on:
+                if self.stages[dep].is_training:
+                    visit(dep)
+            if st.is_training and n not in order:
+                order.append(n)
+
+        visit(name)
+        return " && ".join(" ".join(self.resolve(self.stages[n], reads)) for n in order)
+
+    # --- state ---------------------------------------------------------------------------------
+    def is_done(self, stage: Stage) -> bool:
+        out = self.path(stage.output)
+        if not out.exists():
+            return False
+        t = out.stat().st_mtime
+        before = [self.path(p) for p in stage.inputs]
+        before += [self.path(self.stages[d].output) for d in stage.depends_on]
+        return all(not p.exists() or p.stat().st_mtime <= t for p in before)
+
+    def select(self, group: str, names: Sequence[str] = ()) -> list[str]:
+        """Stage names to run for ``group`` (all of it, or the named targets and what they need
+        of the same group), in file order. Raises :class:`RecipeError` for an unknown name or a
+        needed stage of another group that is not done."""
+        aliases = self.targets.get(group, {})
+        in_group = [n for n, s in self.stages.items() if s.group == group]
+        wanted: list[str] = []
+        for name in names:
+            target = aliases.get(name, name)
+            if target not in in_group:
+                choices = sorted(set(aliases) | set(in_group))
+                raise RecipeError(f"unknown {group} target {name!r}; choose from {choices}")
+            wanted.append(target)
+        need: set[str] = set()
+
+        def visit(n: str) -> None:
+            if n in need:
+                return
+            st = self.stages[n]
+            if st.group != group:
+                if not self.is_done(st):
+                    raise RecipeError(
+                        f"stage {n!r} ({st.group}) is needed but not done: run "
+                        f"`python -m pad_sim.train.recipes {st.group}` first")
+                return
+            need.add(n)
+            for dep in st.depends_on:
+                visit(dep)
+
+        for n in wanted or in_group:
+            visit(n)
+        return [n for n in self.stages if n in need]
+
+
+# --- loading -----------------------------------------------------------------------------------
+def load_recipe(path: str | Path = DEFAULT_RECIPE, overrides: Mapping[str, str] | None = None,
+                root: str | Path = REPO_ROOT) -> Recipe:
+    """Parse and validate a recipe TOML (unknown keys, unknown / cyclic dependencies, duplicate
+    names are errors that name them). ``overrides`` replace ``[vars]`` values (``logs``,
+    ``runs``...)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as e:
+        raise RecipeError(f"{path}: {e}") from None
+    unknown = sorted(set(data) - {"vars", "targets", "stage"})
+    if unknown:
+        raise RecipeError(f"{path}: unknown key(s) {unknown}; valid: ['stage', 'targets', 'vars']")
+    variables = dict(data.get("vars", {}))
+    for k, v in (overrides or {}).items():
+        if k not in variables:
+            raise RecipeError(f"{path}: --set {k}: no such variable; valid: {sorted(variables)}")
+        variables[k] = v
+    stages: dict[str, Stage] = {}
+    for i, raw in enumerate(data.get("stage", [])):
+        where = f"{path} stage {raw.get('name', i)!r}"
+        bad = sorted(set(raw) - _STAGE_KEYS)
+        if bad:
+            raise RecipeError(f"{where}: unknown key(s) {bad}; valid: {sorted(_STAGE_KEYS)}")
+        for key in ("name", "group", "command", "output"):
+            if key not in raw:
+                raise RecipeError(f"{where}: missing {key!r}")
+        st = Stage(
+            name=raw["name"], group=raw["group"],
+            command=tuple(_expand_list(raw["command"], variables, where)),
+            output=_expand(raw["output"], variables, where),
+            inputs=tuple(_expand_list(raw.get("inputs", []), variables, where)),
+            depends_on=tuple(_expand_list(raw.get("depends_on", []), variables, where)),
+            log=_expand(raw["log"], variables, where) if "log" in raw else None,
+        )
+        if st.log is None and st.is_training:  # a run's output goes next to it, as before
+            st = Stage(**{**st.__dict__, "log": str(Path(st.output).parent / "train.log")})
+        if st.name in stages:
+            raise RecipeError(f"{where}: duplicate stage name")
+        stages[st.name] = st
+    recipe = Recipe(stages=stages, vars=variables, targets=dict(data.get("targets", {})),
+                    root=Path(root))
+    _check_graph(recipe, path)
+    return recipe
+
+
+def _expand(text: Any, variables: Mapping[str, Any], where: str, depth: int = 0) -> str:
+    if not isinstance(text, str):
+        return str(text)
+    if depth > 8:
+        raise RecipeError(f"{where}: variables nest too deep (a cycle?) in {text!r}")
+
+    def sub(m: re.Match) -> str:
+        kind, arg = m.group(1), m.group(2)
+        if arg is not None:
+            if kind == "description":
+                from pad_sim.agents.registry import LEARNED
+
+                if arg not in LEARNED:
+                    raise RecipeError(f"{where}: {{description:{arg}}}: not a learned agent")
+                return LEARNED[arg].description
+            if kind in ("read", "chain"):
+                return m.group(0)  # filled in when the stage runs
+            raise RecipeError(f"{where}: unknown substitution {m.group(0)!r}")
+        if kind not in variables:
+            raise RecipeError(f"{where}: unknown variable {{{kind}}}")
+        value = variables[kind]
+        if isinstance(value, list):
+            raise RecipeError(f"{where}: list variable {{{kind}}} must stand alone as a list item")
+        return _expand(value, variables, where, depth + 1)
+
+    return _TOKEN.sub(sub, text)
+
+
+def _expand_list(items: Any, variables: Mapping[str, Any], where: str, depth: int = 0
+                 ) -> list[str]:
+    if not isinstance(items, list):
+        raise RecipeError(f"{where}: expected a list, got {items!r}")
+    out: list[str] = []
+    for item in items:
+        m = _TOKEN.fullmatch(item) if isinstance(item, str) else None
+        if m and m.group(2) is None and isinstance(variables.get(m.group(1)), list):
+            if depth > 8:
+                raise RecipeError(f"{where}: list variables nest too deep at {item!r}")
+            out.extend(_expand_list(variables[m.group(1)], variables, where, depth + 1))
+        else:
+            out.append(_expand(item, variables, where))
+    return out
+
+
+def _check_graph(recipe: Recipe, path: Path) -> None:
+    for st in recipe.stages.values():
+        for dep in st.depends_on:
+            if dep not in recipe.stages:
+                raise RecipeError(f"{path} stage {st.name!r}: depends on unknown stage {dep!r}")
+    for group, aliases in recipe.targets.items():
+        for alias, target in aliases.items():
+            if target not in recipe.stages:
+                raise RecipeError(f"{path} [targets.{group}].{alias}: no stage {target!r}")
+    state: dict[str, int] = {}
+
+    def visit(n: str, trail: tuple[str, ...]) -> None:
+        if state.get(n) == 2:
+            return
+        if state.get(n) == 1:
+            raise RecipeError(f"{path}: dependency cycle {' -> '.join((*trail, n))}")
+        state[n] = 1
+        for dep in recipe.stages[n].depends_on:
+            visit(dep, (*trail, n))
+        state[n] = 2
+
+    for n in recipe.stages:
+        visit(n, ())
+
+
+# --- running -----------------------------------------------------------------------------------
+def run(recipe: Recipe, group: str, names: Sequence[str] = (), *, jobs: int = 2,
+        dry_run: bool = False, echo=print) -> list[str]:
+    """Run the selected stages (:meth:`Recipe.select`) that are not done, ``jobs`` at a time, in
+    dependency order; returns the names run. Raises :class:`StageFailed` (after stopping the
+    other running stages) when a stage exits non-zero, :class:`RecipeError` when one cannot
+    start."""
+    if jobs < 1:
+        raise RecipeError(f"jobs must be >= 1, got {jobs}")
+    todo = [n for n in recipe.select(group, names) if not recipe.is_done(recipe.stages[n])]
+    for n in recipe.select(group, names):
+        if n not in todo:
+            echo(f"[recipes] {n}: done ({recipe.stages[n].output})")
+    if dry_run:
+        for n in todo:
+            echo(f"[recipes] would run {n}: {' '.join(recipe.stages[n].command)}")
+        return todo
+    pending = list(todo)
+    running: dict[str, tuple[subprocess.Popen, Any]] = {}
+    finished: list[str] = []
+    try:
+        while pending or running:
+            for n in [n for n in pending if _ready(recipe, n, pending, running)]:
+                if len(running) >= jobs:
+                    break
+                pending.remove(n)
+                running[n] = _start(recipe, recipe.stages[n], echo)
+            time.sleep(0.05)
+            for n, (proc, log) in list(running.items()):
+                rc = proc.poll()
+                if rc is None:
+                    continue
+                del running[n]
+                if log is not None:
+                    log.close()
+                st = recipe.stages[n]
+                if rc != 0:
+                    _note(recipe, f"FAILED {n} status {rc}")
+                    raise StageFailed(n, rc, st.log)
+                if not recipe.path(st.output).exists():
+                    _note(recipe, f"FAILED {n} no output")
+                    raise RecipeError(f"stage {n!r} exited 0 but did not write its output "
+                                      f"{st.output}; the chain stopped")
+                _note(recipe, f"END {n}")
+                echo(f"[recipes] {n}: done")
+                finished.append(n)
+            if pending and not running and not any(
+                    _ready(recipe, n, pending, running) for n in pending):
+                raise RecipeError(f"stages {pending} cannot start (dependencies not done)")
+    finally:
+        for n, (proc, log) in running.items():
+            _stop(proc)
+            if log is not None:
+                log.close()
+            echo(f"[recipes] {n}: stopped")
+    return finished
+
+
+def _ready(recipe: Recipe, name: str, pending: list[str], running: Mapping[str, Any]) -> bool:
+    st = recipe.stages[name]
+    return not any(d in pending or d in running for d in st.depends_on)
+
+
+def _start(recipe: Recipe, st: Stage, echo) -> tuple[subprocess.Popen, Any]:
+    missing = [p for p in st.inputs if not recipe.path(p).exists()]
+    if missing:
+        raise RecipeError(f"stage {st.name!r} cannot start: input(s) {missing} do not exist")
+    cmd = recipe.resolve(st)
+    _move_aside_interrupted(recipe, st, echo)
+    argv = [sys.executable, *cmd[1:]] if cmd[0] == "python" else cmd
+    log = None
+    if st.log:
+        log_path = recipe.path(st.log)
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        log = log_path.open("w")
+    else:
+        recipe.path(st.output).parent.mkdir(parents=True, exist_ok=True)
+    _note(recipe, f"START {st.name}")
+    echo(f"[recipes] {st.name}: {' '.join(cmd)}")
+    proc = subprocess.Popen(argv, cwd=recipe.root, stdout=log, stderr=subprocess.STDOUT
+                            if log is not None else None, start_new_session=True)
+    return proc, log
+
+
+def _move_aside_interrupted(recipe: Recipe, st: Stage, echo) -> None:
+    """A training run folder without its summary is what an interrupted run left: keep it, but
+    out of the way (the trainer would append to its train.jsonl)."""
+    if not st.is_training:
+        return
+    folder = recipe.path(st.output).parent
+    if folder.is_dir() and any(folder.iterdir()):
+        k = 1
+        while folder.with_name(f"{folder.name}.interrupted-{k}").exists():
+            k += 1
+        aside = folder.with_name(f"{folder.name}.interrupted-{k}")
+        folder.rename(aside)
+        echo(f"[recipes] {st.name}: moved the unfinished run to {aside}")
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is not None:
+        return
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=10)
+    except (ProcessLookupError, subprocess.TimeoutExpired):
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait()
+
+
+def _note(recipe: Recipe, what: str) -> None:
+    """Append a timestamped line to ``<runs>/timing.txt`` (when the recipe has a ``runs`` var)."""
+    runs = recipe.vars.get("runs")
+    if not runs:
+        return
+    path = recipe.path(str(runs)) / "timing.txt"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a") as f:
+        f.write(f"{what} {time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}\n")
+
+
+# --- the proximity radius helper stage ---------------------------------------------------------
+def proximity_radius_m(sparsity: float, grid: Any = None) -> float:
+    """Radius [m] of a disc around the ego covering SA-NMP's active share ``1 - sparsity`` of
+    the grid's area (at least 1%), rounded to 0.1 m."""
+    from pad_sim.grid import GridSpec
+
+    g = grid or GridSpec()
+    area = (g.x_max_m - g.x_min_m) * 2 * g.y_half_m
+    return round(math.sqrt(max(1 - sparsity, 0.01) * area / math.pi), 1)
+
+
+def _radius_main(summary: str, out: str) -> None:
+    sparsity = json.loads(Path(summary).read_text())["metrics"]["val_sparsity"]
+    radius = proximity_radius_m(sparsity)
+    tmp = Path(out).with_name(Path(out).name + ".tmp")
+    tmp.write_text(f"{radius}\n")
+    os.replace(tmp, out)
+    print(f"proximity radius {radius} m from {summary}: sparsity {sparsity:.3f}")
+
+
+# --- CLI ---------------------------------------------------------------------------------------
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m pad_sim.train.recipes",
+        description="Run a training recipe (record | train | export [NAME ...]), list its "
+                    "stages, or compute the proximity radius (radius SUMMARY --out FILE).")
+    p.add_argument("command", choices=("record", "train", "export", "list", "radius"))
+    p.add_argument("names", nargs="*", help="targets (agent or stage names); none = the group")
+    p.add_argument("--recipe", default=str(DEFAULT_RECIPE), help="recipe TOML")
+    p.add_argument("--set", action="append", default=[], metavar="VAR=VALUE",
+                   help="override a [vars] value, e.g. --set runs=runs/try2")
+    p.add_argument("--jobs", type=int, default=2, help="stages run at once")
+    p.add_argument("--dry-run", action="store_true", help="say what would run, run nothing")
+    p.add_argument("--out", help="radius: the file to write")
+    a = p.parse_intermixed_args(argv)
+    try:
+        if a.command == "radius":
+            if len(a.names) != 1 or not a.out:
+                raise RecipeError("usage: radius SUMMARY.json --out FILE")
+            _radius_main(a.names[0], a.out)
+            return 0
+        overrides = dict(kv.split("=", 1) for kv in a.set if "=" in kv)
+        if len(overrides) != len(a.set):
+            raise RecipeError(f"--set takes VAR=VALUE, got {a.set}")
+        recipe = load_recipe(a.recipe, overrides)
+        if a.command == "list":
+            for st in recipe.stages.values():
+                state = "done" if recipe.is_done(st) else "todo"
+                deps = ", ".join(st.depends_on) or "-"
+                print(f"{st.group:7s} {st.name:22s} {state}  after: {deps}")
+            return 0
+        run(recipe, a.command, a.names, jobs=a.jobs, dry_run=a.dry_run)
+    except RecipeError as e:
+        print(f"pad_sim.train.recipes: error: {e}", file=sys.stderr)
+        return 2
+    except StageFailed as e:
+        print(f"pad_sim.train.recipes: {e}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

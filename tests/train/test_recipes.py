@@ -1,0 +1,184 @@
+"""The recipe runner (pad_sim.train.recipes): a failing stage stops the chain by name, done stages
+are skipped on resume, parallel lanes stop together, and the shipped recipe is today's chain."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from pad_sim.agents.registry import SHIPPED_LEARNED
+from pad_sim.config import REPO_ROOT
+from pad_sim.train.recipes import RecipeError, StageFailed, load_recipe, main, run
+
+PY = "python"
+
+
+def _touch(path: str, also: str = "") -> list[str]:
+    """A stage command that appends a line to ``also`` (a run counter) and writes ``path``."""
+    code = (f"import pathlib; p = pathlib.Path({also!r}); "
+            "p.open('a').write('x') if p.name else None; "
+            f"pathlib.Path({path!r}).write_text('ok')")
+    return [PY, "-c", code]
+
+
+def _recipe(tmp_path: Path, stages: list[dict]) -> Path:
+    lines = ['[vars]\nruns = "runs"\n']
+    for st in stages:
+        lines.append("[[stage]]")
+        for k, v in st.items():
+            lines.append(f"{k} = {_toml(v)}")
+        lines.append("")
+    path = tmp_path / "recipe.toml"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _toml(v) -> str:
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml(x) for x in v) + "]"
+    return '"' + str(v).replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def test_a_failing_stage_stops_the_chain_with_its_name_and_status(tmp_path):
+    """b fails with status 3: c (after b) never starts, the slow parallel lane is stopped, and
+    the error names b and 3."""
+    path = _recipe(tmp_path, [
+        {"name": "a", "group": "record", "command": _touch(str(tmp_path / "a.txt")),
+         "output": str(tmp_path / "a.txt")},
+        {"name": "slow", "group": "record", "command": [PY, "-c", "import time; time.sleep(60)"],
+         "output": str(tmp_path / "slow.txt")},
+        {"name": "b", "group": "record", "command": [PY, "-c", "import sys; sys.exit(3)"],
+         "output": str(tmp_path / "b.txt"), "depends_on": ["a"]},
+        {"name": "c", "group": "record", "command": _touch(str(tmp_path / "c.txt")),
+         "output": str(tmp_path / "c.txt"), "depends_on": ["b"]},
+    ])
+    recipe = load_recipe(path, root=tmp_path)
+    t0 = time.monotonic()
+    with pytest.raises(StageFailed, match=r"stage 'b' failed with exit status 3") as err:
+        run(recipe, "record", jobs=2, echo=lambda *_: None)
+    assert err.value.stage == "b" and err.value.status == 3
+    assert time.monotonic() - t0 < 30  # the sleeping lane was stopped, not waited for
+    assert (tmp_path / "a.txt").exists() and not (tmp_path / "c.txt").exists()
+    timing = (tmp_path / "runs" / "timing.txt").read_text()
+    assert "FAILED b status 3" in timing and "END c" not in timing
+    # the CLI says the same and exits 1 (not 0, as `cmd &` + `wait` did)
+    assert main(["record", "--recipe", str(path)]) == 1
+
+
+def test_resume_skips_done_stages_and_reruns_what_is_stale(tmp_path):
+    flag = tmp_path / "fail-once"
+    flag.write_text("")
+    count_a, count_b = tmp_path / "count_a", tmp_path / "count_b"
+    b_code = (f"import pathlib, sys; c = pathlib.Path({str(count_b)!r}); c.open('a').write('x'); "
+              f"f = pathlib.Path({str(flag)!r}); "
+              "sys.exit(f.unlink() or 4) if f.exists() else "
+              f"pathlib.Path({str(tmp_path / 'b.txt')!r}).write_text('ok')")
+    path = _recipe(tmp_path, [
+        {"name": "a", "group": "g", "command": _touch(str(tmp_path / "a.txt"), str(count_a)),
+         "output": str(tmp_path / "a.txt")},
+        {"name": "b", "group": "g", "command": [PY, "-c", b_code],
+         "output": str(tmp_path / "b.txt"), "depends_on": ["a"]},
+    ])
+    recipe = load_recipe(path, root=tmp_path)
+    with pytest.raises(StageFailed, match="'b'.*status 4"):
+        run(recipe, "g", echo=lambda *_: None)
+    assert run(recipe, "g", echo=lambda *_: None) == ["b"]  # resumes: a is done, not rerun
+    assert count_a.read_text() == "x" and count_b.read_text() == "xx"
+    assert run(recipe, "g", echo=lambda *_: None) == []  # everything done
+    time.sleep(0.02)
+    (tmp_path / "a.txt").write_text("newer")  # an input newer than b's output: b is stale
+    os.utime(tmp_path / "a.txt", (time.time() + 5, time.time() + 5))
+    assert run(recipe, "g", echo=lambda *_: None) == ["b"]
+
+
+def test_an_interrupted_training_run_is_moved_aside_and_rerun(tmp_path):
+    run_dir = tmp_path / "runs" / "x"
+    run_dir.mkdir(parents=True)
+    (run_dir / "last.pt").write_text("partial")  # what an interruption leaves: no summary
+    code = f"import pathlib; pathlib.Path({str(run_dir / 'summary.json')!r}).write_text('{{}}')"
+    path = _recipe(tmp_path, [{"name": "x", "group": "train",
+                               "command": [PY, "-m", "pad_sim.train", "-c", code],
+                               "output": str(run_dir / "summary.json")}])
+    recipe = load_recipe(path, root=tmp_path)
+    st = recipe.stages["x"]
+    assert st.is_training and st.log == str(run_dir / "train.log")
+    moved = []
+    # run the stage's own command (not the trainer): swap the argv for the test
+    recipe.stages["x"] = type(st)(**{**st.__dict__, "command": (PY, "-c", code)})
+    from pad_sim.train import recipes
+
+    recipes._move_aside_interrupted(recipe, st, moved.append)
+    assert (tmp_path / "runs" / "x.interrupted-1" / "last.pt").read_text() == "partial"
+    assert run(recipe, "train", echo=lambda *_: None) == ["x"] and recipe.is_done(st)
+
+
+def test_named_targets_need_their_group_and_unknown_names_are_refused(tmp_path):
+    recipe = load_recipe()
+    with pytest.raises(RecipeError, match=r"record-highway.*not done.*recipes record"):
+        load_recipe(overrides={"logs": str(tmp_path / "none"),
+                               "runs": str(tmp_path / "runs")}).select("train", ["sa-nmp"])
+    with pytest.raises(RecipeError, match="unknown train target 'sa-nmpp'"):
+        recipe.select("train", ["sa-nmpp"])
+    bad = _recipe(tmp_path, [{"name": "a", "group": "g", "command": ["x"], "output": "o",
+                              "depends_on": ["b"]}])
+    with pytest.raises(RecipeError, match="unknown stage 'b'"):
+        load_recipe(bad)
+
+
+def test_the_shipped_recipe_is_the_chain_of_every_card():
+    """Each shipped card's train_command is the recipe's chain up to the stage its export reads,
+    its data command and seeds are the recipe's, and its proximity radius is the helper's."""
+    from pad_sim.train.recipes import proximity_radius_m
+
+    recipe = load_recipe()
+    for name in SHIPPED_LEARNED:
+        card = tomllib.loads((REPO_ROOT / "agents" / f"{name}.toml").read_text())["training"]
+        export = recipe.stages[recipe.targets["export"][name]]
+        checkpoint = export.command[export.command.index("--checkpoint") + 1]
+        last = Path(checkpoint).parent.name
+        assert recipe.chain(last, reads={"proximity-radius": "8.6"}) == card["train_command"]
+        cmd = recipe.resolve(export, reads={"proximity-radius": "8.6"})
+        assert cmd[cmd.index("--data-command") + 1] == card["data_command"]
+        assert cmd[cmd.index("--data-seeds") + 1] == card["data_seeds"]
+        assert card["init"] == f"{recipe.vars['runs']}/" + recipe.stages[last].inputs[0].split(
+            recipe.vars["runs"] + "/")[1]
+    assert proximity_radius_m(0.939) == 8.6  # sa-nmp-l40's 93.9% gave the shipped 8.6 m
+
+
+def test_training_seeds_are_disjoint_from_every_suite():
+    """The expert logs the recipe records (its seed range, data, not a parsed shell command)
+    never share a seed with a benchmark episode."""
+    from pad_sim.bench.suite import load_suite, suite_names
+
+    recipe = load_recipe()
+    train_seeds = set(range(int(recipe.vars["seed_start"]), int(recipe.vars["seed_stop"])))
+    record = [s for s in recipe.stages.values() if s.group == "record"]
+    assert record and all(s.command[s.command.index("--seeds") + 1] ==
+                          f"{recipe.vars['seed_start']}:{recipe.vars['seed_stop']}"
+                          for s in record)
+    for suite_name in suite_names():
+        suite = load_suite(suite_name)
+        bench = {s for spec in suite.scenarios for s in suite.seeds(spec)}
+        assert not train_seeds & bench, (suite_name, sorted(train_seeds & bench)[:5])
+
+
+def test_train_agents_script_is_a_thin_wrapper(tmp_path):
+    script = REPO_ROOT / "scripts" / "train_agents.sh"
+    env = dict(os.environ, RUNS=str(tmp_path / "runs"), LOGS=str(tmp_path / "logs"),
+               PATH=f"{Path(sys.executable).parent}:{os.environ['PATH']}")
+    for args, says in ((["bogus"], "usage"), (["train", "sa-nmpp"], "unknown train target"),
+                       (["export", "densee"], "unknown export target")):
+        p = subprocess.run(["bash", str(script), *args], capture_output=True, text=True,
+                           env=env, timeout=60)
+        assert p.returncode == 2 and says in p.stderr, (args, p.returncode, p.stderr)
+    p = subprocess.run(["bash", str(script), "list"], capture_output=True, text=True, env=env,
+                       timeout=60)
+    assert p.returncode == 0 and re.search(r"train\s+ego-sa-nmp\s+todo", p.stdout), p.stdout
+    assert not (tmp_path / "runs" / "sa-nmpp").exists()
