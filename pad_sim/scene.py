@@ -24,13 +24,6 @@ def _arrays_equal(a, b) -> bool:
         np.array_equal(a, b, equal_nan=a.dtype.kind == "f" and b.dtype.kind == "f"))
 
 
-class LineKind:
-    """Kinds of painted lane boundary, as stored in :class:`MapGeometry`."""
-
-    SOLID = "solid"
-    DASHED = "dashed"
-
-
 @dataclass(frozen=True)
 class MapGeometry:
     """Static road geometry of an episode, sampled once per episode, world frame.

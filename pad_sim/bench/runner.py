@@ -24,7 +24,7 @@ import math
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -281,14 +281,6 @@ def base_record(task: EpisodeTask, *, status: str, metrics: dict | None = None,
 
 
 # --- the run --------------------------------------------------------------------------------
-@dataclass
-class RunPlan:
-    """What a run does: the jobs, and the keys already done (resume)."""
-
-    tasks: list[EpisodeTask]
-    done: set[str] = field(default_factory=set)
-
-
 def plan_jobs(agents: list[str], modes: list[str], suite: Suite) -> list[EpisodeTask]:
     """Every (agent, mode, scenario, seed) job, in canonical order."""
     return [

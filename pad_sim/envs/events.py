@@ -117,10 +117,6 @@ class EventChecker:
         else:
             self.route_s = np.zeros(len(route))
 
-    @property
-    def route_length_m(self) -> float:
-        return float(self.route_s[-1]) if len(self.route_s) else 0.0
-
     # --- individual rules --------------------------------------------------------------------
     def collision(self, ego: np.ndarray, actors: np.ndarray, actor_ids: np.ndarray
                   ) -> tuple[bool, bool, int]:

@@ -1,4 +1,5 @@
-"""PAD-v0: the Gymnasium environment over highway-env (contract: notes/INTERFACES.md).
+"""PAD-v0: the Gymnasium environment over highway-env (contract: this docstring and
+:mod:`pad_sim.envs.frames`, which makes ``obs`` and ``info``).
 
 A thin stateful shell around pure parts: :mod:`~pad_sim.envs.scenarios` builds the highway-env
 road, :mod:`~pad_sim.envs.tracker` turns the action (a plan) into bicycle commands,
@@ -98,7 +99,7 @@ class _RunningLog:
 
 
 class PadEnv(gym.Env):
-    """PAD-v0 (see the module docstring and notes/INTERFACES.md)."""
+    """PAD-v0 (see the module docstring)."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
 
