@@ -29,8 +29,14 @@ MAP_COLOURS: dict[str, tuple[int, int, int]] = {
 LIDAR_COLOUR = (255, 170, 40)
 """Current-sweep LiDAR colour; older sweeps fade towards the background."""
 ACTOR_COLOUR = (80, 170, 255)
+HIGHLIGHT_COLOUR = (255, 0, 0)
 EGO_COLOUR = (60, 220, 90)
 PLAN_COLOUR = (255, 40, 200)
+ATTENTION_COLOUR = (255, 60, 60)
+ATTENTION_FILL_ALPHA = 0.25
+"""Attention: a translucent fill of this opacity at value 1, and an opaque outline."""
+COST_CMAP = "viridis"
+"""Colour map of the cost volume (low cost dark blue, high cost yellow)."""
 DEFAULT_EGO_BOX = (0.0, 0.0, 0.0, 4.8, 1.9)
 """Ego box drawn when none is given: (x, y, heading, length, width), ego frame [m, rad]."""
 
@@ -58,9 +64,11 @@ def render_rgb(
     *,
     plan: np.ndarray | None = None,
     actor_boxes: np.ndarray | None = None,
+    highlight_boxes: np.ndarray | None = None,
     ego_box: np.ndarray | None = None,
     attention: np.ndarray | None = None,
     cost_volume: np.ndarray | None = None,
+    cost_index: int = -1,
     scale: int = 4,
 ) -> np.ndarray:
     """Render an observation for humans: uint8 RGB ``(H * scale, W * scale, 3)``.
@@ -70,12 +78,15 @@ def render_rgb(
     are painted in grey/colour, then LiDAR channels ``lidar_t{k}_z{z}`` (any height bin
     occupied), the current sweep ``k = 0`` brightest and older sweeps fainter.
     Optional overlays, ego frame: ``actor_boxes`` ``(N, 5)`` = (x, y, heading, length, width)
-    [m, rad] outlined; ``ego_box`` ``(5,)`` (default :data:`DEFAULT_EGO_BOX`) filled; ``plan``
+    [m, rad] outlined; ``highlight_boxes`` ``(N, 5)`` outlined thick in red; ``ego_box``
+    ``(5,)`` (default :data:`DEFAULT_EGO_BOX`) filled; ``plan``
     ``(T, 3)`` waypoints drawn as a polyline from the ego origin with a dot per waypoint;
     ``attention`` ``(h, w)`` at any resolution, upsampled (nearest) to the image and blended
-    translucent red in proportion to its value in [0, 1]; ``cost_volume`` ``(T, h, w)`` or
-    ``(h, w)``, summed over T, min-max normalised, coloured with matplotlib's ``magma`` and
-    blended translucently (50%). Non-finite overlay rows are skipped.
+    translucent red (25% at value 1) and outlined where it changes from off to on;
+    ``cost_volume`` ``(T, h, w)`` or ``(h, w)``: the slice ``cost_index`` (default the last,
+    t = 3 s; never a sum over time), normalised by :func:`cost_range`, coloured with
+    :data:`COST_CMAP` and blended translucently (50%; :func:`cost_panel` draws it beside the
+    scene with a colour bar instead). Non-finite overlay rows are skipped.
     """
     obs = np.asarray(obs)
     if obs.ndim != 3 or obs.shape[1:] != grid.shape:
@@ -109,26 +120,22 @@ def render_rgb(
     out_shape = (h * scale, w * scale)
     img = np.repeat(np.repeat(img, scale, axis=0), scale, axis=1)
     if cost_volume is not None:
-        cv = np.asarray(cost_volume, dtype=np.float64)
-        if cv.ndim == 3:
-            cv = cv.sum(0)
-        if cv.ndim != 2:
-            raise ValueError(
-                f"render_rgb: cost_volume must be (T, h, w) or (h, w), got {cv.shape}"
-            )
-        finite = np.isfinite(cv)
-        lo, hi = (cv[finite].min(), cv[finite].max()) if finite.any() else (0.0, 0.0)
-        norm = np.where(finite, (cv - lo) / (hi - lo) if hi > lo else 0.0, 0.0)
-        from matplotlib import colormaps
-
-        rgb = colormaps["magma"](_upsample(norm, out_shape))[..., :3].astype(np.float32) * 255.0
+        cv = cost_slice(cost_volume, cost_index)
+        rgb = _cost_rgb(cv, *cost_range(cv), out_shape)
         img = img * 0.5 + rgb * 0.5
     if attention is not None:
         att = np.asarray(attention, dtype=np.float32)
         if att.ndim != 2:
             raise ValueError(f"render_rgb: attention must be (h, w), got {att.shape}")
         a = np.clip(np.nan_to_num(_upsample(att, out_shape)), 0.0, 1.0)
-        _blend(img, a, (255, 30, 30), 0.45)
+        _blend(img, a, ATTENTION_COLOUR, ATTENTION_FILL_ALPHA)
+        on = a > 0.5
+        edge = np.zeros_like(on)  # on-pixels with an off 4-neighbour: the mask's outline
+        edge[1:] |= on[1:] & ~on[:-1]
+        edge[:-1] |= on[:-1] & ~on[1:]
+        edge[:, 1:] |= on[:, 1:] & ~on[:, :-1]
+        edge[:, :-1] |= on[:, :-1] & ~on[:, 1:]
+        img[edge] = ATTENTION_COLOUR
 
     pil = Image.fromarray(np.clip(img + 0.5, 0, 255).astype(np.uint8))  # (h, w, 3) -> RGB
     draw = ImageDraw.Draw(pil)
@@ -146,6 +153,9 @@ def render_rgb(
     if actor_boxes is not None:
         for corners in boxes(actor_boxes):
             draw.polygon(to_img(corners), outline=ACTOR_COLOUR, width=max(1, scale // 2))
+    if highlight_boxes is not None:  # e.g. the vehicle the ego collided with
+        for corners in boxes(highlight_boxes):
+            draw.polygon(to_img(corners), outline=HIGHLIGHT_COLOUR, width=max(2, scale))
     ego = boxes(DEFAULT_EGO_BOX if ego_box is None else ego_box)
     for corners in ego:
         draw.polygon(to_img(corners), fill=EGO_COLOUR)
@@ -160,4 +170,124 @@ def render_rgb(
         rad = max(1.5, 0.6 * scale)
         for u, v in pts[1:]:
             draw.ellipse((u - rad, v - rad, u + rad, v + rad), fill=PLAN_COLOUR)
+    return np.asarray(pil, dtype=np.uint8).copy()
+
+
+# --- cost volume, legend and text (videos, the failure gallery) -----------------------------
+def cost_slice(cost_volume: np.ndarray, index: int = -1) -> np.ndarray:
+    """The ``(h, w)`` slice ``index`` of a ``(T, h, w)`` cost volume (a 2-D one as is)."""
+    cv = np.asarray(cost_volume, dtype=np.float64)
+    if cv.ndim == 3:
+        if not -cv.shape[0] <= index < cv.shape[0]:
+            raise ValueError(f"cost_index {index} out of range for {cv.shape[0]} time slices")
+        cv = cv[index]
+    if cv.ndim != 2:
+        raise ValueError(f"cost_volume must be (T, h, w) or (h, w), got {cv.shape}")
+    return cv
+
+
+def cost_range(cv: np.ndarray) -> tuple[float, float]:
+    """(low, high) of the colour scale: the 2nd and 98th percentiles of the finite costs (a
+    few extreme cells do not wash out the rest); (0, 1) with no finite cost."""
+    finite = cv[np.isfinite(cv)]
+    if not len(finite):
+        return 0.0, 1.0
+    lo, hi = (float(x) for x in np.percentile(finite, [2.0, 98.0]))
+    return (lo, hi) if hi > lo else (lo, lo + 1.0)
+
+
+def _cost_rgb(cv: np.ndarray, lo: float, hi: float, shape: tuple[int, int]) -> np.ndarray:
+    from matplotlib import colormaps
+
+    norm = np.clip(np.where(np.isfinite(cv), (cv - lo) / (hi - lo), 0.0), 0.0, 1.0)
+    return colormaps[COST_CMAP](_upsample(norm, shape))[..., :3].astype(np.float32) * 255.0
+
+
+def font(size: int = 13):
+    """DejaVu Sans (shipped with matplotlib) at ``size`` px; Pillow's default font if absent."""
+    from PIL import ImageFont
+
+    try:
+        from matplotlib import font_manager
+
+        return ImageFont.truetype(font_manager.findfont("DejaVu Sans"), size)
+    except (OSError, ValueError):
+        return ImageFont.load_default()
+
+
+def cost_panel(cost_volume: np.ndarray, index: int, grid: GridSpec, *, scale: int = 2,
+               plan: np.ndarray | None = None, plan_times_s: Sequence[float] | None = None,
+               ) -> np.ndarray:
+    """The cost volume's slice ``index`` as its own image, uint8 ``(H * scale + 54, W * scale
+    + 46, 3)``: the slice in the same ego-grid axes as :func:`render_rgb` (front up), the
+    plan's waypoint at that time as a white ring, a title naming the time and slice, and a
+    vertical colour bar with the low and high ends of the scale (:func:`cost_range`)."""
+    cv = cost_slice(cost_volume, index)
+    t = np.asarray(cost_volume).shape[0] if np.ndim(cost_volume) == 3 else 1
+    k = index % t
+    lo, hi = cost_range(cv)
+    h, w = grid.height * scale, grid.width * scale
+    body = _cost_rgb(cv, lo, hi, (h, w))
+    bar_w, pad, title_h, foot = 12, 6, 34, 20
+    out = np.full((title_h + h + foot, w + 3 * pad + bar_w + 34, 3), 255, dtype=np.uint8)
+    out[title_h:title_h + h, pad:pad + w] = np.clip(body + 0.5, 0, 255).astype(np.uint8)
+    ramp = np.linspace(1.0, 0.0, h)[:, None].repeat(bar_w, 1)
+    out[title_h:title_h + h, 2 * pad + w:2 * pad + w + bar_w] = np.clip(
+        _cost_rgb(ramp * (hi - lo) + lo, lo, hi, (h, bar_w)) + 0.5, 0, 255).astype(np.uint8)
+    pil = Image.fromarray(out)
+    draw = ImageDraw.Draw(pil)
+    f = font(12)
+    when = (f"t = {plan_times_s[k]:.1f} s" if plan_times_s is not None else f"slice {k + 1}")
+    draw.text((pad, 2), f"cost at {when}", fill=(0, 0, 0), font=font(13))
+    draw.text((pad, 18), f"(slice {k + 1} of {t}; low = preferred)", fill=(60, 60, 60), font=f)
+    x_bar = 2 * pad + w + bar_w + 3
+    draw.text((x_bar, title_h - 2), f"{hi:.3g}", fill=(0, 0, 0), font=f)
+    draw.text((x_bar, title_h + h - 12), f"{lo:.3g}", fill=(0, 0, 0), font=f)
+    draw.text((pad, title_h + h + 3), "cost colour scale: 2-98th pct", fill=(60, 60, 60), font=f)
+    if plan is not None and np.ndim(plan) == 2 and len(plan) > k:
+        r, c = grid.to_pixel(np.asarray(plan, dtype=np.float64)[k, :2][None])[0] * scale
+        u, v = pad + float(c), title_h + float(r)
+        if 0 <= v - title_h < h and 0 <= u - pad < w:
+            draw.ellipse((u - 5, v - 5, u + 5, v + 5), outline=(255, 255, 255), width=2)
+    return np.asarray(pil, dtype=np.uint8).copy()
+
+
+LEGEND = (
+    ("ego", EGO_COLOUR), ("other vehicles", ACTOR_COLOUR), ("plan (6 x 0.5 s)", PLAN_COLOUR),
+    ("LiDAR", LIDAR_COLOUR), ("route", MAP_COLOURS["route"]), ("solid line", MAP_COLOURS["solid"]),
+)
+"""What a scene frame shows, with the colours :func:`render_rgb` draws it in."""
+
+
+def annotate(scene: np.ndarray, lines: Sequence[str], *, legend: Sequence = LEGEND,
+             side: np.ndarray | None = None, width: int | None = None) -> np.ndarray:
+    """A video frame: ``lines`` of text above, the ``scene`` (and an optional ``side`` panel to
+    its right, top-aligned), the ``legend`` (name, colour) swatches below; uint8 RGB with even
+    height and width (H.264 / yuv420p needs both). ``width`` pads to at least that width."""
+    f = font(13)
+    line_h, pad = 17, 6
+    sh, sw = scene.shape[:2]
+    side_h, side_w = (side.shape[:2] if side is not None else (0, 0))
+    body_w = sw + (side_w + pad if side is not None else 0)
+    cols = max(1, body_w // 150)
+    legend_rows = -(-len(legend) // cols)
+    top = pad + line_h * len(lines)
+    h = top + pad + max(sh, side_h) + pad + legend_rows * line_h + pad
+    w = max(body_w + 2 * pad, width or 0)
+    h, w = h + h % 2, w + w % 2
+    out = np.full((h, w, 3), 255, dtype=np.uint8)
+    y0 = top + pad
+    out[y0:y0 + sh, pad:pad + sw] = scene
+    if side is not None:
+        out[y0:y0 + side_h, pad + sw + pad:pad + sw + pad + side_w] = side
+    pil = Image.fromarray(out)
+    draw = ImageDraw.Draw(pil)
+    for i, text in enumerate(lines):
+        draw.text((pad, pad + i * line_h), text, fill=(0, 0, 0), font=f)
+    ly = y0 + max(sh, side_h) + pad
+    col_w = max(1, (w - 2 * pad) // cols)
+    for i, (name, colour) in enumerate(legend):
+        x, y = pad + (i % cols) * col_w, ly + (i // cols) * line_h
+        draw.rectangle((x, y + 3, x + 11, y + 13), fill=tuple(colour), outline=(0, 0, 0))
+        draw.text((x + 16, y), name, fill=(0, 0, 0), font=f)
     return np.asarray(pil, dtype=np.uint8).copy()

@@ -79,7 +79,7 @@ def test_attention_and_cost_volume_overlays():
     att[:20, :12] = 1.0  # front-left quarter, at a quarter of the grid resolution
     img = render_rgb(empty_obs(), NAMES, GRID, attention=att, scale=S)
     fl, br = img[10, 10].astype(int), img[-10, -10].astype(int)
-    assert fl[0] > fl[1] + 50 and tuple(br) == BACKGROUND
+    assert fl[0] > fl[1] + 40 and tuple(br) == BACKGROUND  # translucent red fill
     cv = np.zeros((6, 160, 96))
     cv[:, :, :48] = 1.0
     img = render_rgb(empty_obs(), NAMES, GRID, cost_volume=cv, scale=S)
@@ -95,3 +95,54 @@ def test_bad_inputs():
         render_rgb(empty_obs(), NAMES, GRID, scale=0)
     with pytest.raises(ValueError, match="plan"):
         render_rgb(empty_obs(), NAMES, GRID, plan=np.zeros(6))
+
+
+def test_cost_volume_is_one_time_slice_not_a_sum():
+    from pad_sim.viz import cost_slice
+
+    cv = np.zeros((6, 160, 96))
+    cv[5, :, :48] = 1.0  # only the last slice (t = 3 s) differs between left and right
+    cv[0, :, 48:] = 5.0
+    assert cost_slice(cv, -1)[0, 0] == 1.0 and cost_slice(cv, 0)[0, -1] == 5.0
+    last = render_rgb(empty_obs(), NAMES, GRID, cost_volume=cv, scale=S)
+    first = render_rgb(empty_obs(), NAMES, GRID, cost_volume=cv, cost_index=0, scale=S)
+    assert (last[5, 5] > last[5, -5]).any() and (first[5, -5] > first[5, 5]).any()
+    with pytest.raises(ValueError, match="cost_index"):
+        cost_slice(cv, 6)
+
+
+def test_attention_is_outlined_and_translucent():
+    from pad_sim.viz import ATTENTION_COLOUR, ATTENTION_FILL_ALPHA
+
+    att = np.zeros((160, 96))
+    att[40:80, 20:60] = 1.0
+    img = render_rgb(empty_obs(), NAMES, GRID, attention=att, scale=1)
+    assert tuple(img[40, 30]) == ATTENTION_COLOUR and tuple(img[79, 30]) == ATTENTION_COLOUR
+    inside = np.round(np.array(BACKGROUND) * (1 - ATTENTION_FILL_ALPHA)
+                      + np.array(ATTENTION_COLOUR) * ATTENTION_FILL_ALPHA)
+    assert np.abs(img[60, 40].astype(int) - inside).max() <= 1  # the scene shows through
+    assert tuple(img[20, 30]) == BACKGROUND
+
+
+def test_cost_panel_has_a_colour_bar_and_a_stated_time():
+    from pad_sim.viz import cost_panel
+
+    cv = np.zeros((6, 160, 96))
+    cv[5] = np.linspace(0.0, 1.0, 96)[None, :]
+    panel = cost_panel(cv, 5, GRID, scale=2, plan_times_s=[0.5, 1, 1.5, 2, 2.5, 3.0])
+    assert panel.dtype == np.uint8 and panel.shape[0] == 160 * 2 + 54
+    bar = panel[34:34 + 320, 6 + 192 + 6 + 5]  # the colour bar column: high cost on top
+    assert np.abs(bar[0].astype(int) - bar[-1].astype(int)).sum() > 200
+
+
+def test_annotated_frame_is_even_with_text_and_legend():
+    from pad_sim.viz import LEGEND, annotate
+
+    scene = np.zeros((101, 57, 3), np.uint8)
+    frame = annotate(scene, ["agent | mode | highway seed 0 | t = 1.0 s", "events: none"])
+    assert frame.shape[0] % 2 == 0 and frame.shape[1] % 2 == 0
+    top = frame[:40]
+    assert (top < 100).any()  # text drawn above the scene
+    legend = frame[46 + 101:]  # below the text lines and the scene
+    for _, colour in LEGEND[:2]:
+        assert (np.abs(legend.astype(int) - colour).sum(-1) == 0).any()

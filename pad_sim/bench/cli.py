@@ -12,6 +12,7 @@ Examples::
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import shlex
@@ -22,7 +23,7 @@ from pathlib import Path
 
 from pad_sim.bench.backends import BACKENDS
 from pad_sim.bench.records import MODES
-from pad_sim.cli_args import parse
+from pad_sim.cli_args import build_parser as build_dataclass_parser
 
 MODE_CHOICES = (*MODES, "all")
 
@@ -59,8 +60,15 @@ class BenchArgs:
     or weights (or carry no provenance); the report then says the records are mixed."""
     episode_timeout_s: float = 900.0
     """Wall-clock limit of one episode [s]; a longer one is cut and recorded as a failure."""
-    videos: int = 0
-    """Write videos of this many closed-loop episodes to OUT/videos (mp4 with ffmpeg, else GIF)."""
+    videos: str = "0"
+    """K: videos of the first K (scenario, seed) pairs of every agent and closed-loop mode;
+    failures: of every episode that collided or left the road. MP4 (H.264) in OUT/videos
+    through imageio-ffmpeg's bundled ffmpeg (GIF only without any ffmpeg, with a warning)."""
+    cache_dir: str = ""
+    """Cache of expert logs shared between runs; default $PAD_CACHE, else
+    $XDG_CACHE_HOME/pad-sim, else ~/.cache/pad-sim."""
+    board: bool = True
+    """Build the HTML results board OUT/board/index.html (--no-board to skip)."""
     ray_address: str | None = None
     """Ray cluster address for --backend ray (e.g. auto); default: a local Ray with
     --workers CPUs."""
@@ -91,8 +99,9 @@ class BenchArgs:
             raise ValueError(f"--seed must be >= 0, got {self.seed}")
         if self.episode_timeout_s <= 0:
             raise ValueError(f"--episode-timeout-s must be > 0, got {self.episode_timeout_s}")
-        if self.videos < 0:
-            raise ValueError(f"--videos must be >= 0, got {self.videos}")
+        from pad_sim.bench.runner import parse_videos
+
+        parse_videos(self.videos)  # a number >= 0 or "failures"
         if self.resume and not self.out:
             raise ValueError("--resume needs the --out folder of the run to continue")
         if self.retry_failed and not self.resume:
@@ -103,9 +112,67 @@ class BenchArgs:
         return list(MODES) if self.mode == "all" else [self.mode]
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Defaults shown once: repeatable flags say theirs in their own help, so no
+    ``(default: None)`` after it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        if action.default is None or "default [" in (action.help or ""):
+            return action.help or ""
+        return super()._get_help_string(action)
+
+
+def agents_epilog() -> str:
+    """The ``--help`` epilog: every agent name, one line each with what it is."""
+    from pad_sim.agents import agent_names
+
+    lines = ["agents (--agent NAME; repeat for several):"]
+    lines += [f"  {n:<18} {AGENT_HELP.get(n, '')}".rstrip() for n in agent_names()]
+    lines += ["", "examples:", "  python -m pad_sim.bench --agent sa-nmp",
+              "  python -m pad_sim.bench --agent sa-nmp --agent expert --mode closed-reactive "
+              "--videos 1",
+              "  python -m pad_sim.bench --agent dense --videos failures --out results/run1",
+              "  python -m pad_sim.board results/run1      # the results board"]
+    return "\n".join(lines)
+
+
+AGENT_HELP = {
+    "expert": "the yielding IDM/MOBIL expert's plan (privileged)",
+    "constant-velocity": "keeps its speed and heading",
+    "privileged-cost": "samples trajectories, scores them on ground-truth costs (PDM-Closed-like)",
+    "sa-nmp": "learned attention mask (Gumbel-sigmoid) gating a cross-scale backbone",
+    "dense": "the same backbone without a mask",
+    "road-mask": "static mask: the drivable area",
+    "vehicle-mask": "static mask from a learned vehicle segmentation",
+    "proximity-mask": "static mask: a disc around the ego",
+    "nmp": "the original NMP backbone, no attention",
+}
+"""One line per shipped agent for ``--help`` (agents registered later show their name)."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of :class:`BenchArgs` with the agent list in its help."""
+    parser = build_dataclass_parser(BenchArgs, prog="python -m pad_sim.bench")
+    parser.formatter_class = _HelpFormatter
+    parser.epilog = agents_epilog()
+    return parser
+
+
 def parse_args(argv: list[str] | None = None) -> BenchArgs:
     """Parse and validate; bad values exit at once (status 2) naming the valid choices."""
-    return parse(BenchArgs, argv, prog="python -m pad_sim.bench")
+    parser = build_parser()
+    ns = vars(parser.parse_args(argv))
+    kwargs = {}
+    for f in dataclasses.fields(BenchArgs):
+        value = ns[f.name]
+        if value is None and f.name == "agent":
+            continue  # keep the field default
+        kwargs[f.name] = tuple(value) if isinstance(value, list) else value
+    try:
+        return BenchArgs(**kwargs)
+    except ValueError as e:
+        parser.error(str(e))
+        raise  # unreachable: parser.error exits
 
 
 def check_agents_build(names: tuple[str, ...]) -> None:
@@ -144,12 +211,17 @@ def main(argv: list[str] | None = None) -> int:
             backend=args.backend, workers=args.workers, resume=args.resume,
             retry_failed=args.retry_failed, allow_mixed=args.allow_mixed,
             episode_timeout_s=args.episode_timeout_s, videos=args.videos,
-            ray_address=args.ray_address, progress=args.progress,
+            ray_address=args.ray_address, progress=args.progress, cache=args.cache_dir or None,
         )
     except ValueError as e:
         raise SystemExit(f"error: {e}") from None
     rows = report.summarise(records)
     report.write_report(records, rows, out, command=command, suite_name=suite.name)
+    if args.board:
+        from pad_sim.board import build_board
+
+        index = build_board(out)
+        print(f"results board: {index} (opens as a file; or python -m pad_sim.board {out})")
     print(report.terminal_table(rows, scenario="all"))
     bad = report.failures(records)
     n_fail = sum(r["status"] == "failed" for r in bad)

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 from collections import defaultdict
 from collections.abc import Iterable
 from pathlib import Path
@@ -51,6 +50,8 @@ RATE_COLUMNS = {
     "min_ttc_s": ("min_ttc_s", ("closed",)),
     "mean_speed_mps": ("mean_speed_mps", ("closed",)),
     "score": ("score", ("closed",)),
+    "traffic_divergence_mean_m": ("traffic_divergence_mean_m", ("closed",)),
+    "traffic_departed_share": ("traffic_departed_share", ("closed",)),
 }
 STAT_COLUMNS = ("backbone_gflops", "sparsity")
 TIMING_COLUMNS = ("planning_latency_ms", "backbone_latency_ms")
@@ -204,8 +205,9 @@ def plot_rates(rows: list[dict], path: Path) -> Path:
                     continue
                 xs.append(i + (j - (len(modes) - 1) / 2) * width)
                 ys.append(r[col])
-                err[0].append(max(r[col] - (r[f"{col}_ci_low"] or r[col]), 0))
-                err[1].append(max((r[f"{col}_ci_high"] or r[col]) - r[col], 0))
+                below, above = error_bar(r, col)
+                err[0].append(below)
+                err[1].append(above)
             ax.bar(xs, ys, width, yerr=err, capsize=3, label=mode)
         ax.set_xticks(range(len(agents)), agents, rotation=20)
         ax.set_ylabel(col.replace("_", " "))
@@ -216,6 +218,20 @@ def plot_rates(rows: list[dict], path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def error_bar(row: dict, col: str) -> tuple[float, float]:
+    """(below, above) lengths of the CI error bar of ``row[col]``: mean minus the CI's low end
+    and high end minus mean, from the true bounds (a bound of 0.0 is a bound; only a missing
+    one, None, gives a zero-length side)."""
+    v = row[col]
+    lo, hi = row.get(f"{col}_ci_low"), row.get(f"{col}_ci_high")
+    return (max(v - (v if lo is None else lo), 0.0), max((v if hi is None else hi) - v, 0.0))
+
+
+OPEN_VS_CLOSED_MIN_AGENTS = 3
+"""The open-vs-closed plot is drawn only with at least this many agents in both modes (a rank
+correlation needs them; fewer points say nothing)."""
 
 
 def open_vs_closed(rows: list[dict]) -> dict[str, Any]:
@@ -386,6 +402,139 @@ def paired_table(diffs: list[dict[str, Any]], *, reference: str = REFERENCE_AGEN
     return "\n".join(out)
 
 
+IDENTITY_IGNORED = frozenset({"traffic_divergence_mean_m", "traffic_divergence_max_m",
+                              "traffic_departed_share", *M.TIMING_METRICS})
+"""Metrics left out when asking whether a reactive episode equals its non-reactive twin."""
+
+
+def reactive_vs_nonreactive(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per agent, the (scenario, seed) pairs run ok in both closed modes: ``pairs``;
+    ``identical``: pairs whose closed-loop metrics are equal (divergence and timing aside);
+    ``quiet``: reactive episodes in which no other vehicle departed from the expert log's path
+    by more than metrics.DEPARTED_THRESHOLD_M; ``identical_quiet``: pairs both identical and
+    quiet; the reactive episodes' mean ``departed_share``, mean ``divergence_mean_m`` and
+    largest ``divergence_max_m`` (None where the records predate the divergence metrics)."""
+    ok = {(r["agent"], r["mode"], r["scenario"], int(r["seed"])): r
+          for r in sorted_records(records) if r["status"] == "ok"}
+    out = []
+    for agent in dict.fromkeys(a for a, *_ in ok):
+        pairs = identical = quiet = identical_quiet = 0
+        share, mean_d, max_d = [], [], []
+        for (a, mode, scenario, seed), rr in ok.items():
+            nr = ok.get((a, "closed-nonreactive", scenario, seed))
+            if a != agent or mode != "closed-reactive" or nr is None:
+                continue
+            pairs += 1
+            same = ({k: v for k, v in rr["metrics"].items() if k not in IDENTITY_IGNORED}
+                    == {k: v for k, v in nr["metrics"].items() if k not in IDENTITY_IGNORED})
+            d = rr["metrics"].get("traffic_departed_share")
+            calm = d is not None and d == 0.0
+            identical += same
+            quiet += calm
+            identical_quiet += same and calm
+            if d is not None:
+                share.append(d)
+                mean_d.append(_num(rr["metrics"].get("traffic_divergence_mean_m")))
+                max_d.append(_num(rr["metrics"].get("traffic_divergence_max_m")))
+        if pairs:
+            out.append(clean({
+                "agent": agent, "pairs": pairs, "identical": identical, "quiet": quiet,
+                "identical_quiet": identical_quiet, "with_divergence": len(share),
+                "departed_share": _nanmean(share) if share else None,
+                "divergence_mean_m": _nanmean(mean_d) if mean_d else None,
+                "divergence_max_m": float(np.nanmax(max_d)) if max_d and
+                np.isfinite(max_d).any() else None}))
+    return out
+
+
+def reactive_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """The report's section on closed-reactive vs closed-nonreactive (from
+    :func:`reactive_vs_nonreactive`)."""
+    if not rows:
+        return []
+    thr = M.DEPARTED_THRESHOLD_M
+    lines = [
+        "## Reactive vs non-reactive traffic", "",
+        "In closed-nonreactive traffic every other vehicle replays the expert's log; in "
+        "closed-reactive traffic the same drivers start from the same scene and react to the "
+        "agent. Traffic divergence (per reactive episode) is how far the other vehicles' paths "
+        "departed from that log (matched by vehicle id): when no vehicle departed, the agent "
+        "met exactly the traffic of the replay, and both modes give the same episode.", "",
+        f"| agent | pairs | identical metrics | no vehicle departed > {thr} m | both | "
+        "share of vehicles departed | mean divergence [m] | max divergence [m] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| `{r['agent']}` | {r['pairs']} | {r['identical']} | {r['quiet']} | "
+            f"{r['identical_quiet']} | {_fmt(r['departed_share'])} | "
+            f"{_fmt(r['divergence_mean_m'], 2)} | {_fmt(r['divergence_max_m'], 2)} |")
+    n_id = sum(r["identical"] for r in rows)
+    n_both = sum(r["identical_quiet"] for r in rows)
+    n_div = sum(r["with_divergence"] for r in rows)
+    lines.append("")
+    if n_div == 0:
+        lines.append("These records predate the traffic divergence metrics: rerun to explain "
+                     "the identical pairs.")
+    else:
+        n_pairs = sum(r["pairs"] for r in rows)
+        lines.append(
+            f"{n_id} of {n_pairs} pairs have identical metrics in both modes; in {n_both} of "
+            f"them no other vehicle departed from the replayed path by more than {thr} m (the "
+            "reactive drivers never had to react to this agent), which is why those rows "
+            "match." + ("" if n_both == n_id else
+                        f" The other {n_id - n_both} identical pairs had traffic that departed "
+                        "without changing any metric of the ego."))
+    return [*lines, ""]
+
+
+def gallery_entries(records: Iterable[dict[str, Any]], out: Path) -> list[dict[str, Any]]:
+    """Closed-loop episodes that collided or left the road, canonical order, with the media
+    files the run wrote for them (paths relative to ``out``; None when absent): ``strip``
+    (gallery/), ``video`` (videos/, mp4 or gif), ``log`` (episodes/)."""
+    from pad_sim.bench.media import failed
+
+    out = Path(out)
+    entries = []
+    for r in sorted_records(records):
+        if r["status"] != "ok" or r["mode"] == "open" or not failed(r["metrics"]):
+            continue
+        stem = r["key"].replace("|", "_")
+        found = {}
+        for kind, folder, exts in (("strip", "gallery", (".png",)),
+                                   ("video", "videos", (".mp4", ".gif")),
+                                   ("log", "episodes", (".npz",))):
+            hit = next((f"{folder}/{stem}{e}" for e in exts if (out / folder / f"{stem}{e}")
+                        .exists()), None)
+            found[kind] = hit
+        what = [w for w, k in (("collision", "collision"), ("at fault", "collision_at_fault"),
+                               ("off-road", "off_road")) if (r["metrics"].get(k) or 0) > 0]
+        entries.append({"record": r, "stem": stem, "what": what, **found})
+    return entries
+
+
+def gallery_lines(entries: list[dict[str, Any]]) -> list[str]:
+    """The report's failure gallery: per agent, each failed episode's strip and video."""
+    lines = ["## Failure gallery", ""]
+    if not entries:
+        return [*lines, "No closed-loop episode collided or left the road.", ""]
+    lines += ["Closed-loop episodes that collided or left the road, the last seconds of each "
+              "(one panel per plan; the vehicle hit outlined in red).", ""]
+    for agent in dict.fromkeys(e["record"]["agent"] for e in entries):
+        lines += [f"### `{agent}`", ""]
+        for e in (e for e in entries if e["record"]["agent"] == agent):
+            r = e["record"]
+            links = [f"[video]({e['video']})" if e["video"] else None,
+                     f"[log]({e['log']})" if e["log"] else None]
+            head = (f"- {r['mode']}, {r['scenario']} seed {r['seed']}: {', '.join(e['what'])}"
+                    + (" — " + ", ".join(x for x in links if x) if any(links) else ""))
+            lines.append(head)
+            if e["strip"]:
+                lines += ["", f"  ![{e['stem']}]({e['strip']})", ""]
+        lines.append("")
+    return lines
+
+
 def write_report(records: list[dict], rows: list[dict], out: Path, *,
                  command: str = "", suite_name: str = "") -> Path:
     """summary.json, report.md and the PNG plots in ``out``."""
@@ -394,7 +543,11 @@ def write_report(records: list[dict], rows: list[dict], out: Path, *,
     write_summary(rows, out)
     plot_rates(rows, out / "rates.png")
     corr = open_vs_closed(rows)
-    plot_open_vs_closed(corr, out / "open_vs_closed.png")
+    ovc = out / "open_vs_closed.png"
+    if len(corr["points"]) >= OPEN_VS_CLOSED_MIN_AGENTS:
+        plot_open_vs_closed(corr, ovc)
+    else:
+        ovc.unlink(missing_ok=True)  # a stale plot of an earlier report of this folder
     defs = M.metric_definitions()
     bad = failures(records)
     lines = [f"# PAD benchmark report{f': suite {suite_name}' if suite_name else ''}", ""]
@@ -422,11 +575,8 @@ def write_report(records: list[dict], rows: list[dict], out: Path, *,
         "## All scenarios", "", markdown_table(rows, scenario="all"), "",
         "## Per scenario family", "", markdown_table(
             [r for r in rows if r["scenario"] != "all"], scenario=None), "",
-        "## Plots", "", "![rates](rates.png)", "", "![open vs closed](open_vs_closed.png)", "",
-        f"Open loop vs {corr['closed_mode']} over agents: Spearman rho (collision rate) = "
-        f"{_rho(corr['spearman_collision'])}, rho (open L2 at 3 s vs closed score) = "
-        f"{_rho(corr['spearman_l2_vs_score'])} (n/a with fewer than 3 agents with both modes "
-        "or constant values).", "",
+        *reactive_lines(reactive_vs_nonreactive(records)),
+        "## Plots", "", "![rates](rates.png)", "", *open_vs_closed_lines(corr), "",
         "## Metric definitions", "", "### Open loop (per planning frame of an expert log)", "",
     ]
     lines += [f"- **{k}**: {v}" for k, v in defs["open"].items()]
@@ -437,6 +587,7 @@ def write_report(records: list[dict], rows: list[dict], out: Path, *,
         lines += [f"- `{r['key']}` {r['status']}: {r['error']}" for r in bad]
     else:
         lines += ["none"]
+    lines += ["", *gallery_lines(gallery_entries(records, out))]
     videos = sorted((out / "videos").glob("*")) if (out / "videos").exists() else []
     if videos:
         lines += ["", "## Videos", ""] + [f"- [{v.name}](videos/{v.name})" for v in videos]
@@ -445,34 +596,23 @@ def write_report(records: list[dict], rows: list[dict], out: Path, *,
     return path
 
 
+def open_vs_closed_lines(corr: dict[str, Any]) -> list[str]:
+    """The open-vs-closed plot and its rank correlations, or the sentence saying why there is
+    no plot (fewer than OPEN_VS_CLOSED_MIN_AGENTS agents with both modes)."""
+    n = len(corr["points"])
+    if n < OPEN_VS_CLOSED_MIN_AGENTS:
+        return [f"No open-vs-closed plot: {n} agent(s) ran both open loop and "
+                f"{corr['closed_mode']}; a rank comparison needs at least "
+                f"{OPEN_VS_CLOSED_MIN_AGENTS}."]
+    return ["![open vs closed](open_vs_closed.png)", "",
+            f"Open loop vs {corr['closed_mode']} over {n} agents: Spearman rho (collision rate) "
+            f"= {_rho(corr['spearman_collision'])}, rho (open L2 at 3 s vs closed score) = "
+            f"{_rho(corr['spearman_l2_vs_score'])} (n/a with constant values)."]
+
+
 def write_video(frames: list[np.ndarray], path: str | Path, fps: int = 2) -> Path:
-    """Frames (H, W, 3) uint8 -> mp4 (matplotlib + ffmpeg when ffmpeg is on PATH) or GIF
-    (Pillow) next to ``path``; returns the written path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if shutil.which("ffmpeg"):
-        import matplotlib
+    """Frames (H, W, 3) uint8 -> MP4 (H.264, yuv420p) or, without any ffmpeg, GIF:
+    :func:`pad_sim.bench.media.write_video` (kept here for older callers)."""
+    from pad_sim.bench.media import write_video as _write
 
-        matplotlib.use("Agg")
-        import matplotlib.animation as animation
-        import matplotlib.pyplot as plt
-
-        h, w = frames[0].shape[:2]
-        fig = plt.figure(figsize=(w / 100, h / 100), dpi=100)
-        ax = fig.add_axes([0, 0, 1, 1])
-        ax.axis("off")
-        im = ax.imshow(frames[0])
-        writer = animation.FFMpegWriter(fps=fps)
-        target = path.with_suffix(".mp4")
-        with writer.saving(fig, str(target), dpi=100):
-            for f in frames:
-                im.set_data(f)
-                writer.grab_frame()
-        plt.close(fig)
-        return target
-    from PIL import Image
-
-    target = path.with_suffix(".gif")
-    imgs = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
-    imgs[0].save(target, save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0)
-    return target
+    return _write(frames, path, fps=fps)

@@ -9,10 +9,22 @@ every mode, so the modes compare row by row. Modes:
 - ``closed-nonreactive``: the agent drives; every other vehicle replays the same expert log.
 - ``closed-reactive``: the agent drives among highway-env's reactive drivers.
 
-Expert logs are recorded once per (scenario, seed) by the environment's recorder and cached
-under ``OUT/logs/``. A log in which the expert itself collided is excluded from open and
-closed-nonreactive (an ``excluded`` record says so; the report counts them). Every log also
-gives the expert's route progress, the reference of the closed-loop progress ratio.
+Expert logs are recorded once per (scenario config, seed) by the environment's recorder into
+a cache shared between runs (:func:`cache_dir`: ``--cache-dir``, else ``$PAD_CACHE``, else
+``$XDG_CACHE_HOME/pad-sim`` or ``~/.cache/pad-sim``; file names carry a hash of the resolved
+config, the seed, the log schema and the simulation code, so a change to any of them records
+afresh), and each run keeps a copy under ``OUT/logs/`` (a log already there is used as is:
+resumed runs, hand-made logs). A log in which the expert itself collided is excluded from open
+and closed-nonreactive (an ``excluded`` record says so; the report counts them). Every log also
+gives the expert's route progress, the reference of the closed-loop progress ratio (all closed
+modes, reactive included: without it the ratio would fall back to route completion and the
+score would change meaning), and the paths the traffic divergence metrics compare with.
+
+Media (:mod:`pad_sim.bench.media`): ``videos`` K gives every agent and closed mode videos of
+its first K (scenario, seed) pairs (the same pairs for every agent, seeds first so K = 3 covers
+three families), ``"failures"`` those that collided or left the road; every closed-loop
+episode that collided or left the road also gets a strip of its last seconds under
+``OUT/gallery/`` and its log under ``OUT/episodes/``.
 
 Episode functions are pure functions of their task (fresh agent and env, seeded), so records are
 the same whichever backend runs them (:mod:`pad_sim.bench.backends`).
@@ -20,7 +32,10 @@ the same whichever backend runs them (:mod:`pad_sim.bench.backends`).
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -43,6 +58,51 @@ from pad_sim.bench.suite import Suite
 from pad_sim.episode_log import EpisodeLog, LogError, load
 
 LOGS_DIR = "logs"
+VIDEOS_DIR = "videos"
+GALLERY_DIR = "gallery"
+EPISODES_DIR = "episodes"
+CACHE_ENV = "PAD_CACHE"
+"""Environment variable naming the cache folder (``--cache-dir`` wins over it)."""
+LOG_MODES = frozenset({"open", "closed-nonreactive", "closed-reactive"})
+"""Modes that need the expert log of their (scenario, seed): open and closed-nonreactive
+replay it; closed-reactive takes the expert's progress (progress ratio) and the paths of the
+traffic divergence metrics from it."""
+
+
+def cache_dir(override: str | Path | None = None) -> Path:
+    """The shared cache folder: ``override`` (``--cache-dir``), else ``$PAD_CACHE``, else
+    ``$XDG_CACHE_HOME/pad-sim``, else ``~/.cache/pad-sim``."""
+    if override:
+        return Path(override).expanduser()
+    if os.environ.get(CACHE_ENV):
+        return Path(os.environ[CACHE_ENV]).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base).expanduser() / "pad-sim"
+
+
+def _code_fingerprint() -> str:
+    """Hash of the simulation code an expert log depends on (pad_sim's top-level modules and
+    pad_sim/envs)."""
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for f in sorted([*root.glob("*.py"), *(root / "envs").glob("*.py")]):
+        h.update(f.name.encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()
+
+
+def log_cache_name(family: str, seed: int, env: dict[str, Any], *, code: str) -> str:
+    """``<family>-<seed>-<hash>.npz``: the hash covers the resolved EnvConfig (preset + the
+    suite's overrides), the seed, the log schema version and ``code`` (the code fingerprint)."""
+    from pad_sim.episode_log import SCHEMA_VERSION
+
+    key = json.dumps({"config": env_config(family, dict(env)).to_dict(), "seed": int(seed),
+                      "schema": SCHEMA_VERSION, "code": code}, sort_keys=True, default=str)
+    return f"{family}-{int(seed)}-{hashlib.sha256(key.encode()).hexdigest()[:16]}.npz"
+
+
+def media_stem(key: str) -> str:
+    """File stem of an episode's video, strip and log: the record key with ``|`` -> ``_``."""
+    return key.replace("|", "_")
 
 
 # --- tasks (picklable, what a worker receives) ----------------------------------------------
@@ -55,6 +115,8 @@ class LogTask:
     seed: int
     env: dict[str, Any]
     path: str
+    cache_path: str | None = None
+    """Where the log goes in the shared cache (then copied to ``path``); None: ``path`` only."""
 
 
 @dataclass(frozen=True)
@@ -71,6 +133,11 @@ class EpisodeTask:
     log_path: str | None = None
     reference_progress_m: float = math.nan
     video_path: str | None = None
+    video_failures_only: bool = False
+    """Render every frame, but write the video only if the episode collided or left the road."""
+    media_dir: str | None = None
+    """The run's folder: a closed-loop episode that collided or left the road writes its strip
+    to ``gallery/`` and its log to ``episodes/`` there (None: neither)."""
 
     @property
     def key(self) -> str:
@@ -124,14 +191,36 @@ def env_config(family: str, overrides: dict[str, Any]):
 
 # --- workers --------------------------------------------------------------------------------
 def record_log_task(task: LogTask) -> dict[str, Any]:
-    """Record (or reuse) the expert log of a (scenario, seed); returns its LogInfo fields."""
+    """Record (or reuse) the expert log of a (scenario, seed) into the cache and the run's
+    ``logs/``; returns its LogInfo fields."""
     path = Path(task.path)
+    cached = Path(task.cache_path) if task.cache_path else None
     try:
-        log = load(path)
+        log = load(cached if cached is not None else path)
     except LogError:
         log = record_expert_log(task.family, task.seed, dict(task.env))
+        if cached is not None:  # unique temp name: concurrent runs may share the cache
+            tmp = log.save(cached.with_name(f".{cached.stem}.{os.getpid()}.npz"))
+            os.replace(tmp, cached)
+    if cached is not None:
+        _copy_log(cached, path)
+    else:
         log.save(path)
     return {"path": str(path), **_log_facts(log)}
+
+
+def _copy_log(src: Path, dst: Path) -> None:
+    """Put the cached log ``src`` at ``dst`` (hard link where possible, else a copy)."""
+    import shutil
+
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
+    tmp.unlink(missing_ok=True)
+    try:
+        os.link(src, tmp)
+    except OSError:
+        shutil.copyfile(src, tmp)
+    os.replace(tmp, dst)
 
 
 def _log_facts(log: EpisodeLog) -> dict[str, Any]:
@@ -181,15 +270,18 @@ def episode_task(task: EpisodeTask) -> dict[str, Any]:
     _single_thread()
     meter = _AgentMeter()
     if task.mode == "open":
-        metrics, config = _open_loop(task, agent, meter)
+        (metrics, config), events = _open_loop(task, agent, meter), None
     else:
-        metrics, config = _closed_loop(task, agent, meter)
+        metrics, config, events = _closed_loop(task, agent, meter)
     stats, timing = meter.split()
     for name in M.TIMING_METRICS:
         metrics.pop(name, None)
     timing["wall_s"] = time.perf_counter() - t0
-    return base_record(task, status="ok", metrics=metrics, stats=stats, timing=timing,
-                       config=config)
+    record = base_record(task, status="ok", metrics=metrics, stats=stats, timing=timing,
+                         config=config)
+    if events is not None:
+        record["timeline"] = events  # speed and event intervals: the board's timeline
+    return record
 
 
 def _open_loop(task: EpisodeTask, agent, meter: _AgentMeter):
@@ -227,36 +319,60 @@ def _closed_loop(task: EpisodeTask, agent, meter: _AgentMeter):
     traffic = "reactive" if task.mode == "closed-reactive" else "nonreactive"
     env = make_env(task.family, traffic=traffic,
                    log=task.log_path if traffic == "nonreactive" else None,
-                   privileged=agent.privileged,
-                   render_mode="rgb_array" if task.video_path else None,
-                   overrides=dict(task.env))
-    video: list[np.ndarray] = []
+                   privileged=agent.privileged, render_mode=None, overrides=dict(task.env))
+    frames = None
     try:
         obs, info = env.reset(seed=task.seed)
+        if task.video_path:
+            from pad_sim.bench.media import FrameRecorder
+
+            frames = FrameRecorder(agent=task.agent, mode=task.mode, family=task.family,
+                                   seed=task.seed, grid=env.unwrapped.cfg.grid,
+                                   channel_names=tuple(env.unwrapped.channel_names))
         agent.reset(info)
         done = False
         while not done:
-            if task.video_path:
-                video.append(env.render())
             plan = agent.act(obs, info)
             meter.add(agent)
-            if task.video_path:  # the next frame shows what this plan attended to and scored
-                grid_cv = agent.last_cost_volume
-                if grid_cv is not None and grid_cv.shape[-2:] != obs.shape[-2:]:
-                    grid_cv = None  # e.g. privileged-cost plans on its own longer grid
-                env.unwrapped.set_overlays(attention=agent.last_attention, cost_volume=grid_cv)
+            if frames is not None:  # what the agent saw, attended to, scored and planned
+                frames.add(obs, info, int(info["sim_step"]), plan, agent)
             obs, _reward, terminated, truncated, info = env.step(plan.astype(np.float32))
             done = terminated or truncated
         log = env.unwrapped.episode_log()
     finally:
         env.close()
-    if task.video_path and video:
-        from pad_sim.bench.report import write_video
-
-        write_video(video, task.video_path)
+    reference = None
+    if task.log_path:
+        try:
+            reference = load(task.log_path)
+        except LogError:
+            reference = None
     extras = M.EpisodeExtras(latencies_s=tuple(meter.latencies_s),
-                             reference_progress_m=task.reference_progress_m)
-    return M.closed_loop_episode_metrics(log, extras), _config(task, log)
+                             reference_progress_m=task.reference_progress_m,
+                             reference_log=reference)
+    metrics = M.closed_loop_episode_metrics(log, extras)
+    _episode_media(task, log, metrics, frames)
+    from pad_sim.bench.media import timeline
+
+    return metrics, _config(task, log), timeline(log)
+
+
+def _episode_media(task: EpisodeTask, log: EpisodeLog, metrics: dict[str, float],
+                   frames) -> None:
+    """Write the episode's video (if asked) and, if it collided or left the road, its strip
+    and log (:mod:`pad_sim.bench.media`)."""
+    from pad_sim.bench import media
+
+    bad = media.failed(metrics)
+    if frames is not None and (bad or not task.video_failures_only):
+        media.write_video(frames.frames(log), task.video_path)
+    if bad and task.media_dir:
+        out, stem = Path(task.media_dir), media_stem(task.key)
+        log.save(out / EPISODES_DIR / f"{stem}.npz")
+        ev = ", ".join(media.events_so_far(log, log.num_steps - 1)) or "none"
+        title = f"{task.agent} | {task.mode} | {task.family} seed {task.seed}: {ev}"
+        strip = media.failure_strip(log, env_config(task.family, dict(task.env)), title=title)
+        media.save_png(strip, out / GALLERY_DIR / f"{stem}.png")
 
 
 def _config(task: EpisodeTask, log: EpisodeLog) -> dict[str, Any]:
@@ -293,17 +409,19 @@ def plan_jobs(agents: list[str], modes: list[str], suite: Suite) -> list[Episode
 def run_benchmark(
     *, agents: list[str], modes: list[str], suite: Suite, out: Path, backend: str = "inline",
     workers: int = 1, resume: bool = False, retry_failed: bool = False,
-    episode_timeout_s: float | None = None, videos: int = 0, ray_address: str | None = None,
-    progress: bool = True,
+    episode_timeout_s: float | None = None, videos: int | str = 0,
+    ray_address: str | None = None, progress: bool = True,
     log: Callable[[str], None] = print, allow_mixed: bool = False,
+    cache: str | Path | None = None,
 ) -> list[dict[str, Any]]:
     """Run every job not yet recorded in ``out/records.jsonl``; return all records.
     ``retry_failed`` (with ``resume``): rerun the failed ones too (:func:`set_aside_failed`).
     ``resume`` refuses records of another commit, package versions or weights (or without
-    provenance) unless ``allow_mixed`` (:func:`pad_sim.provenance.resume_conflicts`)."""
-    from tqdm import tqdm
-
+    provenance) unless ``allow_mixed`` (:func:`pad_sim.provenance.resume_conflicts`).
+    ``videos``: K (an int or its digits) or ``"failures"`` (see the module docstring);
+    ``cache``: the expert-log cache folder (default :func:`cache_dir`)."""
     out = Path(out)
+    video_k, video_failures = parse_videos(videos)
     records_path = out / RECORDS_FILE
     if retry_failed and not resume:
         raise ValueError("--retry-failed needs --resume")
@@ -321,18 +439,39 @@ def run_benchmark(
         log(f"resume: {len(done)} records found, {len(todo)} of {len(jobs)} jobs to run"
             + (f" ({len(retried)} failed records set aside to rerun)" if retry_failed else ""))
 
-    # 1. expert logs of every (scenario, seed) still needed (all modes use them)
-    needed = {(t.scenario, t.seed): t for t in todo}  # scenario names are unique in a suite
+    # 1. expert logs of every (scenario, seed) still needed by a mode (LOG_MODES), from the
+    # run's logs/, else the shared cache, else recorded into the cache
+    needed = {(t.scenario, t.seed): t for t in todo if t.mode in LOG_MODES}
     infos: dict[tuple[str, int], LogInfo] = {}
     log_tasks: list[LogTask] = []
+    cache_logs = cache_dir(cache) / "expert-logs"
+    code = _code_fingerprint() if needed else ""
+    reused = 0
     for (scenario, seed), t in sorted(needed.items()):
         path = out / LOGS_DIR / f"{scenario}-{seed}.npz"
         try:
             infos[(scenario, seed)] = LogInfo(path=str(path), **_log_facts(load(path)))
+            continue
         except LogError:
-            log_tasks.append(LogTask(scenario, t.family, seed, dict(t.env), str(path)))
+            pass
+        cached = cache_logs / log_cache_name(t.family, seed, t.env, code=code)
+        task = LogTask(scenario, t.family, seed, dict(t.env), str(path), str(cached))
+        if cached.exists():
+            try:
+                infos[(scenario, seed)] = LogInfo(**record_log_task(task))
+                reused += 1
+                continue
+            except LogError:
+                pass  # a damaged cache entry: record it again
+        log_tasks.append(task)
+    if needed and progress:
+        log(f"expert logs: {len(needed)} needed (open loop and non-reactive traffic replay "
+            "them; every closed mode takes the expert's progress from them): "
+            f"{len(needed) - len(log_tasks) - reused} in {out / LOGS_DIR}, {reused} from the "
+            f"cache {cache_logs}, {len(log_tasks)} to record (once: then cached)")
     if log_tasks:
-        bar = tqdm(total=len(log_tasks), desc="expert logs", unit="log", disable=not progress)
+        bar = _progress(len(log_tasks), "recording expert logs (the expert drives each "
+                        "scenario and seed once)", "log", progress)
 
         def on_log(i: int, result: dict | None, error: str | None) -> None:
             t = log_tasks[i]
@@ -345,13 +484,13 @@ def run_benchmark(
         bar.close()
 
     # 2. episodes
-    video_keys = _video_keys(todo, videos)
+    video_keys = _video_keys(todo, video_k)
     runnable: list[EpisodeTask] = []
     writer = RecordWriter(records_path)
     writer.keys |= done
     try:
         for t in todo:
-            info = infos[(t.scenario, t.seed)]
+            info = infos.get((t.scenario, t.seed), LogInfo(path=None))
             if t.mode != "closed-reactive" and info.error:
                 writer.write(base_record(t, status="failed",
                                          error=f"expert log recording failed: {info.error}"))
@@ -361,11 +500,15 @@ def run_benchmark(
                     error="the expert collided in this log: excluded from open and "
                           "closed-nonreactive"))
             else:
-                vid = (str(out / "videos" / (t.key.replace("|", "_") + ".mp4"))
-                       if t.key in video_keys else None)
+                wants_video = t.mode != "open" and (t.key in video_keys or video_failures)
+                vid = (str(out / VIDEOS_DIR / (media_stem(t.key) + ".mp4"))
+                       if wants_video else None)
                 runnable.append(replace(t, log_path=info.path, video_path=vid,
-                                        reference_progress_m=info.progress_m))
-        bar = tqdm(total=len(runnable), desc="episodes", unit="ep", disable=not progress)
+                                        video_failures_only=video_failures and
+                                        t.key not in video_keys,
+                                        reference_progress_m=info.progress_m,
+                                        media_dir=str(out)))
+        bar = _progress(len(runnable), "episodes", "ep", progress)
 
         def on_episode(i: int, result: dict | None, error: str | None) -> None:
             t = runnable[i]
@@ -393,10 +536,72 @@ def _check_same_provenance(records_path: Path, agents: list[str]) -> None:
             "(the report will say the records are mixed), or choose another --out")
 
 
+def parse_videos(videos: int | str) -> tuple[int, bool]:
+    """``--videos`` -> (K per agent and closed mode, failures): ``3`` -> (3, False),
+    ``"failures"`` -> (0, True)."""
+    if isinstance(videos, str) and videos.strip().lower() == "failures":
+        return 0, True
+    try:
+        k = int(videos)
+    except (TypeError, ValueError):
+        raise ValueError(f"--videos must be a number of episodes or 'failures', got {videos!r}"
+                         ) from None
+    if k < 0:
+        raise ValueError(f"--videos must be >= 0, got {k}")
+    return k, False
+
+
 def _video_keys(tasks: list[EpisodeTask], k: int) -> set[str]:
-    """The first k closed-loop jobs (reactive first), canonical order."""
+    """For every (agent, closed mode): its first ``k`` (scenario, seed) pairs, seeds first
+    (seed 0 of every scenario, then seed 1, ...), so every agent gets the same pairs."""
     if k <= 0:
         return set()
-    closed = [t for t in tasks if t.mode != "open"]
-    closed.sort(key=lambda t: (t.mode != "closed-reactive", t.agent, t.scenario, t.seed))
-    return {t.key for t in closed[:k]}
+    groups: dict[tuple[str, str], list[EpisodeTask]] = {}
+    for t in tasks:
+        if t.mode != "open":
+            groups.setdefault((t.agent, t.mode), []).append(t)
+    order = {s: i for i, s in enumerate(dict.fromkeys(t.scenario for t in tasks))}
+    keys: set[str] = set()
+    for group in groups.values():
+        group.sort(key=lambda t: (t.seed, order[t.scenario]))
+        keys |= {t.key for t in group[:k]}
+    return keys
+
+
+class _Lines:
+    """Progress without a terminal: a line at every 10% and at the end (no bar redraws)."""
+
+    def __init__(self, total: int, desc: str, unit: str) -> None:
+        self.total, self.desc, self.unit, self.n = total, desc, unit, 0
+        self.t0 = time.perf_counter()
+        self._next = 0.1
+
+    def update(self, k: int = 1) -> None:
+        self.n += k
+        if self.n >= self.total or self.n / max(self.total, 1) >= self._next:
+            self._next = self.n / max(self.total, 1) + 0.1
+            print(f"{self.desc}: {self.n}/{self.total} {self.unit} "
+                  f"({time.perf_counter() - self.t0:.0f} s)", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        pass
+
+
+class _Silent:
+    def update(self, k: int = 1) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _progress(total: int, desc: str, unit: str, enabled: bool):
+    """A tqdm bar on a terminal, plain lines otherwise (a bar redrawn into a file or pipe
+    repeats its last line), nothing if not ``enabled``."""
+    if not enabled:
+        return _Silent()
+    if sys.stderr.isatty():
+        from tqdm import tqdm
+
+        return tqdm(total=total, desc=desc, unit=unit)
+    return _Lines(total, desc, unit)

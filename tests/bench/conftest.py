@@ -77,3 +77,20 @@ def make_log():
 @pytest.fixture
 def track():
     return vehicle_track
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _private_log_cache(tmp_path_factory):
+    """Benchmark runs in tests (and the CLI subprocesses they start) share one expert-log
+    cache of their own, never the user's ~/.cache/pad-sim."""
+    import os
+
+    from pad_sim.bench.runner import CACHE_ENV
+
+    old = os.environ.get(CACHE_ENV)
+    os.environ[CACHE_ENV] = str(tmp_path_factory.mktemp("pad-cache"))
+    yield
+    if old is None:
+        os.environ.pop(CACHE_ENV, None)
+    else:
+        os.environ[CACHE_ENV] = old

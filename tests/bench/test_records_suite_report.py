@@ -102,7 +102,8 @@ def test_summary_rows_and_report(tmp_path):
     assert "value AT t" in text and "excluded" in text
     assert json.loads((tmp_path / "summary.json").read_text()) == rows
     assert (tmp_path / "rates.png").stat().st_size > 1000
-    assert (tmp_path / "open_vs_closed.png").stat().st_size > 1000
+    assert not (tmp_path / "open_vs_closed.png").exists()  # one agent: a sentence instead
+    assert "No open-vs-closed plot: 1 agent(s)" in text
     assert "expert" in report.terminal_table(rows)
     assert "## Agents side by side" in text
 
