@@ -76,6 +76,6 @@ SHIPPED_LEARNED: tuple[str, ...] = tuple(n for n, s in LEARNED.items() if s.ship
 
 register_agent("expert", "pad_sim.agents.reference:ExpertAgent")
 register_agent("constant-velocity", "pad_sim.agents.reference:ConstantVelocityAgent")
-register_agent("privileged-cost", "pad_sim.agents.reference:PrivilegedCostAgent")
+register_agent("privileged-cost", "pad_sim.agents.oracle:PrivilegedCostAgent")
 for _name in SHIPPED_LEARNED:
     register_agent(_name, "pad_sim.agents.learned:make_learned", name=_name)

@@ -136,6 +136,7 @@ def observe(log: EpisodeLog, step: int, cfg: EnvConfig, cache: FrameCache | None
         "ego_speed_mps": speed,
         "ego_curvature_1pm": curvature,
         "ego_accel_mps2": accel,
+        "target_speed_mps": float(cfg.expert_speed_mps),
         "sim_step": int(step),
         "time_s": float(step * log.sim_dt_s),
         "scenario": str(log.meta.get("scenario", cfg.scenario)),

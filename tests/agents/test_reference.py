@@ -6,14 +6,8 @@ import numpy as np
 import pytest
 
 from pad_sim.agents import make_agent
-from pad_sim.agents.reference import (
-    ConstantVelocityAgent,
-    ExpertAgent,
-    PrivilegedCostAgent,
-    PrivilegedCostConfig,
-    build_cost_volume,
-    extrapolate_actor_boxes,
-)
+from pad_sim.agents.oracle import PrivilegedCostAgent, actor_boxes_at
+from pad_sim.agents.reference import ConstantVelocityAgent, ExpertAgent
 from pad_sim.conventions import PLAN_STEPS, PLAN_TIMES_S, STATE_DIM
 from pad_sim.geometry import box_corners, boxes_overlap
 from pad_sim.sampler import SamplerConfig
@@ -61,7 +55,7 @@ def _info(speed, actors=(), *, lanes=((-2.0, 2.0),), solid=(2.0, -2.0), future="
 
 
 def _collides(plan, info):
-    fut = extrapolate_actor_boxes(info)
+    fut = actor_boxes_at(info, PLAN_TIMES_S)
     if len(fut) == 0:
         return False
     ego = box_corners(plan[:, 0], plan[:, 1], plan[:, 2], EGO_L, EGO_W)  # (T, 4, 2)
@@ -95,73 +89,4 @@ def test_registry_builds_reference_agents():
     assert isinstance(make_agent("constant-velocity"), ConstantVelocityAgent)
     agent = make_agent("privileged-cost", sampler=SMALL)
     assert isinstance(agent, PrivilegedCostAgent) and agent.privileged
-
-
-def test_privileged_cost_drives_on_in_a_free_lane():
-    info = _info(15.0)
-    agent = PrivilegedCostAgent(sampler=SMALL)
-    plan = agent.act(None, info)
-    assert plan[-1, 0] >= 15.0 * 3.0 - 1.0  # keeps (or gains) speed
-    assert np.abs(plan[:, 1]).max() < 0.5  # stays in its lane
-    assert agent.last_cost_volume.shape == (PLAN_STEPS, *agent.grid.shape)
-
-
-def test_privileged_cost_brakes_for_a_stopped_car_in_a_single_lane():
-    info = _info(15.0, [(30.0, 0.0, 0.0, 0.0)])
-    plan = PrivilegedCostAgent(sampler=SMALL).act(None, info)
-    assert not _collides(plan, info)
-    assert plan[-1, 0] < 30.0 - EGO_L  # stopped behind it
-    assert np.abs(plan[:, 1]).max() < 1.0
-    assert _collides(ConstantVelocityAgent().act(None, info), info)  # the baseline would hit it
-
-
-def test_privileged_cost_swerves_into_a_free_lane():
-    info = _info(15.0, [(30.0, 0.0, 0.0, 0.0)], lanes=((-2.0, 2.0), (-6.0, -2.0)),
-                 solid=(2.0, -6.0))
-    plan = PrivilegedCostAgent(sampler=SMALL).act(None, info)
-    assert not _collides(plan, info)
-    assert plan[-1, 0] > 30.0  # passes it ...
-    assert -5.0 < plan[-1, 1] < -2.5  # ... in the right lane
-
-
-def test_privileged_cost_follows_a_moving_car_using_known_or_extrapolated_futures():
-    for future in ("gt", "unknown"):  # unknown futures: constant velocity from scene speeds
-        info = _info(15.0, [(20.0, 0.0, 0.0, 15.0)], future=future)
-        plan = PrivilegedCostAgent(sampler=SMALL).act(None, info)
-        assert not _collides(plan, info)
-        assert plan[-1, 0] > 35.0, future  # no emergency stop behind a car moving at our speed
-
-
-def test_unknown_futures_extrapolate_at_scene_speed():
-    info = _info(10.0, [(20.0, 4.0, np.pi / 2, 3.0)], future="unknown")
-    fut = extrapolate_actor_boxes(info)
-    np.testing.assert_allclose(fut[0, :, 0], 20.0, atol=1e-12)
-    np.testing.assert_allclose(fut[0, :, 1], 4.0 + 3.0 * PLAN_TIMES_S)
-
-
-def test_cost_volume_layers():
-    info = _info(10.0, [(30.0, 0.0, 0.0, 0.0)])
-    agent = PrivilegedCostAgent(sampler=SMALL)
-    cfg = PrivilegedCostConfig(progress_reward_per_m=0.0, centerline_cost_per_m=0.0)
-    vol = build_cost_volume(info, agent.grid, cfg)
-    g = agent.grid
-
-    def at(x, y, t=0):
-        r, c = np.floor(g.to_pixel(np.array([x, y]))).astype(int)
-        return vol[t, r, c]
-
-    assert at(10.0, 0.0) == 0.0  # free lane
-    assert at(30.0, 0.0) == cfg.collision_cost + 0.0  # inside the stopped car
-    assert at(10.0, 1.7) >= cfg.solid_line_cost  # body over the solid line
-    assert at(10.0, 6.0) >= cfg.offroad_cost  # off the road
-    assert 0 < at(30.0 - 2.5 - 2.5 - 1.0 - 1.0, 0.0) < cfg.collision_cost  # proximity ramp
-
-
-def test_privileged_needs_labels():
-    with pytest.raises(ValueError, match="privileged=True"):
-        PrivilegedCostAgent(sampler=SMALL).act(None, {"ego_speed_mps": 3.0})
-
-
-def test_cost_config_validation():
-    with pytest.raises(ValueError, match="collision_cost"):
-        PrivilegedCostConfig(collision_cost=-1.0)
+    assert make_agent("privileged-cost").sampler.cfg == SamplerConfig()  # the shared sampler

@@ -1,0 +1,514 @@
+"""The privileged planner (``privileged-cost``): the PDM-Closed role, on ground truth.
+
+It plans like every other PAD planner: the same :class:`~pad_sim.sampler.TrajectorySampler`
+candidates for the ego's speed and curvature, and the argmin of a cost. Its cost is what a
+perfect cost volume would say, computed from ground truth and the real geometry instead of read
+at waypoint centres:
+
+- every candidate is checked at the simulation rate (0.1 s: the same candidates at 30 times, from
+  a sampler with the same seed), as the ego's oriented box (body heading, not the path tangent);
+- **collision**: the ego box overlaps an actor's box at a step (separating axes), actors at their
+  known future boxes (non-reactive replay) or extrapolated at constant velocity, interpolated
+  between the 0.5 s labels; followers in the ego's lane are left out (hitting us is their job not
+  to do); earlier collisions cost more;
+- **stopping**: from the plan's end, braking at ``comfort_decel_mps2``, the ego would run into an
+  actor ahead (each actor also braking at that rate): a plan must end where it can still stop;
+- **off-road**: a box corner or side midpoint off the drivable area (the event checker's own
+  polygon: :class:`pad_sim.envs.events.EventChecker`);
+- **wrong way**: the box centre lies on lanes that all run against its heading;
+- **solid line**: the box touches a solid line;
+- soft terms: closeness to actors (boxes inflated by margins), distance from the nearest lane
+  centre line, speed above the target speed, and comfort (acceleration, its change from the
+  current one, lateral acceleration above ``comfort_lat_accel_mps2``);
+- reward: progress along the route (the projection on the route's centre line), capped at the
+  target speed times the horizon, so that faster than the target pays nothing.
+
+The hard terms cost more than any progress can pay (``1e4`` - ``1e6`` against at most ~100 m),
+so progress never buys a collision or leaving the road; among plans that all collide, the one
+that collides latest (usually full braking) wins: it stops and yields when it must.
+
+Map lookups go through world-frame rasters (``resolution_m``) of the drivable area's signed
+distance, the distance to solid lines, the distance to lane centre lines and, per heading bin,
+which lanes run which way: built once per map and cached.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.ndimage import distance_transform_edt, map_coordinates
+
+from pad_sim.agents.base import Agent
+from pad_sim.bicycle import VEHICLE_LENGTH_M
+from pad_sim.conventions import PLAN_TIMES_S, State, wrap_angle
+from pad_sim.geometry import box_corners, boxes_overlap, ego_to_world, world_to_ego
+from pad_sim.sampler import SamplerConfig, TrajectorySampler, ego_motion
+
+__all__ = ["DENSE_TIMES_S", "MapRasters", "OracleConfig", "PrivilegedCostAgent", "actor_boxes_at",
+           "map_rasters", "score_candidates"]
+
+DENSE_TIMES_S = PLAN_TIMES_S[-1] * np.arange(1, 31) / 30
+"""The simulation-rate times at which candidates are checked [s] (0.1 .. 3.0)."""
+_STRIDE = 5  # DENSE_TIMES_S[_STRIDE - 1 :: _STRIDE] == PLAN_TIMES_S
+STOPPED_MPS = 0.5
+"""A collision while the ego is slower than this is not its fault (as one from behind)."""
+_HEADING_BINS = 8
+
+
+@dataclass(frozen=True)
+class OracleConfig:
+    """Weights, margins and targets of the privileged planner (SI units)."""
+
+    collision_cost: float = 1.0e6
+    """A collision at the first step; later ones cost down to half of it."""
+    offroad_cost: float = 1.0e5
+    wrong_way_cost: float = 1.0e5
+    stopping_cost: float = 1.0e4
+    solid_line_cost: float = 1.0e3
+    proximity_cost: float = 30.0
+    """Per simulation step with the ego box inside an actor's box inflated by the margins."""
+    lon_margin_m: float = 1.5
+    lat_margin_m: float = 0.4
+    centerline_cost_per_m: float = 1.0
+    """Per metre from the nearest lane centre line, per plan waypoint (capped at 2 m)."""
+    progress_reward_per_m: float = 1.0
+    target_speed_mps: float = 25.0
+    """Used when ``info`` carries no ``target_speed_mps`` (the scenario's target speed: the
+    speed its expert driver wants)."""
+    overspeed_cost: float = 2.0
+    """Per (m/s above the target speed) per waypoint."""
+    accel_cost: float = 0.5
+    """Per m/s^2 of the candidate's acceleration, and again of its change from the current one."""
+    lat_accel_cost: float = 2.0
+    """Per m/s^2 of lateral acceleration above ``comfort_lat_accel_mps2``, per waypoint."""
+    comfort_lat_accel_mps2: float = 3.0
+    comfort_decel_mps2: float = 4.0
+    offroad_margin_m: float = 0.05
+    """A box point must lie this far inside the drivable area."""
+    lane_halfwidth_m: float = 2.2
+    """A point within this distance of a centre line is on that lane (wrong-way check)."""
+    resolution_m: float = 0.2
+    """Cell size of the world map rasters [m]."""
+    num_samples: int = 2000
+    """Candidates per plan (the sampler's default)."""
+
+    def __post_init__(self) -> None:
+        for name, value in self.__dict__.items():
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"OracleConfig.{name} must be finite and >= 0, got {value}")
+        for name in ("resolution_m", "comfort_decel_mps2", "lane_halfwidth_m", "num_samples"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"OracleConfig.{name} must be > 0")
+
+
+class MapRasters:
+    """World-frame rasters of one map, for fast lookups at many points (see the module)."""
+
+    def __init__(self, world_map, drivable, cfg: OracleConfig) -> None:
+        import shapely
+
+        res = cfg.resolution_m
+        lo, hi = np.array(drivable.bounds[:2]) - 6.0, np.array(drivable.bounds[2:]) + 6.0
+        self.origin, self.res = lo, res
+        w, h = (np.ceil((hi - lo) / res).astype(int) + 1)
+        xs, ys = lo[0] + res * np.arange(w), lo[1] + res * np.arange(h)
+        gx, gy = np.meshgrid(xs, ys)  # (h, w): rows are y
+        inside = shapely.contains_xy(drivable, gx, gy)
+        self.sdf = (distance_transform_edt(inside) - distance_transform_edt(~inside)) * res
+        self.solid = self._distance(world_map.solid_lines, (h, w))
+        self.lanes = LaneGraph(world_map.centerlines)
+        self.centre = self._distance(world_map.centerlines, (h, w))
+        # per heading bin: is there a lane within lane_halfwidth_m running within 67.5 degrees
+        # of the bin's centre (so within 90 degrees of any heading in the bin)
+        near_any = self.centre <= cfg.lane_halfwidth_m
+        pts, heads = _dense_centrelines(world_map.centerlines, 0.5 * res)
+        centres = np.arange(_HEADING_BINS) * (2 * np.pi / _HEADING_BINS)
+        self.allowed = np.zeros((_HEADING_BINS, h, w), dtype=bool)
+        for b, c in enumerate(centres):
+            sel = np.abs(wrap_angle(heads - c)) < np.deg2rad(67.5)
+            d = self._distance_to_points(pts[sel], (h, w))
+            self.allowed[b] = (d <= cfg.lane_halfwidth_m) | ~near_any
+
+    def _cells(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ij = (pts - self.origin) / self.res
+        return ij[..., 1], ij[..., 0]  # (row, col) continuous
+
+    def _distance_to_points(self, pts: np.ndarray, shape) -> np.ndarray:
+        mask = np.zeros(shape, dtype=bool)
+        if len(pts):
+            r, c = self._cells(pts)
+            r = np.clip(np.rint(r).astype(int), 0, shape[0] - 1)
+            c = np.clip(np.rint(c).astype(int), 0, shape[1] - 1)
+            mask[r, c] = True
+        if not mask.any():
+            return np.full(shape, np.inf)
+        return distance_transform_edt(~mask) * self.res
+
+    def _distance(self, lines, shape) -> np.ndarray:
+        pts, _ = _dense_centrelines(lines, 0.5 * self.res)
+        return self._distance_to_points(pts, shape)
+
+    def lookup(self, raster: np.ndarray, pts: np.ndarray, outside: float) -> np.ndarray:
+        """Bilinear values of ``raster`` at world points ``(..., 2)`` (``outside`` off the grid)."""
+        r, c = self._cells(pts)
+        vals = map_coordinates(raster, [r.ravel(), c.ravel()], order=1, mode="constant",
+                               cval=outside)
+        return vals.reshape(r.shape)
+
+    def allowed_at(self, pts: np.ndarray, heading: np.ndarray) -> np.ndarray:
+        """bool ``(...)``: some lane under the point runs within 90 degrees of ``heading``."""
+        b = np.rint(np.mod(heading, 2 * np.pi) / (2 * np.pi / _HEADING_BINS)).astype(int)
+        b %= _HEADING_BINS
+        r, c = self._cells(pts)
+        r = np.clip(np.rint(r).astype(int), 0, self.allowed.shape[1] - 1)
+        c = np.clip(np.rint(c).astype(int), 0, self.allowed.shape[2] - 1)
+        return self.allowed[b, r, c]
+
+
+class LaneGraph:
+    """Lane centre lines with their arc lengths and successors (a lane whose start lies within
+    1 m of another's end, heading within 45 degrees): to move actors along their lanes."""
+
+    def __init__(self, lines) -> None:
+        self.lines = [np.asarray(ln, dtype=np.float64) for ln in lines if len(ln) >= 2]
+        self.s = [np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(ln, axis=0), axis=1))])
+                  for ln in self.lines]
+        heads = [np.arctan2(*np.diff(ln, axis=0)[:, ::-1].T) for ln in self.lines]
+        starts = np.array([ln[0] for ln in self.lines]) if self.lines else np.zeros((0, 2))
+        self.next: list[int | None] = []
+        for k, ln in enumerate(self.lines):
+            d = np.linalg.norm(starts - ln[-1], axis=1)
+            ok = [j for j in np.flatnonzero(d < 1.0)
+                  if j != k and abs(wrap_angle(heads[j][0] - heads[k][-1])) < np.pi / 4]
+            # the straightest continuation
+            self.next.append(min(ok, key=lambda j: abs(wrap_angle(heads[j][0] - heads[k][-1])))
+                             if ok else None)
+        self.pts, self.heads = _dense_centrelines(self.lines, 0.5)
+        self.owner = np.concatenate([np.full(len(_dense_centrelines([ln], 0.5)[0]), k)
+                                     for k, ln in enumerate(self.lines)]) if self.lines else \
+            np.zeros(0, dtype=int)
+
+    def follow(self, xy: np.ndarray, heading: float, dist: np.ndarray
+               ) -> np.ndarray | None:
+        """Poses ``(len(dist), 3)`` ``dist`` metres along the lane under ``xy`` (within 3 m,
+        heading within 45 degrees), through successors; None when no lane fits."""
+        if len(self.pts) == 0:
+            return None
+        d = np.linalg.norm(self.pts - xy, axis=1)
+        ok = (d < 3.0) & (np.abs(wrap_angle(self.heads - heading)) < np.pi / 4)
+        if not ok.any():
+            return None
+        k = int(self.owner[np.flatnonzero(ok)[np.argmin(d[ok])]])
+        ln, s = self.lines[k], self.s[k]
+        seg = np.diff(ln, axis=0)
+        t = np.clip(((xy - ln[:-1]) * seg).sum(1) / np.maximum((seg * seg).sum(1), 1e-12), 0, 1)
+        foot = ln[:-1] + t[:, None] * seg
+        i = int(np.argmin(((foot - xy) ** 2).sum(1)))
+        s0 = s[i] + t[i] * (s[i + 1] - s[i])
+        chain_pts, chain_s, k_now, offset = [ln], [s], k, s[-1]
+        for _ in range(4):  # append successors until the longest distance is covered
+            if offset - s0 >= float(np.max(dist)) or self.next[k_now] is None:
+                break
+            k_now = self.next[k_now]
+            chain_pts.append(self.lines[k_now][1:])
+            chain_s.append(self.s[k_now][1:] + offset)
+            offset = chain_s[-1][-1]
+        pts, ss = np.concatenate(chain_pts), np.concatenate(chain_s)
+        q = s0 + np.asarray(dist, dtype=np.float64)
+        x, y = np.interp(q, ss, pts[:, 0]), np.interp(q, ss, pts[:, 1])
+        j = np.clip(np.searchsorted(ss, q) - 1, 0, len(ss) - 2)
+        h = np.arctan2(pts[j + 1, 1] - pts[j, 1], pts[j + 1, 0] - pts[j, 0])
+        beyond = q > ss[-1]  # past the chain's end: straight on
+        x = np.where(beyond, pts[-1, 0] + (q - ss[-1]) * np.cos(h), x)
+        y = np.where(beyond, pts[-1, 1] + (q - ss[-1]) * np.sin(h), y)
+        return np.stack([x, y, h], -1)
+
+
+def _dense_centrelines(lines, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points every ``spacing`` metres along polylines, and the direction there [rad]."""
+    pts, heads = [np.zeros((0, 2))], [np.zeros(0)]
+    for line in lines:
+        line = np.asarray(line, dtype=np.float64)
+        if len(line) < 2:
+            continue
+        d = np.diff(line, axis=0)
+        seg = np.linalg.norm(d, axis=1)
+        for a, v, n in zip(line[:-1], d, np.maximum(np.ceil(seg / spacing), 1).astype(int),
+                           strict=True):
+            u = (np.arange(n) / n)[:, None]
+            pts.append(a + u * v)
+            heads.append(np.full(n, np.arctan2(v[1], v[0])))
+    return np.concatenate(pts), np.concatenate(heads)
+
+
+_RASTERS: dict[int, tuple[Any, MapRasters]] = {}
+
+
+def map_rasters(world_map, cfg: OracleConfig) -> MapRasters:
+    """The :class:`MapRasters` of a map (cached per map object and resolution)."""
+    from pad_sim.envs.events import EventChecker
+
+    key = id(world_map)
+    hit = _RASTERS.get(key)
+    if hit is None or hit[0] is not world_map or hit[1].res != cfg.resolution_m:
+        if len(_RASTERS) > 4:
+            _RASTERS.clear()
+        hit = (world_map, MapRasters(world_map, EventChecker(world_map).drivable, cfg))
+        _RASTERS[key] = hit
+    return hit[1]
+
+
+def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph | None = None
+                   ) -> np.ndarray:
+    """Actors' boxes ``(A, len(times_s), 5)`` [x, y, heading, length, width], ego frame at
+    planning time: the labelled future boxes where known (interpolated linearly between the plan
+    times, from the current box at t = 0), elsewhere constant speed along the actor's lane
+    (``lanes``; straight on past the lanes' end, at the straightest successor at a fork) or,
+    off the lanes or without ``lanes``, along its heading."""
+    labels = info["labels"]
+    now = np.asarray(labels["actor_boxes"], dtype=np.float64).reshape(-1, 5)
+    n = len(now)
+    t = np.asarray(times_s, dtype=np.float64)
+    speed = np.zeros(n)
+    scene = info.get("scene")
+    ids = np.asarray(labels.get("actor_ids", np.arange(n)))
+    if scene is not None and n:
+        row = {int(i): k for k, i in enumerate(np.asarray(scene.actor_ids))}
+        for k, i in enumerate(ids):
+            if int(i) in row:
+                speed[k] = max(float(scene.actors[row[int(i)], State.SPEED]), 0.0)
+    out = np.repeat(now[:, None, :], len(t), axis=1)
+    step = speed[:, None] * t[None, :]
+    out[..., 0] += step * np.cos(now[:, None, 2])
+    out[..., 1] += step * np.sin(now[:, None, 2])
+    if lanes is not None and scene is not None:  # along their lanes, at constant speed
+        for a in range(n):
+            if speed[a] <= 0.1:
+                continue
+            w = ego_to_world(now[a, :2], scene.ego_xy, scene.ego_heading)
+            poses = lanes.follow(w, now[a, 2] + scene.ego_heading, step[a])
+            if poses is not None:
+                out[a, :, :2] = world_to_ego(poses[:, :2], scene.ego_xy, scene.ego_heading)
+                out[a, :, 2] = poses[:, 2] - scene.ego_heading
+    fut = labels.get("actor_future_boxes")
+    if fut is None or n == 0:
+        return out
+    fut = np.asarray(fut, dtype=np.float64)
+    known = np.isfinite(fut).all(-1)
+    valid = labels.get("actor_future_valid")
+    if valid is not None:
+        known &= np.asarray(valid, dtype=bool)
+    knots_t = np.concatenate([[0.0], PLAN_TIMES_S])
+    knots = np.concatenate([now[:, None], np.where(known[..., None], fut, np.nan)], axis=1)
+    for a in range(n):
+        if not known[a].all():
+            continue  # partly unknown futures: constant velocity (the replay ends or it leaves)
+        k = knots[a].copy()
+        k[:, 2] = np.unwrap(k[:, 2])
+        out[a] = np.stack([np.interp(t, knots_t, k[:, j]) for j in range(5)], -1)
+    return out
+
+
+def _ego_boxes(poses: np.ndarray, length: float, width: float) -> np.ndarray:
+    return box_corners(poses[..., 0], poses[..., 1], poses[..., 2], length, width)
+
+
+def _overlaps(ego: np.ndarray, ego_r: float, actors: np.ndarray, act_r: np.ndarray
+              ) -> np.ndarray:
+    """Index triples ``(K, 3)`` ``(candidate, step, actor)`` where ego corners ``(N, S, 4, 2)``
+    overlap an actor's ``(A, S, 4, 2)``, with a broad phase on the centres (bounding radii
+    ``ego_r`` and ``act_r (A,)``)."""
+    if len(actors) == 0:
+        return np.zeros((0, 3), dtype=np.intp)
+    ec, ac = ego.mean(2), actors.mean(2)  # (N, S, 2), (A, S, 2)
+    d2 = ((ec[:, :, None] - ac.transpose(1, 0, 2)[None]) ** 2).sum(-1)  # (N, S, A)
+    near = np.argwhere(d2 <= (ego_r + act_r[None, None]) ** 2)
+    if len(near) == 0:
+        return near
+    i, j, a = near.T
+    return near[boxes_overlap(ego[i, j], actors[a, j])]
+
+
+def _any_step(hits: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    out = np.zeros(shape, dtype=bool)
+    out[hits[:, 0], hits[:, 1]] = True
+    return out
+
+
+def score_candidates(cand, dense, info: dict[str, Any], cfg: OracleConfig
+                     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Costs ``(N,)`` of sampled candidates and each term ``(N,)``.
+
+    Args:
+        cand: :class:`~pad_sim.sampler.SampledTrajectories` at the plan times.
+        dense: the same candidates at :data:`DENSE_TIMES_S`.
+        info: a privileged PAD-v0 info (``labels``, ``scene``, ``map``).
+        cfg: weights and margins.
+    """
+    scene = info.get("scene")
+    ego_l = float(scene.ego[State.LENGTH]) if scene is not None else VEHICLE_LENGTH_M
+    ego_w = float(scene.ego[State.WIDTH]) if scene is not None else 2.0
+    poses = dense.poses  # (N, S, 3) ego frame
+    n, s = poses.shape[:2]
+    terms: dict[str, np.ndarray] = {}
+
+    # --- actors ---
+    world_map = info.get("map")
+    rasters = map_rasters(world_map, cfg) if world_map is not None and scene is not None else None
+    actors = actor_boxes_at(info, DENSE_TIMES_S, rasters.lanes if rasters else None)  # (A, S, 5)
+    now = np.asarray(info["labels"]["actor_boxes"], dtype=np.float64).reshape(-1, 5)
+    follower = (now[:, 0] < -0.5 * ego_l) & (np.abs(now[:, 1]) < 0.5 * (ego_w + now[:, 4]))
+    actors, now = actors[~follower], now[~follower]
+    ego_box = _ego_boxes(poses, ego_l, ego_w)  # (N, S, 4, 2)
+    ego_r = 0.5 * np.hypot(ego_l, ego_w)
+    act_box = box_corners(actors[..., 0], actors[..., 1], actors[..., 2], actors[..., 3],
+                          actors[..., 4])
+    act_r = 0.5 * np.hypot(now[:, 3], now[:, 4]) if len(now) else np.zeros(0)
+    hits = _overlaps(ego_box, ego_r, act_box, act_r)
+    if len(hits):  # not the ego's fault: hit while (nearly) stopped, or from behind
+        i, j, a = hits.T
+        stopped = dense.speed_mps[i, j] < STOPPED_MPS
+        rel = actors[a, j, :2] - poses[i, j, :2]
+        c, sn = np.cos(poses[i, j, 2]), np.sin(poses[i, j, 2])
+        along, across = c * rel[:, 0] + sn * rel[:, 1], -sn * rel[:, 0] + c * rel[:, 1]
+        hits = hits[~(stopped | ((along < 0) & (np.abs(across) <= -along)))]
+    hit = _any_step(hits, (n, s))
+    first = np.where(hit.any(1), hit.argmax(1), s)
+    terms["collision"] = np.where(first < s, cfg.collision_cost * (1.0 - 0.5 * first / s), 0.0)
+    grown = box_corners(actors[..., 0], actors[..., 1], actors[..., 2],
+                        actors[..., 3] + 2 * cfg.lon_margin_m,
+                        actors[..., 4] + 2 * cfg.lat_margin_m)
+    reach = act_r + np.hypot(cfg.lon_margin_m, cfg.lat_margin_m)
+    close = _any_step(_overlaps(ego_box, ego_r, grown, reach), (n, s))
+    terms["proximity"] = cfg.proximity_cost * close.sum(1)
+
+    # stopping from the plan's end: swept boxes, ego and actors braking at comfort_decel
+    b = cfg.comfort_decel_mps2
+    end, v_end = cand.poses[:, -1], cand.speed_mps[:, -1]
+    reach = v_end * v_end / (2 * b)
+    sweep = box_corners(end[:, 0] + 0.5 * reach * np.cos(end[:, 2]),
+                        end[:, 1] + 0.5 * reach * np.sin(end[:, 2]), end[:, 2],
+                        ego_l + reach, ego_w)[:, None]  # (N, 1, 4, 2)
+    stop_hit = np.zeros(n, dtype=bool)
+    if len(actors):
+        last = actors[:, -1]
+        speed = np.hypot(*(actors[:, -1, :2] - actors[:, -2, :2]).T) / (DENSE_TIMES_S[1]
+                                                                          - DENSE_TIMES_S[0])
+        a_reach = speed * speed / (2 * b)
+        a_sweep = box_corners(last[:, 0] + 0.5 * a_reach * np.cos(last[:, 2]),
+                              last[:, 1] + 0.5 * a_reach * np.sin(last[:, 2]), last[:, 2],
+                              last[:, 3] + a_reach, last[:, 4])[:, None]
+        stop_hit = _any_step(_overlaps(sweep, 0.5 * np.hypot(ego_l + reach.max(), ego_w), a_sweep,
+                                       0.5 * np.hypot(last[:, 3] + a_reach, last[:, 4])),
+                             (n, 1))[:, 0]
+    terms["stopping"] = cfg.stopping_cost * stop_hit
+
+    # --- map ---
+    if rasters is not None:
+        ego_xy, ego_h = scene.ego_xy, scene.ego_heading
+        hl, hw = 0.5 * ego_l, 0.5 * ego_w
+        # corners and side midpoints of the box at every step
+        lx = np.array([hl, -hl, -hl, hl, 0.0, 0.0, hl, -hl])
+        ly = np.array([hw, hw, -hw, -hw, hw, -hw, 0.0, 0.0])
+        c, sn = np.cos(poses[..., 2:3]), np.sin(poses[..., 2:3])
+        px = poses[..., 0:1] + c * lx - sn * ly
+        py = poses[..., 1:2] + sn * lx + c * ly
+        pts = ego_to_world(np.stack([px, py], -1), ego_xy, ego_h)  # (N, S, 8, 2)
+        sdf = rasters.lookup(rasters.sdf, pts, -10.0)
+        off = (sdf < cfg.offroad_margin_m).any(-1)  # (N, S)
+        terms["off_road"] = cfg.offroad_cost * off.any(1)
+        axis = np.linspace(-hl, hl, 5)
+        ax = ego_to_world(np.stack([poses[..., 0:1] + c * axis, poses[..., 1:2] + sn * axis], -1),
+                          ego_xy, ego_h)
+        solid = (rasters.lookup(rasters.solid, ax, np.inf) < hw).any(-1)
+        terms["solid_line"] = cfg.solid_line_cost * solid.any(1)
+        centre_w = ego_to_world(poses[..., :2], ego_xy, ego_h)
+        wrong = ~rasters.allowed_at(centre_w, poses[..., 2] + ego_h)
+        terms["wrong_way"] = cfg.wrong_way_cost * wrong.any(1)
+        d_centre = rasters.lookup(rasters.centre, centre_w[:, _STRIDE - 1::_STRIDE], 2.0)
+        terms["centerline"] = cfg.centerline_cost_per_m * np.minimum(d_centre, 2.0).sum(1)
+        progress = _route_progress(world_map.route, centre_w[:, -1], ego_xy)
+    else:
+        progress = cand.poses[:, -1, 0]
+        for name in ("off_road", "solid_line", "wrong_way", "centerline"):
+            terms[name] = np.zeros(n)
+
+    # --- progress, speed, comfort ---
+    target = float(info.get("target_speed_mps", cfg.target_speed_mps))
+    cap = target * PLAN_TIMES_S[-1]
+    terms["progress"] = -cfg.progress_reward_per_m * np.minimum(progress, cap)
+    terms["overspeed"] = cfg.overspeed_cost * np.maximum(cand.speed_mps - target, 0.0).sum(1)
+    a_now = float(info.get("ego_accel_mps2", 0.0))
+    lat = cand.speed_mps**2 * np.abs(cand.curvature_1pm)
+    terms["comfort"] = (cfg.accel_cost * (np.abs(cand.accel_mps2) + np.abs(cand.accel_mps2 - a_now))
+                        + cfg.lat_accel_cost
+                        * np.maximum(lat - cfg.comfort_lat_accel_mps2, 0.0).sum(1))
+    total = np.sum(list(terms.values()), axis=0)
+    return total, terms
+
+
+def _route_progress(route: np.ndarray, end_xy: np.ndarray, ego_xy: np.ndarray) -> np.ndarray:
+    """Progress [m] along the route's centre line from the ego's projection to each end point's
+    (``(N, 2)`` world), searched within -10 .. +150 m of the ego's projection; with no route,
+    the straight distance."""
+    route = np.asarray(route, dtype=np.float64)
+    if len(route) < 2:
+        return np.linalg.norm(end_xy - ego_xy, axis=1)
+    a, b = route[:-1], route[1:]
+    ab = b - a
+    seg = np.linalg.norm(ab, axis=1)
+    s0 = np.concatenate([[0.0], np.cumsum(seg)])[:-1]
+    den = np.maximum(seg * seg, 1e-12)
+
+    def project(xy: np.ndarray, window: np.ndarray | None) -> np.ndarray:
+        t = np.clip(np.einsum("nsd,sd->ns", xy[:, None] - a[None], ab) / den, 0.0, 1.0)
+        foot = a[None] + t[..., None] * ab[None]
+        d2 = ((foot - xy[:, None]) ** 2).sum(-1)
+        if window is not None:
+            d2 = np.where(window[None], d2, np.inf)
+        i = np.argmin(d2, axis=1)
+        return s0[i] + t[np.arange(len(xy)), i] * seg[i]
+
+    s_ego = project(ego_xy[None], None)[0]
+    window = (s0 + seg >= s_ego - 10.0) & (s0 <= s_ego + 150.0)
+    return project(end_xy, window) - s_ego
+
+
+class PrivilegedCostAgent(Agent):
+    """Samples trajectories and takes the argmin of :func:`score_candidates` (privileged).
+
+    ``last_costs`` (N,), ``last_terms`` (name -> (N,)) and ``last_candidates`` (N, T, 3) are
+    kept for inspection.
+    """
+
+    name = "privileged-cost"
+    privileged = True
+
+    def __init__(self, *, sampler: SamplerConfig | None = None, cost: OracleConfig | None = None,
+                 seed: int = 0) -> None:
+        super().__init__()
+        self.cost_cfg = cost if cost is not None else OracleConfig()
+        scfg = sampler if sampler is not None else SamplerConfig(
+            num_samples=self.cost_cfg.num_samples)
+        self.sampler = TrajectorySampler(scfg, seed)
+        self.dense_sampler = TrajectorySampler(scfg, seed, times_s=DENSE_TIMES_S)
+        self.last_costs: np.ndarray | None = None
+        self.last_terms: dict[str, np.ndarray] | None = None
+        self.last_candidates: np.ndarray | None = None
+
+    def plan(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        if "labels" not in info:
+            raise ValueError(
+                "agent 'privileged-cost' needs info['labels'], which only a privileged env "
+                "provides: create it with gym.make('PAD-v0', ..., privileged=True)")
+        speed, curvature = ego_motion(info)
+        scene = info.get("scene")
+        length = float(scene.ego[State.LENGTH]) if scene is not None else VEHICLE_LENGTH_M
+        cand = self.sampler.sample_detailed(speed, curvature, length_m=length)
+        dense = self.dense_sampler.sample_detailed(speed, curvature, length_m=length)
+        costs, terms = score_candidates(cand, dense, info, self.cost_cfg)
+        best = int(np.argmin(costs))
+        self.last_costs, self.last_terms, self.last_candidates = costs, terms, cand.poses
+        return cand.poses[best].copy()

@@ -1,0 +1,113 @@
+"""The privileged planner (pad_sim.agents.oracle) on hand-built scenes with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pad_sim.agents.oracle import DENSE_TIMES_S, OracleConfig, PrivilegedCostAgent, actor_boxes_at
+from pad_sim.agents.reference import ConstantVelocityAgent
+from pad_sim.conventions import PLAN_TIMES_S
+from pad_sim.sampler import SamplerConfig
+from tests.agents.test_reference import EGO_L, _collides, _info
+
+SMALL = SamplerConfig(num_samples=600)
+
+
+def _agent(**cost):
+    return PrivilegedCostAgent(sampler=SMALL, cost=OracleConfig(**cost))
+
+
+def test_drives_on_in_a_free_lane_at_the_target_speed():
+    info = dict(_info(15.0), target_speed_mps=15.0)
+    agent = _agent()
+    plan = agent.act(None, info)
+    assert 15.0 * 3.0 - 3.0 <= plan[-1, 0] <= 15.0 * 3.0 + 3.0  # about its target speed
+    assert np.abs(plan[:, 1]).max() < 0.5  # stays in its lane
+    best = int(np.argmin(agent.last_costs))
+    assert all(agent.last_terms[k][best] == 0 for k in
+               ("collision", "off_road", "wrong_way", "solid_line", "stopping"))
+
+
+def test_brakes_for_a_stopped_car_in_a_single_lane():
+    info = _info(15.0, [(30.0, 0.0, 0.0, 0.0)])
+    plan = _agent().act(None, info)
+    assert not _collides(plan, info)
+    assert plan[-1, 0] < 30.0 - EGO_L  # stopped behind it
+    assert np.abs(plan[:, 1]).max() < 1.0
+    assert _collides(ConstantVelocityAgent().act(None, info), info)  # the baseline would hit it
+
+
+def test_swerves_into_a_free_lane():
+    info = _info(15.0, [(30.0, 0.0, 0.0, 0.0)], lanes=((-2.0, 2.0), (-6.0, -2.0)),
+                 solid=(2.0, -6.0))
+    plan = _agent().act(None, info)
+    assert not _collides(plan, info)
+    assert plan[-1, 0] > 30.0  # passes it ...
+    assert -5.0 < plan[-1, 1] < -2.5  # ... in the right lane
+
+
+def test_follows_a_moving_car_using_known_or_extrapolated_futures():
+    for future in ("gt", "unknown"):  # unknown futures: along its lane at the scene speed
+        info = _info(15.0, [(20.0, 0.0, 0.0, 15.0)], future=future)
+        plan = _agent().act(None, info)
+        assert not _collides(plan, info)
+        assert plan[-1, 0] > 35.0, future  # no emergency stop behind a car moving at our speed
+
+
+def test_never_drives_against_its_lane():
+    # the only free lane runs the other way: it must brake behind the stopped car instead
+    info = _info(15.0, [(30.0, 0.0, 0.0, 0.0)], lanes=((-2.0, 2.0), (2.0, 6.0)),
+                 solid=(-2.0, 6.0))
+    other = info["map"].centerlines[1][::-1].copy()  # the left lane runs along -x
+    info["map"] = type(info["map"])(centerlines=(info["map"].centerlines[0], other),
+                                    solid_lines=info["map"].solid_lines, dashed_lines=(),
+                                    lane_polygons=info["map"].lane_polygons)
+    agent = _agent()
+    plan = agent.act(None, info)
+    assert not _collides(plan, info)
+    assert np.abs(plan[:, 1]).max() < 1.0 and plan[-1, 0] < 30.0 - EGO_L
+    assert (agent.last_terms["wrong_way"] > 0).any()  # the swerves were there, and refused
+
+
+def test_collision_geometry_is_heading_aware_and_checked_between_waypoints():
+    # a car crossing at 120 degrees, 3.4 m to the left of the lane centre at t = 0.25 s: a
+    # centre-point region (half width 2.3 m) misses it; the boxes overlap
+    info = _info(20.0, [(5.0 + 20.0 * 0.25, 3.4, np.deg2rad(120.0), 0.0)], lanes=((-2.0, 6.0),),
+                 solid=(-2.0, 6.0))
+    agent = _agent()
+    agent.act(None, dict(info, target_speed_mps=20.0))
+    straight = 0  # anchor 0: straight on at 20 m/s; its box at t = 0.25 s sits on the car
+    assert agent.last_terms["collision"][straight] > 0
+    # ... and between waypoints: the car is there only at t = 0.25 s (it moves away fast)
+    boxes = actor_boxes_at(info, DENSE_TIMES_S)
+    assert boxes.shape == (1, len(DENSE_TIMES_S), 5)
+
+
+def test_hit_while_stopped_is_not_its_fault():
+    # a car comes from the left across the ego's path: driving on collides at fault, standing
+    # still is hit (not the ego's fault): it stops
+    info = _info(3.0, [(8.0, 12.0, -np.pi / 2, 8.0)], lanes=((-2.0, 2.0), (-30.0, 30.0)),
+                 solid=())
+    agent = _agent()
+    plan = agent.act(None, info)
+    assert not _collides(plan, info)
+    assert plan[-1, 0] + 0.5 * EGO_L < 8.0 - 1.0  # stops short of the crossing car
+    assert agent.last_terms["collision"][int(np.argmin(agent.last_costs))] == 0
+
+
+def test_actor_futures_interpolate_known_boxes_and_extrapolate_unknown_ones():
+    info = _info(10.0, [(20.0, 4.0, np.pi / 2, 3.0)], future="unknown")
+    fut = actor_boxes_at(info, PLAN_TIMES_S)
+    np.testing.assert_allclose(fut[0, :, 0], 20.0, atol=1e-12)
+    np.testing.assert_allclose(fut[0, :, 1], 4.0 + 3.0 * PLAN_TIMES_S)
+    info = _info(10.0, [(20.0, 0.0, 0.0, 6.0)])  # known futures: linear between the labels
+    fut = actor_boxes_at(info, DENSE_TIMES_S)
+    np.testing.assert_allclose(fut[0, :, 0], 20.0 + 6.0 * DENSE_TIMES_S, atol=1e-9)
+
+
+def test_needs_labels_and_validates_its_config():
+    with pytest.raises(ValueError, match="privileged=True"):
+        _agent().act(None, {"ego_speed_mps": 3.0})
+    with pytest.raises(ValueError, match="collision_cost"):
+        OracleConfig(collision_cost=-1.0)
