@@ -28,6 +28,7 @@ import numpy as np
 from pad_sim.conventions import PLAN_DT_S, PLAN_STEPS, PLAN_TIMES_S, State, wrap_angle
 from pad_sim.episode_log import EpisodeLog
 from pad_sim.geometry import box_corners, boxes_overlap, ego_to_world, world_to_ego
+from pad_sim.map_checks import MapChecks, box_violations
 
 TTC_CAP_S = 10.0
 """Time-to-collision values are capped here [s] (no vehicle on a closing course = the cap)."""
@@ -71,23 +72,14 @@ class OpenLoopFrame:
 
 @dataclass(frozen=True)
 class MapIndex:
-    """Shapely geometry of a log's map, built once per log: drivable area (union of lane
-    polygons) and the solid lines as one MultiLineString, world frame."""
+    """A log's map prepared for box checks, built once per log, world frame
+    (:class:`pad_sim.map_checks.MapChecks` of its lane polygons and solid lines)."""
 
-    drivable: Any
-    solid: Any
+    checks: MapChecks
 
     @classmethod
     def build(cls, log: EpisodeLog) -> MapIndex:
-        import shapely
-
-        drivable = log.map.drivable_area()
-        shapely.prepare(drivable)
-        lines = [shapely.LineString(p) for p in log.map.solid_lines if len(p) >= 2]
-        solid = shapely.MultiLineString(lines) if lines else None
-        if solid is not None:
-            shapely.prepare(solid)
-        return cls(drivable=drivable, solid=solid)
+        return cls(checks=MapChecks.build(log.map.lane_polygons, log.map.solid_lines))
 
 
 def steps_per_waypoint(log: EpisodeLog) -> int:
@@ -197,18 +189,11 @@ def _plan_boxes_world(frame: OpenLoopFrame) -> np.ndarray:
 
 
 def box_lane_violation(corners_world: np.ndarray, geometry: MapIndex) -> np.ndarray:
-    """Per box (..., 4, 2) world frame: any corner off the drivable area or the outline touching
-    a solid line. Returns bool (...,)."""
-    import shapely
-
-    shape = corners_world.shape[:-2]
-    c = corners_world.reshape(-1, 4, 2)
-    inside = shapely.intersects_xy(geometry.drivable, c[..., 0], c[..., 1])  # (B, 4)
-    bad = ~inside.all(-1)
-    if geometry.solid is not None:
-        polys = shapely.polygons(np.concatenate([c, c[:, :1]], 1))
-        bad |= shapely.intersects(polys, geometry.solid)
-    return bad.reshape(shape)
+    """Per box (..., 4, 2) world frame: a lane violation as defined by
+    :func:`pad_sim.map_checks.box_violations` (a corner off the drivable area, or the box
+    meeting a solid line). Returns bool (...,)."""
+    off, solid = box_violations(corners_world, geometry.checks)
+    return off | solid
 
 
 OPEN_LOOP_METRICS: dict[str, Callable[[OpenLoopFrame], float]] = {
@@ -470,7 +455,7 @@ CLOSED_LOOP_METRICS: dict[str, Callable[[EpisodeLog, EpisodeExtras], float]] = {
     "lane_violation": _any_event(
         "lane_violation", "Lane violation (0/1): at any step an ego box corner was across a "
         "solid line or off the drivable area (event 'lane_violation')."),
-    "off_road": _any_event("off_road", "Off-road (0/1): at any step an ego box corner was "
+    "off_road": _any_event("off_road", "Off-road (0/1): at any step the ego's centre was "
                            "outside the drivable area (event 'off_road')."),
     "wrong_way": _any_event("wrong_way", "Wrong way (0/1): at any step the ego drove against "
                             "its lane's direction (event 'wrong_way')."),

@@ -7,9 +7,9 @@ per-step crops select whole pieces (see :mod:`pad_sim.envs.labels`).
 
 highway-env line types -> PAD: ``STRIPED`` -> dashed, ``CONTINUOUS`` / ``CONTINUOUS_LINE`` ->
 solid, ``NONE`` -> no line. ``line_types[0]`` is the boundary at lateral ``-width/2``,
-``line_types[1]`` at ``+width/2`` (highway-env lane frame). Where one lane ends and its successor
-starts at an angle, a junction filler (convex hull of both ends) is added to the lane polygons,
-so the drivable area has no notch there. Where a solid boundary runs inside
+``line_types[1]`` at ``+width/2`` (highway-env lane frame). Where a lane ends short of the lane it
+feeds (highway-env's roundabout entries end just outside the ring), a junction filler closes
+exactly that gap (:func:`_junction_fillers`). Where a solid boundary runs inside
 another lane (a roundabout's outer line at an entry, a ramp's edge at its merge), that stretch is
 left out: drivers legitimately cross it there, and real roads break the line there.
 """
@@ -29,11 +29,17 @@ CHUNK_M = 20.0
 """Longest piece [m] of a lane polygon or boundary line in a MapGeometry."""
 SAMPLE_M = 1.0
 """Sampling step [m] of curved lanes (straight lanes: 5 m)."""
-JOIN_M = 6.0
-"""Length [m] of lane ends / starts joined by a junction filler polygon."""
-JOIN_GAP_M = 6.0
-"""Largest gap [m] between a lane's end and a successor's start that gets a filler (highway-env's
-roundabout entries end 4.5 m from the ring lane they feed)."""
+JOIN_GAP_M = 3.0
+"""Longest gap [m] between a lane's open end and another lane, measured along the lane's end
+tangent, that a junction filler closes (highway-env's roundabout entries end < 1 m short of the
+ring); longer gaps are not junctions (a road's end, a merge lane's end)."""
+JOIN_RAYS = 41
+"""Rays cast across a lane's end edge to find the gap in front of it."""
+JOIN_OVERLAP_M = 0.05
+"""A filler reaches this far [m] into the lane it joins (no seam in the union)."""
+LANE_WIDTH_M = 4.0
+"""The width [m] of every lane in PAD's highway-env networks (highway-env's DEFAULT_WIDTH);
+:func:`pad_sim.map_checks.LANE_HALF_WIDTH_M` relies on it; other widths are rejected."""
 VEHICLE_HEIGHT_M = 1.5
 """Height of every highway-env vehicle box [m] (highway-env is 2-D)."""
 
@@ -99,6 +105,9 @@ def _network_geometry(network: RoadNetwork) -> dict:
     centre: dict[LaneIndex, np.ndarray] = {}
     polygons, polygon_lane, boundaries = [], [], []  # boundaries: (points, solid?, lane index)
     for index, lane in lanes.items():
+        if abs(lane.width_at(0.0) - LANE_WIDTH_M) > 1e-9:
+            raise ValueError(f"lane {index} is {lane.width_at(0.0)} m wide; PAD's map checks "
+                             f"assume LANE_WIDTH_M = {LANE_WIDTH_M} m")
         s = _stations(lane)
         half = lane.width_at(0.0) / 2
         c = _pad(lane_points(lane, s))
@@ -114,26 +123,10 @@ def _network_geometry(network: RoadNetwork) -> dict:
                 continue
             boundaries.append((pts, kind in (LineType.CONTINUOUS, LineType.CONTINUOUS_LINE),
                                index, s))
-    # Junction fillers: where a lane ends and the next begins at an angle (a roundabout entry
-    # joining the ring), the union of the two lane polygons leaves a notch that a car's box
-    # corner sweeps through. The convex hull of the last JOIN_M of a lane and the first JOIN_M
-    # of each successor is drivable too.
-    for (a_from, a_to, _), lane in lanes.items():
-        for b_to, succ in network.graph.get(a_to, {}).items():
-            for lane_b in succ:
-                end = lane.position(lane.length, 0.0)
-                if np.linalg.norm(lane_b.position(0.0, 0.0) - end) > JOIN_GAP_M:
-                    continue
-                pts = []
-                for ln, s0, s1 in ((lane, max(lane.length - JOIN_M, 0.0), lane.length),
-                                   (lane_b, 0.0, min(JOIN_M, lane_b.length))):
-                    st = np.linspace(s0, s1, 4)
-                    half = ln.width_at(0.0) / 2
-                    pts += [lane_points(ln, st, -half), lane_points(ln, st, half)]
-                hull = shapely.MultiPoint(_pad(np.concatenate(pts))).convex_hull
-                if hull.geom_type == "Polygon":
-                    polygons.append(np.asarray(hull.exterior.coords)[:-1])
-                    polygon_lane.append(("join", a_from, a_to, b_to))
+    # Junction fillers: only the real gaps (see :func:`_junction_fillers`).
+    for key, poly in _junction_fillers(lanes, polygons, polygon_lane):
+        polygons.append(poly)
+        polygon_lane.append(key)
     shrunk = {}
     for poly, index in zip(polygons, polygon_lane, strict=True):
         shrunk.setdefault(index, []).append(shapely.Polygon(poly).buffer(-0.15))
@@ -161,12 +154,60 @@ def _network_geometry(network: RoadNetwork) -> dict:
                 seg, st = pts[run_start:i], s[run_start:i]
                 solid.extend(seg[sl] for sl in _chunks(len(st), st))
             run_start = None
-    geo = {"centre": centre, "polygons": tuple(polygons), "solid": tuple(solid),
+    geo = {"centre": centre, "polygons": tuple(polygons), "polygon_lane": tuple(polygon_lane),
+           "solid": tuple(solid),
            "dashed": tuple(dashed)}
     if len(_NETWORK_CACHE) > 16:
         _NETWORK_CACHE.clear()
     _NETWORK_CACHE[id(network)] = (network, geo)
     return geo
+
+
+def _junction_fillers(lanes: dict, polygons: list[np.ndarray], polygon_lane: list
+                      ) -> list[tuple[tuple, np.ndarray]]:
+    """Polygons (PAD world frame) that close the gaps between a lane's open end and the lanes
+    in front of it.
+
+    For each lane end (and start), JOIN_RAYS points across its end edge cast a ray along the
+    lane's tangent there (outwards). A ray that starts inside another lane has no gap; one that
+    meets another lane within JOIN_GAP_M has a gap of that length (plus JOIN_OVERLAP_M); one
+    that meets nothing is a free end (no gap). Where some ray has a gap, the filler is the
+    region the rays sweep: the end edge extruded ray by ray to where the other lanes begin. It
+    lies in front of the lane, inside its own lateral strip, and stops at the other lanes, so it
+    adds only the gap (e.g. the sliver between a roundabout entry's end and the ring)."""
+    owners = np.array([hash(k) for k in polygon_lane])
+    shapes = [shapely.Polygon(p) for p in polygons]
+    tree = shapely.STRtree(shapes)
+    out = []
+    for index, lane in lanes.items():
+        half = lane.width_at(0.0) / 2
+        mine = hash(index)
+        for s_end, sign, tag in ((lane.length, 1.0, "end"), (0.0, -1.0, "start")):
+            lat = np.linspace(-half, half, JOIN_RAYS)
+            edge = _pad(lane_points(lane, np.full(JOIN_RAYS, s_end), lat))  # (R, 2)
+            _, heading = from_highway(np.zeros(2), float(lane_headings(lane, np.array([s_end]))[0]))
+            tangent = sign * np.array([np.cos(heading), np.sin(heading)])
+            far = edge + JOIN_GAP_M * tangent
+            rays = shapely.linestrings(np.stack([edge, far], 1))
+            hits = tree.query(rays, predicate="intersects")  # (2, P): ray i meets shape j
+            keep = owners[hits[1]] != mine
+            gap = np.zeros(JOIN_RAYS)
+            free = np.ones(JOIN_RAYS, dtype=bool)
+            for i, j in zip(hits[0][keep], hits[1][keep], strict=True):
+                piece = shapely.get_coordinates(shapely.intersection(rays[i], shapes[j]))
+                d = float(np.min(np.linalg.norm(piece - edge[i], axis=1))) if len(piece) else 0.0
+                gap[i] = d if free[i] else min(gap[i], d)
+                free[i] = False
+            gap[free] = 0.0
+            if gap.max() <= 1e-6:
+                continue
+            reach = np.where(gap > 0, gap + JOIN_OVERLAP_M, 0.0)
+            tips = edge + reach[:, None] * tangent
+            poly = shapely.Polygon(np.concatenate([edge, tips[::-1]])).buffer(0)
+            for part in getattr(poly, "geoms", [poly]):
+                if part.geom_type == "Polygon" and part.area > 1e-6:
+                    out.append((("join", tag, *index), np.asarray(part.exterior.coords)[:-1]))
+    return out
 
 
 def route_polyline(network: RoadNetwork, route: list[LaneIndex]) -> np.ndarray:

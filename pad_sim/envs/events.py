@@ -1,22 +1,35 @@
 """Per-step events of the ego (the ``events`` columns of an EpisodeLog), from vector states.
 
-:class:`EventChecker` holds one episode's map, prepared once (drivable area, solid lines,
-centre-line headings, route); :meth:`EventChecker.step` turns one step's states into the event
-row (columns :data:`pad_sim.episode_log.EVENT_NAMES`) and the id collided with.
+:class:`EventChecker` holds one episode's map, prepared once (:class:`pad_sim.map_checks.MapChecks`,
+centre-line segments, route); :meth:`EventChecker.step` turns one step's states into the event
+row (columns :data:`pad_sim.episode_log.EVENT_NAMES`) and the id collided with. It is fed the
+steps of one episode in order: it remembers the previous step's states to tell who moved.
 
-Rules (PAD world frame, boxes from the state columns):
+Rules (PAD world frame, ISO 8855: x forward, y left, heading CCW; metres, seconds; boxes from
+the state columns):
 
 - ``collision``: the ego box overlaps another vehicle's box (separating-axis test; touching
   counts). ``collided_with`` is the id of the overlapping vehicle nearest the ego, else -1.
-- ``collision_at_fault``: the collision is the ego's fault unless the ego is (nearly) stopped
-  (speed < 0.1 m/s) or it is hit from behind: the other vehicle's centre lies in the ego's rear
-  quadrant (ego-frame ``x < 0`` and ``|y| <= -x``), i.e. being rear-ended while ahead.
-- ``off_road``: any ego box corner outside the drivable area (the union of lane polygons,
-  closed by 1 m so that the seams where lanes join count as drivable).
-- ``lane_violation``: ``off_road``, or the ego box crosses or touches a solid lane boundary.
-  Box corners, not just the centre point (which is all highway-env checks).
-- ``wrong_way``: lane centre points lie within 2 m of the ego, and none of them points within
-  115 degrees of the ego's heading (the ego drives against every lane under it).
+- ``collision_at_fault`` (:func:`at_fault`): who moved into whom, along the contact normal.
+  ``n`` is the unit normal of the contact, pointing from the ego to the other vehicle: the
+  separating axis (an edge normal of either box) that closed last, i.e. the axis with the
+  largest ``gap_before / (gap_before + overlap_now)`` among those that still separated the
+  boxes one step earlier (without an earlier step, or if none separated them: the axis of
+  least overlap). Each vehicle's velocity ``v`` is its displacement over the last step (without
+  an earlier step: speed along heading). The ego's approach is ``a_ego = v_ego . n``, the
+  other's ``a_other = -v_other . n``. The ego is at fault iff it is moving
+  (``|speed| >= STOPPED_MPS``), it approaches (``a_ego > 0``) and it approaches at least as
+  fast as the other (``a_ego >= a_other``). So: rear-ended (``a_ego < 0``), pushed into or cut
+  into from the side (``a_other > a_ego``), and hit while stopped are not the ego's fault;
+  driving into a car ahead, head-on (equal shares) and changing lanes into a car are.
+- ``off_road``: the ego's reference point (box centre) is outside the drivable area (the union
+  of the lane polygons, :mod:`pad_sim.map_checks`; highway-env's own on-road notion). A box
+  corner over the edge while the centre is on the road is a lane violation, not off-road.
+- ``lane_violation``: :func:`pad_sim.map_checks.box_violations` - a box corner outside the
+  drivable area, or the box meets a solid lane line (box corners, not just the centre point).
+- ``wrong_way``: the ego's centre lies within ``LANE_HALF_WIDTH_M`` of some lane centre-line
+  segment, and every such segment runs against the ego's heading by more than
+  ``WRONG_WAY_ANGLE_RAD`` (115 degrees). On no lane: not wrong way (that is off-road's job).
 - ``route_progress_m``: the largest arc length along the route polyline that the ego's
   projection has reached so far (monotone), searched near the previous value.
 """
@@ -29,14 +42,15 @@ from scipy.spatial import cKDTree
 
 from pad_sim.conventions import State, wrap_angle
 from pad_sim.episode_log import EVENT_NAMES
-from pad_sim.geometry import boxes_overlap, world_to_ego
+from pad_sim.geometry import boxes_overlap
+from pad_sim.map_checks import LANE_HALF_WIDTH_M, MapChecks, box_violations, on_drivable
 from pad_sim.scene import MapGeometry
 
 EV = {name: i for i, name in enumerate(EVENT_NAMES)}
-WRONG_WAY_RADIUS_M = 2.0
 WRONG_WAY_ANGLE_RAD = np.deg2rad(115.0)
+"""A lane runs against the ego when their headings differ by more than this [rad]."""
 STOPPED_MPS = 0.1
-CLOSING_M = 1.0
+"""An ego slower than this [m/s] is stopped: a collision is then never its fault."""
 
 
 def corners_of(states: np.ndarray) -> np.ndarray:
@@ -52,63 +66,80 @@ def corners_of(states: np.ndarray) -> np.ndarray:
     return np.stack([x, y], -1)
 
 
-def _segments_cross_box(seg: np.ndarray, box: np.ndarray) -> bool:
-    """Does any segment ``(M, 2, 2)`` intersect or touch the convex quadrilateral ``(4, 2)``?"""
-    if len(seg) == 0:
-        return False
-    a, b = seg[:, 0], seg[:, 1]  # (M, 2)
-    e0, e1 = box, np.roll(box, -1, axis=0)  # (4, 2) box edges
-
-    def orient(p, q, r):  # sign of the cross product (q - p) x (r - p), broadcasting
-        return np.sign((q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1])
-                       - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0]))
-
-    A, B = a[:, None], b[:, None]  # (M, 1, 2)
-    o1 = orient(A, B, e0[None])
-    o2 = orient(A, B, e1[None])
-    o3 = orient(e0[None], e1[None], A)
-    o4 = orient(e0[None], e1[None], B)
-    if np.any((o1 * o2 <= 0) & (o3 * o4 <= 0)):  # proper crossing or touching (collinear: 0)
-        return True
-    # a segment entirely inside the box: its first point is on the inner side of every edge
-    inside = orient(e0[None], e1[None], A)  # (M, 4); box corners are counter-clockwise
-    return bool(np.any(np.all(inside >= 0, axis=1)))
+def _axes(corners: np.ndarray) -> np.ndarray:
+    """Unit edge normals ``(2, 2)`` of a box's corners ``(4, 2)`` (its two distinct axes)."""
+    e = corners[[1, 2]] - corners[[0, 1]]
+    n = np.stack([-e[:, 1], e[:, 0]], -1)
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
-def at_fault(ego: np.ndarray, other: np.ndarray) -> bool:
-    """Is a collision between ``ego`` and ``other`` (state rows) the ego's fault? (see module)."""
+def _overlaps(a: np.ndarray, b: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """Overlap [m] of boxes ``a, b`` (corners ``(4, 2)``) projected on each axis ``(K, 2)``;
+    negative: a gap."""
+    pa, pb = a @ axes.T, b @ axes.T  # (4, K)
+    return np.minimum(pa.max(0), pb.max(0)) - np.maximum(pa.min(0), pb.min(0))
+
+
+def contact_normal(ego: np.ndarray, other: np.ndarray, ego_prev: np.ndarray | None = None,
+                   other_prev: np.ndarray | None = None) -> np.ndarray:
+    """Unit contact normal ``(2,)`` from the ego to the other vehicle, world frame (state rows;
+    the ``_prev`` rows: the same vehicles one step earlier, or None). See the module docstring."""
+    ce, co = corners_of(ego), corners_of(other)
+    axes = np.concatenate([_axes(ce), _axes(co)])  # (4, 2)
+    now = _overlaps(ce, co, axes)
+    k = int(np.argmin(now))
+    if ego_prev is not None and other_prev is not None:
+        gap = -_overlaps(corners_of(ego_prev), corners_of(other_prev), axes)
+        if (gap > 0).any():
+            t = np.where(gap > 0, gap / np.maximum(gap + now, 1e-12), -np.inf)
+            k = int(np.argmax(t))
+    n = axes[k]
+    d = float(np.dot(other[[State.X, State.Y]] - ego[[State.X, State.Y]], n))
+    return n if d >= 0 else -n
+
+
+def _velocity(row: np.ndarray, prev: np.ndarray | None) -> np.ndarray:
+    if prev is None:
+        h = row[State.HEADING]
+        return row[State.SPEED] * np.array([np.cos(h), np.sin(h)])
+    return row[[State.X, State.Y]] - prev[[State.X, State.Y]]
+
+
+def at_fault(ego: np.ndarray, other: np.ndarray, ego_prev: np.ndarray | None = None,
+             other_prev: np.ndarray | None = None) -> bool:
+    """Is a collision between ``ego`` and ``other`` (state rows, world frame) the ego's fault?
+
+    ``ego_prev`` / ``other_prev``: the same vehicles' rows one simulation step earlier (both or
+    neither; without them velocities are speed along heading). Rule: the module docstring."""
+    if (ego_prev is None) != (other_prev is None):
+        raise ValueError("at_fault: give both ego_prev and other_prev, or neither")
     if abs(ego[State.SPEED]) < STOPPED_MPS:
         return False
-    x, y = world_to_ego(other[[State.X, State.Y]], ego[[State.X, State.Y]],
-                        float(ego[State.HEADING]))
-    return not (x < 0 and abs(y) <= -x)
+    n = contact_normal(ego, other, ego_prev, other_prev)
+    a_ego = float(np.dot(_velocity(ego, ego_prev), n))
+    a_other = -float(np.dot(_velocity(other, other_prev), n))
+    return a_ego > 1e-9 and a_ego >= a_other
 
 
 class EventChecker:
-    """Event rules over one episode's map (prepared geometry cached here)."""
+    """Event rules over one episode's map (prepared geometry cached here); feed it the steps of
+    one episode in order (it remembers the previous step's states for :func:`at_fault`)."""
 
     def __init__(self, map: MapGeometry) -> None:
         self.map = map
-        # Morphological closing (grow, then shrink by CLOSING_M) fills the slivers and notches
-        # where lanes meet (e.g. a roundabout entry joining the ring) and leaves outer edges.
-        self.drivable = map.drivable_area().buffer(CLOSING_M).buffer(-CLOSING_M)
+        self.checks = MapChecks.build(map.lane_polygons, map.solid_lines)
+        self.drivable = self.checks.drivable_area()
+        """The drivable area as one shapely geometry (prepared)."""
         shapely.prepare(self.drivable)
-        segs = [np.stack([line[:-1], line[1:]], 1) for line in map.solid_lines if len(line) >= 2]
-        self.solid_segments = np.concatenate(segs) if segs else np.zeros((0, 2, 2))  # (M, 2, 2)
-        self.solid_mid = self.solid_segments.mean(1)
-        self.solid_half = 0.5 * np.linalg.norm(
-            self.solid_segments[:, 1] - self.solid_segments[:, 0], axis=1)
-        pts, heads = [], []
-        for line in map.centerlines:
-            if len(line) < 2:
-                continue
-            d = np.diff(line, axis=0)
-            h = np.arctan2(d[:, 1], d[:, 0])
-            pts.append(line[:-1] + 0.5 * d)
-            heads.append(h)
-        self.centre_xy = np.concatenate(pts) if pts else np.zeros((0, 2))
-        self.centre_heading = np.concatenate(heads) if heads else np.zeros(0)
-        self.centre_tree = cKDTree(self.centre_xy) if len(self.centre_xy) else None
+        segs = [np.stack([line[:-1], line[1:]], 1) for line in map.centerlines if len(line) >= 2]
+        seg = np.concatenate(segs) if segs else np.zeros((0, 2, 2))  # (M, 2, 2) [start, end]
+        d = seg[:, 1] - seg[:, 0]
+        self.centre_segments = seg
+        self.centre_heading = np.arctan2(d[:, 1], d[:, 0])  # (M,) driving direction
+        self._centre_mid = seg.mean(1)
+        self._centre_reach = (0.5 * np.linalg.norm(d, axis=1).max() if len(seg) else 0.0) \
+            + LANE_HALF_WIDTH_M
+        self.centre_tree = cKDTree(self._centre_mid) if len(seg) else None
         route = np.asarray(map.route, dtype=np.float64)
         self.route = route
         if len(route) >= 2:
@@ -116,11 +147,18 @@ class EventChecker:
                 [[0.0], np.cumsum(np.linalg.norm(np.diff(route, axis=0), axis=1))])
         else:
             self.route_s = np.zeros(len(route))
+        self._prev_ego: np.ndarray | None = None
+        self._prev_actors: dict[int, np.ndarray] = {}
+
+    @property
+    def route_length_m(self) -> float:
+        return float(self.route_s[-1]) if len(self.route_s) else 0.0
 
     # --- individual rules --------------------------------------------------------------------
     def collision(self, ego: np.ndarray, actors: np.ndarray, actor_ids: np.ndarray
                   ) -> tuple[bool, bool, int]:
-        """(collision, at fault, id collided with or -1)."""
+        """(collision, at fault, id collided with or -1); at fault uses the states of the
+        previous :meth:`step` where the checker has them."""
         if len(actors) == 0:
             return False, False, -1
         d = np.hypot(actors[:, State.X] - ego[State.X], actors[:, State.Y] - ego[State.Y])
@@ -133,28 +171,46 @@ class EventChecker:
         if hit.size == 0:
             return False, False, -1
         first = hit[np.argmin(d[hit])]
-        return True, at_fault(ego, actors[first]), int(actor_ids[first])
+        other_id = int(actor_ids[first])
+        other_prev = self._prev_actors.get(other_id)
+        ego_prev = self._prev_ego if other_prev is not None else None
+        if ego_prev is None:
+            other_prev = None
+        return True, at_fault(ego, actors[first], ego_prev, other_prev), other_id
 
-    def off_road(self, ego: np.ndarray, corners: np.ndarray | None = None) -> bool:
+    def off_road(self, ego: np.ndarray) -> bool:
+        """The ego's centre is outside the drivable area."""
+        return not bool(on_drivable(ego[[State.X, State.Y]], self.checks))
+
+    def lane_violation(self, ego: np.ndarray, corners: np.ndarray | None = None) -> bool:
+        """A box corner off the drivable area, or the box meets a solid line."""
         c = corners_of(ego) if corners is None else corners
-        return not bool(np.all(shapely.contains_xy(self.drivable, c[:, 0], c[:, 1])))
+        off, solid = box_violations(c, self.checks)
+        return bool(off or solid)
 
     def crosses_solid(self, ego: np.ndarray, corners: np.ndarray | None = None) -> bool:
-        if len(self.solid_segments) == 0:
-            return False
+        """The ego box meets a solid lane line."""
         c = corners_of(ego) if corners is None else corners
-        reach = 0.5 * np.hypot(ego[State.LENGTH], ego[State.WIDTH])
-        d = np.hypot(self.solid_mid[:, 0] - ego[State.X], self.solid_mid[:, 1] - ego[State.Y])
-        near = d <= reach + self.solid_half + 1e-9
-        return _segments_cross_box(self.solid_segments[near], c)
+        return bool(box_violations(c, self.checks)[1])
 
     def wrong_way(self, ego: np.ndarray) -> bool:
+        """Every lane centre-line segment within LANE_HALF_WIDTH_M of the ego's centre runs
+        against its heading by more than WRONG_WAY_ANGLE_RAD (False if there is none)."""
         if self.centre_tree is None:
             return False
-        idx = self.centre_tree.query_ball_point(ego[[State.X, State.Y]], WRONG_WAY_RADIUS_M)
-        if not idx:
+        xy = ego[[State.X, State.Y]]
+        idx = np.asarray(self.centre_tree.query_ball_point(xy, self._centre_reach), dtype=np.intp)
+        if idx.size == 0:
             return False
-        diff = np.abs(wrap_angle(self.centre_heading[idx] - ego[State.HEADING]))
+        a, b = self.centre_segments[idx, 0], self.centre_segments[idx, 1]
+        ab = b - a
+        t = np.clip(np.einsum("ij,ij->i", xy - a, ab)
+                    / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
+        dist = np.linalg.norm(a + t[:, None] * ab - xy, axis=1)
+        under = idx[dist <= LANE_HALF_WIDTH_M]
+        if under.size == 0:
+            return False
+        diff = np.abs(wrap_angle(self.centre_heading[under] - ego[State.HEADING]))
         return bool(diff.min() > WRONG_WAY_ANGLE_RAD)
 
     def progress(self, ego: np.ndarray, previous_m: float | None) -> float:
@@ -180,12 +236,13 @@ class EventChecker:
         """Event row ``(len(EVENT_NAMES),)`` and the id collided with (-1 if none)."""
         row = np.zeros(len(EVENT_NAMES))
         hit, fault, other = self.collision(ego, actors, actor_ids)
-        corners = corners_of(ego)
-        off = self.off_road(ego, corners)
         row[EV["collision"]] = hit
         row[EV["collision_at_fault"]] = fault
-        row[EV["off_road"]] = off
-        row[EV["lane_violation"]] = off or self.crosses_solid(ego, corners)
+        row[EV["off_road"]] = self.off_road(ego)
+        row[EV["lane_violation"]] = self.lane_violation(ego)
         row[EV["wrong_way"]] = self.wrong_way(ego)
         row[EV["route_progress_m"]] = self.progress(ego, previous_progress_m)
+        self._prev_ego = np.array(ego, dtype=np.float64, copy=True)
+        self._prev_actors = {int(i): np.array(r, dtype=np.float64, copy=True)
+                             for i, r in zip(actor_ids, actors, strict=True)}
         return row, other

@@ -45,6 +45,7 @@ from pad_sim.agents.sanmp import (
 )
 from pad_sim.geometry import box_corners, boxes_overlap
 from pad_sim.grid import GridSpec
+from pad_sim.map_checks import MapChecks, box_violations
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -285,30 +286,20 @@ def planning_loss(
     return per_step.sum(-1).amax(-1).mean()
 
 
-def _segments_cross(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
-    """Whether segments p0-p1 and q0-q1 (broadcasting ``(..., 2)`` arrays) intersect (touching
-    counts; collinear overlaps do not)."""
-
-    def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-
-    dp, dq = p1 - p0, q1 - q0
-    o1, o2 = cross(dp, q0 - p0), cross(dp, q1 - p0)
-    o3, o4 = cross(dq, p0 - q0), cross(dq, p1 - q0)
-    return (o1 * o2 <= 0) & (o3 * o4 <= 0) & ((o1 != 0) | (o2 != 0))
-
-
 def violation_flags(
     negatives: np.ndarray, labels: Mapping[str, Any], config: LossConfig | None = None
 ) -> dict[str, np.ndarray]:
     """Per negative and step, ``(N, T)`` bool each, for the ego box (``ego_length_m`` x
     ``ego_width_m``) at the negative's waypoints (ego frame):
 
-    - ``"lane"``: a box edge crosses a solid line segment (``labels["solid_lines"]``);
+    - ``"lane"``: the box meets a solid line (``labels["solid_lines"]``);
     - ``"drivable"``: a box corner lies outside every lane polygon (``labels["lane_polygons"]``;
       no polygons -> no drivable-area information -> False);
     - ``"collision"``: the box overlaps an actor's box at that step
       (``actor_future_boxes`` where ``actor_future_valid``).
+
+    ``"lane"`` and ``"drivable"`` are :func:`pad_sim.map_checks.box_violations` (the definition
+    the events and the open-loop metrics use), on the frame's ego-frame polylines.
     """
     cfg = config or LossConfig()
     trajs = np.asarray(negatives, np.float64)
@@ -318,41 +309,8 @@ def violation_flags(
     corners = box_corners(
         trajs[..., 0], trajs[..., 1], trajs[..., 2], cfg.ego_length_m, cfg.ego_width_m
     )  # (N, T, 4, 2)
-    flat = corners.reshape(-1, 2)
-    lo, hi = flat.min(0) - 1.0, flat.max(0) + 1.0
-
-    lane = np.zeros((n, t), bool)
-    segs = [
-        np.stack([ln[:-1], ln[1:]], 1)
-        for ln in (np.asarray(x, np.float64).reshape(-1, 2) for x in labels.get("solid_lines", ()))
-        if len(ln) >= 2
-    ]
-    if segs:
-        s = np.concatenate(segs)  # (S, 2, 2)
-        # candidate (box, segment) pairs: bounding circles intersect
-        centres = trajs[..., :2].reshape(-1, 2)  # (N T, 2)
-        mid, half = s.mean(1), 0.5 * np.linalg.norm(s[:, 1] - s[:, 0], axis=-1)
-        reach = 0.5 * np.hypot(cfg.ego_length_m, cfg.ego_width_m) + half  # (S,)
-        d2 = ((centres[:, None] - mid[None]) ** 2).sum(-1)  # (N T, S)
-        bi, si = np.nonzero(d2 <= reach[None] ** 2)
-        if len(bi):
-            c = corners.reshape(-1, 4, 2)[bi]  # (P, 4, 2)
-            hit = _segments_cross(c, np.roll(c, -1, -2), s[si, None, 0], s[si, None, 1])
-            flat_hit = np.zeros(n * t, bool)
-            flat_hit[bi[hit.any(-1)]] = True
-            lane = flat_hit.reshape(n, t)
-
-    drivable = np.zeros((n, t), bool)
-    polys = [np.asarray(p, np.float64).reshape(-1, 2) for p in labels.get("lane_polygons", ())]
-    polys = [p for p in polys if len(p) >= 3]
-    if polys:
-        from matplotlib.path import Path
-
-        inside = np.zeros(len(flat), bool)
-        for p in polys:
-            if (p.max(0) >= lo).all() and (p.min(0) <= hi).all():
-                inside |= Path(p).contains_points(flat, radius=1e-9)
-        drivable = ~inside.reshape(n, t, 4).all(-1)
+    checks = MapChecks.build(labels.get("lane_polygons", ()), labels.get("solid_lines", ()))
+    drivable, lane = box_violations(corners, checks)  # (N, T) each
 
     collision = np.zeros((n, t), bool)
     fut = np.asarray(labels.get("actor_future_boxes", np.zeros((0, t, 5))), np.float64)

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
+import pytest
 import shapely
 
 from pad_sim.conventions import STATE_DIM, State
-from pad_sim.envs.events import EV, EventChecker, at_fault, corners_of
+from pad_sim.envs.events import EV, EventChecker, at_fault, contact_normal, corners_of
 from pad_sim.scene import MapGeometry
 
 
@@ -50,12 +52,40 @@ def test_collision_agrees_with_shapely_on_random_boxes():
     assert agree == 400 and 50 < hits < 350
 
 
-def test_at_fault_rule():
-    ego = row(0.0, 0.0, 0.0, v=10.0)
-    assert not at_fault(ego, row(-4.5, 0.3, 0.0))  # rear-ended while ahead
-    assert at_fault(ego, row(4.5, 0.0, 0.0))  # ego runs into the car ahead
-    assert at_fault(ego, row(1.0, 2.0, 0.0))  # side swipe
-    assert not at_fault(row(0.0, 0.0, 0.0, v=0.0), row(4.5, 0.0, 0.0))  # stopped ego
+def test_at_fault_rule_from_relative_motion():
+    """Hand-built states one step (0.1 s) apart: who moved into whom along the contact normal."""
+    ego_prev, ego = row(-1.0, 0.0, 0.0), row(0.0, 0.0, 0.0)  # 10 m/s along +x
+    # pushed into: a car alongside (y = 2.6 -> 1.9) is shoved sideways into the ego's flank
+    assert not at_fault(ego, row(1.0, 1.9, 0.0), ego_prev, row(0.0, 2.6, 0.0))
+    # the old position-only rule blamed the ego for this one (the other's centre is ahead)
+    assert not at_fault(ego, row(1.0, 1.9, 0.0))
+    # rear-ended: the car behind closes 1.5 m per step, the ego moves away from it
+    assert not at_fault(ego, row(-4.8, 0.2, 0.0, v=15.0), ego_prev, row(-6.3, 0.2, 0.0, v=15.0))
+    # head-on: both approach at the same rate -> the ego's fault
+    assert at_fault(ego, row(4.9, 0.1, np.pi), ego_prev, row(5.9, 0.1, np.pi))
+    # the ego drives into a stopped car ahead
+    assert at_fault(ego, row(4.9, 0.3, 0.0, v=0.0), ego_prev, row(4.9, 0.3, 0.0, v=0.0))
+    # the ego changes lanes into a car alongside (it moves 0.5 m sideways, the other does not)
+    assert at_fault(row(0.0, 0.0, 0.3), row(1.0, 2.1, 0.0), row(-1.0, -0.5, 0.3),
+                    row(0.0, 2.1, 0.0))
+    # hit while stopped
+    stopped = row(0.0, 0.0, 0.0, v=0.0)
+    assert not at_fault(stopped, row(4.5, 0.0, np.pi), stopped, row(5.5, 0.0, np.pi))
+    with pytest.raises(ValueError, match="both"):
+        at_fault(ego, row(4.5, 0.0, 0.0), ego_prev, None)
+
+
+def test_contact_normal_is_the_axis_that_closed_last():
+    ego_prev, ego = row(-1.0, 0.0, 0.0), row(0.0, 0.0, 0.0)
+    # overlapping 1.6 m sideways and 0.4 m lengthwise now, but one step ago only the lengthwise
+    # axis separated them: the contact is at the ego's front (least overlap would say: front too)
+    n = contact_normal(ego, row(4.6, 0.4, 0.0), ego_prev, row(4.6, 0.4, 0.0))
+    assert np.allclose(n, [1.0, 0.0])
+    # deep lengthwise overlap (1.9 m) at 0.2 m sideways overlap; one step earlier the boxes were
+    # apart lengthwise only: still a front contact, although least overlap would say sideways
+    n = contact_normal(ego, row(3.1, 1.8, 0.0), ego_prev, row(3.1 + 2.0, 1.8, 0.0))
+    assert np.allclose(n, [1.0, 0.0])
+    assert np.allclose(contact_normal(ego, row(3.1, 1.8, 0.0)), [0.0, 1.0])  # no history
 
 
 def test_lane_violation_on_crafted_positions():
@@ -71,7 +101,8 @@ def test_lane_violation_on_crafted_positions():
     corner = events(50.0, -2.8, 0.0)  # box spans y in [-3.8, -1.8]: fine
     assert corner["lane_violation"] == 0
     over = events(50.0, -3.2, 0.0)  # box spans y in [-4.2, -2.2]: crosses the solid line
-    assert over["lane_violation"] == 1 and over["off_road"] == 1
+    assert over["lane_violation"] == 1 and over["off_road"] == 0  # the centre is on the road
+    assert events(50.0, -4.1, 0.0)["off_road"] == 1  # the centre is beyond the edge
     # rotated in its lane: a corner reaches the edge even though the centre is 1.5 m inside
     rotated = events(50.0, -2.5, 0.3)
     assert rotated["lane_violation"] == 1
@@ -109,3 +140,28 @@ def test_corners_match_geometry_box_corners():
     rows = np.stack([row(*rng.uniform(-9, 9, 3), length=rng.uniform(1, 6)) for _ in range(5)])
     ref = box_corners(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 4], rows[:, 5])
     assert np.allclose(corners_of(rows), ref) and np.allclose(corners_of(rows[0]), ref[0])
+
+
+def test_wrong_way_uses_centre_line_segments_regression():
+    """Issue 11: on the intersection's northbound lane (x = 2) inside the junction, the old check
+    (5 m centre samples within 2 m) flagged (2.0, 2.2) heading pi/2 as wrong way."""
+    env = gym.make("PAD-v0", scenario="intersection")
+    env.reset(seed=0)
+    checker = EventChecker(env.unwrapped._map)
+    for y in (1.0, 2.0, 2.2, 3.0):
+        assert not checker.wrong_way(row(2.0, y, np.pi / 2)), y
+    # truly wrong way: southbound in the northbound approach lane, away from the junction
+    assert checker.wrong_way(row(2.0, -30.0, -np.pi / 2))
+    assert not checker.wrong_way(row(2.0, -30.0, np.pi / 2))
+    # in the junction a crossing lane runs across (90 degrees), not against: not flagged
+    assert not checker.wrong_way(row(2.0, 2.2, -np.pi / 2))
+    assert not checker.wrong_way(row(60.0, 60.0, 0.0))  # on no lane at all
+    env.close()
+
+
+def test_wrong_way_on_a_straight_road_between_lanes():
+    c = EventChecker(straight_road())  # both lanes run along +x, centres at y = -2 and 2
+    assert c.wrong_way(row(50.0, -2.0, np.pi)) and c.wrong_way(row(50.0, 1.9, np.pi - 0.3))
+    assert c.wrong_way(row(50.0, -2.0, np.pi - 0.5))  # 151 deg off > 115 deg
+    assert not c.wrong_way(row(50.0, -2.0, np.pi / 2))  # 90 deg off: crossing, not against
+    assert not c.wrong_way(row(50.0, 4.5, np.pi))  # 2.5 m from the nearest centre: on no lane

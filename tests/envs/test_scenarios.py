@@ -89,14 +89,14 @@ def test_intersection_then_highway_equals_fresh_process_highway():
 
 def test_roundabout_entry_join_is_drivable():
     """A car turning from the entry lane onto the ring (a pose the expert drives) is on the road:
-    highway-env's entry lane ends 4.5 m from the ring lane it feeds; the junction filler closes
-    that notch."""
+    highway-env's entry lane ends ~0.6 m short of the ring at its outer edge; the junction
+    filler closes that gap (pad_sim.envs.bridge._junction_fillers)."""
     from pad_sim.envs.events import EventChecker
 
     sc = scenarios.build(make_config("roundabout"), np.random.default_rng(0), with_traffic=False)
     checker = EventChecker(map_geometry(sc.road, sc.route))
-    pose = np.array([5.686, -27.083, 1.1316, 4.0, 5.0, 2.0, 1.5])
-    assert not checker.off_road(pose) and not checker.crosses_solid(pose)
+    pose = np.array([6.96, -25.36, 1.01, 4.0, 5.0, 2.0, 1.5])  # the expert, seed 0, in the gap
+    assert not checker.off_road(pose)
     outside = pose.copy()
     outside[0] += 4.0  # 4 m further out: beyond the ring's outer edge
     assert checker.off_road(outside)

@@ -1,0 +1,100 @@
+"""The drivable area against a fine union of highway-env's own lanes, per scenario family.
+
+The reference is built independently of :mod:`pad_sim.envs.bridge`: every lane sampled with
+``lane.position(s, lat)`` every 0.1 m along and at both edges, as polygons unioned by shapely
+(PAD world frame: highway-env's y negated)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+
+from pad_sim.envs import bridge, record, scenarios
+from pad_sim.envs.config import make_config
+
+FAMILIES = ("highway", "merge", "roundabout", "intersection")
+JUNCTION_REACH_M = 0.35
+"""Largest reach [m] of a junction filler outside the lanes: half the tallest gap highway-env
+leaves (the roundabout entries end ~0.6 m short of the ring at their outer edge)."""
+LANE_TOL_M = 0.02
+"""Everywhere else the area may differ from the fine union by sampling error only."""
+
+
+def fine_union(network, ds: float = 0.1):
+    polys = []
+    for lane in network.lanes_dict().values():
+        s = np.linspace(0.0, lane.length, max(int(np.ceil(lane.length / ds)), 1) + 1)
+        w = lane.width_at(0.0) / 2
+        left = np.array([lane.position(a, -w) for a in s])
+        right = np.array([lane.position(a, w) for a in s])
+        p = np.concatenate([left, right[::-1]]) * [1.0, -1.0]
+        polys.append(shapely.Polygon(p).buffer(0))
+    return shapely.union_all(polys)
+
+
+def max_distance_outside(area, reference, step: float = 0.05) -> float:
+    """Largest distance [m] from ``reference`` of a point of ``area`` (boundary and a grid)."""
+    diff = area.difference(reference)
+    if diff.is_empty:
+        return 0.0
+    pts = shapely.get_coordinates(shapely.segmentize(diff.boundary, step))
+    x0, y0, x1, y1 = diff.bounds
+    gx, gy = np.meshgrid(np.arange(x0, x1, step), np.arange(y0, y1, step))
+    g = np.stack([gx.ravel(), gy.ravel()], 1)
+    pts = np.concatenate([pts, g[shapely.contains_xy(diff, g[:, 0], g[:, 1])]])
+    return float(shapely.distance(reference, shapely.points(pts)).max())
+
+
+def _map(family: str):
+    sc = scenarios.build(make_config(family), np.random.default_rng(0), with_traffic=False)
+    return sc, bridge.map_geometry(sc.road, sc.route)
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_drivable_area_is_the_lanes_plus_only_the_junction_gaps(family):
+    sc, geo = _map(family)
+    fine = fine_union(sc.road.network)
+    area = geo.drivable_area()
+    lanes = shapely.union_all([shapely.Polygon(p) for p in bridge._network_geometry(
+        sc.road.network)["polygons"][:_n_lane_polygons(sc.road.network)]])
+    # the lane polygons alone are the fine union up to sampling error, both ways
+    assert max_distance_outside(lanes, fine) <= LANE_TOL_M
+    assert max_distance_outside(fine, area) <= LANE_TOL_M  # nothing of the lanes is missing
+    # with the junction fillers: at most half the gap they fill
+    reach = max_distance_outside(area, fine)
+    assert reach <= (JUNCTION_REACH_M if family == "roundabout" else LANE_TOL_M), reach
+
+
+def _n_lane_polygons(network) -> int:
+    return sum(1 for k in bridge._network_geometry(network)["polygon_lane"] if k[0] != "join")
+
+
+def test_junction_gaps_are_filled_where_vehicles_drive():
+    """The expert's logged centre path through a roundabout entry (it crosses the gap between
+    the entry's end and the ring) stays on the drivable area; without the fillers it leaves."""
+    log = record.record_episode("roundabout", 0, vehicles_count=1, duration_s=7.0)
+    sc, geo = _map("roundabout")
+    xy = log.states[log.valid[:, 0], 0, :2]
+    area = geo.drivable_area()
+    assert shapely.contains_xy(area, xy[:, 0], xy[:, 1]).all()
+    fine = fine_union(sc.road.network)
+    assert not shapely.contains_xy(fine, xy[:, 0], xy[:, 1]).all()  # the gap is real
+
+
+@pytest.mark.parametrize("family", ("highway", "merge", "intersection"))
+def test_lane_centres_through_junctions_stay_on_the_area(family):
+    """Every lane's centre line and the step from its end to each successor's start."""
+    sc, geo = _map(family)
+    area = geo.drivable_area()
+    net = sc.road.network
+    for (a, b, _), lane in net.lanes_dict().items():
+        s = np.linspace(0.0, lane.length, 50)
+        pts = [np.array([lane.position(x, 0.0) for x in s])]
+        for nxt in net.graph.get(b, {}).values():
+            for succ in nxt:
+                end, start = lane.position(lane.length, 0.0), succ.position(0.0, 0.0)
+                if np.linalg.norm(start - end) < 1.0:  # a continuation (node names are reused)
+                    pts.append(np.linspace(end, start, 5))
+        p = np.concatenate(pts) * [1.0, -1.0]
+        assert shapely.intersects_xy(area, p[:, 0], p[:, 1]).all(), (a, b)  # edges count
