@@ -1,0 +1,42 @@
+"""The seed protocol: splits disjoint, every shipped suite inside its split, training data too."""
+
+from __future__ import annotations
+
+import itertools
+import tomllib
+
+import pytest
+
+from pad_sim.bench.suite import SUITES_DIR, load_suite
+from pad_sim.config import REPO_ROOT
+from pad_sim.splits import SPLITS, SUITE_SPLIT, TRAIN, split_of
+
+
+def test_splits_are_disjoint_and_named():
+    for (a, ra), (b, rb) in itertools.combinations(SPLITS.items(), 2):
+        assert not set(ra) & set(rb), (a, b)
+    assert split_of(0) == "demo" and split_of(105) == "test" and split_of(500) == "dev"
+    assert split_of(1000) == "train"
+    with pytest.raises(ValueError, match="no split"):
+        split_of(-1)
+
+
+def test_every_shipped_suite_draws_from_its_split():
+    names = sorted(p.stem for p in SUITES_DIR.glob("*.toml"))
+    assert set(names) == set(SUITE_SPLIT), "a new suite needs its split in pad_sim.splits"
+    for name in names:
+        suite = load_suite(name)
+        split = SPLITS[SUITE_SPLIT[name]]
+        for spec in suite.scenarios:
+            assert all(s in split for s in suite.seeds(spec)), (name, spec.name)
+    test = load_suite("test")
+    assert all(len(test.seeds(spec)) >= 25 for spec in test.scenarios)
+    assert {spec.family for spec in test.scenarios} == {"highway", "merge", "roundabout",
+                                                       "intersection"}
+
+
+def test_shipped_training_data_are_train_seeds():
+    card = tomllib.loads((REPO_ROOT / "agents" / "dense.toml").read_text())
+    text = str(card)
+    assert "1000:1040" in text  # the recorded range (pad_sim.train.recipes records it)
+    assert all(s in TRAIN for s in range(1000, 1040))
