@@ -292,6 +292,9 @@ def test_plan_ego_input_is_checked() -> None:
 def test_plan_ego_offsets_are_from_the_samplers_constant_velocity_arc(speed, curvature) -> None:
     # parity with an independent implementation: the sampler's anchor 2 is the circle at the
     # ego's curvature and constant speed; the header's offsets must point at exactly its poses
+    # in the frame of its start direction (the header's circle starts along the body heading,
+    # the sampler's along the direction of travel, start_slip_rad from it: the shipped models
+    # were trained with the former)
     from pad_sim.sampler import SamplerConfig, TrajectorySampler
 
     cfg = tiny_config()
@@ -305,7 +308,11 @@ def test_plan_ego_offsets_are_from_the_samplers_constant_velocity_arc(speed, cur
                                                               dtype=torch.float64))
     cv_x = cells[0] - 8.0 * feats[4:10]  # (T, h, w): the same pose at every cell
     cv_y = cells[1] - 8.0 * feats[10:16]
-    arc = TrajectorySampler(SamplerConfig(num_samples=8), 0).sample(speed, curvature)[2]
+    anchor = TrajectorySampler(SamplerConfig(num_samples=8), 0).sample_detailed(speed, curvature)
+    b = -anchor.start_slip_rad[2]
+    xy = anchor.poses[2, :, :2]
+    arc = np.stack([np.cos(b) * xy[:, 0] - np.sin(b) * xy[:, 1],
+                    np.sin(b) * xy[:, 0] + np.cos(b) * xy[:, 1]], -1)
     np.testing.assert_allclose(cv_x.numpy(), np.broadcast_to(arc[:, :1, None], cv_x.shape),
                                atol=2e-5)
     np.testing.assert_allclose(cv_y.numpy(), np.broadcast_to(arc[:, 1:2, None], cv_y.shape),
