@@ -42,7 +42,7 @@ from scipy.ndimage import distance_transform_edt, map_coordinates
 
 from pad_sim.agents.base import Agent
 from pad_sim.bicycle import VEHICLE_LENGTH_M
-from pad_sim.conventions import PLAN_TIMES_S, State, wrap_angle
+from pad_sim.conventions import PLAN_STEPS, PLAN_TIMES_S, State, wrap_angle
 from pad_sim.geometry import box_corners, boxes_overlap, ego_to_world, world_to_ego
 from pad_sim.sampler import SamplerConfig, TrajectorySampler, ego_motion
 
@@ -168,8 +168,11 @@ class MapRasters:
 
 
 class LaneGraph:
-    """Lane centre lines with their arc lengths and successors (a lane whose start lies within
-    1 m of another's end, heading within 45 degrees): to move actors along their lanes."""
+    """Lane centre lines with their arc lengths and successors (lanes whose start lies within
+    1 m of another's end, heading within 45 degrees): to move actors along their lanes, on every
+    branch at a fork (their intention is unknown, so each branch is a possible future)."""
+
+    MAX_BRANCHES = 4
 
     def __init__(self, lines) -> None:
         self.lines = [np.asarray(ln, dtype=np.float64) for ln in lines if len(ln) >= 2]
@@ -177,29 +180,42 @@ class LaneGraph:
                   for ln in self.lines]
         heads = [np.arctan2(*np.diff(ln, axis=0)[:, ::-1].T) for ln in self.lines]
         starts = np.array([ln[0] for ln in self.lines]) if self.lines else np.zeros((0, 2))
-        self.next: list[int | None] = []
+        self.next: list[list[int]] = []
         for k, ln in enumerate(self.lines):
             d = np.linalg.norm(starts - ln[-1], axis=1)
-            ok = [j for j in np.flatnonzero(d < 1.0)
-                  if j != k and abs(wrap_angle(heads[j][0] - heads[k][-1])) < np.pi / 4]
-            # the straightest continuation
-            self.next.append(min(ok, key=lambda j: abs(wrap_angle(heads[j][0] - heads[k][-1])))
-                             if ok else None)
-        self.pts, self.heads = _dense_centrelines(self.lines, 0.5)
-        self.owner = np.concatenate([np.full(len(_dense_centrelines([ln], 0.5)[0]), k)
-                                     for k, ln in enumerate(self.lines)]) if self.lines else \
-            np.zeros(0, dtype=int)
+            turn = [abs(wrap_angle(heads[j][0] - heads[k][-1])) for j in range(len(self.lines))]
+            self.next.append([int(j) for j in np.flatnonzero(d < 1.0)
+                              if j != k and turn[j] < np.pi / 4])
+        dense = [_dense_centrelines([ln], 0.5) for ln in self.lines]
+        self.pts = np.concatenate([p for p, _ in dense]) if dense else np.zeros((0, 2))
+        self.heads = np.concatenate([h for _, h in dense]) if dense else np.zeros(0)
+        self.owner = np.concatenate([np.full(len(p), k) for k, (p, _) in enumerate(dense)]) \
+            if dense else np.zeros(0, dtype=int)
 
-    def follow(self, xy: np.ndarray, heading: float, dist: np.ndarray
-               ) -> np.ndarray | None:
-        """Poses ``(len(dist), 3)`` ``dist`` metres along the lane under ``xy`` (within 3 m,
-        heading within 45 degrees), through successors; None when no lane fits."""
+    def _chains(self, k: int, length: float) -> list[list[int]]:
+        """Lane sequences from lane ``k`` covering ``length`` metres past its start (or ending
+        where the lanes do), at most MAX_BRANCHES of them."""
+        chains, todo = [], [([k], self.s[k][-1])]
+        while todo:
+            chain, covered = todo.pop()
+            nxt = self.next[chain[-1]]
+            if covered >= length or not nxt or len(chain) > 4:
+                chains.append(chain)
+                continue
+            for j in nxt[: max(self.MAX_BRANCHES - len(chains) - len(todo), 1)]:
+                todo.append((chain + [j], covered + self.s[j][-1]))
+        return chains[: self.MAX_BRANCHES]
+
+    def follow(self, xy: np.ndarray, heading: float, dist: np.ndarray) -> list[np.ndarray]:
+        """Pose sequences ``(len(dist), 3)`` ``dist`` metres along the lane under ``xy`` (within
+        3 m, heading within 45 degrees), one per branch through the successors (straight on past
+        the lanes' end); empty when no lane fits."""
         if len(self.pts) == 0:
-            return None
+            return []
         d = np.linalg.norm(self.pts - xy, axis=1)
         ok = (d < 3.0) & (np.abs(wrap_angle(self.heads - heading)) < np.pi / 4)
         if not ok.any():
-            return None
+            return []
         k = int(self.owner[np.flatnonzero(ok)[np.argmin(d[ok])]])
         ln, s = self.lines[k], self.s[k]
         seg = np.diff(ln, axis=0)
@@ -207,23 +223,19 @@ class LaneGraph:
         foot = ln[:-1] + t[:, None] * seg
         i = int(np.argmin(((foot - xy) ** 2).sum(1)))
         s0 = s[i] + t[i] * (s[i + 1] - s[i])
-        chain_pts, chain_s, k_now, offset = [ln], [s], k, s[-1]
-        for _ in range(4):  # append successors until the longest distance is covered
-            if offset - s0 >= float(np.max(dist)) or self.next[k_now] is None:
-                break
-            k_now = self.next[k_now]
-            chain_pts.append(self.lines[k_now][1:])
-            chain_s.append(self.s[k_now][1:] + offset)
-            offset = chain_s[-1][-1]
-        pts, ss = np.concatenate(chain_pts), np.concatenate(chain_s)
         q = s0 + np.asarray(dist, dtype=np.float64)
-        x, y = np.interp(q, ss, pts[:, 0]), np.interp(q, ss, pts[:, 1])
-        j = np.clip(np.searchsorted(ss, q) - 1, 0, len(ss) - 2)
-        h = np.arctan2(pts[j + 1, 1] - pts[j, 1], pts[j + 1, 0] - pts[j, 0])
-        beyond = q > ss[-1]  # past the chain's end: straight on
-        x = np.where(beyond, pts[-1, 0] + (q - ss[-1]) * np.cos(h), x)
-        y = np.where(beyond, pts[-1, 1] + (q - ss[-1]) * np.sin(h), y)
-        return np.stack([x, y, h], -1)
+        out = []
+        for chain in self._chains(k, float(q.max())):
+            pts = np.concatenate([self.lines[chain[0]]] + [self.lines[j][1:] for j in chain[1:]])
+            ss = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+            x, y = np.interp(q, ss, pts[:, 0]), np.interp(q, ss, pts[:, 1])
+            j = np.clip(np.searchsorted(ss, q) - 1, 0, len(ss) - 2)
+            h = np.arctan2(pts[j + 1, 1] - pts[j, 1], pts[j + 1, 0] - pts[j, 0])
+            beyond = q > ss[-1]  # past the chain's end: straight on
+            x = np.where(beyond, pts[-1, 0] + (q - ss[-1]) * np.cos(h), x)
+            y = np.where(beyond, pts[-1, 1] + (q - ss[-1]) * np.sin(h), y)
+            out.append(np.stack([x, y, h], -1))
+        return out
 
 
 def _dense_centrelines(lines, spacing: float) -> tuple[np.ndarray, np.ndarray]:
@@ -261,12 +273,16 @@ def map_rasters(world_map, cfg: OracleConfig) -> MapRasters:
 
 
 def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph | None = None
-                   ) -> np.ndarray:
-    """Actors' boxes ``(A, len(times_s), 5)`` [x, y, heading, length, width], ego frame at
-    planning time: the labelled future boxes where known (interpolated linearly between the plan
-    times, from the current box at t = 0), elsewhere constant speed along the actor's lane
-    (``lanes``; straight on past the lanes' end, at the straightest successor at a fork) or,
-    off the lanes or without ``lanes``, along its heading."""
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Possible futures of the actors: boxes ``(F, len(times_s), 5)`` [x, y, heading, length,
+    width] in the ego frame at planning time, and ``owner (F,)`` the actor (row of
+    ``labels["actor_boxes"]``) each belongs to.
+
+    The labelled future boxes where known (one future per actor, interpolated linearly between
+    the plan times from the current box at t = 0); elsewhere constant speed along the actor's
+    lane (``lanes``), one future per branch at a fork, straight on past the lanes' end; off the
+    lanes or without ``lanes``, constant speed along its heading.
+    """
     labels = info["labels"]
     now = np.asarray(labels["actor_boxes"], dtype=np.float64).reshape(-1, 5)
     n = len(now)
@@ -279,36 +295,41 @@ def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph |
         for k, i in enumerate(ids):
             if int(i) in row:
                 speed[k] = max(float(scene.actors[row[int(i)], State.SPEED]), 0.0)
-    out = np.repeat(now[:, None, :], len(t), axis=1)
+    straight = np.repeat(now[:, None, :], len(t), axis=1)
     step = speed[:, None] * t[None, :]
-    out[..., 0] += step * np.cos(now[:, None, 2])
-    out[..., 1] += step * np.sin(now[:, None, 2])
-    if lanes is not None and scene is not None:  # along their lanes, at constant speed
-        for a in range(n):
-            if speed[a] <= 0.1:
-                continue
-            w = ego_to_world(now[a, :2], scene.ego_xy, scene.ego_heading)
-            poses = lanes.follow(w, now[a, 2] + scene.ego_heading, step[a])
-            if poses is not None:
-                out[a, :, :2] = world_to_ego(poses[:, :2], scene.ego_xy, scene.ego_heading)
-                out[a, :, 2] = poses[:, 2] - scene.ego_heading
+    straight[..., 0] += step * np.cos(now[:, None, 2])
+    straight[..., 1] += step * np.sin(now[:, None, 2])
+    known = np.zeros((n, PLAN_STEPS), dtype=bool)
     fut = labels.get("actor_future_boxes")
-    if fut is None or n == 0:
-        return out
-    fut = np.asarray(fut, dtype=np.float64)
-    known = np.isfinite(fut).all(-1)
-    valid = labels.get("actor_future_valid")
-    if valid is not None:
-        known &= np.asarray(valid, dtype=bool)
+    if fut is not None and n:
+        fut = np.asarray(fut, dtype=np.float64)
+        known = np.isfinite(fut).all(-1)
+        valid = labels.get("actor_future_valid")
+        if valid is not None:
+            known &= np.asarray(valid, dtype=bool)
     knots_t = np.concatenate([[0.0], PLAN_TIMES_S])
-    knots = np.concatenate([now[:, None], np.where(known[..., None], fut, np.nan)], axis=1)
+    boxes, owner = [], []
     for a in range(n):
-        if not known[a].all():
-            continue  # partly unknown futures: constant velocity (the replay ends or it leaves)
-        k = knots[a].copy()
-        k[:, 2] = np.unwrap(k[:, 2])
-        out[a] = np.stack([np.interp(t, knots_t, k[:, j]) for j in range(5)], -1)
-    return out
+        if known[a].all():  # the log's future (partly unknown: it leaves or the log ends)
+            k = np.concatenate([now[a:a + 1], fut[a]])
+            k[:, 2] = np.unwrap(k[:, 2])
+            futures = [np.stack([np.interp(t, knots_t, k[:, j]) for j in range(5)], -1)]
+        else:
+            futures = []
+            if lanes is not None and scene is not None and speed[a] > 0.1:
+                w = ego_to_world(now[a, :2], scene.ego_xy, scene.ego_heading)
+                for poses in lanes.follow(w, now[a, 2] + scene.ego_heading, step[a]):
+                    f = straight[a].copy()
+                    f[:, :2] = world_to_ego(poses[:, :2], scene.ego_xy, scene.ego_heading)
+                    f[:, 2] = poses[:, 2] - scene.ego_heading
+                    futures.append(f)
+            if not futures:
+                futures = [straight[a]]
+        boxes.extend(futures)
+        owner.extend([a] * len(futures))
+    if not boxes:
+        return np.zeros((0, len(t), 5)), np.zeros(0, dtype=np.intp)
+    return np.stack(boxes), np.asarray(owner, dtype=np.intp)
 
 
 def _ego_boxes(poses: np.ndarray, length: float, width: float) -> np.ndarray:
@@ -357,10 +378,10 @@ def score_candidates(cand, dense, info: dict[str, Any], cfg: OracleConfig
     # --- actors ---
     world_map = info.get("map")
     rasters = map_rasters(world_map, cfg) if world_map is not None and scene is not None else None
-    actors = actor_boxes_at(info, DENSE_TIMES_S, rasters.lanes if rasters else None)  # (A, S, 5)
-    now = np.asarray(info["labels"]["actor_boxes"], dtype=np.float64).reshape(-1, 5)
+    actors, owner = actor_boxes_at(info, DENSE_TIMES_S, rasters.lanes if rasters else None)
+    now = np.asarray(info["labels"]["actor_boxes"], dtype=np.float64).reshape(-1, 5)[owner]
     follower = (now[:, 0] < -0.5 * ego_l) & (np.abs(now[:, 1]) < 0.5 * (ego_w + now[:, 4]))
-    actors, now = actors[~follower], now[~follower]
+    actors, now = actors[~follower], now[~follower]  # (F, S, 5): every possible future
     ego_box = _ego_boxes(poses, ego_l, ego_w)  # (N, S, 4, 2)
     ego_r = 0.5 * np.hypot(ego_l, ego_w)
     act_box = box_corners(actors[..., 0], actors[..., 1], actors[..., 2], actors[..., 3],

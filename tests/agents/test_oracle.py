@@ -80,7 +80,7 @@ def test_collision_geometry_is_heading_aware_and_checked_between_waypoints():
     straight = 0  # anchor 0: straight on at 20 m/s; its box at t = 0.25 s sits on the car
     assert agent.last_terms["collision"][straight] > 0
     # ... and between waypoints: the car is there only at t = 0.25 s (it moves away fast)
-    boxes = actor_boxes_at(info, DENSE_TIMES_S)
+    boxes, _ = actor_boxes_at(info, DENSE_TIMES_S)
     assert boxes.shape == (1, len(DENSE_TIMES_S), 5)
 
 
@@ -98,11 +98,11 @@ def test_hit_while_stopped_is_not_its_fault():
 
 def test_actor_futures_interpolate_known_boxes_and_extrapolate_unknown_ones():
     info = _info(10.0, [(20.0, 4.0, np.pi / 2, 3.0)], future="unknown")
-    fut = actor_boxes_at(info, PLAN_TIMES_S)
+    fut, _ = actor_boxes_at(info, PLAN_TIMES_S)
     np.testing.assert_allclose(fut[0, :, 0], 20.0, atol=1e-12)
     np.testing.assert_allclose(fut[0, :, 1], 4.0 + 3.0 * PLAN_TIMES_S)
     info = _info(10.0, [(20.0, 0.0, 0.0, 6.0)])  # known futures: linear between the labels
-    fut = actor_boxes_at(info, DENSE_TIMES_S)
+    fut, _ = actor_boxes_at(info, DENSE_TIMES_S)
     np.testing.assert_allclose(fut[0, :, 0], 20.0 + 6.0 * DENSE_TIMES_S, atol=1e-9)
 
 

@@ -55,7 +55,7 @@ def _info(speed, actors=(), *, lanes=((-2.0, 2.0),), solid=(2.0, -2.0), future="
 
 
 def _collides(plan, info):
-    fut = actor_boxes_at(info, PLAN_TIMES_S)
+    fut, _ = actor_boxes_at(info, PLAN_TIMES_S)
     if len(fut) == 0:
         return False
     ego = box_corners(plan[:, 0], plan[:, 1], plan[:, 2], EGO_L, EGO_W)  # (T, 4, 2)
