@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 from scipy.ndimage import distance_transform_edt, map_coordinates
+from scipy.spatial import cKDTree
 
 from pad_sim.agents.base import Agent
 from pad_sim.bicycle import VEHICLE_LENGTH_M
@@ -333,23 +334,39 @@ def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph |
 
 
 def _ego_boxes(poses: np.ndarray, length: float, width: float) -> np.ndarray:
-    return box_corners(poses[..., 0], poses[..., 1], poses[..., 2], length, width)
+    """Corners ``(..., 4, 2)`` of the ego's box at poses ``(..., 3)`` (the order of
+    :func:`pad_sim.geometry.box_corners`), by broadcasting (many boxes, one size)."""
+    lx = 0.5 * length * np.array([1.0, -1.0, -1.0, 1.0])
+    ly = 0.5 * width * np.array([1.0, 1.0, -1.0, -1.0])
+    c, sn = np.cos(poses[..., 2:3]), np.sin(poses[..., 2:3])
+    return np.stack([poses[..., 0:1] + c * lx - sn * ly, poses[..., 1:2] + sn * lx + c * ly], -1)
 
 
 def _overlaps(ego: np.ndarray, ego_r: float, actors: np.ndarray, act_r: np.ndarray
               ) -> np.ndarray:
     """Index triples ``(K, 3)`` ``(candidate, step, actor)`` where ego corners ``(N, S, 4, 2)``
-    overlap an actor's ``(A, S, 4, 2)``, with a broad phase on the centres (bounding radii
-    ``ego_r`` and ``act_r (A,)``)."""
+    overlap an actor's ``(A, S, 4, 2)``: a broad phase on the centres (bounding radii ``ego_r``
+    and ``act_r (A,)``; one k-d tree query over (x, y, step) with the steps far apart), then
+    separating axes on the pairs it leaves."""
     if len(actors) == 0:
         return np.zeros((0, 3), dtype=np.intp)
-    ec, ac = ego.mean(2), actors.mean(2)  # (N, S, 2), (A, S, 2)
-    d2 = ((ec[:, :, None] - ac.transpose(1, 0, 2)[None]) ** 2).sum(-1)  # (N, S, A)
-    near = np.argwhere(d2 <= (ego_r + act_r[None, None]) ** 2)
-    if len(near) == 0:
-        return near
-    i, j, a = near.T
-    return near[boxes_overlap(ego[i, j], actors[a, j])]
+    n, s = ego.shape[:2]
+    a = actors.shape[0]
+    far = 1.0e4  # metres between steps in the third coordinate: pairs only within a step
+    step = far * np.arange(s, dtype=np.float64)
+    ec = np.concatenate([ego.mean(2), np.broadcast_to(step[None, :, None], (n, s, 1))], -1)
+    ac = np.concatenate([actors.mean(2), np.broadcast_to(step[None, :, None], (a, s, 1))], -1)
+    reach = ego_r + float(np.max(act_r))
+    pairs = cKDTree(ec.reshape(-1, 3)).sparse_distance_matrix(
+        cKDTree(ac.reshape(-1, 3)), reach, output_type="ndarray")
+    if len(pairs) == 0:
+        return np.zeros((0, 3), dtype=np.intp)
+    i, j = np.divmod(pairs["i"], s)
+    k, _ = np.divmod(pairs["j"], s)
+    keep = pairs["v"] <= ego_r + act_r[k]
+    i, j, k = i[keep], j[keep], k[keep]
+    near = np.stack([i, j, k], 1).astype(np.intp)
+    return near[boxes_overlap(ego[i, j], actors[k, j])]
 
 
 def _any_step(hits: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -483,16 +500,14 @@ def _route_progress(route: np.ndarray, end_xy: np.ndarray, ego_xy: np.ndarray) -
     s0 = np.concatenate([[0.0], np.cumsum(seg)])[:-1]
     den = np.maximum(seg * seg, 1e-12)
 
-    def project(xy: np.ndarray, window: np.ndarray | None) -> np.ndarray:
-        t = np.clip(np.einsum("nsd,sd->ns", xy[:, None] - a[None], ab) / den, 0.0, 1.0)
-        foot = a[None] + t[..., None] * ab[None]
-        d2 = ((foot - xy[:, None]) ** 2).sum(-1)
-        if window is not None:
-            d2 = np.where(window[None], d2, np.inf)
-        i = np.argmin(d2, axis=1)
-        return s0[i] + t[np.arange(len(xy)), i] * seg[i]
+    def project(xy: np.ndarray, sel: np.ndarray) -> np.ndarray:
+        aa, ab_, den_, s0_, seg_ = a[sel], ab[sel], den[sel], s0[sel], seg[sel]
+        t = np.clip(np.einsum("nsd,sd->ns", xy[:, None] - aa[None], ab_) / den_, 0.0, 1.0)
+        foot = aa[None] + t[..., None] * ab_[None]
+        i = np.argmin(((foot - xy[:, None]) ** 2).sum(-1), axis=1)
+        return s0_[i] + t[np.arange(len(xy)), i] * seg_[i]
 
-    s_ego = project(ego_xy[None], None)[0]
+    s_ego = project(ego_xy[None], np.ones(len(seg), dtype=bool))[0]
     window = (s0 + seg >= s_ego - 10.0) & (s0 <= s_ego + 150.0)
     return project(end_xy, window) - s_ego
 

@@ -1,0 +1,35 @@
+"""benchmarks/before_after.py: paired differences with known answers, and its command line."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from pad_sim.config import REPO_ROOT
+
+sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
+import before_after  # noqa: E402
+
+
+def _rec(agent, mode, seed, **metrics):
+    return {"key": f"{agent}|{mode}|highway|{seed}", "agent": agent, "mode": mode,
+            "scenario": "highway", "seed": seed, "status": "ok", "metrics": metrics}
+
+
+def test_pairs_by_episode_and_knows_the_answer(tmp_path):
+    before = [_rec("a", "closed-reactive", s, collision_at_fault=float(s % 2)) for s in range(6)]
+    after = [_rec("a", "closed-reactive", s, collision_at_fault=0.0) for s in range(6)]
+    after.append(_rec("a", "closed-reactive", 99, collision_at_fault=1.0))  # unpaired: left out
+    mean, low, high, n = before_after.paired(before, after, "a", "closed-reactive",
+                                             "collision_at_fault")
+    assert n == 6 and abs(mean + 0.5) < 1e-12 and low <= mean <= high <= 0.0
+    assert before_after.paired(before, after, "a", "open", "l2_3s") is None
+    for name, rows in (("b.jsonl", before), ("c.jsonl", after)):
+        (tmp_path / name).write_text("".join(json.dumps(r) + "\n" for r in rows))
+    out = subprocess.run([sys.executable, str(REPO_ROOT / "benchmarks" / "before_after.py"),
+                          str(tmp_path / "b.jsonl"), str(tmp_path / "c.jsonl"),
+                          "--out", str(tmp_path / "t.md")], capture_output=True, text=True,
+                         check=True).stdout
+    assert "| `a` |" in out and "-0.500" in out
+    assert (tmp_path / "t.md").read_text().strip() == out.strip()
