@@ -21,7 +21,9 @@ at waypoint centres:
   centre line, speed above the target speed, and comfort (acceleration, its change from the
   current one, lateral acceleration above ``comfort_lat_accel_mps2``);
 - reward: progress along the route (the projection on the route's centre line), capped at the
-  target speed times the horizon, so that faster than the target pays nothing.
+  target speed times the horizon, so that faster than the target pays nothing; waypoints more
+  than ``route_tolerance_m`` from the route's centre line pay per metre (a wrong turn costs more
+  than waiting for the right one; highways excepted, where every lane is on the route).
 
 The hard terms cost more than any progress can pay (``1e4`` - ``1e6`` against at most ~100 m),
 so progress never buys a collision or leaving the road; among plans that all collide, the one
@@ -72,9 +74,14 @@ class OracleConfig:
     """Per simulation step with the ego box inside an actor's box inflated by the margins."""
     lon_margin_m: float = 1.5
     lat_margin_m: float = 0.4
-    centerline_cost_per_m: float = 1.0
+    centerline_cost_per_m: float = 3.0
     """Per metre from the nearest lane centre line, per plan waypoint (capped at 2 m)."""
     progress_reward_per_m: float = 1.0
+    off_route_cost_per_m: float = 20.0
+    """Per metre beyond ``route_tolerance_m`` from the route's centre line, per plan waypoint
+    (a wrong turn costs more than waiting for the right one). Not on highways: highway-env's
+    highway route names one lane, and every lane of the road leads the same way."""
+    route_tolerance_m: float = 2.5
     target_speed_mps: float = 25.0
     """Used when ``info`` carries no ``target_speed_mps`` (the scenario's target speed: the
     speed its expert driver wants)."""
@@ -467,10 +474,15 @@ def score_candidates(cand, dense, info: dict[str, Any], cfg: OracleConfig
         terms["wrong_way"] = cfg.wrong_way_cost * wrong.any(1)
         d_centre = rasters.lookup(rasters.centre, centre_w[:, _STRIDE - 1::_STRIDE], 2.0)
         terms["centerline"] = cfg.centerline_cost_per_m * np.minimum(d_centre, 2.0).sum(1)
-        progress = _route_progress(world_map.route, centre_w[:, -1], ego_xy)
+        plan_w = centre_w[:, _STRIDE - 1::_STRIDE]
+        progress, d_route = _route_progress(world_map.route, plan_w, ego_xy)
+        if info.get("scenario") == "highway":  # every lane of a highway is on the route
+            d_route = np.zeros_like(d_route)
+        terms["off_route"] = cfg.off_route_cost_per_m * np.maximum(
+            d_route - cfg.route_tolerance_m, 0.0).sum(1)
     else:
         progress = cand.poses[:, -1, 0]
-        for name in ("off_road", "solid_line", "wrong_way", "centerline"):
+        for name in ("off_road", "solid_line", "wrong_way", "centerline", "off_route"):
             terms[name] = np.zeros(n)
 
     # --- progress, speed, comfort ---
@@ -487,29 +499,35 @@ def score_candidates(cand, dense, info: dict[str, Any], cfg: OracleConfig
     return total, terms
 
 
-def _route_progress(route: np.ndarray, end_xy: np.ndarray, ego_xy: np.ndarray) -> np.ndarray:
-    """Progress [m] along the route's centre line from the ego's projection to each end point's
-    (``(N, 2)`` world), searched within -10 .. +150 m of the ego's projection; with no route,
-    the straight distance."""
+def _route_progress(route: np.ndarray, points_xy: np.ndarray, ego_xy: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """``(progress (N,), distance (N, T))`` [m] for plan points ``(N, T, 2)`` (world): the
+    progress along the route's centre line from the ego's projection to each plan's last point's,
+    and each point's distance from that centre line, both searched within -10 .. +150 m of the
+    ego's projection. With no route: the straight distance to the last point, and 0."""
     route = np.asarray(route, dtype=np.float64)
+    n, t = points_xy.shape[:2]
     if len(route) < 2:
-        return np.linalg.norm(end_xy - ego_xy, axis=1)
+        return np.linalg.norm(points_xy[:, -1] - ego_xy, axis=1), np.zeros((n, t))
     a, b = route[:-1], route[1:]
     ab = b - a
     seg = np.linalg.norm(ab, axis=1)
     s0 = np.concatenate([[0.0], np.cumsum(seg)])[:-1]
     den = np.maximum(seg * seg, 1e-12)
 
-    def project(xy: np.ndarray, sel: np.ndarray) -> np.ndarray:
+    def project(xy: np.ndarray, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         aa, ab_, den_, s0_, seg_ = a[sel], ab[sel], den[sel], s0[sel], seg[sel]
-        t = np.clip(np.einsum("nsd,sd->ns", xy[:, None] - aa[None], ab_) / den_, 0.0, 1.0)
-        foot = aa[None] + t[..., None] * ab_[None]
-        i = np.argmin(((foot - xy[:, None]) ** 2).sum(-1), axis=1)
-        return s0_[i] + t[np.arange(len(xy)), i] * seg_[i]
+        u = np.clip(np.einsum("nsd,sd->ns", xy[:, None] - aa[None], ab_) / den_, 0.0, 1.0)
+        foot = aa[None] + u[..., None] * ab_[None]
+        d2 = ((foot - xy[:, None]) ** 2).sum(-1)
+        i = np.argmin(d2, axis=1)
+        rows = np.arange(len(xy))
+        return s0_[i] + u[rows, i] * seg_[i], np.sqrt(d2[rows, i])
 
-    s_ego = project(ego_xy[None], np.ones(len(seg), dtype=bool))[0]
-    window = (s0 + seg >= s_ego - 10.0) & (s0 <= s_ego + 150.0)
-    return project(end_xy, window) - s_ego
+    s_ego, _ = project(ego_xy[None], np.ones(len(seg), dtype=bool))
+    window = (s0 + seg >= s_ego[0] - 10.0) & (s0 <= s_ego[0] + 150.0)
+    s_pts, d_pts = project(points_xy.reshape(-1, 2), window)
+    return s_pts.reshape(n, t)[:, -1] - s_ego[0], d_pts.reshape(n, t)
 
 
 class PrivilegedCostAgent(Agent):
