@@ -9,8 +9,11 @@ an ego frame; ISO 8855: x forward, y left, heading counter-clockwise). Units: me
 
 Definitions, for an oriented box given by its 4 corners:
 
-- **drivable area**: the union of the lane polygons, as closed sets (a point on an edge is on
-  the road). No closing, no buffer: junction gaps are filled by polygons of their own
+- **drivable area** (:func:`drivable_union`): the union of the lane polygons, as closed sets (a
+  point on an edge is on the road), closed by ``SEAM_CLOSING_M`` (grown, then shrunk): that
+  fills the hairline seams between the pieces of one lane and between neighbouring lanes (the
+  roundabout's union had 130 holes of ~0.002 m^2, and a centre landing in one was "off-road")
+  and moves no outer edge by more than that. Junction gaps are filled by polygons of their own
   (:mod:`pad_sim.envs.bridge`).
 - **off drivable** (``off_drivable``): some corner of the box is outside every lane polygon.
 - **crosses solid** (``crosses_solid``): the closed box (outline and interior) meets a solid
@@ -26,6 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
+SEAM_CLOSING_M = 0.05
+"""Seams narrower than twice this [m] between lane polygons are drivable (see the module)."""
 LANE_HALF_WIDTH_M = 2.0
 """Half the width [m] of every lane of PAD's maps (highway-env's 4 m lanes; the bridge rejects
 other widths). A point within this distance of a lane's centre line is on that lane."""
@@ -39,6 +44,8 @@ class MapChecks:
     polygons: np.ndarray
     """``(P,)`` shapely Polygons, one per lane polygon."""
     polygon_tree: shapely.STRtree | None
+    area: object
+    """The drivable area (:func:`drivable_union` of the polygons), prepared for point queries."""
     solid: np.ndarray
     """``(S,)`` shapely LineStrings, one per solid-line polyline."""
     solid_tree: shapely.STRtree | None
@@ -59,8 +66,10 @@ class MapChecks:
                 lines.append(shapely.LineString(line))
         polygons = np.array(polys, dtype=object)
         solid = np.array(lines, dtype=object)
+        area = drivable_union(polys)
+        shapely.prepare(area)
         return cls(polygons=polygons,
-                   polygon_tree=shapely.STRtree(polygons) if len(polygons) else None,
+                   polygon_tree=shapely.STRtree(polygons) if len(polygons) else None, area=area,
                    solid=solid, solid_tree=shapely.STRtree(solid) if len(solid) else None)
 
     @property
@@ -69,8 +78,18 @@ class MapChecks:
         return self.polygon_tree is not None
 
     def drivable_area(self):
-        """The drivable area as one shapely geometry (union of the polygons)."""
-        return shapely.union_all(self.polygons) if len(self.polygons) else shapely.Polygon()
+        """The drivable area as one shapely geometry (:func:`drivable_union`)."""
+        return self.area
+
+
+def drivable_union(polygons: Sequence) -> object:
+    """The drivable area of lane polygons (shapely geometries): their union closed by
+    :data:`SEAM_CLOSING_M` (mitred, so corners stay corners); an empty Polygon for none."""
+    if len(polygons) == 0:
+        return shapely.Polygon()
+    union = shapely.union_all(list(polygons))
+    return union.buffer(SEAM_CLOSING_M, join_style="mitre").buffer(-SEAM_CLOSING_M,
+                                                                    join_style="mitre")
 
 
 def _points(a, name: str) -> np.ndarray:
@@ -93,8 +112,7 @@ def on_drivable(xy: np.ndarray, checks: MapChecks) -> np.ndarray:
     flat = xy.reshape(-1, 2)
     inside = np.zeros(len(flat), dtype=bool)
     if checks.polygon_tree is not None and len(flat):
-        hit = checks.polygon_tree.query(shapely.points(flat), predicate="intersects")
-        inside[hit[0]] = True
+        inside = shapely.intersects_xy(checks.area, flat[:, 0], flat[:, 1])
     return inside.reshape(xy.shape[:-1])
 
 

@@ -57,10 +57,13 @@ class MapGeometry:
     __hash__ = None  # type: ignore[assignment]  (mutable arrays inside)
 
     def drivable_area(self):
-        """Union of lane polygons as a shapely geometry (computed on demand; cache per episode)."""
-        from shapely import Polygon, union_all
+        """The drivable area as a shapely geometry (:func:`pad_sim.map_checks.drivable_union` of
+        the lane polygons; computed on demand: cache per episode)."""
+        from shapely import Polygon
 
-        return union_all([Polygon(p).buffer(0) for p in self.lane_polygons if len(p) >= 3])
+        from pad_sim.map_checks import drivable_union
+
+        return drivable_union([Polygon(p).buffer(0) for p in self.lane_polygons if len(p) >= 3])
 
 
 @dataclass(frozen=True)

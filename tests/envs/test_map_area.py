@@ -12,6 +12,7 @@ import shapely
 
 from pad_sim.envs import bridge, record, scenarios
 from pad_sim.envs.config import make_config
+from pad_sim.map_checks import SEAM_CLOSING_M
 
 FAMILIES = ("highway", "merge", "roundabout", "intersection")
 JUNCTION_REACH_M = 0.35
@@ -61,9 +62,11 @@ def test_drivable_area_is_the_lanes_plus_only_the_junction_gaps(family):
     # the lane polygons alone are the fine union up to sampling error, both ways
     assert max_distance_outside(lanes, fine) <= LANE_TOL_M
     assert max_distance_outside(fine, area) <= LANE_TOL_M  # nothing of the lanes is missing
-    # with the junction fillers: at most half the gap they fill
+    # with the junction fillers: at most half the gap they fill; the seam closing may add up to
+    # SEAM_CLOSING_M at concave corners (0.046 m at the merge's taper)
     reach = max_distance_outside(area, fine)
-    assert reach <= (JUNCTION_REACH_M if family == "roundabout" else LANE_TOL_M), reach
+    assert reach <= (JUNCTION_REACH_M if family == "roundabout"
+                     else LANE_TOL_M + SEAM_CLOSING_M), reach
 
 
 def _n_lane_polygons(network) -> int:
@@ -98,3 +101,14 @@ def test_lane_centres_through_junctions_stay_on_the_area(family):
                     pts.append(np.linspace(end, start, 5))
         p = np.concatenate(pts) * [1.0, -1.0]
         assert shapely.intersects_xy(area, p[:, 0], p[:, 1]).all(), (a, b)  # edges count
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_no_seams_between_lane_polygons(family):
+    """The union of the lane polygons alone had hairline holes along the seams between lane
+    pieces (130 of ~0.002 m^2 in the roundabout: a centre landing in one was 'off-road'); the
+    closed area keeps only real holes (islands, the space between roads)."""
+    _, geo = _map(family)
+    area = geo.drivable_area()
+    holes = [shapely.Polygon(h).area for g in getattr(area, "geoms", [area]) for h in g.interiors]
+    assert all(a > 1.0 for a in holes), sorted(holes)[:5]
