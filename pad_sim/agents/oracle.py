@@ -74,14 +74,14 @@ class OracleConfig:
     """Per simulation step with the ego box inside an actor's box inflated by the margins."""
     lon_margin_m: float = 1.5
     lat_margin_m: float = 0.4
-    centerline_cost_per_m: float = 3.0
+    centerline_cost_per_m: float = 2.0
     """Per metre from the nearest lane centre line, per plan waypoint (capped at 2 m)."""
     progress_reward_per_m: float = 1.0
     off_route_cost_per_m: float = 20.0
     """Per metre beyond ``route_tolerance_m`` from the route's centre line, per plan waypoint
     (a wrong turn costs more than waiting for the right one). Not on highways: highway-env's
     highway route names one lane, and every lane of the road leads the same way."""
-    route_tolerance_m: float = 2.5
+    route_tolerance_m: float = 3.5
     target_speed_mps: float = 25.0
     """Used when ``info`` carries no ``target_speed_mps`` (the scenario's target speed: the
     speed its expert driver wants)."""
