@@ -49,6 +49,7 @@ def test_wheel_holds_presets_suites_cards_and_weights(wheel):
     assert {data + "envs/highway.toml", data + "benchmarks/smoke.toml",
             data + "agents/sa-nmp.toml", data + "agents/sa-nmp/v1.pt"} <= want
     assert want <= names, sorted(want - names)
+    assert "pad_sim/train/recipes.toml" in names  # the training chain, as data
     assert not any("results/" in n or n.endswith("_speed.py") for n in names)
 
 
