@@ -47,6 +47,7 @@ from pad_sim.agents.base import Agent
 from pad_sim.bicycle import VEHICLE_LENGTH_M
 from pad_sim.conventions import PLAN_STEPS, PLAN_TIMES_S, State, wrap_angle
 from pad_sim.geometry import box_corners, boxes_overlap, ego_to_world, world_to_ego
+from pad_sim.map_checks import LANE_HALF_WIDTH_M
 from pad_sim.sampler import SamplerConfig, TrajectorySampler, ego_motion
 
 __all__ = ["DENSE_TIMES_S", "MapRasters", "OracleConfig", "PrivilegedCostAgent", "actor_boxes_at",
@@ -95,8 +96,12 @@ class OracleConfig:
     comfort_decel_mps2: float = 4.0
     offroad_margin_m: float = 0.05
     """A box point must lie this far inside the drivable area."""
-    lane_halfwidth_m: float = 2.2
-    """A point within this distance of a centre line is on that lane (wrong-way check)."""
+    lane_halfwidth_m: float = 1.8
+    """Wrong way: a point is on a lane it may drive when a centre line running its way (within 90
+    degrees) is this close, and on lanes at all when any centre line is within 2.2 m. The
+    events use 2.0 m for both (``map_checks.LANE_HALF_WIDTH_M``): the margins make every plan
+    this accepts also pass the event (dev intersection 504 cut a left turn's corner between the
+    two)."""
     resolution_m: float = 0.2
     """Cell size of the world map rasters [m]."""
     num_samples: int = 2000
@@ -130,7 +135,7 @@ class MapRasters:
         self.centre = self._distance(world_map.centerlines, (h, w))
         # per heading bin: is there a lane within lane_halfwidth_m running within 67.5 degrees
         # of the bin's centre (so within 90 degrees of any heading in the bin)
-        near_any = self.centre <= cfg.lane_halfwidth_m
+        near_any = self.centre <= LANE_HALF_WIDTH_M + 0.2
         pts, heads = _dense_centrelines(world_map.centerlines, 0.5 * res)
         centres = np.arange(_HEADING_BINS) * (2 * np.pi / _HEADING_BINS)
         self.allowed = np.zeros((_HEADING_BINS, h, w), dtype=bool)
