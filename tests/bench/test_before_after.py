@@ -33,3 +33,17 @@ def test_pairs_by_episode_and_knows_the_answer(tmp_path):
                          check=True).stdout
     assert "| `a` |" in out and "-0.500" in out
     assert (tmp_path / "t.md").read_text().strip() == out.strip()
+
+
+def test_safety_table_rates_and_cis():
+    import safety_table
+
+    recs = [_rec("a", "closed-reactive", s, collision_at_fault=float(s == 0), collision=1.0,
+                 off_road=0.0, wrong_way=0.0, progress_ratio=0.9) for s in range(4)]
+    recs.append(dict(_rec("a", "closed-reactive", 9), status="failed"))  # not counted
+    (row,) = safety_table.rows(recs)
+    assert row["episodes"] == 4 and row["mode"] == "closed-reactive"
+    assert row["collision_at_fault"][0] == 0.25 and row["off_road"] == (0.0, 0.0, 0.0)
+    assert row["collision_at_fault"][1] <= 0.25 <= row["collision_at_fault"][2]
+    assert abs(row["progress_ratio"][0] - 0.9) < 1e-12
+    assert "0.250 [" in safety_table.table(recs)

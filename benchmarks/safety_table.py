@@ -1,0 +1,76 @@
+"""Closed-loop safety rates with bootstrap CIs, per agent and mode, from a run's records.
+
+    python benchmarks/safety_table.py OUT/records.jsonl [--agent NAME ...] [--out table.md]
+
+For every agent and closed-loop mode: episodes, and the mean over episodes with a bootstrap 95%
+CI (:func:`pad_sim.bench.metrics.bootstrap_ci`, episodes resampled) of at-fault collision,
+any collision, off-road, wrong way and the progress ratio against the expert. These are the
+planning layer's acceptance numbers (docs/planning_layer.md): the oracle must stay at or under
+2% at fault and off-road, never drive the wrong way, and reach 0.85 of the expert's progress.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from pad_sim.bench.metrics import bootstrap_ci
+from pad_sim.bench.records import read_records
+
+COLUMNS = (  # metric, header, digits
+    ("collision_at_fault", "at-fault collision", 3),
+    ("collision", "collision", 3),
+    ("off_road", "off-road", 3),
+    ("wrong_way", "wrong way", 3),
+    ("progress_ratio", "progress ratio", 3),
+)
+MODES = ("closed-nonreactive", "closed-reactive")
+
+
+def rows(records: list[dict], agents: list[str] | None = None) -> list[dict]:
+    """One row per (agent, mode): episodes and ``(mean, low, high)`` per metric of COLUMNS."""
+    ok = [r for r in records if r["status"] == "ok" and r["mode"] in MODES]
+    names = agents or sorted({r["agent"] for r in ok})
+    out = []
+    for agent in names:
+        for mode in MODES:
+            sel = [r for r in ok if r["agent"] == agent and r["mode"] == mode]
+            if not sel:
+                continue
+            row = {"agent": agent, "mode": mode, "episodes": len(sel)}
+            for metric, _, _ in COLUMNS:
+                v = np.array([r["metrics"].get(metric, np.nan) for r in sel], dtype=np.float64)
+                row[metric] = bootstrap_ci(v)
+            out.append(row)
+    return out
+
+
+def table(records: list[dict], agents: list[str] | None = None) -> str:
+    head = ["agent", "mode", "episodes", *(h for _, h, _ in COLUMNS)]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in rows(records, agents):
+        cells = [f"`{row['agent']}`", row["mode"], str(row["episodes"])]
+        for metric, _, d in COLUMNS:
+            m, lo, hi = row[metric]
+            cells.append("-" if not np.isfinite(m) else f"{m:.{d}f} [{lo:.{d}f}, {hi:.{d}f}]")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("records", type=Path)
+    ap.add_argument("--agent", action="append", default=None)
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args(argv)
+    text = table(read_records(args.records), args.agent)
+    print(text)
+    if args.out is not None:
+        args.out.write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
