@@ -8,14 +8,17 @@ at waypoint centres:
 - every candidate is checked at the simulation rate (0.1 s: the same candidates at 30 times, from
   a sampler with the same seed), as the ego's oriented box (body heading, not the path tangent);
 - **collision**: the ego box overlaps an actor's box at a step (separating axes), actors at their
-  known future boxes (non-reactive replay) or extrapolated at constant velocity, interpolated
-  between the 0.5 s labels; followers in the ego's lane are left out (hitting us is their job not
-  to do); earlier collisions cost more;
+  known future boxes (non-reactive replay: the labels, interpolated between the 0.5 s steps) or,
+  where unknown (reactive traffic), at constant speed along their lane on every branch at a fork
+  (:class:`LaneGraph`); followers in the ego's lane are left out (hitting us is their job not to
+  do), and so is a collision while the ego is (nearly) stopped or hit from behind (not its
+  fault, as the events rule it); earlier collisions cost more;
 - **stopping**: from the plan's end, braking at ``comfort_decel_mps2``, the ego would run into an
   actor ahead (each actor also braking at that rate): a plan must end where it can still stop;
 - **off-road**: a box corner or side midpoint off the drivable area (the event checker's own
   polygon: :class:`pad_sim.envs.events.EventChecker`);
-- **wrong way**: the box centre lies on lanes that all run against its heading;
+- **wrong way**: the box centre lies on lanes that all run against its heading (with margins
+  against the event's rule: see ``OracleConfig.lane_halfwidth_m``);
 - **solid line**: the box touches a solid line;
 - soft terms: closeness to actors (boxes inflated by margins), distance from the nearest lane
   centre line, speed above the target speed, and comfort (acceleration, its change from the
