@@ -7,9 +7,12 @@ difference and a paired bootstrap 95% CI over logs
 (:func:`pad_sim.bench.report.paired_differences`), overall and per scenario family. This is
 how a checkpoint is judged before it is exported and benchmarked; the logs are a bench run's
 ``logs/`` folder (its expert logs, re-recorded deterministically by ``--resume``) or any folder
-that ``python -m pad_sim.envs.record`` wrote.
+that ``python -m pad_sim.envs.record`` wrote. Judge checkpoints on **dev** logs only
+(``pad_sim.splits``: a ``--suite dev`` run's ``logs/``); the main and test suites are for
+reported numbers.
 
-    python benchmarks/open_loop_checkpoints.py --logs benchmarks/results/main/logs \\
+    python -m pad_sim.envs.record --scenario all --seeds 500:510 --out results/dev-logs
+    python benchmarks/open_loop_checkpoints.py --logs results/dev-logs \\
         --agent dense --checkpoint dense-12k=runs/agents/dense-12k/last.pt --every 2
     python benchmarks/open_loop_checkpoints.py --logs LOGS --agent sa-nmp --limit 4 --every 8
 
