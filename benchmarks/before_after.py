@@ -26,6 +26,7 @@ ROWS = (  # mode, metric, header, digits
     ("closed-reactive", "off_road", "closed-reactive: off-road", 3),
     ("closed-reactive", "wrong_way", "closed-reactive: wrong way", 3),
     ("closed-reactive", "progress_ratio", "closed-reactive: progress ratio", 3),
+    ("closed-reactive", "score", "closed-reactive: score", 3),
 )
 
 
