@@ -111,3 +111,31 @@ def test_needs_labels_and_validates_its_config():
         _agent().act(None, {"ego_speed_mps": 3.0})
     with pytest.raises(ValueError, match="collision_cost"):
         OracleConfig(collision_cost=-1.0)
+
+
+def test_lane_graph_follows_every_branch_at_a_fork():
+    from pad_sim.agents.oracle import LaneGraph
+
+    stem = np.array([[0.0, 0.0], [20.0, 0.0]])
+    straight = np.array([[20.0, 0.0], [60.0, 0.0]])
+    left = np.array([[20.0, 0.0], [30.0, 3.0], [40.0, 10.0]])
+    oncoming = np.array([[60.0, 4.0], [0.0, 4.0]])
+    graph = LaneGraph([stem, straight, left, oncoming])
+    futures = graph.follow(np.array([5.0, 0.3]), 0.0, np.array([5.0, 25.0]))
+    assert len(futures) == 2  # straight on, and the left branch (not the oncoming lane)
+    ends = sorted((tuple(f[-1, :2]) for f in futures), key=lambda e: e[1])
+    np.testing.assert_allclose(ends[0], (30.0, 0.0), atol=1e-9)  # 5 + 25 m along the stem
+    assert ends[1][1] > 2.0  # along the left branch
+    np.testing.assert_allclose([f[0, :2] for f in futures], [[10.0, 0.0]] * 2, atol=1e-9)
+    assert graph.follow(np.array([5.0, 4.0]), 0.0, np.array([1.0])) == []  # against the lane
+
+
+def test_route_progress_is_along_the_route_and_drift_off_it():
+    from pad_sim.agents.oracle import _route_progress
+
+    route = np.array([[0.0, 0.0], [100.0, 0.0], [100.0, 100.0]])  # a right-angle turn
+    pts = np.array([[[10.0, 0.0], [30.0, 0.0]], [[10.0, 0.0], [100.0, 20.0]],
+                    [[10.0, 6.0], [30.0, 8.0]]])
+    progress, dist = _route_progress(route, pts, np.array([10.0, 0.0]))
+    np.testing.assert_allclose(progress, [20.0, 110.0, 20.0])
+    np.testing.assert_allclose(dist, [[0.0, 0.0], [0.0, 0.0], [6.0, 8.0]])
