@@ -12,6 +12,7 @@ planning layer's acceptance numbers (docs/planning_layer.md): the oracle must st
 from __future__ import annotations
 
 import argparse
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -29,29 +30,35 @@ COLUMNS = (  # metric, header, digits
 MODES = ("closed-nonreactive", "closed-reactive")
 
 
-def rows(records: list[dict], agents: list[str] | None = None) -> list[dict]:
-    """One row per (agent, mode): episodes and ``(mean, low, high)`` per metric of COLUMNS."""
+def rows(records: list[dict], agents: list[str] | None = None, *, per_family: bool = False
+         ) -> list[dict]:
+    """One row per (agent, mode[, family]): episodes and ``(mean, low, high)`` per metric of
+    COLUMNS (``family`` is "all" unless ``per_family``)."""
     ok = [r for r in records if r["status"] == "ok" and r["mode"] in MODES]
     names = agents or sorted({r["agent"] for r in ok})
+    families = sorted({r["family"] for r in ok}) if per_family else ["all"]
     out = []
-    for agent in names:
-        for mode in MODES:
-            sel = [r for r in ok if r["agent"] == agent and r["mode"] == mode]
-            if not sel:
-                continue
-            row = {"agent": agent, "mode": mode, "episodes": len(sel)}
-            for metric, _, _ in COLUMNS:
-                v = np.array([r["metrics"].get(metric, np.nan) for r in sel], dtype=np.float64)
-                row[metric] = bootstrap_ci(v)
-            out.append(row)
+    for agent, mode, family in itertools.product(names, MODES, families):
+        sel = [r for r in ok if r["agent"] == agent and r["mode"] == mode
+               and family in ("all", r["family"])]
+        if not sel:
+            continue
+        row = {"agent": agent, "mode": mode, "family": family, "episodes": len(sel)}
+        for metric, _, _ in COLUMNS:
+            v = np.array([r["metrics"].get(metric, np.nan) for r in sel], dtype=np.float64)
+            row[metric] = bootstrap_ci(v)
+        out.append(row)
     return out
 
 
-def table(records: list[dict], agents: list[str] | None = None) -> str:
-    head = ["agent", "mode", "episodes", *(h for _, h, _ in COLUMNS)]
+def table(records: list[dict], agents: list[str] | None = None, *, per_family: bool = False
+          ) -> str:
+    head = ["agent", "mode", *(["family"] if per_family else []), "episodes",
+            *(h for _, h, _ in COLUMNS)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for row in rows(records, agents):
-        cells = [f"`{row['agent']}`", row["mode"], str(row["episodes"])]
+    for row in rows(records, agents, per_family=per_family):
+        cells = [f"`{row['agent']}`", row["mode"], *([row["family"]] if per_family else []),
+                 str(row["episodes"])]
         for metric, _, d in COLUMNS:
             m, lo, hi = row[metric]
             cells.append("-" if not np.isfinite(m) else f"{m:.{d}f} [{lo:.{d}f}, {hi:.{d}f}]")
@@ -63,9 +70,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("records", type=Path)
     ap.add_argument("--agent", action="append", default=None)
+    ap.add_argument("--per-family", action="store_true", help="one row per scenario family")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
-    text = table(read_records(args.records), args.agent)
+    text = table(read_records(args.records), args.agent, per_family=args.per_family)
     print(text)
     if args.out is not None:
         args.out.write_text(text + "\n")
