@@ -36,11 +36,11 @@ def rows(records: list[dict], agents: list[str] | None = None, *, per_family: bo
     COLUMNS (``family`` is "all" unless ``per_family``)."""
     ok = [r for r in records if r["status"] == "ok" and r["mode"] in MODES]
     names = agents or sorted({r["agent"] for r in ok})
-    families = sorted({r["family"] for r in ok}) if per_family else ["all"]
+    families = sorted({r.get("family", "") for r in ok}) if per_family else ["all"]
     out = []
     for agent, mode, family in itertools.product(names, MODES, families):
         sel = [r for r in ok if r["agent"] == agent and r["mode"] == mode
-               and family in ("all", r["family"])]
+               and family in ("all", r.get("family"))]
         if not sel:
             continue
         row = {"agent": agent, "mode": mode, "family": family, "episodes": len(sel)}

@@ -47,3 +47,7 @@ def test_safety_table_rates_and_cis():
     assert row["collision_at_fault"][1] <= 0.25 <= row["collision_at_fault"][2]
     assert abs(row["progress_ratio"][0] - 0.9) < 1e-12
     assert "0.250 [" in safety_table.table(recs)
+    for r in recs:
+        r["family"] = "merge" if r["seed"] % 2 else "highway"
+    by = {row["family"]: row for row in safety_table.rows(recs, per_family=True)}
+    assert set(by) == {"highway", "merge"} and by["highway"]["collision_at_fault"][0] == 0.5
