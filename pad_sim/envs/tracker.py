@@ -122,11 +122,12 @@ def _circle_tangents(pts: np.ndarray) -> np.ndarray:
     return np.where(curved[:, None], tangent, along)
 
 
-def _hermite_path(pts: np.ndarray) -> np.ndarray:
+def _hermite_path(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Dense points ``(M, 2)`` of the C1 path through ``pts (K, 2)`` (K >= 2): cubic Hermite
-    pieces with the circle tangents of :func:`_circle_tangents`, scaled by each chord."""
+    pieces with the circle tangents of :func:`_circle_tangents`, scaled by each chord; and the
+    index ``(K,)`` of each of ``pts`` among them."""
     tan = _circle_tangents(pts)
-    out = [pts[:1]]
+    out, at = [pts[:1]], [0]
     for i in range(len(pts) - 1):
         p0, p1 = pts[i], pts[i + 1]
         m = float(np.linalg.norm(p1 - p0))
@@ -135,7 +136,8 @@ def _hermite_path(pts: np.ndarray) -> np.ndarray:
         h00, h10 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u
         h01, h11 = -2 * u**3 + 3 * u**2, u**3 - u**2
         out.append(h00 * p0 + h10 * m * tan[i] + h01 * p1 + h11 * m * tan[i + 1])
-    return np.concatenate(out)
+        at.append(at[-1] + n)
+    return np.concatenate(out), np.array(at)
 
 
 def make_plan(plan_ego: np.ndarray, origin_pose: np.ndarray) -> TrackedPlan:
@@ -149,12 +151,9 @@ def make_plan(plan_ego: np.ndarray, origin_pose: np.ndarray) -> TrackedPlan:
     which = np.cumsum(keep) - 1
     distinct = pts[keep]
     if len(distinct) >= 2:
-        dense = _hermite_path(distinct)
+        dense, at_point = _hermite_path(distinct)
         sub = np.linalg.norm(np.diff(dense, axis=0), axis=1)
         dense_s = np.concatenate([[0.0], np.cumsum(sub)])
-        pieces = [max(int(np.ceil(np.linalg.norm(distinct[i + 1] - distinct[i])
-                                  / SAMPLE_SPACING_M)), 2) for i in range(len(distinct) - 1)]
-        at_point = np.concatenate([[0], np.cumsum(pieces)])  # dense index of each distinct point
         s_points = dense_s[at_point]
         end_dir = dense[-1] - dense[-2]
         end_dir /= max(float(np.linalg.norm(end_dir)), 1e-12)
