@@ -1,0 +1,109 @@
+"""Does a cost volume see the other cars? Diagnostics over ``C[T, H, W]`` (pure numpy).
+
+A learned cost volume can imitate the expert's path while ignoring other vehicles
+(DESIGN section 8), so L2 alone cannot tell. These measure it directly, per frame:
+
+- :func:`actor_percentile`: where the cost at the actors' future boxes ranks among the road
+  cells of the same time slice, 0 - 100 (100: costlier than every road cell; 50: no different
+  from the road; a planner that sees actors puts them near 100).
+- :func:`offroad_percentile`: the same for the off-road cells (they too should rank high).
+- :func:`actor_sensitivity`: how much the cost at the actors' boxes rises when the actors are
+  in the input, against the same frame with every other vehicle deleted, in standard deviations
+  of the road cells' cost.
+
+Frames: the raster grid of :mod:`pad_sim.grid` (ego frame, ISO); boxes ``[x, y, heading, length,
+width]`` in the ego frame at the cost volume's time steps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pad_sim.grid import GridSpec
+
+__all__ = ["actor_percentile", "actor_sensitivity", "box_cells", "offroad_percentile"]
+
+
+def box_cells(boxes: np.ndarray, grid: GridSpec) -> np.ndarray:
+    """bool ``(T, H, W)``: pixel centres inside any of the boxes ``(A, T, 5)`` at each step
+    (non-finite boxes are skipped)."""
+    boxes = np.asarray(boxes, dtype=np.float64)
+    if boxes.ndim != 3 or boxes.shape[-1] != 5:
+        raise ValueError(f"box_cells: boxes must be (A, T, 5), got {boxes.shape}")
+    xy = grid.pixel_centres()  # (H, W, 2)
+    out = np.zeros((boxes.shape[1], *grid.shape), dtype=bool)
+    for t in range(boxes.shape[1]):
+        for x, y, h, length, width in boxes[:, t]:
+            if not np.isfinite([x, y, h, length, width]).all():
+                continue
+            d = xy - (x, y)
+            c, s = np.cos(h), np.sin(h)
+            out[t] |= ((np.abs(c * d[..., 0] + s * d[..., 1]) <= 0.5 * length)
+                       & (np.abs(-s * d[..., 0] + c * d[..., 1]) <= 0.5 * width))
+    return out
+
+
+def _check(cost: np.ndarray, mask: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:
+    cost = np.asarray(cost, dtype=np.float64)
+    mask = np.asarray(mask, dtype=bool)
+    if cost.ndim != 3:
+        raise ValueError(f"{name}: cost volume must be (T, H, W), got {cost.shape}")
+    if mask.shape[-2:] != cost.shape[-2:]:
+        raise ValueError(f"{name}: mask {mask.shape} does not fit the cost volume {cost.shape}")
+    return cost, np.broadcast_to(mask, cost.shape)
+
+
+def _percentile_of(cost: np.ndarray, target: np.ndarray, road: np.ndarray) -> float:
+    """Mean over target cells of the share [%] of same-slice road cells cheaper than them (ties
+    count half); NaN without target or road cells."""
+    ranks, weights = [], []
+    for t in range(cost.shape[0]):
+        ref = np.sort(cost[t][road[t]])
+        vals = cost[t][target[t]]
+        if len(ref) == 0 or len(vals) == 0:
+            continue
+        below = np.searchsorted(ref, vals, side="left")
+        upto = np.searchsorted(ref, vals, side="right")
+        ranks.append(100.0 * (0.5 * (below + upto)).mean() / len(ref))
+        weights.append(len(vals))
+    return float(np.average(ranks, weights=weights)) if ranks else float("nan")
+
+
+def actor_percentile(cost: np.ndarray, actors: np.ndarray, road: np.ndarray) -> float:
+    """Percentile (0 - 100) of the cost at the actors' cells among the road cells of the same
+    time slice.
+
+    Args:
+        cost: ``(T, H, W)`` cost volume.
+        actors: bool ``(T, H, W)`` cells inside the actors' future boxes (:func:`box_cells`).
+        road: bool ``(H, W)`` or ``(T, H, W)`` drivable cells; the actors' own cells are not
+            counted as road.
+    """
+    cost, road = _check(cost, road, "actor_percentile")
+    actors = np.asarray(actors, dtype=bool)
+    if actors.shape != cost.shape:
+        raise ValueError(f"actor_percentile: actors {actors.shape} must be {cost.shape}")
+    return _percentile_of(cost, actors, road & ~actors)
+
+
+def offroad_percentile(cost: np.ndarray, road: np.ndarray) -> float:
+    """Percentile (0 - 100) of the cost at off-road cells among the road cells."""
+    cost, road = _check(cost, road, "offroad_percentile")
+    return _percentile_of(cost, ~road, road)
+
+
+def actor_sensitivity(cost_with: np.ndarray, cost_without: np.ndarray, actors: np.ndarray,
+                      road: np.ndarray) -> float:
+    """Mean rise of the cost at the actors' cells from the frame without the actors to the frame
+    with them, in standard deviations of the road cells' cost (with them); NaN without cells."""
+    cost_with, road = _check(cost_with, road, "actor_sensitivity")
+    cost_without = np.asarray(cost_without, dtype=np.float64)
+    actors = np.asarray(actors, dtype=bool)
+    if cost_without.shape != cost_with.shape or actors.shape != cost_with.shape:
+        raise ValueError("actor_sensitivity: cost volumes and actors must have one shape")
+    free = road & ~actors
+    if not actors.any() or not free.any():
+        return float("nan")
+    sd = float(cost_with[free].std())
+    rise = float((cost_with[actors] - cost_without[actors]).mean())
+    return rise / sd if sd > 0 else float("nan")

@@ -1,0 +1,64 @@
+"""Cost-volume diagnostics with known answers on hand-built volumes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pad_sim.cost_diagnostics import (
+    actor_percentile,
+    actor_sensitivity,
+    box_cells,
+    offroad_percentile,
+)
+from pad_sim.grid import GridSpec
+
+GRID = GridSpec(x_min_m=-8.0, x_max_m=24.0, y_half_m=8.0, resolution_m=0.5)  # 64 x 32
+
+
+def _scene():
+    h, w = GRID.shape
+    road = np.zeros((h, w), dtype=bool)
+    road[:, 8:24] = True  # |y| < 4 m
+    boxes = np.full((1, 2, 5), np.nan)
+    boxes[0, 0] = (10.0, 0.0, 0.0, 4.0, 2.0)
+    boxes[0, 1] = (12.0, 0.0, 0.0, 4.0, 2.0)
+    return road, box_cells(boxes, GRID)
+
+
+def test_box_cells_are_the_box():
+    _, cells = _scene()
+    assert cells[0].sum() == 8 * 4  # 4 m x 2 m at 0.5 m/px
+    xy = GRID.pixel_centres()[cells[1]]
+    assert np.allclose(xy[:, 0].mean(), 12.0) and np.abs(xy[:, 1]).max() < 1.0
+    with pytest.raises(ValueError, match="A, T, 5"):
+        box_cells(np.zeros((2, 5)), GRID)
+
+
+def test_percentiles_know_the_answer():
+    road, cells = _scene()
+    rng = np.random.default_rng(0)
+    noise = rng.normal(size=(2, *GRID.shape))
+    blind = noise.copy()  # actors cost like any road cell
+    seeing = noise.copy()
+    seeing[cells] = 10.0  # costlier than every road cell
+    seeing[:, ~road] = 20.0
+    assert actor_percentile(seeing, cells, road) == 100.0
+    assert offroad_percentile(seeing, road) == 100.0
+    assert 35.0 < actor_percentile(blind, cells, road) < 65.0
+    flat = np.zeros((2, *GRID.shape))
+    assert actor_percentile(flat, cells, road) == 50.0  # ties count half
+    inverted = noise.copy()
+    inverted[cells] = -10.0
+    assert actor_percentile(inverted, cells, road) == 0.0
+
+
+def test_sensitivity_in_road_standard_deviations():
+    road, cells = _scene()
+    rng = np.random.default_rng(1)
+    without = rng.normal(size=(2, *GRID.shape))
+    with_ = without.copy()
+    with_[cells] += 3.0 * without[road[None] & ~cells].std()
+    assert abs(actor_sensitivity(with_, without, cells, road) - 3.0) < 0.05
+    assert actor_sensitivity(without, without, cells, road) == 0.0
+    assert np.isnan(actor_sensitivity(without, without, np.zeros_like(cells), road))
