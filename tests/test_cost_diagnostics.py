@@ -62,3 +62,27 @@ def test_sensitivity_in_road_standard_deviations():
     assert abs(actor_sensitivity(with_, without, cells, road) - 3.0) < 0.05
     assert actor_sensitivity(without, without, cells, road) == 0.0
     assert np.isnan(actor_sensitivity(without, without, np.zeros_like(cells), road))
+
+
+def test_script_on_a_recorded_log(tmp_path):
+    """benchmarks/cost_diagnostics.py in a subprocess on the golden roundabout log (tiny budget):
+    one row per family and a JSONL record per frame with finite percentiles."""
+    import json
+    import shutil
+    import subprocess
+    import sys
+
+    from pad_sim.config import REPO_ROOT
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    shutil.copy(REPO_ROOT / "tests" / "data" / "golden" / "frame_log.npz", logs / "frame_log.npz")
+    out = tmp_path / "diag.jsonl"
+    p = subprocess.run([sys.executable, str(REPO_ROOT / "benchmarks" / "cost_diagnostics.py"),
+                        "--logs", str(logs), "--agent", "road-mask", "--every", "50",
+                        "--out", str(out)], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert rows and all(r["agent"] == "road-mask" for r in rows)
+    assert all(0.0 <= r["offroad_pct"] <= 100.0 for r in rows)
+    assert "| `road-mask` |" in p.stdout or all(r["actor_cells"] == 0 for r in rows)

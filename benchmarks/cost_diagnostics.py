@@ -1,0 +1,102 @@
+"""Do the learned cost volumes see the other cars? Open-loop diagnostics on expert logs.
+
+    python benchmarks/cost_diagnostics.py --logs DEV_LOGS --agent sa-nmp --agent dense \\
+        [--every 8] [--limit 8] [--out diag.jsonl]
+
+For every ``--every``-th scored planning frame of each log (judge on **dev** logs:
+``pad_sim.splits``), each agent plans as in the benchmark's open loop, and
+:mod:`pad_sim.cost_diagnostics` measures its cost volume: the percentile of the cost at the
+actors' future boxes among road cells (the observation's drivable channel), the percentile of
+the off-road cells, and the rise of the cost at the actors' boxes against the same frame with
+every other vehicle deleted from the input (LiDAR and all), in road-cost SDs. Prints the
+median over frames per agent and family (issue 14's bar: actors at or above the 90th
+percentile).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+from pad_sim import cost_diagnostics as cd
+from pad_sim.agents import make_agent
+from pad_sim.bench import metrics as M
+from pad_sim.bench.runner import env_config
+from pad_sim.envs.frames import FrameCache, observe
+from pad_sim.episode_log import load
+
+
+def without_actors(log):
+    """The log with every other vehicle deleted (only the ego valid)."""
+    valid = log.valid.copy()
+    valid[:, 1:] = False
+    return dataclasses.replace(log, valid=valid)
+
+
+def frame_diagnostics(agent, log, empty, step: int, cfg, caches) -> dict[str, float]:
+    obs, info = observe(log, step, cfg, caches[0])
+    agent.plan(obs, info)
+    cost = np.asarray(agent.last_cost_volume, dtype=np.float64)
+    obs0, info0 = observe(empty, step, cfg, caches[1])
+    agent.plan(obs0, info0)
+    cost0 = np.asarray(agent.last_cost_volume, dtype=np.float64)
+    road = obs[list(info.get("channel_names", ())).index("drivable")] > 0.5 \
+        if "channel_names" in info else obs[-5] > 0.5
+    boxes = np.asarray(info["labels"]["actor_future_boxes"], dtype=np.float64).reshape(
+        -1, cost.shape[0], 5)
+    actors = cd.box_cells(boxes, cfg.grid)
+    return {"actor_pct": cd.actor_percentile(cost, actors, road),
+            "offroad_pct": cd.offroad_percentile(cost, road),
+            "actor_rise_sd": cd.actor_sensitivity(cost, cost0, actors, road),
+            "actor_cells": int(actors.sum())}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--logs", type=Path, required=True)
+    ap.add_argument("--agent", action="append", required=True)
+    ap.add_argument("--every", type=int, default=8)
+    ap.add_argument("--limit", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args(argv)
+    paths = sorted(args.logs.glob("*.npz"))[: args.limit or None]
+    rows = []
+    for name in args.agent:
+        agent = make_agent(name)
+        for path in paths:
+            log = load(path)
+            family = str(log.meta.get("scenario"))
+            cfg = env_config(family, {})
+            empty, caches = without_actors(log), (FrameCache(), FrameCache())
+            for i, step in enumerate(M.open_loop_steps(log)[:: args.every]):
+                if i == 0:
+                    agent.reset(observe(log, int(step), cfg, caches[0])[1])
+                row = frame_diagnostics(agent, log, empty, int(step), cfg, caches)
+                rows.append({"agent": name, "log": path.name, "family": family,
+                             "step": int(step), **row})
+    if args.out is not None:
+        args.out.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    print("| agent | family | frames | actors' percentile (median) | off-road percentile "
+          "(median) | actor rise [road SD] (median) |")
+    print("|---|---|---|---|---|---|")
+    for name in args.agent:
+        for family in sorted({r["family"] for r in rows}) + ["all"]:
+            sel = [r for r in rows if r["agent"] == name and family in ("all", r["family"])
+                   and r["actor_cells"] > 0]
+            if not sel:
+                continue
+
+            def med(key, sel=sel):
+                return float(np.nanmedian([r[key] for r in sel]))
+
+            print(f"| `{name}` | {family} | {len(sel)} | {med('actor_pct'):.1f} | "
+                  f"{med('offroad_pct'):.1f} | {med('actor_rise_sd'):+.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
