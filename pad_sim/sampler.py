@@ -520,7 +520,7 @@ class TrajectorySampler:
         arcs[self._block[Family.CIRCLE]] = True
         if cfg.include_anchors:
             arcs[2] = True
-        kc = np.where(arcs, k0 * a_t[:, 0] + k * g_t[:, 0], 0.0)[arcs, None]
+        kc = kappa[arcs, :1]  # constant along a circle
         x, y = _arc(s[arcs], kc)
         poses[arcs, :, Waypoint.X], poses[arcs, :, Waypoint.Y] = x, y
         poses[arcs, :, Waypoint.HEADING] = kc * s[arcs]
