@@ -85,7 +85,7 @@ import torch
 
 from pad_sim.agents import versions
 from pad_sim.agents.base import Agent
-from pad_sim.agents.flops import backbone_flops, sparsity
+from pad_sim.agents.flops import backbone_flops, mask_net_flops, sparsity
 from pad_sim.agents.registry import LEARNED, SHIPPED_LEARNED
 from pad_sim.agents.sanmp import SANMP, ModelConfig
 from pad_sim.config import from_mapping, load_toml
@@ -367,6 +367,7 @@ class LearnedAgent(Agent):
         self._checked = False
         self._mask: torch.Tensor | None = None
         self._stats: dict[str, float] = {}
+        self._mask_net_gflops: float | None = None
 
     @torch.inference_mode()
     def forward(self, obs: np.ndarray, ego_state: tuple[float, float]
@@ -432,19 +433,33 @@ class LearnedAgent(Agent):
         self._mask = None if mask is None else mask.detach()
         self.last_cost_volume = cv
         self.last_attention = None if mask is None else mask[0, 0].float().numpy()
+        backbone = backbone_flops(self.model, self._mask) / 1e9
         self._stats = {
-            "backbone_gflops": backbone_flops(self.model, self._mask) / 1e9,
+            "backbone_gflops": backbone,
+            "mask_net_gflops": self.mask_net_gflops,
+            "total_gflops": backbone + self.mask_net_gflops,
             "sparsity": sparsity(self._mask),
             "backbone_latency_ms": 1e3 * self.last_backbone_latency_s,
         }
         return best
 
+    @property
+    def mask_net_gflops(self) -> float:
+        """GFLOPs per plan of the network that makes the mask (attention U-Net or vehicle
+        segmentation net; 0 for the others): not in ``backbone_gflops`` (computed once)."""
+        if self._mask_net_gflops is None:
+            self._mask_net_gflops = mask_net_flops(self.model) / 1e9
+        return self._mask_net_gflops
+
     def stats(self) -> dict[str, float]:
-        """``backbone_gflops`` (per plan, mask-aware), ``sparsity`` of the last plan's mask and
+        """``backbone_gflops`` (per plan, mask-aware), ``mask_net_gflops`` (the mask network's,
+        counted separately) and their sum ``total_gflops``, ``sparsity`` of the last plan's mask and
         ``backbone_latency_ms`` (measured wall time of stem + mask + blocks + down conv, with
         block-sparse execution where chosen). Before any plan: the dense count and 0."""
         if not self._stats:
-            return {"backbone_gflops": backbone_flops(self.model, None) / 1e9, "sparsity": 0.0}
+            dense = backbone_flops(self.model, None) / 1e9
+            return {"backbone_gflops": dense, "mask_net_gflops": self.mask_net_gflops,
+                    "total_gflops": dense + self.mask_net_gflops, "sparsity": 0.0}
         return dict(self._stats)
 
 

@@ -53,7 +53,7 @@ RATE_COLUMNS = {
     "traffic_divergence_mean_m": ("traffic_divergence_mean_m", ("closed",)),
     "traffic_departed_share": ("traffic_departed_share", ("closed",)),
 }
-STAT_COLUMNS = ("backbone_gflops", "sparsity")
+STAT_COLUMNS = ("backbone_gflops", "mask_net_gflops", "total_gflops", "sparsity")
 TIMING_COLUMNS = ("planning_latency_ms", "backbone_latency_ms")
 """Wall-clock columns: differ between runs and backends; everything else is reproducible."""
 
@@ -315,12 +315,13 @@ SIDE_BY_SIDE = (
 def side_by_side_table(rows: list[dict], *, scenario: str = "all") -> str:
     """Markdown table with one line per agent and the modes side by side (open-loop L2, collision
     and lane violation; closed-loop collision in both traffic modes, reactive lane violation and
-    score; each with its CI), then per-plan backbone GFLOPs, sparsity and backbone ms (from the
+    score; each with its CI), then per-plan backbone GFLOPs, the mask network's GFLOPs (counted
+    separately), their sum, sparsity and backbone ms (from the
     agent's closed-reactive row, else its first). A mode that was not run shows ``-``."""
     by = {(r["agent"], r["mode"]): r for r in rows if r["scenario"] == scenario}
     agents = list(dict.fromkeys(r["agent"] for r in rows if r["scenario"] == scenario))
-    header = ["agent", *(h for _, _, h, _ in SIDE_BY_SIDE), "backbone GFLOPs", "sparsity",
-              "backbone ms"]
+    header = ["agent", *(h for _, _, h, _ in SIDE_BY_SIDE), "backbone GFLOPs",
+              "mask-net GFLOPs", "total GFLOPs", "sparsity", "backbone ms"]
     out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for agent in agents:
         cells = [f"`{agent}`"]
@@ -329,8 +330,8 @@ def side_by_side_table(rows: list[dict], *, scenario: str = "all") -> str:
             cells.append(_ci(row, col, digits) if row else "-")
         stats = by.get((agent, "closed-reactive")) or next(
             r for (a, _), r in by.items() if a == agent)
-        cells += [_fmt(stats.get("backbone_gflops"), 3), _fmt(stats.get("sparsity"), 3),
-                  _fmt(stats.get("backbone_latency_ms"), 1)]
+        cells += [_fmt(stats.get(k), 3) for k in STAT_COLUMNS]
+        cells.append(_fmt(stats.get("backbone_latency_ms"), 1))
         out.append("| " + " | ".join(cells) + " |")
     return "\n".join(out)
 

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from pad_sim.agents.base import make_agent
-from pad_sim.agents.flops import backbone_flops
+from pad_sim.agents.flops import backbone_flops, mask_net_flops
 from pad_sim.agents.learned import (
     CardError,
     LearnedAgent,
@@ -77,6 +77,10 @@ def test_plan_from_the_cost_volume_matches_select() -> None:
     mask = torch.from_numpy(agent.last_attention)[None, None]
     assert st["sparsity"] == pytest.approx(1 - agent.last_attention.mean())
     assert st["backbone_gflops"] == pytest.approx(backbone_flops(agent.model, mask) / 1e9)
+    # the attention U-Net's own cost, counted apart from the backbone, and the sum of both
+    assert st["mask_net_gflops"] == pytest.approx(mask_net_flops(agent.model) / 1e9)
+    assert st["mask_net_gflops"] > 0
+    assert st["total_gflops"] == pytest.approx(st["backbone_gflops"] + st["mask_net_gflops"])
 
 
 def test_dense_agent_stats_and_no_attention() -> None:
@@ -88,6 +92,8 @@ def test_dense_agent_stats_and_no_attention() -> None:
     assert agent.stats()["backbone_gflops"] == pytest.approx(
         backbone_flops(agent.model, None) / 1e9
     )
+    assert agent.stats()["mask_net_gflops"] == 0.0  # no mask network
+    assert agent.stats()["total_gflops"] == agent.stats()["backbone_gflops"]
     with pytest.raises(ValueError, match="needs a model"):
         make_learned(name="sa-nmp", model=SANMP(config=tiny_config(mask="none")))
     with pytest.raises(ValueError, match="observation must be"):

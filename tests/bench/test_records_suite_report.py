@@ -115,7 +115,8 @@ def test_side_by_side_table_known_cells():
          "collision_rate_ci_high": 0.0},
         {"agent": "a", "mode": "closed-reactive", "scenario": "all", "collision_rate": 0.25,
          "collision_rate_ci_low": 0.0, "collision_rate_ci_high": 0.5, "score": None,
-         "backbone_gflops": 0.1764, "sparsity": 0.93, "backbone_latency_ms": 8.26},
+         "backbone_gflops": 0.1764, "mask_net_gflops": 0.0341, "total_gflops": 0.2105,
+         "sparsity": 0.93, "backbone_latency_ms": 8.26},
         {"agent": "a", "mode": "closed-reactive", "scenario": "merge", "collision_rate": 1.0},
         {"agent": "b", "mode": "closed-nonreactive", "scenario": "all", "collision_rate": 0.5,
          "collision_rate_ci_low": 0.25, "collision_rate_ci_high": 0.75},
@@ -126,7 +127,7 @@ def test_side_by_side_table_known_cells():
     assert a[:2] == ["`a`", "1.23 [1.00, 1.50]"]
     assert a[5] == "0.250 [0.000, 0.500]"  # closed-reactive collision
     assert a[4] == "-" and a[7] == "-"  # closed-nonreactive not run; score missing
-    assert a[-3:] == ["0.176", "0.930", "8.3"]
+    assert a[-5:] == ["0.176", "0.034", "0.210", "0.930", "8.3"]
     b = [c.strip() for c in lines[3].strip("|").split("|")]
     assert b[4] == "0.500 [0.250, 0.750]" and b[1] == "-"
 
