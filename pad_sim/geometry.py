@@ -7,12 +7,6 @@ import numpy as np
 from pad_sim.conventions import wrap_angle
 
 
-def rotation(theta: np.ndarray | float) -> np.ndarray:
-    """Rotation matrices for angles ``theta`` [rad]: shape ``(*theta.shape, 2, 2)``."""
-    c, s = np.cos(theta), np.sin(theta)
-    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
-
-
 def world_to_ego(xy: np.ndarray, ego_xy: np.ndarray, ego_heading: float) -> np.ndarray:
     """Points ``(..., 2)`` in the world frame -> the frame of a pose (x forward, y left)."""
     d = np.asarray(xy, dtype=np.float64) - np.asarray(ego_xy, dtype=np.float64)
@@ -47,18 +41,16 @@ def box_corners(
 ) -> np.ndarray:
     """Corners of oriented boxes, shape ``(..., 4, 2)``, counter-clockwise from front-left.
 
-    Order: front-left, rear-left, rear-right, front-right.
+    Order: front-left, rear-left, rear-right, front-right. By broadcasting (no per-box matrix
+    product): cheap for the oracle's 2,000 candidates x 30 steps.
     """
     x, y, heading, length, width = np.broadcast_arrays(
         *(np.asarray(v, dtype=np.float64) for v in (x, y, heading, length, width))
     )
-    hl, hw = length / 2, width / 2
-    local = np.stack(
-        [np.stack([hl, hw], -1), np.stack([-hl, hw], -1), np.stack([-hl, -hw], -1),
-         np.stack([hl, -hw], -1)], -2
-    )  # (..., 4, 2)
-    rot = rotation(heading)  # (..., 2, 2)
-    return np.einsum("...ij,...kj->...ki", rot, local) + np.stack([x, y], -1)[..., None, :]
+    lx = (length / 2)[..., None] * np.array([1.0, -1.0, -1.0, 1.0])  # (..., 4)
+    ly = (width / 2)[..., None] * np.array([1.0, 1.0, -1.0, -1.0])
+    c, s = np.cos(heading)[..., None], np.sin(heading)[..., None]
+    return np.stack([(c * lx + (-s) * ly) + x[..., None], (s * lx + c * ly) + y[..., None]], -1)
 
 
 def boxes_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:

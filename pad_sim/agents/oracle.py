@@ -348,15 +348,6 @@ def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph |
     return np.stack(boxes), np.asarray(owner, dtype=np.intp)
 
 
-def _ego_boxes(poses: np.ndarray, length: float, width: float) -> np.ndarray:
-    """Corners ``(..., 4, 2)`` of the ego's box at poses ``(..., 3)`` (the order of
-    :func:`pad_sim.geometry.box_corners`), by broadcasting (many boxes, one size)."""
-    lx = 0.5 * length * np.array([1.0, -1.0, -1.0, 1.0])
-    ly = 0.5 * width * np.array([1.0, 1.0, -1.0, -1.0])
-    c, sn = np.cos(poses[..., 2:3]), np.sin(poses[..., 2:3])
-    return np.stack([poses[..., 0:1] + c * lx - sn * ly, poses[..., 1:2] + sn * lx + c * ly], -1)
-
-
 def _overlaps(ego: np.ndarray, ego_r: float, actors: np.ndarray, act_r: np.ndarray
               ) -> np.ndarray:
     """Index triples ``(K, 3)`` ``(candidate, step, actor)`` where ego corners ``(N, S, 4, 2)``
@@ -414,7 +405,7 @@ def score_candidates(cand, dense, info: dict[str, Any], cfg: OracleConfig
     now = np.asarray(info["labels"]["actor_boxes"], dtype=np.float64).reshape(-1, 5)[owner]
     follower = (now[:, 0] < -0.5 * ego_l) & (np.abs(now[:, 1]) < 0.5 * (ego_w + now[:, 4]))
     actors, now = actors[~follower], now[~follower]  # (F, S, 5): every possible future
-    ego_box = _ego_boxes(poses, ego_l, ego_w)  # (N, S, 4, 2)
+    ego_box = box_corners(poses[..., 0], poses[..., 1], poses[..., 2], ego_l, ego_w)  # (N, S, 4, 2)
     ego_r = 0.5 * np.hypot(ego_l, ego_w)
     act_box = box_corners(actors[..., 0], actors[..., 1], actors[..., 2], actors[..., 3],
                           actors[..., 4])
