@@ -11,8 +11,9 @@ at waypoint centres:
   known future boxes (non-reactive replay: the labels, interpolated between the 0.5 s steps) or,
   where unknown (reactive traffic), at constant speed along their lane on every branch at a fork
   (:class:`LaneGraph`); followers in the ego's lane are left out (hitting us is their job not to
-  do), and so is a collision while the ego is (nearly) stopped or hit from behind (not its
-  fault, as the events rule it); earlier collisions cost more;
+  do), and so is every collision that is not the ego's fault by the events' own rule
+  (:func:`pad_sim.envs.events.at_fault`: motion along the contact normal, never while
+  stopped); earlier collisions cost more;
 - **stopping**: from the plan's end, braking at ``comfort_decel_mps2``, the ego would run into an
   actor ahead (each actor also braking at that rate): a plan must end where it can still stop;
 - **off-road**: a box corner or side midpoint off the drivable area (the event checker's own
@@ -48,7 +49,8 @@ from scipy.spatial import cKDTree
 
 from pad_sim.agents.base import Agent
 from pad_sim.bicycle import VEHICLE_LENGTH_M
-from pad_sim.conventions import PLAN_STEPS, PLAN_TIMES_S, State, wrap_angle
+from pad_sim.conventions import PLAN_STEPS, PLAN_TIMES_S, STATE_DIM, State, wrap_angle
+from pad_sim.envs.events import at_fault
 from pad_sim.geometry import box_corners, boxes_overlap, ego_to_world, world_to_ego
 from pad_sim.map_checks import LANE_HALF_WIDTH_M
 from pad_sim.sampler import SamplerConfig, TrajectorySampler, ego_motion
@@ -59,8 +61,6 @@ __all__ = ["DENSE_TIMES_S", "MapRasters", "OracleConfig", "PrivilegedCostAgent",
 DENSE_TIMES_S = PLAN_TIMES_S[-1] * np.arange(1, 31) / 30
 """The simulation-rate times at which candidates are checked [s] (0.1 .. 3.0)."""
 _STRIDE = 5  # DENSE_TIMES_S[_STRIDE - 1 :: _STRIDE] == PLAN_TIMES_S
-STOPPED_MPS = 0.5
-"""A collision while the ego is slower than this is not its fault (as one from behind)."""
 _HEADING_BINS = 8
 
 
@@ -381,6 +381,30 @@ def _any_step(hits: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return out
 
 
+def _ego_at_fault(hits: np.ndarray, poses: np.ndarray, speed: np.ndarray, actors: np.ndarray,
+                  now: np.ndarray, ego_l: float, ego_w: float) -> np.ndarray:
+    """Which overlaps ``hits (K, 3)`` (candidate, step, future) would be the ego's fault, by
+    :func:`pad_sim.envs.events.at_fault` (the events' rule: motion along the contact normal over
+    the last step, never while stopped). Ego poses ``(N, S, 3)`` and speeds ``(N, S)`` at
+    :data:`DENSE_TIMES_S`, actor futures ``(F, S, 5)`` and their boxes now ``(F, 5)``, all in the
+    ego frame; the step before the first is the present (the ego at the origin)."""
+    i, j, a = hits.T
+
+    def rows(xyh: np.ndarray, length, width, v=0.0) -> np.ndarray:
+        r = np.zeros((len(xyh), STATE_DIM))
+        r[:, [State.X, State.Y, State.HEADING]] = xyh
+        r[:, State.SPEED], r[:, State.LENGTH], r[:, State.WIDTH] = v, length, width
+        return r
+
+    first = j == 0
+    ego_prev_xyh = np.where(first[:, None], 0.0, poses[i, np.maximum(j - 1, 0)])
+    act_prev = np.where(first[:, None], now[a], actors[a, np.maximum(j - 1, 0)])
+    act = actors[a, j]
+    return at_fault(rows(poses[i, j], ego_l, ego_w, speed[i, j]),
+                    rows(act[:, :3], act[:, 3], act[:, 4]),
+                    rows(ego_prev_xyh, ego_l, ego_w), rows(act_prev[:, :3], act[:, 3], act[:, 4]))
+
+
 def score_candidates(cand, dense, info: dict[str, Any], cfg: OracleConfig
                      ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Costs ``(N,)`` of sampled candidates and each term ``(N,)``.
@@ -411,13 +435,8 @@ def score_candidates(cand, dense, info: dict[str, Any], cfg: OracleConfig
                           actors[..., 4])
     act_r = 0.5 * np.hypot(now[:, 3], now[:, 4]) if len(now) else np.zeros(0)
     hits = _overlaps(ego_box, ego_r, act_box, act_r)
-    if len(hits):  # not the ego's fault: hit while (nearly) stopped, or from behind
-        i, j, a = hits.T
-        stopped = dense.speed_mps[i, j] < STOPPED_MPS
-        rel = actors[a, j, :2] - poses[i, j, :2]
-        c, sn = np.cos(poses[i, j, 2]), np.sin(poses[i, j, 2])
-        along, across = c * rel[:, 0] + sn * rel[:, 1], -sn * rel[:, 0] + c * rel[:, 1]
-        hits = hits[~(stopped | ((along < 0) & (np.abs(across) <= -along)))]
+    if len(hits):  # only the ego's fault counts, by the events' own rule
+        hits = hits[_ego_at_fault(hits, poses, dense.speed_mps, actors, now, ego_l, ego_w)]
     hit = _any_step(hits, (n, s))
     first = np.where(hit.any(1), hit.argmax(1), s)
     terms["collision"] = np.where(first < s, cfg.collision_cost * (1.0 - 0.5 * first / s), 0.0)

@@ -67,58 +67,64 @@ def corners_of(states: np.ndarray) -> np.ndarray:
 
 
 def _axes(corners: np.ndarray) -> np.ndarray:
-    """Unit edge normals ``(2, 2)`` of a box's corners ``(4, 2)`` (its two distinct axes)."""
-    e = corners[[1, 2]] - corners[[0, 1]]
-    n = np.stack([-e[:, 1], e[:, 0]], -1)
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    """Unit edge normals ``(..., 2, 2)`` of boxes' corners ``(..., 4, 2)`` (two distinct axes)."""
+    e = corners[..., [1, 2], :] - corners[..., [0, 1], :]
+    n = np.stack([-e[..., 1], e[..., 0]], -1)
+    return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
 
 
 def _overlaps(a: np.ndarray, b: np.ndarray, axes: np.ndarray) -> np.ndarray:
-    """Overlap [m] of boxes ``a, b`` (corners ``(4, 2)``) projected on each axis ``(K, 2)``;
-    negative: a gap."""
-    pa, pb = a @ axes.T, b @ axes.T  # (4, K)
-    return np.minimum(pa.max(0), pb.max(0)) - np.maximum(pa.min(0), pb.min(0))
+    """Overlap [m] ``(..., K)`` of boxes ``a, b`` (corners ``(..., 4, 2)``) projected on each axis
+    ``(..., K, 2)``; negative: a gap."""
+    pa = np.einsum("...ci,...ki->...ck", a, axes)  # (..., 4, K)
+    pb = np.einsum("...ci,...ki->...ck", b, axes)
+    return np.minimum(pa.max(-2), pb.max(-2)) - np.maximum(pa.min(-2), pb.min(-2))
 
 
 def contact_normal(ego: np.ndarray, other: np.ndarray, ego_prev: np.ndarray | None = None,
                    other_prev: np.ndarray | None = None) -> np.ndarray:
-    """Unit contact normal ``(2,)`` from the ego to the other vehicle, world frame (state rows;
-    the ``_prev`` rows: the same vehicles one step earlier, or None). See the module docstring."""
+    """Unit contact normal ``(..., 2)`` from the ego to the other vehicle (state rows
+    ``(..., STATE_DIM)``, any common frame; the ``_prev`` rows: the same vehicles one step
+    earlier, or None). See the module docstring."""
     ce, co = corners_of(ego), corners_of(other)
-    axes = np.concatenate([_axes(ce), _axes(co)])  # (4, 2)
+    axes = np.concatenate([_axes(ce), _axes(co)], -2)  # (..., 4, 2)
     now = _overlaps(ce, co, axes)
-    k = int(np.argmin(now))
+    k = np.argmin(now, -1)
     if ego_prev is not None and other_prev is not None:
         gap = -_overlaps(corners_of(ego_prev), corners_of(other_prev), axes)
-        if (gap > 0).any():
-            t = np.where(gap > 0, gap / np.maximum(gap + now, 1e-12), -np.inf)
-            k = int(np.argmax(t))
-    n = axes[k]
-    d = float(np.dot(other[[State.X, State.Y]] - ego[[State.X, State.Y]], n))
-    return n if d >= 0 else -n
+        t = np.where(gap > 0, gap / np.maximum(gap + now, 1e-12), -np.inf)
+        k = np.where((gap > 0).any(-1), np.argmax(t, -1), k)
+    n = np.take_along_axis(axes, k[..., None, None], -2)[..., 0, :]
+    rel = np.asarray(other)[..., [State.X, State.Y]] - np.asarray(ego)[..., [State.X, State.Y]]
+    d = (rel * n).sum(-1)
+    return np.where((d >= 0)[..., None], n, -n)
 
 
 def _velocity(row: np.ndarray, prev: np.ndarray | None) -> np.ndarray:
+    row = np.asarray(row, dtype=np.float64)
     if prev is None:
-        h = row[State.HEADING]
-        return row[State.SPEED] * np.array([np.cos(h), np.sin(h)])
-    return row[[State.X, State.Y]] - prev[[State.X, State.Y]]
+        h = row[..., State.HEADING]
+        return row[..., State.SPEED, None] * np.stack([np.cos(h), np.sin(h)], -1)
+    return row[..., [State.X, State.Y]] - np.asarray(prev)[..., [State.X, State.Y]]
 
 
 def at_fault(ego: np.ndarray, other: np.ndarray, ego_prev: np.ndarray | None = None,
-             other_prev: np.ndarray | None = None) -> bool:
-    """Is a collision between ``ego`` and ``other`` (state rows, world frame) the ego's fault?
+             other_prev: np.ndarray | None = None) -> bool | np.ndarray:
+    """Is a collision between ``ego`` and ``other`` (state rows, any common frame) the ego's
+    fault? The one definition of the rule (the module docstring), used by the events and by the
+    privileged oracle's plan checks.
 
-    ``ego_prev`` / ``other_prev``: the same vehicles' rows one simulation step earlier (both or
-    neither; without them velocities are speed along heading). Rule: the module docstring."""
+    ``ego_prev`` / ``other_prev``: the same vehicles' rows one step earlier (both or neither;
+    without them velocities are speed along heading). Rows may carry leading batch dimensions
+    ``(..., STATE_DIM)``: the answer is then a bool array ``(...)``; for single rows a bool."""
     if (ego_prev is None) != (other_prev is None):
         raise ValueError("at_fault: give both ego_prev and other_prev, or neither")
-    if abs(ego[State.SPEED]) < STOPPED_MPS:
-        return False
+    ego, other = np.asarray(ego, dtype=np.float64), np.asarray(other, dtype=np.float64)
     n = contact_normal(ego, other, ego_prev, other_prev)
-    a_ego = float(np.dot(_velocity(ego, ego_prev), n))
-    a_other = -float(np.dot(_velocity(other, other_prev), n))
-    return a_ego > 1e-9 and a_ego >= a_other
+    a_ego = (_velocity(ego, ego_prev) * n).sum(-1)
+    a_other = -(_velocity(other, other_prev) * n).sum(-1)
+    fault = (np.abs(ego[..., State.SPEED]) >= STOPPED_MPS) & (a_ego > 1e-9) & (a_ego >= a_other)
+    return bool(fault) if fault.ndim == 0 else fault
 
 
 class EventChecker:

@@ -96,6 +96,24 @@ def test_hit_while_stopped_is_not_its_fault():
     assert agent.last_terms["collision"][int(np.argmin(agent.last_costs))] == 0
 
 
+def test_creeping_into_a_crossing_car_is_its_fault():
+    # dev intersection 508: at 0.4 m/s the ego may not creep into the flank of a car crossing
+    # just ahead (the events blame a moving ego from 0.1 m/s; a private 0.5 m/s threshold let
+    # the oracle creep on); the car is past after 2.2 s, so a plan's end sees nothing
+    info = _info(0.4, [(4.0, 3.0, -np.pi / 2, 3.0)], lanes=((-2.0, 2.0), (-30.0, 30.0)),
+                 solid=())
+    agent = _agent()
+    plan = agent.act(None, info)
+    assert not _collides(plan, info)
+    assert agent.last_terms["collision"][int(np.argmin(agent.last_costs))] == 0
+    # every plan that creeps on at under 0.5 m/s (3 s end point 1.0 - 1.45 m: at 0.33 - 0.48
+    # m/s on average) and straight on meets the car's flank, and is charged with it
+    end = agent.last_candidates[:, -1]
+    creep = (end[:, 0] > 1.0) & (end[:, 0] < 1.45) & (np.abs(end[:, 1]) < 0.2)
+    assert creep.sum() >= 3
+    assert (agent.last_terms["collision"][creep] > 0).all()
+
+
 def test_actor_futures_interpolate_known_boxes_and_extrapolate_unknown_ones():
     info = _info(10.0, [(20.0, 4.0, np.pi / 2, 3.0)], future="unknown")
     fut, _ = actor_boxes_at(info, PLAN_TIMES_S)

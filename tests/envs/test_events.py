@@ -75,6 +75,33 @@ def test_at_fault_rule_from_relative_motion():
         at_fault(ego, row(4.5, 0.0, 0.0), ego_prev, None)
 
 
+def test_at_fault_on_batches_equals_the_rule_row_by_row():
+    rng = np.random.default_rng(0)
+    n = 400
+    ego, other = _random_rows(rng, n), _random_rows(rng, n)
+    ego_prev, other_prev = ego.copy(), other.copy()  # each moved up to 1.5 m in the last step
+    ego_prev[:, :2] -= rng.uniform(-1.5, 1.5, (n, 2))
+    other_prev[:, :2] -= rng.uniform(-1.5, 1.5, (n, 2))
+    batch = at_fault(ego, other, ego_prev, other_prev)
+    assert batch.shape == (n,) and batch.dtype == bool
+    assert 0.1 * n < batch.sum() < 0.9 * n  # both answers occur
+    rows = [at_fault(ego[k], other[k], ego_prev[k], other_prev[k]) for k in range(n)]
+    assert all(isinstance(x, bool) for x in rows)
+    assert batch.tolist() == rows
+    assert at_fault(ego, other).tolist() == [at_fault(e, o) for e, o in zip(ego, other)]
+    assert np.allclose(contact_normal(ego, other, ego_prev, other_prev),
+                       [contact_normal(e, o, ep, op)
+                        for e, o, ep, op in zip(ego, other, ego_prev, other_prev)])
+
+
+def _random_rows(rng, n):
+    r = np.zeros((n, STATE_DIM))
+    r[:, 0], r[:, 1] = rng.uniform(-2.0, 2.0, n), rng.uniform(-2.0, 2.0, n)
+    r[:, 2], r[:, 3] = rng.uniform(-np.pi, np.pi, n), rng.uniform(-1.0, 15.0, n)
+    r[:, 4], r[:, 5], r[:, 6] = 5.0, 2.0, 1.5
+    return r
+
+
 def test_contact_normal_is_the_axis_that_closed_last():
     ego_prev, ego = row(-1.0, 0.0, 0.0), row(0.0, 0.0, 0.0)
     # overlapping 1.6 m sideways and 0.4 m lengthwise now, but one step ago only the lengthwise
