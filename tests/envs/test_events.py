@@ -88,7 +88,8 @@ def test_at_fault_on_batches_equals_the_rule_row_by_row():
     rows = [at_fault(ego[k], other[k], ego_prev[k], other_prev[k]) for k in range(n)]
     assert all(isinstance(x, bool) for x in rows)
     assert batch.tolist() == rows
-    assert at_fault(ego, other).tolist() == [at_fault(e, o) for e, o in zip(ego, other, strict=True)]
+    no_history = [at_fault(e, o) for e, o in zip(ego, other, strict=True)]
+    assert at_fault(ego, other).tolist() == no_history
     assert np.allclose(contact_normal(ego, other, ego_prev, other_prev),
                        [contact_normal(e, o, ep, op)
                         for e, o, ep, op in zip(ego, other, ego_prev, other_prev, strict=True)])
