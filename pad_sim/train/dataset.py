@@ -10,11 +10,15 @@ turns frame ``i`` into a sample in the DataLoader worker that asks for it:
   planning header's ``ego_state`` input; the same ``info`` values the benchmark plans with);
 - ``ego_motion``  ``(2,)`` float64, the same values unrounded (:func:`pad_sim.sampler.ego_motion`):
   what the validation planner samples its candidates from, as inference does;
-- ``negatives``   ``(N, T, 3)`` float32, trajectories from ``pad_sim.sampler.sample_trajectories``
-  at the ego's speed and curvature, drawn with ``np.random.default_rng((seed, i))`` so sample
-  ``i`` always gets the same negatives (whatever worker, epoch or resume);
+- ``negatives``   ``(N, T, 3)`` float32, trajectories of the planner's sampler at the ego's speed
+  and curvature, drawn with ``np.random.default_rng((seed, i))`` so sample ``i`` always gets
+  the same negatives (whatever worker, epoch or resume), chosen from a larger pool so that
+  hard ones (colliding with an actor, leaving the road, passing near an actor) are among them
+  (:func:`frame_negatives`, ``pad_sim.train.losses.choose_negatives``);
 - ``violations``  ``(N, T)`` float32, traffic-rule violations of the negatives
   (``pad_sim.train.losses.violations``);
+- ``negative_kind`` ``(N,)`` int8, why each negative was chosen
+  (``pad_sim.train.losses.NegativeKind``);
 - detection / forecasting targets from the frame labels (the task's ``targets`` function,
   ``pad_sim.train.losses.detection_targets`` for the planners).
 
@@ -209,10 +213,11 @@ class FrameDataset(Dataset):
             "index": np.int64(i),
         }
         if self.with_negatives:
-            negatives = sample_negatives(info, self.num_negatives, (self.seed, i))
-            sample["negatives"] = negatives.astype(np.float32)
-            sample["violations"] = negative_violations(negatives, labels,
-                                                     self.loss_config).astype(np.float32)
+            neg = frame_negatives(info, labels, self.num_negatives, (self.seed, i),
+                                  self.loss_config)
+            sample["negatives"] = neg["negatives"].astype(np.float32)
+            sample["violations"] = neg["violations"].astype(np.float32)
+            sample["negative_kind"] = neg["kind"]
         if self.targets is not None:
             sample.update(self.targets(labels, obs, info))
         return sample
@@ -227,6 +232,30 @@ def sample_negatives(info: dict[str, Any], n: int, seed: tuple[int, int]) -> np.
     cfg = sampler.SamplerConfig(num_samples=max(int(n), sampler.NUM_ANCHORS + 1))
     trajs = sampler.TrajectorySampler(cfg, rng).sample(*sampler.ego_motion(info))
     return np.asarray(trajs[:n])
+
+
+def frame_negatives(info: dict[str, Any], labels: dict[str, Any], n: int, seed: tuple[int, int],
+                    loss_config: Any = None) -> dict[str, np.ndarray]:
+    """A frame's ``n`` negatives with hard negatives (``pad_sim.train.losses.choose_negatives``):
+    ``{"negatives": (n, T, 3), "violations": (n, T) float64, "kind": (n,) int8 NegativeKind}``.
+
+    The pool is ``negative_pool_factor * n`` candidates of :func:`sample_negatives` (same
+    ``seed``); its violation flags are computed once and the chosen rows kept. Deterministic
+    for a seed. With ``negative_pool_factor=1`` and both shares 0 the result is
+    :func:`sample_negatives` and :func:`negative_violations` of the frame, as before.
+    """
+    from pad_sim.train import losses
+
+    cfg = loss_config or losses.LossConfig()
+    pool_n = cfg.negative_pool_factor * int(n)
+    pool = sample_negatives(info, pool_n, seed)
+    flags = losses.violation_flags(pool, labels, cfg)
+    near = losses.actor_distances(pool, labels)
+    # a stream of its own, (seed, i, 3), so the pool is exactly sample_negatives(seed)'s
+    rng = np.random.default_rng((*seed, 3))
+    idx, kind = losses.choose_negatives(flags, near, int(n), cfg, rng)
+    v = losses.weighted_violations(flags, cfg)
+    return {"negatives": pool[idx], "violations": v[idx], "kind": kind}
 
 
 def negative_violations(negatives: np.ndarray, labels: dict[str, Any], loss_config: Any = None

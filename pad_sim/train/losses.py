@@ -10,16 +10,26 @@ The weight decay term is NOT computed here: it goes in the optimizer
   ``c_t(p)`` is the cost volume at step t looked up bilinearly at ego-frame point p (see
   :func:`lookup_costs`) and ``v_t^i`` the traffic-rule violation of negative i at step t
   (:func:`violations`: lane / drivable area / collision, weighted by ``LossConfig``).
-  Mean over the batch.
+  Mean over the batch. **Hard negatives**: each frame's N negatives are chosen from a pool of
+  ``negative_pool_factor * N`` sampled candidates (:func:`choose_negatives`): at least
+  ``hard_negative_share`` of them collide with an actor's future box (first) or leave the
+  drivable area, when the pool has that many, ``near_actor_share`` pass near an actor, the
+  rest are drawn uniformly. Without them the max over negatives is mostly decided by
+  negatives far from the expert (the distance term), and the cost at the actors' boxes gets
+  little gradient.
 - **Detection and forecasting** (eqs. 12-14): per 1/4-resolution location, BCE summed over
   anchors and SmoothL1 summed over the 6 deltas and steps t = 0..T of the positive anchors.
 - **Attention reweighting** (eqs. 15-16): ``gamma1 * sum_ij A_ij L_ij + gamma0 * sum_ij L_ij``
   with A the mask actually used (learned or static; all ones when dense, so the weight is
   gamma1 + gamma0 = 1), max-pooled from 1/2 to 1/4 resolution (a 1/4 cell counts as attended if
-  any of its 2x2 children is). ``A`` is detached here by default (``detach_reweight``): the
-  attention learns from the planning loss and the sparsity term only, instead of learning to
-  switch itself off where detection is hard. Both sums are divided by the number of positive
-  anchors in the batch (at least 1) - a normalisation the paper leaves unstated.
+  any of its 2x2 children is). As in the paper, the gradient of the first sum flows into A and,
+  through the Gumbel straight-through estimator, into the attention logits
+  (``detach_reweight=False``, the default): dL/dA_ij = gamma1 L_ij, which pushes the mask off
+  where detection is hard, against the planning loss that needs the actors attended.
+  ``detach_reweight=True`` detaches A here (the attention then learns from the planning loss
+  and the sparsity term only): the default of every run before this change, so the shipped
+  weights (agents/, v1 and v2) were trained with it. Both sums are divided by the number of
+  positive anchors in the batch (at least 1) - a normalisation the paper leaves unstated.
 - **Sparsity** (eq. 17): ``L_A = sum_ij A_ij / (H/2 * W/2)``, i.e. the mean of the
   straight-through mask (gradient via the Gumbel relaxation), averaged over the batch. Because of
   this normalisation ``lambda_attention`` is NOT on the paper's scale (1e-6 for a sum over
@@ -30,6 +40,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from enum import IntEnum
 from typing import Any
 
 import numpy as np
@@ -61,10 +72,25 @@ class LossConfig:
     """Weight of attended locations in the detection losses."""
     gamma0: float = 0.1
     """Weight of all locations in the detection losses."""
-    detach_reweight: bool = True
-    """Detach A in the detection reweighting (see the module docstring)."""
+    detach_reweight: bool = False
+    """Detach A in the detection reweighting (see the module docstring). False = the paper's
+    eqs. 15-16, the gradient of ``gamma1 * sum A_ij L_ij`` reaches the attention logits; True =
+    the shipped weights' training (the default before issue 14), kept as a measured option."""
     num_negatives: int = 64
     """Sampled negative trajectories per frame for the planning loss."""
+    negative_pool_factor: int = 4
+    """The negatives are chosen from ``negative_pool_factor * num_negatives`` sampled candidates
+    (:func:`choose_negatives`; 1 with both shares 0 = the first ``num_negatives`` of the sampler,
+    the negatives of every run before hard negatives)."""
+    hard_negative_share: float = 0.25
+    """Minimum share of every frame's negatives that collide with an actor's future box or leave
+    the drivable area (colliding ones first), when the pool has that many."""
+    near_actor_share: float = 0.25
+    """Further share of the negatives drawn among the pool's candidates that pass within
+    ``near_actor_m`` of an actor at the same step (after the hard ones)."""
+    near_actor_m: float = 6.0
+    """Centre distance [m] from an actor's future box, at the same step, that makes a candidate
+    pass near the actor."""
     distance_weight: float = 1.0
     """Scale of the ||p_t - p_t^i|| [m] term of the task loss."""
     violation_lane: float = 1.0
@@ -93,17 +119,31 @@ class LossConfig:
             "violation_drivable",
             "violation_collision",
             "weight_decay",
+            "hard_negative_share",
+            "near_actor_share",
         ):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and np.isfinite(v) and v >= 0):
                 raise ValueError(f"LossConfig.{name} must be a finite number >= 0, got {v!r}")
-        for name in ("ego_length_m", "ego_width_m", "smooth_l1_beta"):
+        for name in ("hard_negative_share", "near_actor_share"):
+            if getattr(self, name) > 1:
+                raise ValueError(f"LossConfig.{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.hard_negative_share + self.near_actor_share > 1:
+            raise ValueError(
+                "LossConfig.hard_negative_share + near_actor_share must be <= 1, got "
+                f"{self.hard_negative_share} + {self.near_actor_share}"
+            )
+        if not isinstance(self.detach_reweight, bool):
+            raise ValueError(
+                f"LossConfig.detach_reweight must be a bool, got {self.detach_reweight!r}"
+            )
+        for name in ("ego_length_m", "ego_width_m", "smooth_l1_beta", "near_actor_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"LossConfig.{name} must be > 0, got {getattr(self, name)}")
-        if not isinstance(self.num_negatives, int) or self.num_negatives < 1:
-            raise ValueError(
-                f"LossConfig.num_negatives must be an int >= 1, got {self.num_negatives}"
-            )
+        for name in ("num_negatives", "negative_pool_factor"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"LossConfig.{name} must be an int >= 1, got {v!r}")
 
 
 # ----------------------------------------------------------------------------- detection targets
@@ -246,7 +286,7 @@ def lookup_costs(cost_volume: torch.Tensor, xy: torch.Tensor, grid: GridSpec) ->
     return out.reshape(b, t, k).permute(0, 2, 1)  # (B, K, T)
 
 
-def planning_loss(
+def planning_margins(
     cost_volume: torch.Tensor,
     expert_traj: torch.Tensor,
     negatives: torch.Tensor,
@@ -255,7 +295,8 @@ def planning_loss(
     *,
     distance_weight: float = 1.0,
 ) -> torch.Tensor:
-    """Max-margin planning loss (module docstring), mean over the batch.
+    """Each negative's margin term ``sum_t max(0, c_t(expert) - c_t(neg_i) + ||p_t - p_t^i|| +
+    v_t^i)``, ``(B, N)``: what :func:`planning_loss` takes the max of.
 
     cost_volume ``(B, T, H, W)``; expert_traj ``(B, T, 3)`` and negatives ``(B, N, T, 3)`` ego
     frame (x, y, heading) [m, rad]; violations ``(B, N, T)``. Steps where the expert is not finite
@@ -283,7 +324,23 @@ def planning_loss(
     dist = torch.linalg.vector_norm(exp_xy[:, None] - neg_xy, dim=-1)  # (B, N, T)
     margin = c_exp[:, None] - c_neg + distance_weight * dist + violations.float()
     per_step = F.relu(margin) * step_ok[:, None].float()
-    return per_step.sum(-1).amax(-1).mean()
+    return per_step.sum(-1)
+
+
+def planning_loss(
+    cost_volume: torch.Tensor,
+    expert_traj: torch.Tensor,
+    negatives: torch.Tensor,
+    violations: torch.Tensor,
+    grid: GridSpec,
+    *,
+    distance_weight: float = 1.0,
+) -> torch.Tensor:
+    """Max-margin planning loss (module docstring), mean over the batch: the largest of
+    :func:`planning_margins` per sample (same arguments)."""
+    margins = planning_margins(cost_volume, expert_traj, negatives, violations, grid,
+                               distance_weight=distance_weight)
+    return margins.amax(-1).mean()
 
 
 def violation_flags(
@@ -340,12 +397,103 @@ def violations(
     """``v`` of the task loss, ``(N, T)`` float64: the weighted sum of :func:`violation_flags`
     (``violation_lane``, ``violation_drivable``, ``violation_collision``)."""
     cfg = config or LossConfig()
-    f = violation_flags(negatives, labels, cfg)
+    return weighted_violations(violation_flags(negatives, labels, cfg), cfg)
+
+
+def weighted_violations(flags: Mapping[str, np.ndarray], config: LossConfig) -> np.ndarray:
+    """``v`` ``(N, T)`` float64 from :func:`violation_flags`' output (the config's weights)."""
     return (
-        cfg.violation_lane * f["lane"]
-        + cfg.violation_drivable * f["drivable"]
-        + cfg.violation_collision * f["collision"]
+        config.violation_lane * flags["lane"]
+        + config.violation_drivable * flags["drivable"]
+        + config.violation_collision * flags["collision"]
     ).astype(np.float64)
+
+
+# ----------------------------------------------------------------------------- hard negatives
+
+
+class NegativeKind(IntEnum):
+    """Why :func:`choose_negatives` chose a negative (the sample's ``negative_kind``)."""
+
+    RANDOM = 0
+    """Drawn uniformly from what the other tiers left."""
+    COLLISION = 1
+    """Hard: its box overlaps an actor's future box at some step."""
+    OFF_ROAD = 2
+    """Hard: a box corner leaves the drivable area at some step (and no collision)."""
+    NEAR_ACTOR = 3
+    """Passes within ``near_actor_m`` of an actor at some step."""
+
+
+def actor_distances(trajs: np.ndarray, labels: Mapping[str, Any]) -> np.ndarray:
+    """``(N,)`` the smallest centre distance [m] of each trajectory ``(N, T, 3)`` (ego frame) to
+    an actor's future box at the same step (``actor_future_boxes`` where
+    ``actor_future_valid``); inf where no actor is known."""
+    trajs = np.asarray(trajs, np.float64)
+    n, t = trajs.shape[:2]
+    fut = np.asarray(labels.get("actor_future_boxes", np.zeros((0, t, 5))), np.float64)
+    if not fut.size:
+        return np.full(n, np.inf)
+    fut = fut.reshape(-1, fut.shape[-2], 5)
+    if fut.shape[1] != t:
+        raise ValueError(f"labels have {fut.shape[1]} future steps, trajectories {t}")
+    ok = np.asarray(labels["actor_future_valid"], bool).reshape(fut.shape[:2])
+    ok &= np.isfinite(fut).all(-1)
+    d = np.linalg.norm(trajs[:, None, :, :2] - np.where(ok[..., None], fut, 0.0)[None, ..., :2],
+                       axis=-1)  # (N, M, T)
+    return np.where(ok[None], d, np.inf).min((1, 2)) if ok.any() else np.full(n, np.inf)
+
+
+def choose_negatives(
+    flags: Mapping[str, np.ndarray],
+    near_m: np.ndarray,
+    n: int,
+    config: LossConfig,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Which ``n`` of a pool of candidates are a frame's negatives: ``(indices (n,), kinds (n,)
+    int8 NegativeKind)``.
+
+    ``flags``: :func:`violation_flags` of the pool (``(P, T)`` each); ``near_m``: its
+    :func:`actor_distances` ``(P,)``. Tiers, each drawn without replacement uniformly among the
+    pool's candidates not yet chosen:
+
+    1. ``ceil(hard_negative_share * n)`` hard negatives: colliding candidates first, then
+       off-road ones (fewer when the pool has fewer);
+    2. ``ceil(near_actor_share * n)`` candidates within ``near_actor_m`` of an actor;
+    3. the rest uniformly. A pool of exactly ``n`` with both shares 0 is kept as it is, in its
+       order (the negatives before this selection).
+    """
+    p = len(near_m)
+    if p < n:
+        raise ValueError(f"choose_negatives: a pool of {p} candidates cannot give {n} negatives")
+    if p == n and config.hard_negative_share == 0 and config.near_actor_share == 0:
+        return np.arange(n), np.zeros(n, np.int8)
+    collide = flags["collision"].any(1)
+    off_road = flags["drivable"].any(1) & ~collide
+    near = np.asarray(near_m) <= config.near_actor_m
+    free = np.ones(p, bool)
+    chosen: list[np.ndarray] = []
+    kinds: list[np.ndarray] = []
+
+    def draw(candidates: np.ndarray, k: int, kind: NegativeKind) -> int:
+        pick = np.nonzero(candidates & free)[0]
+        if k <= 0 or not len(pick):
+            return 0
+        pick = rng.choice(pick, size=min(k, len(pick)), replace=False)
+        free[pick] = False
+        chosen.append(pick)
+        kinds.append(np.full(len(pick), kind, np.int8))
+        return len(pick)
+
+    k_hard = int(np.ceil(config.hard_negative_share * n - 1e-9))
+    k_hard -= draw(collide, k_hard, NegativeKind.COLLISION)
+    draw(off_road, k_hard, NegativeKind.OFF_ROAD)
+    taken = sum(len(c) for c in chosen)
+    k_near = min(int(np.ceil(config.near_actor_share * n - 1e-9)), n - taken)
+    draw(near, k_near, NegativeKind.NEAR_ACTOR)
+    draw(np.ones(p, bool), n - sum(len(c) for c in chosen), NegativeKind.RANDOM)
+    return np.concatenate(chosen), np.concatenate(kinds)
 
 
 # ----------------------------------------------------------------------------- PnP + total
