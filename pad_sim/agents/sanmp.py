@@ -10,8 +10,10 @@ Data flow (default grid: raster H=160, W=96 at 0.5 m/px):
       -> ``depth`` CrossScaleBlocks, each ``x + A * F(x * A)``      (B, width, H/2, W/2)
       -> down: 3x3 conv stride 2 + BN + ReLU                       (B, feature_width, H/4, W/4)
       -> detection header: cls_logits (B, A_n, H/4, W/4), reg (B, A_n, T+1, 6, H/4, W/4)
-      -> planning header: conv (+ cell position and pooled-scene terms) + 2 deconvs + conv
-         -> cost_volume (B, T, H, W)
+      -> planning header: conv (+ cell position, pooled-scene and ego-motion terms) + 2 deconvs
+         + conv -> cost_volume (B, T, H, W); the pooled scene features are pooled over the
+         attended cells only (``plan_scene_pool="mask"``, new models) or over the whole grid
+         (``"all"``, the shipped weights)
 
 ``backbone="nmp"`` replaces stem + blocks + down by :class:`~pad_sim.agents.nmp.NMPBackbone`.
 
@@ -49,6 +51,12 @@ STATIC_MASKS = ("road", "vehicle", "proximity")
 BACKBONES = ("cross-scale", "nmp")
 BOX_DIM = 6
 """Regression targets per box per step: [dx, dy, log w, log h, sin, cos]."""
+SCENE_POOLS = ("all", "mask", "none")
+"""``ModelConfig.plan_scene_pool``: where the planning header's pooled scene features come from."""
+NEW_MODEL_DEFAULTS = {"plan_scene_pool": "mask"}
+"""ModelConfig values every newly trained model gets (``pad_sim.train.tasks.model_config_for``)
+where the dataclass default must stay the old behaviour, because a stored config (a card's
+``[model]``, a checkpoint's ``model_config``) that lacks the key was trained with it."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -114,6 +122,17 @@ class ModelConfig:
     sees only the backbone features near it: enough for a dense backbone, whose receptive field
     covers the ego, but a static mask leaves far cells with stem features alone, which cannot
     tell how far the cell is from the ego or how fast the ego goes."""
+    plan_scene_pool: str = "all"
+    """Cells the planning header's pooled scene features (``plan_context``) are averaged and
+    max-pooled over, one of ``SCENE_POOLS``: ``"all"``, the whole grid, attended or not: the
+    only version before issue 14, so a stored config without this key means it (every shipped
+    weight); ``"mask"``, only the cells the mask attends (a 1/4-res cell counts if any of its
+    2x2 children at 1/2 res is on; every cell when dense), so the only header inputs that
+    bypass the mask are the cell's position and the ego's own motion; ``"none"``, no pooled
+    term. New training runs get ``"mask"`` (:data:`NEW_MODEL_DEFAULTS`): with ``"all"`` an
+    unattended car still reaches every cell's cost through the pooled features, so a masked
+    model is not limited to what its mask computes, and ``"mask"`` keeps one header for all the
+    models (dense pools over every cell either way), the mask the only difference."""
     plan_ego: bool = True
     """Planning header also takes the ego's own motion state, ``ego_state = (speed [m/s],
     curvature [1/m])`` per frame, through a two-layer 1x1 MLP at every 1/4-res cell of the
@@ -198,6 +217,9 @@ class ModelConfig:
         for name in ("plan_context", "plan_ego"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ModelConfig.{name} must be a bool, got {getattr(self, name)!r}")
+        if self.plan_scene_pool not in SCENE_POOLS:
+            raise ValueError(f"ModelConfig.plan_scene_pool must be one of {SCENE_POOLS}, got "
+                             f"{self.plan_scene_pool!r}")
         if self.plan_ego and not self.plan_context:
             raise ValueError("ModelConfig.plan_ego needs plan_context=True (the cell positions)")
         if len(self.nmp_widths) != 4 or any(int(v) < 1 for v in self.nmp_widths):
@@ -408,7 +430,9 @@ class PlanningHeader(nn.Module):
     With ``cell_xy`` (the ego-frame position of every 1/4-res cell, ``(h, w, 2)`` [m]) the trunk
     output gains two terms before the deconvs, each a two-layer 1x1 MLP: one of the cell's
     position (x, y scaled by ``position_scale_m``) and one of the features average- and
-    max-pooled over the whole grid, broadcast to every cell. With ``ego_state=True`` a third
+    max-pooled over the grid (``scene_pool``: ``"all"`` cells, the cells the ``mask`` passed to
+    forward attends, ``"mask"``, or no such term, ``"none"``), broadcast to every cell. With
+    ``ego_state=True`` a third
     one takes, per cell, the ego's speed and curvature (the ``ego_state`` ``(B, 2)`` passed to
     forward) and the cell's offsets from the constant-velocity poses (:meth:`ego_features`). Their
     last layers start at zero, so a header initialised from one without them computes the same
@@ -427,8 +451,13 @@ class PlanningHeader(nn.Module):
         speed_scale_mps: float = 20.0,
         curvature_scale_m: float = 10.0,
         offset_scale_m: float = 8.0,
+        scene_pool: str = "all",
     ) -> None:
         super().__init__()
+        if scene_pool not in SCENE_POOLS:
+            raise ValueError(f"PlanningHeader: scene_pool must be one of {SCENE_POOLS}, got "
+                             f"{scene_pool!r}")
+        self.scene_pool = scene_pool
         w2, w4 = max(width // 2, 1), max(width // 4, 1)
         self.net = nn.Sequential(
             ConvBNReLU(in_channels=in_channels, out_channels=width),
@@ -447,7 +476,7 @@ class PlanningHeader(nn.Module):
             xy = torch.from_numpy(np.asarray(cell_xy, np.float32) / position_scale_m)
             self.register_buffer("cell_xy", xy.permute(2, 0, 1)[None], persistent=False)
             self.position = _mlp(2, width)
-            self.scene = _mlp(2 * in_channels, width)
+            self.scene = _mlp(2 * in_channels, width) if scene_pool != "none" else None
         if ego_state:
             times = torch.as_tensor(PLAN_DT_S * np.arange(1, horizon + 1), dtype=torch.float32)
             self.register_buffer("times_s", times, persistent=False)
@@ -457,9 +486,11 @@ class PlanningHeader(nn.Module):
             self.offset_scale_m = offset_scale_m
             self.ego = _mlp(4 + 2 * horizon, width)
 
-    def forward(self, x: torch.Tensor, ego_state: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, ego_state: torch.Tensor | None = None,
+                mask: torch.Tensor | None = None) -> torch.Tensor:
         """``x`` the features; ``ego_state`` ``(B, 2)`` (speed [m/s], curvature [1/m]), required
-        exactly when the header was built with ``ego_state=True``."""
+        exactly when the header was built with ``ego_state=True``; ``mask`` ``(B, 1, H/2,
+        W/2)`` the backbone's mask (None when dense), which ``scene_pool="mask"`` pools under."""
         if ego_state is None and self.ego is not None:
             raise ValueError(
                 "PlanningHeader: plan_ego needs ego_state (B, 2) = (speed [m/s], curvature [1/m])"
@@ -468,9 +499,10 @@ class PlanningHeader(nn.Module):
             raise ValueError("PlanningHeader was built without ego_state")
         h = self.net[0](x)
         if self.position is not None:
-            pooled = torch.cat([x.mean((2, 3), keepdim=True), x.amax((2, 3), keepdim=True)], 1)
             xy = self.cell_xy.to(h.dtype)
-            h = h + self.position(xy) + self.scene(pooled)
+            h = h + self.position(xy)
+            if self.scene is not None:
+                h = h + self.scene(self.pooled(x, mask))
             if self.ego is not None:
                 if ego_state.shape != (x.shape[0], 2) or not torch.isfinite(ego_state).all():
                     raise ValueError(
@@ -479,6 +511,20 @@ class PlanningHeader(nn.Module):
                     )
                 h = h + self.ego(self.ego_features(ego_state).to(h.dtype))
         return self.net[1:](h)
+
+    def pooled(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """``(B, 2 Fc, 1, 1)``: the features ``x`` ``(B, Fc, h, w)`` averaged and max-pooled over
+        every cell (``scene_pool="all"``, or no mask) or over the cells ``mask`` ``(B, 1, 2h,
+        2w)`` attends (max-pooled 2x2 to the features' resolution; a frame with no attended
+        cell pools to 0). The masked mean is ``sum(A x) / sum(A)``, so a learned mask's
+        straight-through gradient reaches it."""
+        if self.scene_pool == "all" or mask is None:
+            return torch.cat([x.mean((2, 3), keepdim=True), x.amax((2, 3), keepdim=True)], 1)
+        a = F.adaptive_max_pool2d(mask, x.shape[-2:]).to(x.dtype)  # (B, 1, h, w)
+        mean = (x * a).sum((2, 3), keepdim=True) / a.sum((2, 3), keepdim=True).clamp_min(1.0)
+        peak = torch.where(a > 0, x, torch.full_like(x, -math.inf)).amax((2, 3), keepdim=True)
+        peak = torch.where(torch.isfinite(peak), peak, torch.zeros_like(peak))
+        return torch.cat([mean, peak], 1)
 
     def ego_features(self, ego_state: torch.Tensor) -> torch.Tensor:
         """``(B, 4 + 2T, h, w)`` float32 input of the ``ego`` MLP at every 1/4-res cell: cell
@@ -610,6 +656,7 @@ class SANMP(nn.Module):
             speed_scale_mps=c.plan_speed_scale_mps,
             curvature_scale_m=c.plan_curvature_scale_m,
             offset_scale_m=c.plan_offset_scale_m,
+            scene_pool=c.plan_scene_pool,
         )
         self.generator: torch.Generator | None = None
         """Optional generator for the Gumbel noise (reproducible training); None = torch default."""
@@ -721,7 +768,7 @@ class SANMP(nn.Module):
         return {
             "cls_logits": cls_logits,
             "reg": reg,
-            "cost_volume": self.planning(feats, ego),
+            "cost_volume": self.planning(feats, ego, mask),
             "attention_logits": logits,
             "mask": mask,
         }

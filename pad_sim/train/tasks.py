@@ -69,13 +69,15 @@ def attention_noise(step: int, steps: int, end: float) -> float:
 def model_config_for(args: Any, spec: Any) -> Any:
     """The ``ModelConfig`` of ``args.agent`` for rasters of ``spec`` (a
     :class:`~pad_sim.train.dataset.RasterSpec`; ``--model`` overrides the
-    keys the agent's registry entry does not fix)."""
+    keys the agent's registry entry does not fix). A new model starts from
+    :data:`pad_sim.agents.sanmp.NEW_MODEL_DEFAULTS` (e.g. ``plan_scene_pool="mask"``; the
+    dataclass default stays what a stored config without the key was trained with)."""
     from pad_sim.agents.registry import LEARNED
-    from pad_sim.agents.sanmp import ModelConfig
+    from pad_sim.agents.sanmp import NEW_MODEL_DEFAULTS, ModelConfig
 
     fixed = LEARNED[args.agent].model_keys
     base = {"in_channels": len(spec.channel_names), "channel_names": list(spec.channel_names),
-            "grid": to_dict(spec.grid), **fixed}
+            "grid": to_dict(spec.grid), **NEW_MODEL_DEFAULTS, **fixed}
     overrides = parse_overrides(args.model)
     clash = set(fixed) & set(overrides)
     if clash:

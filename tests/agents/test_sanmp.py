@@ -317,3 +317,101 @@ def test_plan_ego_offsets_are_from_the_samplers_constant_velocity_arc(speed, cur
                                atol=2e-5)
     np.testing.assert_allclose(cv_y.numpy(), np.broadcast_to(arc[:, 1:2, None], cv_y.shape),
                                atol=2e-5)
+
+
+# ----------------------------------------------------------------------------- plan_scene_pool
+
+
+def _far_change_model(pool: str) -> tuple[SANMP, torch.Tensor, torch.Tensor]:
+    """A proximity-mask SA-NMP on a 64 x 32 grid (ego at row 48, disc of 3 m) whose pooled-scene
+    and position terms are switched on, and two rasters that differ only in rows 0-11 (x > 18 m,
+    far outside the disc and the attended cells' receptive field)."""
+    from pad_sim.grid import GridSpec
+
+    grid = GridSpec(x_min_m=-8.0, x_max_m=24.0, y_half_m=8.0, resolution_m=0.5)
+    cfg = tiny_config(grid=grid, mask="proximity", proximity_radius_m=3.0, plan_scene_pool=pool)
+    torch.manual_seed(0)
+    model = SANMP(config=cfg).eval()
+    for mlp in (model.planning.position, model.planning.scene):
+        if mlp is not None:
+            torch.nn.init.normal_(mlp[2].weight, 0.0, 0.5)
+    g = torch.Generator().manual_seed(1)
+    x = torch.rand(1, 7, 64, 32, generator=g)
+    y = x.clone()
+    y[:, :, :12] = 3.0 * torch.rand(1, 7, 12, 32, generator=g)
+    return model, x, y
+
+
+@pytest.mark.parametrize(("pool", "invariant"), [("mask", True), ("none", True), ("all", False)])
+def test_unattended_cells_reach_attended_costs_only_through_the_old_whole_grid_pool(
+        pool: str, invariant: bool) -> None:
+    model, x, y = _far_change_model(pool)
+    with torch.no_grad():
+        ox, oy = model(x), model(y)
+    mask = ox["mask"]  # (1, 1, 32, 16), the same for both rasters
+    torch.testing.assert_close(oy["mask"], mask, rtol=0, atol=0)
+    assert mask[..., :6, :].eq(0).all() and mask.sum() > 0  # the changed rows are unattended
+    attended = mask.repeat_interleave(2, 2).repeat_interleave(2, 3)[0, 0].bool()  # (64, 32)
+    diff = (ox["cost_volume"] - oy["cost_volume"]).abs()[0][:, attended]  # (T, cells)
+    if invariant:
+        assert float(diff.max()) <= 1e-6
+    else:
+        assert float(diff.max()) > 1e-3
+    # the unattended changed cells' own costs do change, in every variant (their stem features)
+    assert float((ox["cost_volume"] - oy["cost_volume"]).abs()[0, :, :8].max()) > 1e-3
+
+
+def test_masked_pooling_known_answer() -> None:
+    cfg = tiny_config(plan_scene_pool="mask")
+    head = PlanningHeader(in_channels=8, width=8, horizon=6, cell_xy=head_cell_centres(cfg),
+                          scene_pool="mask")
+    x = torch.rand(2, 8, 8, 8, generator=torch.Generator().manual_seed(0))
+    mask = torch.zeros(2, 1, 16, 16)
+    mask[0, 0, 3, 5] = 1.0  # -> 1/4 cell (1, 2)
+    mask[0, 0, 10:12, 0:4] = 1.0  # -> 1/4 cells (5, 0), (5, 1)
+    cells = [(1, 2), (5, 0), (5, 1)]
+    got = head.pooled(x, mask)
+    sel = torch.stack([x[0, :, r, c] for r, c in cells], -1)  # (8, 3)
+    torch.testing.assert_close(got[0, :8, 0, 0], sel.mean(-1))
+    torch.testing.assert_close(got[0, 8:, 0, 0], sel.amax(-1))
+    assert got[1].abs().max() == 0  # frame 1 attends nothing: pooled features 0
+    # no mask (dense) or scene_pool="all": the whole grid, as before
+    whole = torch.cat([x.mean((2, 3), keepdim=True), x.amax((2, 3), keepdim=True)], 1)
+    torch.testing.assert_close(head.pooled(x, None), whole, rtol=0, atol=0)
+    head.scene_pool = "all"
+    torch.testing.assert_close(head.pooled(x, mask), whole, rtol=0, atol=0)
+    # a learned mask's straight-through gradient reaches the masked mean
+    m = mask.clone().requires_grad_(True)
+    head.scene_pool = "mask"
+    head.pooled(x, m)[:, :8].sum().backward()
+    assert m.grad is not None and m.grad.abs().sum() > 0
+
+
+def test_a_dense_model_is_the_same_under_every_scene_pool_but_none() -> None:
+    x = torch.rand(2, 7, 32, 32, generator=torch.Generator().manual_seed(3))
+    outs = {}
+    for pool in ("all", "mask"):
+        torch.manual_seed(0)
+        model = SANMP(config=tiny_config(mask="none", plan_scene_pool=pool)).eval()
+        torch.nn.init.normal_(model.planning.scene[2].weight, 0.0, 0.5)
+        outs[pool] = model(x)["cost_volume"]
+    torch.testing.assert_close(outs["mask"], outs["all"], rtol=0, atol=0)
+
+
+def test_scene_pool_key_defaults_to_the_old_behaviour_for_stored_configs() -> None:
+    from pad_sim.agents.learned import AGENTS_DIR, load_card
+    from pad_sim.agents.sanmp import NEW_MODEL_DEFAULTS, SCENE_POOLS
+
+    stored = to_dict(tiny_config())
+    del stored["plan_scene_pool"]  # a card or checkpoint from before the key
+    assert from_mapping(ModelConfig, stored).plan_scene_pool == "all"
+    assert NEW_MODEL_DEFAULTS["plan_scene_pool"] == "mask" and "mask" in SCENE_POOLS
+    cards = sorted(AGENTS_DIR.glob("*/v*.toml"))
+    assert cards
+    for path in cards:  # every shipped version pools over the whole grid, as it was trained
+        assert load_card(path).model.plan_scene_pool == "all", path
+    with pytest.raises(ValueError, match="plan_scene_pool"):
+        tiny_config(plan_scene_pool="attended")
+    none = SANMP(config=tiny_config(plan_scene_pool="none"))
+    assert none.planning.scene is None
+    assert not any(k.startswith("planning.scene.") for k in none.state_dict())

@@ -220,3 +220,20 @@ def test_hard_negative_config_is_checked_by_name():
         with pytest.raises(ValueError, match=name):
             LossConfig(**kw)
 
+
+# ----------------------------------------------------------------------------- new-model defaults
+
+
+def test_new_training_pools_the_scene_under_the_mask_unless_told(tiny_logs):
+    from types import SimpleNamespace
+
+    from pad_sim.train.dataset import raster_spec, split_logs
+    from pad_sim.train.tasks import model_config_for
+
+    paths, _ = split_logs(tiny_logs, 5)
+    spec = raster_spec(paths)
+    new = model_config_for(SimpleNamespace(agent="sa-nmp", model=()), spec)
+    assert new.plan_scene_pool == "mask"
+    old = model_config_for(SimpleNamespace(agent="sa-nmp", model=('plan_scene_pool="all"',)),
+                           spec)
+    assert old.plan_scene_pool == "all"
