@@ -267,6 +267,77 @@ def negative_violations(negatives: np.ndarray, labels: dict[str, Any], loss_conf
     return np.asarray(losses.violations(negatives, labels, loss_config), dtype=np.float64)
 
 
+def without_actors(log: EpisodeLog) -> EpisodeLog:
+    """``log`` with every other vehicle deleted (only the ego valid): what
+    ``benchmarks/cost_diagnostics.py`` observes for the with-vs-without-actors rise (LiDAR,
+    history and labels all lose them)."""
+    import dataclasses
+
+    valid = log.valid.copy()
+    valid[:, 1:] = False
+    return dataclasses.replace(log, valid=valid)
+
+
+@dataclass(frozen=True)
+class DiagnosticFrames:
+    """A fixed set of K validation frames for the cost-volume diagnostics
+    (:mod:`pad_sim.cost_diagnostics`; :func:`diagnostic_frames`)."""
+
+    frames: tuple[tuple[str, int], ...]
+    """(log path, simulation step) of each frame."""
+    raster: np.ndarray
+    """``(K, C, H, W)`` float32, the observation as the dataset makes it."""
+    raster_without_actors: np.ndarray
+    """``(K, C, H, W)`` float32, the same frame observed with every other vehicle deleted
+    (:func:`without_actors`)."""
+    ego_state: np.ndarray
+    """``(K, 2)`` float32 (speed [m/s], curvature [1/m]), the planning header's input."""
+    actors: np.ndarray
+    """``(K, T, H, W)`` bool, pixels inside the actors' future boxes (where known) at each step
+    (:func:`pad_sim.cost_diagnostics.box_cells`)."""
+    road: np.ndarray
+    """``(K, H, W)`` bool, the raster's ``drivable`` channel > 0.5."""
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+
+def diagnostic_frames(ds: FrameDataset, k: int) -> DiagnosticFrames | None:
+    """``k`` frames of ``ds`` spread evenly over it (the first, the last and between; all of
+    them when it has fewer), observed with and without the other vehicles. None when ``k`` is 0
+    or ``ds`` is empty."""
+    from pad_sim import cost_diagnostics as cd
+    from pad_sim.envs import frames
+    from pad_sim.sampler import ego_motion
+
+    if k <= 0 or len(ds) == 0:
+        return None
+    picks = np.unique(np.linspace(0, len(ds) - 1, min(k, len(ds))).round().astype(int))
+    rows: dict[str, list[Any]] = {"raster": [], "empty": [], "ego": [], "actors": [], "road": []}
+    where = []
+    for i in picks:
+        path, step = ds.frame(int(i))
+        log = load(path)
+        cfg = env_config_of(log)
+        obs, info = frames.observe(log, step, cfg, frames.FrameCache())
+        obs0, _ = frames.observe(without_actors(log), step, cfg, frames.FrameCache())
+        labels = info["labels"]
+        boxes = np.asarray(labels["actor_future_boxes"], np.float64).reshape(-1, PLAN_STEPS, 5)
+        ok = np.asarray(labels["actor_future_valid"], bool).reshape(boxes.shape[:2])
+        boxes = np.where(ok[..., None], boxes, np.nan)
+        names = list(info.get("channel_names") or frames.channel_names(cfg))
+        rows["raster"].append(np.asarray(obs, np.float32))
+        rows["empty"].append(np.asarray(obs0, np.float32))
+        rows["ego"].append(np.array(ego_motion(info), np.float32))
+        rows["actors"].append(cd.box_cells(boxes, cfg.grid))
+        rows["road"].append(np.asarray(obs[names.index("drivable")]) > 0.5)
+        where.append((str(path), int(step)))
+    return DiagnosticFrames(
+        frames=tuple(where), raster=np.stack(rows["raster"]),
+        raster_without_actors=np.stack(rows["empty"]), ego_state=np.stack(rows["ego"]),
+        actors=np.stack(rows["actors"]), road=np.stack(rows["road"]))
+
+
 def collate(samples: list[dict[str, Any]]) -> dict[str, torch.Tensor]:
     """Stack samples into a batch: every key becomes a tensor with a leading batch axis."""
     if not samples:

@@ -38,7 +38,15 @@ from pad_sim.train.checkpoint import (
     restore_model,
     save_checkpoint,
 )
-from pad_sim.train.dataset import FrameDataset, RasterSpec, collate, raster_spec, split_logs
+from pad_sim.train.dataset import (
+    DiagnosticFrames,
+    FrameDataset,
+    RasterSpec,
+    collate,
+    diagnostic_frames,
+    raster_spec,
+    split_logs,
+)
 from pad_sim.train.tasks import Task, attention_noise, parse_overrides
 
 AGENTS = tuple(LEARNED)
@@ -57,7 +65,8 @@ class TrainArgs:
     """What to train: a pad_sim.agents.registry.LEARNED name (dense, sa-nmp, road-mask,
     vehicle-mask, proximity-mask, nmp, vehicle-seg)."""
     out: str
-    """Run folder: last.pt (checkpoint), train.jsonl (metrics), tb/ (TensorBoard)."""
+    """Run folder: last.pt (checkpoint), train.jsonl (metrics), tb/ (TensorBoard; tag
+    train/<key> or val/<key> for each metric), diagnostic_frames.json."""
     logs: str = field(default="data/logs", metadata={"aliases": ("--expert-logs",)})
     """Folder of expert EpisodeLog .npz files (python -m pad_sim.envs.record ...). Under torchrun
     (Python 3.11) spell it --expert-logs: torchrun's own parser takes --logs for --logs-specs."""
@@ -101,6 +110,11 @@ class TrainArgs:
     log; ``python -m pad_sim.train.export --evaluate`` scores the whole validation split."""
     val_every: int = 0
     """Evaluate every N steps (0 = only at the end)."""
+    diag_frames: int = 8
+    """Validation frames (fixed, spread evenly over the validation frames) on which every
+    validation also measures whether the cost volume sees the other cars
+    (pad_sim.cost_diagnostics: val_diag_actor_pct, val_diag_offroad_pct, val_diag_actor_rise_sd;
+    rank 0; listed in <out>/diagnostic_frames.json). 0 = off."""
     checkpoint_every: int = 100
     """Write <out>/last.pt every N steps (and at the end)."""
     log_every: int = 10
@@ -121,7 +135,8 @@ class TrainArgs:
         for name in ("steps", "batch_size", "checkpoint_every", "log_every", "val_every_nth_seed"):
             if getattr(self, name) < 1:
                 raise ValueError(f"TrainArgs.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("workers", "threads", "val_batches", "val_every", "max_train_frames"):
+        for name in ("workers", "threads", "val_batches", "val_every", "max_train_frames",
+                     "diag_frames"):
             if getattr(self, name) < 0:
                 raise ValueError(f"TrainArgs.{name} must be >= 0, got {getattr(self, name)}")
         if not self.lr > 0:
@@ -207,6 +222,19 @@ def _rng_state(gen: torch.Generator) -> dict[str, torch.Tensor]:
     return {"data": gen.get_state(), "torch": torch.get_rng_state()}
 
 
+def diagnose(task: Task, frames: DiagnosticFrames | None) -> dict[str, float]:
+    """The task's cost-volume diagnostics on ``frames`` (``val_diag_*`` keys; the model in eval
+    mode, no grad, fp32, back in train mode after)."""
+    if frames is None:
+        return {}
+    model = task.model
+    model.eval()
+    with torch.no_grad():
+        out = task.diagnostics(model, frames)
+    model.train()
+    return {f"val_{k}": v for k, v in out.items()}
+
+
 def evaluate(task: Task, loader: DataLoader | None, batches: int, fast: Any = None,
              d: Dist | None = None) -> dict[str, float]:
     """Mean validation metrics over ``batches`` batches (``val_*`` keys), averaged over ranks.
@@ -246,6 +274,8 @@ class _Run:
     val_logs: list[Path]
     start_step: int = 0
     resumed: dict[str, Any] | None = None
+    diag: DiagnosticFrames | None = None
+    """Rank 0's fixed validation frames of the cost-volume diagnostics."""
 
     @property
     def model(self) -> torch.nn.Module:
@@ -271,6 +301,13 @@ def train(args: TrainArgs) -> dict[str, Any]:
     params = [p for p in run.model.parameters() if p.requires_grad]
     optimizer, scheduler, data_gen = _optimizer(run, params)
     train_ds, train_loader, val_ds, val_loader = _loaders(run, data_gen)
+    if d.main and run.val_logs and args.diag_frames:
+        spread = FrameDataset(run.val_logs, num_negatives=1, seed=args.seed, with_negatives=False,
+                              max_frames=args.diag_frames)  # evenly over every validation log
+        run.diag = diagnostic_frames(spread, args.diag_frames)
+        if run.diag is not None:
+            (run.out / "diagnostic_frames.json").write_text(json.dumps(
+                [{"log": p, "step": s} for p, s in run.diag.frames], indent=1))
     ddp_model: torch.nn.Module = run.model
     if d.world > 1:
         ddp_model = torch.nn.parallel.DistributedDataParallel(
@@ -422,9 +459,14 @@ class _Recorder:
         if not run.d.main:
             return self
         if args.tensorboard:
-            from torch.utils.tensorboard import SummaryWriter
-
-            self.writer = SummaryWriter(str(run.out / "tb"), purge_step=run.start_step or None)
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError as e:  # tensorboard is a dependency, but training need not fail
+                print(f"[train] warning: no TensorBoard scalars ({e}); train.jsonl only",
+                      file=sys.stderr)
+            else:
+                self.writer = SummaryWriter(str(run.out / "tb"),
+                                            purge_step=run.start_step or None)
         self.file = (run.out / "train.jsonl").open("a")
         if args.progress:
             from tqdm import tqdm
@@ -465,7 +507,12 @@ def _optimise(run: _Run, ddp_model: torch.nn.Module, params, optimizer, schedule
     end a full validation, the last record and the last checkpoint. Returns (final metrics,
     step)."""
     args, d, task = run.args, run.d, run.task
-    evaluate_now = lambda: evaluate(task, val_loader, args.val_batches, d=d)  # noqa: E731
+    def evaluate_now() -> dict[str, float]:
+        metrics = evaluate(task, val_loader, args.val_batches, d=d)
+        if d.main:
+            metrics.update(diagnose(task, run.diag))
+        return metrics
+
     # epochs consumed so far, so a resumed run continues the same data order
     batches = _infinite(train_loader, run.start_step // len(train_loader))
     last: dict[str, float] = {}

@@ -24,6 +24,11 @@ of the predicted cost volume), never a candidate set that holds the expert. ``pl
 candidates cheaper than the expert's own trajectory; ``cv_l2_3s_m``: the sampler's anchor 0
 (straight at constant speed) vs the expert, a reference; and the mask's ``sparsity``. The
 network runs in fp32 for validation, as at inference.
+
+Cost-volume diagnostics (:func:`cost_diagnostics`, :meth:`Task.diagnostics`): on a fixed set of
+validation frames (:func:`pad_sim.train.dataset.diagnostic_frames`), does the cost volume see
+the other cars? The median percentile of the cost at the actors' future boxes among road cells,
+of the off-road cells, and the rise at the actors' boxes against the same frames without them.
 """
 
 from __future__ import annotations
@@ -129,6 +134,37 @@ def planning_metrics(cost_volumes: torch.Tensor, ego_motion: torch.Tensor, exper
             "expert_rank_frac": float(np.mean(rank)), "cv_l2_3s_m": float(np.mean(cv))}
 
 
+def cost_diagnostics(cost_with: np.ndarray, cost_without: np.ndarray, frames: Any
+                     ) -> dict[str, float]:
+    """Medians over frames of :mod:`pad_sim.cost_diagnostics` (what
+    ``benchmarks/cost_diagnostics.py`` reports): ``diag_actor_pct`` (percentile of the cost at
+    the actors' future boxes among road cells), ``diag_offroad_pct`` (the off-road cells'
+    percentile) and ``diag_actor_rise_sd`` (rise of the cost at the actors' boxes from the
+    frame without them, in road-cost SDs). The actor values are over the frames that have
+    actor cells; a value with no frame to take it from is left out (not NaN).
+
+    ``cost_with`` / ``cost_without`` ``(K, T, H, W)``: the cost volumes of ``frames`` (a
+    :class:`~pad_sim.train.dataset.DiagnosticFrames`) and of the same frames without actors.
+    """
+    from pad_sim import cost_diagnostics as cd
+
+    rows: dict[str, list[float]] = {"diag_actor_pct": [], "diag_offroad_pct": [],
+                                    "diag_actor_rise_sd": []}
+    for k in range(len(frames)):
+        cost, cost0 = np.asarray(cost_with[k], np.float64), np.asarray(cost_without[k], np.float64)
+        actors, road = frames.actors[k], frames.road[k]
+        rows["diag_offroad_pct"].append(cd.offroad_percentile(cost, road))
+        if actors.any():
+            rows["diag_actor_pct"].append(cd.actor_percentile(cost, actors, road))
+            rows["diag_actor_rise_sd"].append(cd.actor_sensitivity(cost, cost0, actors, road))
+    out = {}
+    for key, vals in rows.items():
+        vals = [v for v in vals if np.isfinite(v)]
+        if vals:
+            out[key] = float(np.median(vals))
+    return out
+
+
 @dataclass
 class Task:
     """A trainable network with its per-frame targets, training step and validation metrics.
@@ -183,6 +219,11 @@ class Task:
         """Validation losses and metrics of one batch (model in eval mode, no grad, fp32)."""
         raise NotImplementedError
 
+    def diagnostics(self, model: nn.Module, frames: Any) -> dict[str, float]:
+        """Cost-volume diagnostics on fixed validation frames (:func:`cost_diagnostics`; model in
+        eval mode, no grad, fp32); ``{}`` for a network without a cost volume."""
+        return {}
+
 
 @dataclass
 class PlannerTask(Task):
@@ -212,6 +253,17 @@ class PlannerTask(Task):
         mask = out.get("mask")
         metrics["sparsity"] = 0.0 if mask is None else float(1 - mask.float().mean())
         return metrics
+
+    def diagnostics(self, model: nn.Module, frames: Any) -> dict[str, float]:
+        if frames is None or len(frames) == 0:
+            return {}
+        ego = torch.from_numpy(frames.ego_state)
+        volumes = []
+        for raster in (frames.raster, frames.raster_without_actors):
+            batch = {"raster": torch.from_numpy(raster), "ego_state": ego}
+            out = self.forward(model, batch, autocast=False, channels_last=False)
+            volumes.append(out["cost_volume"].detach().double().cpu().numpy())
+        return cost_diagnostics(volumes[0], volumes[1], frames)
 
 
 @dataclass

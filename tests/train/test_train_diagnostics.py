@@ -1,0 +1,109 @@
+"""Issue 14.4: the cost-volume diagnostics (pad_sim.cost_diagnostics) at every validation, in
+TensorBoard and train.jsonl, equal to the diagnostics computed directly on the same frames; and
+training without TensorBoard."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from train_fixtures import TINY_LOSS, TINY_MODEL
+
+from pad_sim import cost_diagnostics as cd
+from pad_sim.agents.sanmp import SANMP, ModelConfig
+from pad_sim.config import REPO_ROOT, from_mapping
+from pad_sim.train.checkpoint import load_checkpoint
+
+TAGS = ("val/diag_actor_pct", "val/diag_offroad_pct", "val/diag_actor_rise_sd")
+TINY = ["--batch-size", "2", "--workers", "0", "--threads", "1", "--val-batches", "1",
+        "--log-every", "1", "--no-progress", *sum((["--model", m] for m in TINY_MODEL), []),
+        *sum((["--loss", m] for m in TINY_LOSS), [])]
+
+
+def _train(cmd_prefix: list[str], tiny_logs: Path, out: Path, *extra: str):
+    return subprocess.run(
+        [*cmd_prefix, "--agent", "sa-nmp", "--logs", str(tiny_logs), "--out", str(out),
+         "--steps", "3", "--val-every", "2", "--diag-frames", "4", *TINY, *extra],
+        capture_output=True, text=True, cwd=REPO_ROOT, timeout=300)
+
+
+def _direct(ckpt_path: Path, frames: list[dict]) -> dict[str, float]:
+    """The diagnostics of the checkpoint's model on the listed frames, computed here from the
+    logs: observe, the same frame with every other vehicle deleted, pad_sim.cost_diagnostics."""
+    from pad_sim.envs import frames as F
+    from pad_sim.episode_log import load
+    from pad_sim.train.dataset import env_config_of
+
+    ckpt = load_checkpoint(ckpt_path)
+    model = SANMP(config=from_mapping(ModelConfig, ckpt["model_config"]))
+    model.load_state_dict(ckpt["model"])
+    model.eval()
+    rows = {"actor": [], "offroad": [], "rise": []}
+    for fr in frames:
+        log = load(fr["log"])
+        cfg = env_config_of(log)
+        valid = log.valid.copy()
+        valid[:, 1:] = False
+        empty = dataclasses.replace(log, valid=valid)
+        obs, info = F.observe(log, fr["step"], cfg, F.FrameCache())
+        obs0, _ = F.observe(empty, fr["step"], cfg, F.FrameCache())
+        ego = torch.tensor([[info["ego_speed_mps"], info.get("ego_curvature_1pm", 0.0)]],
+                           dtype=torch.float32)
+        with torch.no_grad():
+            cost, cost0 = (model(torch.from_numpy(np.asarray(o, np.float32))[None],
+                                 ego_state=ego)["cost_volume"][0].double().numpy()
+                           for o in (obs, obs0))
+        road = obs[list(info["channel_names"]).index("drivable")] > 0.5
+        lab = info["labels"]
+        boxes = np.where(np.asarray(lab["actor_future_valid"])[..., None],
+                         np.asarray(lab["actor_future_boxes"], np.float64), np.nan)
+        actors = cd.box_cells(boxes, cfg.grid)
+        rows["offroad"].append(cd.offroad_percentile(cost, road))
+        if actors.any():
+            rows["actor"].append(cd.actor_percentile(cost, actors, road))
+            rows["rise"].append(cd.actor_sensitivity(cost, cost0, actors, road))
+    return {f"val/diag_{k}": float(np.median(rows[v])) for k, v in
+            (("actor_pct", "actor"), ("offroad_pct", "offroad"), ("actor_rise_sd", "rise"))}
+
+
+def test_validation_writes_the_cost_diagnostics_to_tensorboard_and_jsonl(tiny_logs, tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    out = tmp_path / "run"
+    r = _train([sys.executable, "-m", "pad_sim.train"], tiny_logs, out)
+    assert r.returncode == 0, r.stderr[-3000:]
+    frames = json.loads((out / "diagnostic_frames.json").read_text())
+    assert len(frames) == 4 and {Path(f["log"]).name for f in frames} == {"highway_004.npz"}
+    acc = EventAccumulator(str(out / "tb"))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    assert set(TAGS) <= tags and {"train/loss", "val/plan_l2_3s_m"} <= tags
+    # validations at step 2 (val_every) and at the end (step 3, the weights of last.pt)
+    assert [e.step for e in acc.Scalars(TAGS[0])] == [2, 3]
+    direct = _direct(out / "last.pt", frames)
+    lines = [json.loads(x) for x in (out / "train.jsonl").read_text().splitlines()]
+    for tag in TAGS:
+        logged = acc.Scalars(tag)[-1].value  # float32 in the event file
+        assert logged == pytest.approx(direct[tag], rel=1e-4, abs=1e-4), tag
+        key = tag.replace("/", "_", 1)
+        assert lines[-1][key] == pytest.approx(direct[tag], rel=1e-6, abs=1e-9), key
+    assert 0 <= direct["val/diag_actor_pct"] <= 100 and 0 <= direct["val/diag_offroad_pct"] <= 100
+
+
+def test_training_runs_without_tensorboard_with_a_one_line_warning(tiny_logs, tmp_path):
+    out = tmp_path / "run"
+    hide = ("import runpy, sys; sys.modules['torch.utils.tensorboard'] = None; "
+            "sys.argv[0] = 'pad_sim.train'; runpy.run_module('pad_sim.train', run_name='__main__')")
+    r = _train([sys.executable, "-c", hide], tiny_logs, out, "--diag-frames", "0")
+    assert r.returncode == 0, r.stderr[-3000:]
+    warnings = [x for x in r.stderr.splitlines() if "warning" in x]
+    assert len(warnings) == 1 and "TensorBoard" in warnings[0]
+    assert not (out / "tb").exists() and (out / "last.pt").exists()
+    last = json.loads((out / "train.jsonl").read_text().splitlines()[-1])
+    assert "val_loss" in last and not any(k.startswith("val_diag") for k in last)
