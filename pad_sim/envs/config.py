@@ -2,7 +2,8 @@
 
 ``make_config(scenario, **overrides)`` reads the scenario's preset and applies the overrides;
 unknown scenarios and unknown keys raise ``ValueError`` naming them (highway-env would silently
-ignore a typo). Nested tables (``grid``, ``lidar``, ``drivers``) take nested mappings.
+ignore a typo). Nested tables (``grid``, ``lidar``, ``drivers``, ``ego_perturbation``) take
+nested mappings.
 """
 
 from __future__ import annotations
@@ -10,6 +11,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
+
+import numpy as np
 
 from pad_sim.config import data_dir, from_mapping, load_toml, merge, to_dict
 from pad_sim.grid import GridSpec
@@ -43,6 +46,52 @@ class DriverMix:
         """Normalised (idm, aggressive, defensive)."""
         total = self.idm + self.aggressive + self.defensive
         return (self.idm / total, self.aggressive / total, self.defensive / total)
+
+
+@dataclass(frozen=True)
+class EgoPerturbation:
+    """Reset-time perturbation of the ego's start (recovery demonstrations), off by default.
+
+    At reset (reactive traffic only) the ego is moved off its lane centre by ``lateral_m * u1``,
+    turned by ``heading_rad * u2`` relative to its lane and its speed is multiplied by a factor
+    drawn in ``[speed_scale_min, speed_scale_max]``, with ``u1, u2`` uniform in ``[-1, 1]``
+    drawn from the episode seed on a stream of their own (the scene, the traffic and an
+    unperturbed episode are unchanged). Where the perturbed box would cross a solid line, leave
+    the drivable area or overlap a vehicle, the lateral and heading offsets are halved (up to
+    three times, then dropped). The applied values are in the log's ``meta["perturbation"]``.
+    """
+
+    lateral_m: float = 0.0
+    """Largest lateral offset from the lane centre [m]."""
+    heading_rad: float = 0.0
+    """Largest heading offset relative to the lane [rad]."""
+    speed_scale_min: float = 1.0
+    """Smallest factor on the initial speed."""
+    speed_scale_max: float = 1.0
+    """Largest factor on the initial speed."""
+
+    def __post_init__(self) -> None:
+        for name in ("lateral_m", "heading_rad", "speed_scale_min", "speed_scale_max"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
+                raise ValueError(f"EgoPerturbation.{name} must be a finite number, got {v!r}")
+        if not 0 <= self.lateral_m <= 2.0:
+            raise ValueError(
+                f"EgoPerturbation.lateral_m must be in [0, 2] m (half a lane), "
+                f"got {self.lateral_m}")
+        if not 0 <= self.heading_rad <= 0.5:
+            raise ValueError(
+                f"EgoPerturbation.heading_rad must be in [0, 0.5] rad, got {self.heading_rad}")
+        if not 0 < self.speed_scale_min <= self.speed_scale_max <= 2.0:
+            raise ValueError(
+                "EgoPerturbation speed scales must satisfy 0 < speed_scale_min <= "
+                f"speed_scale_max <= 2, got speed_scale_min={self.speed_scale_min}, "
+                f"speed_scale_max={self.speed_scale_max}")
+
+    @property
+    def enabled(self) -> bool:
+        return (self.lateral_m > 0 or self.heading_rad > 0
+                or self.speed_scale_min != 1.0 or self.speed_scale_max != 1.0)
 
 
 @dataclass(frozen=True)
@@ -89,6 +138,8 @@ class EnvConfig:
     """Route length [m] past which the route is complete; 0 = the family's default."""
     terminate_on_off_road: bool = True
     """Terminate when an ego box corner leaves the drivable area."""
+    ego_perturbation: EgoPerturbation = field(default_factory=EgoPerturbation)
+    """Perturbed ego start (off the lane centre, wrong heading / speed); off by default."""
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:

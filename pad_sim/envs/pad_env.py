@@ -17,11 +17,16 @@ with its :mod:`~pad_sim.envs.events`, and the observation and info come from
 - ``privileged=True`` adds ``info["expert_plan"]`` (T, 3): the expert driver (highway-env IDM /
   MOBIL with yielding, :mod:`pad_sim.envs.expert_driver`) rolled out for 3 s in the ego's place
   on a copy of the road; with non-reactive traffic, the logged ego's future.
+- ``ego_perturbation`` (off by default, :class:`~pad_sim.envs.config.EgoPerturbation`): with
+  reactive traffic, reset moves the ego off its lane centre, turns it and rescales its speed,
+  drawn from the seed on a stream of its own (:func:`perturb_ego`); the log's
+  ``meta["perturbation"]`` holds the applied offsets (absent when off).
 """
 
 from __future__ import annotations
 
 import copy
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +35,7 @@ import numpy as np
 
 from pad_sim.conventions import PLAN_DT_S, PLAN_STEPS, STATE_DIM, State
 from pad_sim.envs import bridge, scenarios
-from pad_sim.envs.config import config_from_dict, make_config
+from pad_sim.envs.config import EgoPerturbation, config_from_dict, make_config
 from pad_sim.envs.events import EV, EventChecker
 from pad_sim.envs.frames import FrameCache, channel_names, observe
 from pad_sim.envs.replay import ReplayTraffic
@@ -46,6 +51,12 @@ EXPERT_RADIUS_M = 100.0
 ROAD_BUILDING_KEYS = ("scenario", "vehicles_count", "density", "spawn_probability", "lanes_count",
                       "road_length_m", "ego_speed_mps", "destination", "drivers", "route_end_m")
 """Keys that a non-reactive env takes from the replayed log's config (the road must match)."""
+PERTURBATION_STREAM = 0x5EED_E60
+"""Second entropy word of the perturbation's RNG, ``default_rng([seed, PERTURBATION_STREAM,
+crc32(family)])``: a stream apart from the scene's ``default_rng(seed)``, one per family."""
+PERTURBATION_HALVINGS = 3
+"""Times :func:`perturb_ego` halves an offset that puts the ego box over a solid line, off the
+drivable area or onto a vehicle, before it drops the offsets."""
 
 
 def validate_action(action: Any) -> np.ndarray:
@@ -169,6 +180,10 @@ class PadEnv(gym.Env):
         self._map = self._replay_log.map if self._replay_log is not None else \
             bridge.map_geometry(sc.road, sc.route)
         self._checker = EventChecker(self._map)
+        self._perturbation: dict[str, float] | None = None
+        if self._replay_log is None and cfg.ego_perturbation.enabled:
+            self._perturbation = perturb_ego(sc, cfg.ego_perturbation, self._seed,
+                                             self._checker)
         self._cache = FrameCache()
         self._ids: dict[int, int] = {id(sc.ego): 0}
         self._keep: list[Any] = [sc.ego]
@@ -268,6 +283,7 @@ class PadEnv(gym.Env):
                         "off_road": bool(ev[:, EV["off_road"]].any()),
                         "route_complete": bool(self._route_complete()),
                         "route_progress_m": float(self._progress or 0.0)},
+            **({"perturbation": dict(self._perturbation)} if self._perturbation else {}),
         }
 
     def _ego_state(self) -> np.ndarray:
@@ -407,6 +423,46 @@ class PadEnv(gym.Env):
         expert.lane_index = ego_c.lane_index
         expert.lane = ego_c.lane
         return expert
+
+
+def perturb_ego(sc: scenarios.Scenario, p: EgoPerturbation, seed: int,
+                checker: EventChecker) -> dict[str, float]:
+    """Move the ego of a freshly built scenario off its start (see
+    :class:`~pad_sim.envs.config.EgoPerturbation`); return the applied offsets, PAD frame:
+    ``lateral_m`` (> 0: left of the lane centre), ``heading_rad`` (> 0: counter-clockwise, relative
+    to the lane), ``speed_scale``, ``speed_mps`` (the new speed) and ``halvings``."""
+    rng = np.random.default_rng([int(seed), PERTURBATION_STREAM, zlib.crc32(sc.family.encode())])
+    u_lat, u_head = rng.uniform(-1.0, 1.0, 2)
+    scale = float(rng.uniform(p.speed_scale_min, p.speed_scale_max))
+    ego, lane = sc.ego, sc.ego.lane
+    s, lat0 = lane.local_coordinates(ego.position)
+    lane_heading = float(lane.heading_at(s))
+    others = [v for v in sc.road.vehicles if v is not ego]
+    actors = bridge.vehicle_states(others)
+    actor_ids = np.arange(1, len(others) + 1)
+    lat, head = float(p.lateral_m * u_lat), float(p.heading_rad * u_head)
+    halvings = 0
+    while True:
+        # highway-env's lateral axis and heading are PAD's negated (its y points right)
+        position = np.asarray(lane.position(s, lat0 - lat), dtype=np.float64)
+        xy, heading = bridge.from_highway(position, lane_heading - head)
+        state = bridge.vehicle_state(ego)
+        state[[State.X, State.Y, State.HEADING]] = (xy[0], xy[1], heading)
+        bad = (checker.off_road(state) or checker.lane_violation(state)
+               or checker.collision(state, actors, actor_ids)[0])
+        if not bad:
+            break
+        if halvings == PERTURBATION_HALVINGS:
+            lat = head = 0.0
+            break
+        lat, head, halvings = lat / 2, head / 2, halvings + 1
+    if lat or head:
+        ego.position = position
+        ego.heading = lane_heading - head
+    ego.speed = float(ego.speed * scale)
+    ego.on_state_update()
+    return {"lateral_m": lat, "heading_rad": head, "speed_scale": scale,
+            "speed_mps": float(ego.speed), "halvings": halvings}
 
 
 def _with_expert_future(labels, future: np.ndarray):
