@@ -56,7 +56,7 @@ from typing import Any
 import numpy as np
 from scipy.special import fresnel
 
-from pad_sim.bicycle import VEHICLE_LENGTH_M, travel_slip
+from pad_sim.bicycle import VEHICLE_LENGTH_M, slip_from_curvature, travel_slip
 from pad_sim.conventions import PLAN_TIMES_S, Waypoint
 
 __all__ = [
@@ -427,6 +427,19 @@ class TrajectorySampler:
         self._span = rng.uniform(*cfg.lane_change_span, n)
         self._knot_steps = np.arange(5.0)
 
+    def _lane_change_piece(self, s_end: np.ndarray) -> np.ndarray:
+        """Arc length [m] of each of a lane change's four clothoid pieces ``(n_lane_change,)``."""
+        blk = self._block[Family.LANE_CHANGE]
+        return np.maximum(s_end[blk] * self._span[blk] / 4.0, 1e-9)
+
+    def _families(self) -> np.ndarray:
+        """Each candidate's curvature shape ``(N,)``: its :class:`Family`, with the circle anchor
+        (anchor 2: a circle at the ego's curvature) as :data:`_EGO_CIRCLE`."""
+        fam = self.family.copy()
+        if self.cfg.include_anchors:
+            fam[2] = _EGO_CIRCLE
+        return fam
+
     def sample(self, speed_mps: float, curvature_1pm: float = 0.0) -> np.ndarray:
         """``(N, T, 3)`` float64 candidates for the ego's current speed and curvature."""
         return self.sample_detailed(speed_mps, curvature_1pm).poses
@@ -475,7 +488,7 @@ class TrajectorySampler:
         a_c[blk], g_c[blk] = 1.0 - frac, frac
         shaped[blk] = True
         blk = self._block[Family.LANE_CHANGE]  # knots k0 -> k -> 0 -> -k -> 0
-        piece = np.maximum(s_end[blk] * self._span[blk] / 4.0, 1e-9)  # (n,)
+        piece = self._lane_change_piece(s_end)  # (n,)
         knot_s = piece[:, None] * self._knot_steps[None, :]
         s_chk_lc = np.concatenate([s_chk[blk], knot_s], axis=1)
         a_t[blk], g_t[blk] = _lane_change_shape(s[blk], piece)
@@ -559,7 +572,9 @@ class TrajectorySampler:
         poses[..., Waypoint.X] = cb * x - sb * y
         poses[..., Waypoint.Y] = sb * x + cb * y
         tangent = poses[..., Waypoint.HEADING] + beta0[:, None]
-        poses[..., Waypoint.HEADING] = tangent - travel_slip(kappa, v, cfg.sim_dt_s, length_m)
+        slip = body_slip(s, s_end, k0, k, self._lane_change_piece(s_end), self._families(),
+                         length_m) - 0.5 * v * kappa * cfg.sim_dt_s
+        poses[..., Waypoint.HEADING] = tangent - slip
 
         return SampledTrajectories(
             poses=poses, arclength_m=s, speed_mps=v, accel_mps2=self._accel.copy(),
@@ -567,6 +582,68 @@ class TrajectorySampler:
             curvature_range_1pm=np.stack([k_lo, k_hi], 1), within_limits=feasible | ~shaped,
             tangent_rad=tangent, start_slip_rad=beta0,
         )
+
+
+_EGO_CIRCLE = -1
+"""Curvature shape of the circle anchor (constant at the ego's curvature), in :func:`body_slip`."""
+_LAG_POINTS = 61
+"""Points, evenly spaced in arc length, on which :func:`body_slip` integrates the body's lag."""
+
+
+def body_slip(s: np.ndarray, s_end: np.ndarray, k0: float, k: np.ndarray, piece: np.ndarray,
+              families: np.ndarray, length_m: float = VEHICLE_LENGTH_M) -> np.ndarray:
+    """Continuous slip ``(N, T)`` [rad] (from the body heading to the path's tangent) at arc
+    lengths ``s (N, T)`` of paths whose curvature is ``kappa(s) = k0 a(s) + k g(s)``.
+
+    On the bicycle the body turns by ``(2 / L) sin(slip)`` per metre travelled while the path's
+    tangent turns by ``kappa``, so the slip obeys ``d slip / ds = kappa - (2 / L) sin(slip)``: it
+    relaxes towards its steady value ``asin(kappa L / 2)`` over about ``L / 2`` of travel. Where
+    the curvature changes over a shorter distance (a clothoid or a lane change while stopping)
+    the steering swings the direction of travel, not the body: the steady value alone would
+    turn the body by up to 0.5 rad without moving. Integrated from ``slip(0) = asin(kappa(0)
+    L / 2)`` over :data:`_LAG_POINTS` points, linearised about the slip at each point and
+    solved exactly for the curvature's linear change between points.
+
+    Args:
+        s: arc lengths where the slip is wanted (``0 <= s <= s_end``).
+        s_end: ``(N,)`` each path's length.
+        k0, k: the ego's curvature and each candidate's sampled ``k (N,)`` [1/m].
+        piece: ``(n,)`` a lane change's piece length, for the ``LANE_CHANGE`` candidates in order.
+        families: ``(N,)`` the :class:`Family` of each candidate (``_EGO_CIRCLE``: constant
+            ``k0``).
+    """
+    n = len(s_end)
+    frac = np.linspace(0.0, 1.0, _LAG_POINTS)
+    grid = s_end[:, None] * frac[None, :]  # (N, P)
+    a, g = np.zeros_like(grid), np.zeros_like(grid)
+    a[families == _EGO_CIRCLE] = 1.0
+    g[families == Family.CIRCLE] = 1.0
+    clo = families == Family.CLOTHOID
+    f = np.where(s_end[clo, None] > 0, frac[None, :], 0.0)
+    a[clo], g[clo] = 1.0 - f, f
+    lc = families == Family.LANE_CHANGE
+    if lc.any():
+        a[lc], g[lc] = _lane_change_shape(grid[lc], piece)
+    kappa = k0 * a + np.asarray(k, dtype=np.float64)[:, None] * g  # (N, P)
+    slip = np.empty_like(kappa)
+    slip[:, 0] = slip_from_curvature(kappa[:, 0], length_m)
+    h = grid[:, 1] - grid[:, 0]  # (N,) uniform spacing per path
+    for i in range(_LAG_POINTS - 1):
+        # linearised about the current slip b: b' = kappa - c - r b, kappa linear over the
+        # step, so b relaxes (rate r) towards a target that moves linearly: solved exactly
+        b = slip[:, i]
+        r = (2.0 / length_m) * np.cos(b)
+        c = (2.0 / length_m) * (np.sin(b) - b * np.cos(b))
+        t0, t1 = (kappa[:, i] - c) / r, (kappa[:, i + 1] - c) / r
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lag = np.where(h > 0, (t1 - t0) / (h * r), 0.0)  # steady lag behind the target
+        slip[:, i + 1] = t1 - lag + (b - t0 + lag) * np.exp(-r * h)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.where(s_end[:, None] > 0, s / s_end[:, None], 0.0) * (_LAG_POINTS - 1)
+    i0 = np.clip(np.floor(u).astype(np.intp), 0, _LAG_POINTS - 2)
+    w = np.clip(u - i0, 0.0, 1.0)
+    rows = np.arange(n)[:, None]
+    return slip[rows, i0] * (1.0 - w) + slip[rows, i0 + 1] * w
 
 
 def _lane_change_shape(s: np.ndarray, piece: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -171,7 +171,8 @@ def test_lane_change_reaches_offset_and_straightens():
     d = TrajectorySampler(cfg, 4).sample_detailed(10.0)
     assert (d.family == Family.LANE_CHANGE).all()
     final = d.poses[:, -1]
-    np.testing.assert_allclose(final[:, Waypoint.HEADING], 0.0, atol=1e-9)  # ends parallel
+    np.testing.assert_allclose(d.tangent_rad[:, -1], 0.0, atol=1e-9)  # the path ends parallel
+    assert np.abs(final[:, Waypoint.HEADING]).max() < 0.1  # the body still lags it a little
     assert (d.poses[..., Waypoint.Y] >= -1e-9).all()  # to the left only
     piece = d.arclength_m[:, -1] / 4
     k_needed = 3.5 / (2 * piece**2)
@@ -270,3 +271,62 @@ def test_config_validation_names_the_field(field, value):
 def test_non_finite_state_rejected():
     with pytest.raises(ValueError, match="finite"):
         TrajectorySampler(SamplerConfig(num_samples=10)).sample(float("nan"), 0.0)
+
+
+
+@pytest.mark.parametrize(("v0", "k0"), [(0.46, 0.0), (3.0, 0.05), (10.0, 0.02), (25.0, 0.0)])
+def test_body_heading_turns_no_faster_than_the_bicycle_can(v0, k0):
+    # the body turns by (2 / L) sin(slip) <= max_curvature per metre travelled; only the Euler
+    # steps' half-step term (-v kappa dt / 2, a chord offset) may change without travel. The old
+    # steady-state headings turned the body by up to 28 rad per metre while stopping (dev
+    # intersection 508: a clothoid stopping in 0.12 m swung the box's corner 0.48 rad clear)
+    cfg = SamplerConfig()
+    d = TrajectorySampler(cfg, 0).sample_detailed(v0, k0)
+    euler = 0.5 * d.speed_mps * d.curvature_1pm * cfg.sim_dt_s
+    body = d.poses[..., Waypoint.HEADING] - euler  # tangent - continuous slip
+    k_start = np.where(d.family == Family.STRAIGHT, 0.0,
+                       np.where(d.family == Family.CIRCLE, d.curvature_1pm[:, 0], k0))
+    start = -0.5 * v0 * k_start * cfg.sim_dt_s  # the same at s = 0, where the heading is 0
+    dpsi = np.abs(np.diff(np.concatenate([start[:, None], body], 1), axis=1))
+    ds = np.diff(np.concatenate([np.zeros((len(body), 1)), d.arclength_m], 1), axis=1)
+    assert (dpsi <= cfg.max_curvature_1pm * ds * 1.01 + 1e-6).all()
+
+
+def _rk4_slip(kappa, s_end: float, at: np.ndarray, steps: int = 20000) -> np.ndarray:
+    """``d slip / ds = kappa(s) - (2 / L) sin(slip)`` by RK4 from the steady slip at s = 0."""
+    from pad_sim.bicycle import VEHICLE_LENGTH_M as L
+
+    def f(x, b):
+        return kappa(x) - (2.0 / L) * np.sin(b)
+
+    h = s_end / steps
+    b, out = np.arcsin(kappa(0.0) * L / 2), {}
+    marks = np.round(at / h).astype(int)
+    for step in range(steps + 1):
+        out[step] = b
+        x = step * h
+        k1 = f(x, b)
+        k2 = f(x + h / 2, b + h / 2 * k1)
+        k3 = f(x + h / 2, b + h / 2 * k2)
+        k4 = f(x + h, b + h * k3)
+        b = b + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return np.array([out[m] for m in marks])
+
+
+def test_body_slip_matches_integrating_the_bicycle():
+    # a clothoid that tightens within 2 m (stopping) and one that turns over 60 m
+    from pad_sim.bicycle import VEHICLE_LENGTH_M as L
+    from pad_sim.sampler import body_slip
+
+    s_end, k0, k = np.array([2.0, 60.0]), 0.0, np.array([0.19, -0.05])
+    s = s_end[:, None] * np.linspace(0.0, 1.0, 7)[None, :]
+    got = body_slip(s, s_end, k0, k, np.zeros(0), np.full(2, Family.CLOTHOID), L)
+    for i in range(2):
+        ref = _rk4_slip(lambda x, i=i: k0 + (k[i] - k0) * x / s_end[i], s_end[i], s[i])
+        np.testing.assert_allclose(got[i], ref, atol=2e-3)
+    # over 2 m the path's tangent turns by 0.19 rad and the body by only 0.19 - slip = 0.04
+    # (at most max_curvature per metre); the steady slip, asin(kappa L / 2) = 0.50 at the end,
+    # would have turned the body 0.3 rad the other way
+    body = 0.5 * k[0] * s_end[0] - got[0, -1]
+    assert 0.0 < body < 0.2 * s_end[0]
+    assert 0.5 * k[0] * s_end[0] - np.arcsin(k[0] * L / 2) < -0.3
