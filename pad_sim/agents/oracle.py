@@ -10,10 +10,11 @@ at waypoint centres:
 - **collision**: the ego box overlaps an actor's box at a step (separating axes), actors at their
   known future boxes (non-reactive replay: the labels, interpolated between the 0.5 s steps) or,
   where unknown (reactive traffic), at constant speed along their lane on every branch at a fork
-  (:class:`LaneGraph`); followers in the ego's lane are left out (hitting us is their job not to
+  (:class:`LaneGraph`), from their offset off the lane centre back to it as highway-env's drivers
+  steer (:func:`lane_return`); followers in the ego's lane are left out (hitting us is their job not to
   do), and so is every collision that is not the ego's fault by the events' own rule
-  (:func:`pad_sim.envs.events.at_fault`: motion along the contact normal, never while
-  stopped); earlier collisions cost more;
+  (:func:`pad_sim.envs.events.at_fault`: motion along the contact normal; but a contact the
+  ego crawls into counts, ``OracleConfig.fault_stopped_mps``); earlier collisions cost more;
 - **stopping**: from the plan's end, braking at ``comfort_decel_mps2``, the ego would run into an
   actor ahead (each actor also braking at that rate): a plan must end where it can still stop;
 - **off-road**: a box corner or side midpoint off the drivable area (the event checker's own
@@ -44,6 +45,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from highway_env.vehicle.controller import ControlledVehicle
 from scipy.ndimage import distance_transform_edt, map_coordinates
 from scipy.spatial import cKDTree
 
@@ -105,6 +107,12 @@ class OracleConfig:
     events use 2.0 m for both (``map_checks.LANE_HALF_WIDTH_M``): the margins make every plan
     this accepts also pass the event (dev intersection 504 cut a left turn's corner between the
     two)."""
+    fault_stopped_mps: float = 0.0
+    """A planned contact is not the ego's fault below this speed (the events' rule,
+    :func:`pad_sim.envs.events.at_fault`, with this threshold instead of the events' 0.1 m/s).
+    0: only a contact the ego does not move into is free. A plan that brakes into a car ends its
+    approach below 0.1 m/s, but the tracked ego lags the plan and touches it sooner and faster
+    (dev intersection 508: planned contact under 0.1 m/s, real contact at 0.27 m/s, at fault)."""
     resolution_m: float = 0.2
     """Cell size of the world map rasters [m]."""
     num_samples: int = 2000
@@ -222,10 +230,13 @@ class LaneGraph:
                 todo.append((chain + [j], covered + self.s[j][-1]))
         return chains[: self.MAX_BRANCHES]
 
-    def follow(self, xy: np.ndarray, heading: float, dist: np.ndarray) -> list[np.ndarray]:
+    def follow(self, xy: np.ndarray, heading: float, dist: np.ndarray,
+               times_s: np.ndarray | None = None, speed_mps: float = 0.0) -> list[np.ndarray]:
         """Pose sequences ``(len(dist), 3)`` ``dist`` metres along the lane under ``xy`` (within
         3 m, heading within 45 degrees), one per branch through the successors (straight on past
-        the lanes' end); empty when no lane fits."""
+        the lanes' end); empty when no lane fits. With ``times_s`` (the times of ``dist``) the
+        poses keep the actor's offset from the lane centre and its heading error, returning to
+        the lane as highway-env's drivers do (:func:`lane_return`); without, on the centre."""
         if len(self.pts) == 0:
             return []
         d = np.linalg.norm(self.pts - xy, axis=1)
@@ -240,6 +251,17 @@ class LaneGraph:
         i = int(np.argmin(((foot - xy) ** 2).sum(1)))
         s0 = s[i] + t[i] * (s[i + 1] - s[i])
         q = s0 + np.asarray(dist, dtype=np.float64)
+        lane_h = float(np.arctan2(seg[i, 1], seg[i, 0]))
+        rel = xy - foot[i]
+        offset = float(np.cos(lane_h) * rel[1] - np.sin(lane_h) * rel[0])  # + = left of it
+        err = float(wrap_angle(heading - lane_h))
+        if times_s is None:
+            lateral, turn = np.zeros_like(q), np.zeros_like(q)
+        else:
+            lateral = lane_return(offset, speed_mps, np.asarray(times_s, dtype=np.float64))
+            keep = lateral / offset if abs(offset) > 1e-2 else np.exp(-np.asarray(times_s)
+                                                                        / TAU_LATERAL_S)
+            turn = err * keep
         out = []
         for chain in self._chains(k, float(q.max())):
             pts = np.concatenate([self.lines[chain[0]]] + [self.lines[j][1:] for j in chain[1:]])
@@ -250,8 +272,30 @@ class LaneGraph:
             beyond = q > ss[-1]  # past the chain's end: straight on
             x = np.where(beyond, pts[-1, 0] + (q - ss[-1]) * np.cos(h), x)
             y = np.where(beyond, pts[-1, 1] + (q - ss[-1]) * np.sin(h), y)
-            out.append(np.stack([x, y, h], -1))
+            x, y = x - lateral * np.sin(h), y + lateral * np.cos(h)
+            out.append(np.stack([x, y, h + turn], -1))
         return out
+
+
+TAU_LATERAL_S = ControlledVehicle.TAU_LATERAL
+"""highway-env's drivers' lateral time constant [s] (``ControlledVehicle.TAU_LATERAL``)."""
+
+
+def lane_return(offset_m: float, speed_mps: float, times_s: np.ndarray) -> np.ndarray:
+    """Offset [m] from its lane centre, at ``times_s``, of a highway-env driver that is now
+    ``offset_m`` off it at ``speed_mps``: its lateral controller asks for a lateral speed of
+    ``-offset / TAU_LATERAL``, at most ``speed sin(45 deg)`` (the heading command is clipped to
+    45 degrees), so it returns at that cap while far off and exponentially once within
+    ``cap * TAU_LATERAL`` (the 0.2 s heading loop neglected; constant speed)."""
+    t = np.asarray(times_s, dtype=np.float64)
+    e0, tau = abs(float(offset_m)), TAU_LATERAL_S
+    cap = max(float(speed_mps), 0.0) * np.sin(np.pi / 4)
+    if cap <= 0.0 or e0 == 0.0:
+        return np.full_like(t, float(offset_m))
+    knee = cap * tau
+    t1 = max(e0 - knee, 0.0) / cap  # when it is within the knee
+    e = np.where(t < t1, e0 - cap * t, min(e0, knee) * np.exp(-(t - t1) / tau))
+    return np.sign(offset_m) * e
 
 
 def _dense_centrelines(lines, spacing: float) -> tuple[np.ndarray, np.ndarray]:
@@ -296,8 +340,9 @@ def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph |
 
     The labelled future boxes where known (one future per actor, interpolated linearly between
     the plan times from the current box at t = 0); elsewhere constant speed along the actor's
-    lane (``lanes``), one future per branch at a fork, straight on past the lanes' end; off the
-    lanes or without ``lanes``, constant speed along its heading.
+    lane (``lanes``), one future per branch at a fork, straight on past the lanes' end, starting
+    from its offset off the lane centre and heading error and returning to the lane
+    (:func:`lane_return`); off the lanes or without ``lanes``, constant speed along its heading.
     """
     labels = info["labels"]
     now = np.asarray(labels["actor_boxes"], dtype=np.float64).reshape(-1, 5)
@@ -334,7 +379,8 @@ def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph |
             futures = []
             if lanes is not None and scene is not None and speed[a] > 0.1:
                 w = ego_to_world(now[a, :2], scene.ego_xy, scene.ego_heading)
-                for poses in lanes.follow(w, now[a, 2] + scene.ego_heading, step[a]):
+                for poses in lanes.follow(w, now[a, 2] + scene.ego_heading, step[a], t,
+                                          speed[a]):
                     f = straight[a].copy()
                     f[:, :2] = world_to_ego(poses[:, :2], scene.ego_xy, scene.ego_heading)
                     f[:, 2] = poses[:, 2] - scene.ego_heading
@@ -382,10 +428,11 @@ def _any_step(hits: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 
 
 def _ego_at_fault(hits: np.ndarray, poses: np.ndarray, speed: np.ndarray, actors: np.ndarray,
-                  now: np.ndarray, ego_l: float, ego_w: float) -> np.ndarray:
+                  now: np.ndarray, ego_l: float, ego_w: float, stopped_mps: float
+                  ) -> np.ndarray:
     """Which overlaps ``hits (K, 3)`` (candidate, step, future) would be the ego's fault, by
     :func:`pad_sim.envs.events.at_fault` (the events' rule: motion along the contact normal over
-    the last step, never while stopped). Ego poses ``(N, S, 3)`` and speeds ``(N, S)`` at
+    the last step, never below ``stopped_mps``). Ego poses ``(N, S, 3)`` and speeds ``(N, S)`` at
     :data:`DENSE_TIMES_S`, actor futures ``(F, S, 5)`` and their boxes now ``(F, 5)``, all in the
     ego frame; the step before the first is the present (the ego at the origin)."""
     i, j, a = hits.T
@@ -402,7 +449,8 @@ def _ego_at_fault(hits: np.ndarray, poses: np.ndarray, speed: np.ndarray, actors
     act = actors[a, j]
     return at_fault(rows(poses[i, j], ego_l, ego_w, speed[i, j]),
                     rows(act[:, :3], act[:, 3], act[:, 4]),
-                    rows(ego_prev_xyh, ego_l, ego_w), rows(act_prev[:, :3], act[:, 3], act[:, 4]))
+                    rows(ego_prev_xyh, ego_l, ego_w), rows(act_prev[:, :3], act[:, 3], act[:, 4]),
+                    stopped_mps=stopped_mps)
 
 
 def score_candidates(cand, dense, info: dict[str, Any], cfg: OracleConfig
@@ -436,7 +484,8 @@ def score_candidates(cand, dense, info: dict[str, Any], cfg: OracleConfig
     act_r = 0.5 * np.hypot(now[:, 3], now[:, 4]) if len(now) else np.zeros(0)
     hits = _overlaps(ego_box, ego_r, act_box, act_r)
     if len(hits):  # only the ego's fault counts, by the events' own rule
-        hits = hits[_ego_at_fault(hits, poses, dense.speed_mps, actors, now, ego_l, ego_w)]
+        hits = hits[_ego_at_fault(hits, poses, dense.speed_mps, actors, now, ego_l, ego_w,
+                                  cfg.fault_stopped_mps)]
     hit = _any_step(hits, (n, s))
     first = np.where(hit.any(1), hit.argmax(1), s)
     terms["collision"] = np.where(first < s, cfg.collision_cost * (1.0 - 0.5 * first / s), 0.0)

@@ -109,21 +109,24 @@ def _velocity(row: np.ndarray, prev: np.ndarray | None) -> np.ndarray:
 
 
 def at_fault(ego: np.ndarray, other: np.ndarray, ego_prev: np.ndarray | None = None,
-             other_prev: np.ndarray | None = None) -> bool | np.ndarray:
+             other_prev: np.ndarray | None = None, *, stopped_mps: float = STOPPED_MPS
+             ) -> bool | np.ndarray:
     """Is a collision between ``ego`` and ``other`` (state rows, any common frame) the ego's
     fault? The one definition of the rule (the module docstring), used by the events and by the
     privileged oracle's plan checks.
 
     ``ego_prev`` / ``other_prev``: the same vehicles' rows one step earlier (both or neither;
     without them velocities are speed along heading). Rows may carry leading batch dimensions
-    ``(..., STATE_DIM)``: the answer is then a bool array ``(...)``; for single rows a bool."""
+    ``(..., STATE_DIM)``: the answer is then a bool array ``(...)``; for single rows a bool.
+    ``stopped_mps``: the speed below which the ego is stopped (the events use
+    :data:`STOPPED_MPS`; a planner may ask for a stricter rule)."""
     if (ego_prev is None) != (other_prev is None):
         raise ValueError("at_fault: give both ego_prev and other_prev, or neither")
     ego, other = np.asarray(ego, dtype=np.float64), np.asarray(other, dtype=np.float64)
     n = contact_normal(ego, other, ego_prev, other_prev)
     a_ego = (_velocity(ego, ego_prev) * n).sum(-1)
     a_other = -(_velocity(other, other_prev) * n).sum(-1)
-    fault = (np.abs(ego[..., State.SPEED]) >= STOPPED_MPS) & (a_ego > 1e-9) & (a_ego >= a_other)
+    fault = (np.abs(ego[..., State.SPEED]) >= stopped_mps) & (a_ego > 1e-9) & (a_ego >= a_other)
     return bool(fault) if fault.ndim == 0 else fault
 
 

@@ -148,6 +148,28 @@ def test_lane_graph_follows_every_branch_at_a_fork():
     assert graph.follow(np.array([5.0, 4.0]), 0.0, np.array([1.0])) == []  # against the lane
 
 
+def test_lane_futures_keep_the_offset_and_return_as_highway_env_drivers_do():
+    from pad_sim.agents.oracle import TAU_LATERAL_S, LaneGraph, lane_return
+
+    # far off at walking pace: back at the capped lateral speed v sin(45 deg), linearly
+    t = np.array([0.0, 0.5, 1.0])
+    np.testing.assert_allclose(lane_return(0.64, 0.33, t), 0.64 - 0.33 * np.sqrt(0.5) * t)
+    # near the centre at speed: exponentially with highway-env's TAU_LATERAL (0.6 s)
+    np.testing.assert_allclose(lane_return(-0.3, 15.0, t), -0.3 * np.exp(-t / TAU_LATERAL_S))
+    np.testing.assert_allclose(lane_return(0.5, 0.0, t), 0.5)  # stopped: stays where it is
+    # dev intersection 508: a car 0.64 m off its lane centre at 0.33 m/s was predicted on the
+    # centre from the first step, 0.64 m away from the ego it was about to touch
+    graph = LaneGraph([np.array([[0.0, 0.0], [60.0, 0.0]])])
+    dist = 0.33 * t
+    on_centre, = graph.follow(np.array([5.0, 0.64]), 0.0, dist)
+    kept, = graph.follow(np.array([5.0, 0.64]), 0.05, dist, t, 0.33)
+    np.testing.assert_allclose(on_centre[:, 1], 0.0, atol=1e-12)
+    np.testing.assert_allclose(kept[0], [5.0, 0.64, 0.05], atol=1e-12)  # where it is now
+    np.testing.assert_allclose(kept[:, 1], lane_return(0.64, 0.33, t), atol=1e-12)
+    np.testing.assert_allclose(kept[:, 0], 5.0 + dist, atol=1e-12)
+    np.testing.assert_allclose(kept[:, 2], 0.05 * kept[:, 1] / 0.64, atol=1e-12)
+
+
 def test_route_progress_is_along_the_route_and_drift_off_it():
     from pad_sim.agents.oracle import _route_progress
 

@@ -95,6 +95,18 @@ def test_at_fault_on_batches_equals_the_rule_row_by_row():
                         for e, o, ep, op in zip(ego, other, ego_prev, other_prev, strict=True)])
 
 
+def test_a_planner_may_ask_for_a_stricter_stopped_threshold():
+    # the ego crawls 0.5 cm per step (0.05 m/s) into a stopped car ahead: stopped for the
+    # events, its fault for a planner that asks for stopped_mps = 0
+    ego_prev, ego = row(-0.005, 0.0, 0.0, v=0.05), row(0.0, 0.0, 0.0, v=0.05)
+    other = row(4.99, 0.0, 0.0, v=0.0)
+    assert not at_fault(ego, other, ego_prev, other)
+    assert at_fault(ego, other, ego_prev, other, stopped_mps=0.0)
+    # standing still it is hit, whatever the threshold
+    still = row(0.0, 0.0, 0.0, v=0.0)
+    assert not at_fault(still, row(4.9, 0.0, np.pi), still, row(5.9, 0.0, np.pi), stopped_mps=0.0)
+
+
 def _random_rows(rng, n):
     r = np.zeros((n, STATE_DIM))
     r[:, 0], r[:, 1] = rng.uniform(-2.0, 2.0, n), rng.uniform(-2.0, 2.0, n)
