@@ -25,7 +25,7 @@ def tiny_logs(tmp_path_factory) -> Path:
     if os.environ.get("PAD_TRAIN_TEST_RECORDER") == "1":
         subprocess.run(
             [sys.executable, "-m", "pad_sim.envs.record", "--scenario", "highway", "--seeds", "0:5",
-             "--out", str(root), "--duration-s", "6"],
+             "--out", str(root), "--set", "duration_s=6"],
             check=True,
         )
     else:
