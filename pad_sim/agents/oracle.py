@@ -10,9 +10,9 @@ at waypoint centres:
 - **collision**: the ego box overlaps an actor's box at a step (separating axes), actors at their
   known future boxes (non-reactive replay: the labels, interpolated between the 0.5 s steps) or,
   where unknown (reactive traffic), at constant speed along their lane on every branch at a fork
-  (:class:`LaneGraph`), from their offset off the lane centre back to it as highway-env's drivers
-  steer (:func:`lane_return`); followers in the ego's lane are left out (hitting us is their job not to
-  do), and so is every collision that is not the ego's fault by the events' own rule
+  (:class:`LaneGraph`), from their offset off the lane centre back to it as highway-env's
+  drivers steer (:func:`lane_return`); followers in the ego's lane are left out (hitting us is
+  their job not to do), and so is every collision that is not the ego's fault by the events' rule
   (:func:`pad_sim.envs.events.at_fault`: motion along the contact normal; but a contact the
   ego crawls into counts, ``OracleConfig.fault_stopped_mps``); earlier collisions cost more;
 - **stopping**: from the plan's end, braking at ``comfort_decel_mps2``, the ego would run into an
