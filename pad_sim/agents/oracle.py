@@ -230,8 +230,61 @@ class LaneGraph:
                 todo.append((chain + [j], covered + self.s[j][-1]))
         return chains[: self.MAX_BRANCHES]
 
+    LANE_CHANGE_REACH_M = 6.0
+    """A lane whose centre passes within this of a driver may be the one it changes into."""
+    LANE_CHANGE_HEADING_RAD = 0.03
+    """A driver whose heading points this far across its lane, towards a neighbour, is changing
+    into it."""
+    LANE_CHANGE_MAX_TURN_RAD = 0.1
+    """Lane changes are hypothesised only where the driver's lane turns by at most this over the
+    next 20 m (straight roads: not on a roundabout's ring or through a junction's turns)."""
+
+    def _nearest_lane(self, xy: np.ndarray, heading: float) -> int | None:
+        d = np.linalg.norm(self.pts - xy, axis=1)
+        ok = (d < 3.0) & (np.abs(wrap_angle(self.heads - heading)) < np.pi / 4)
+        return int(self.owner[np.flatnonzero(ok)[np.argmin(d[ok])]]) if ok.any() else None
+
+    def lane_changes(self, xy: np.ndarray, heading: float, length_m: float) -> list[int]:
+        """Neighbouring lanes (running the same way, centre within ``LANE_CHANGE_REACH_M``) that
+        a driver at ``xy`` may be changing into within ``length_m`` of travel: every one when
+        its own lane ends before that (an on-ramp's acceleration lane), else those its heading
+        points towards by more than ``LANE_CHANGE_HEADING_RAD`` (a lane change under way)."""
+        if len(self.pts) == 0:
+            return []
+        k = self._nearest_lane(xy, heading)
+        if k is None:
+            return []
+        ln, s = self.lines[k], self.s[k]
+        seg = np.diff(ln, axis=0)
+        t = np.clip(((xy - ln[:-1]) * seg).sum(1) / np.maximum((seg * seg).sum(1), 1e-12), 0, 1)
+        foot = ln[:-1] + t[:, None] * seg
+        i = int(np.argmin(((foot - xy) ** 2).sum(1)))
+        lane_h = float(np.arctan2(seg[i, 1], seg[i, 0]))
+        err = float(wrap_angle(heading - lane_h))
+        s0 = s[i] + t[i] * (s[i + 1] - s[i])
+        ahead = np.flatnonzero((s[:-1] >= s0 - 1e-9) & (s[:-1] <= s0 + 20.0))
+        turn = np.arctan2(seg[ahead, 1], seg[ahead, 0]) if len(ahead) else np.zeros(1)
+        if np.abs(wrap_angle(turn - lane_h)).max(initial=0.0) > self.LANE_CHANGE_MAX_TURN_RAD:
+            return []
+        chains = self._chains(k, s0 + length_m)
+        ends = all(not self.next[c[-1]] and sum(self.s[j][-1] for j in c) < s0 + length_m
+                   for c in chains)
+        d = np.linalg.norm(self.pts - xy, axis=1)
+        same = np.abs(wrap_angle(self.heads - lane_h)) < np.pi / 4
+        out = []
+        for j in np.unique(self.owner[(d < self.LANE_CHANGE_REACH_M) & same]):
+            if j == k:
+                continue
+            near = self.pts[self.owner == j]
+            p = near[np.argmin(np.linalg.norm(near - xy, axis=1))]
+            side = np.sign(np.cos(lane_h) * (p[1] - xy[1]) - np.sin(lane_h) * (p[0] - xy[0]))
+            if ends or side * err > self.LANE_CHANGE_HEADING_RAD:
+                out.append(int(j))
+        return out
+
     def follow(self, xy: np.ndarray, heading: float, dist: np.ndarray,
-               times_s: np.ndarray | None = None, speed_mps: float = 0.0) -> list[np.ndarray]:
+               times_s: np.ndarray | None = None, speed_mps: float = 0.0,
+               lane: int | None = None) -> list[np.ndarray]:
         """Pose sequences ``(len(dist), 3)`` ``dist`` metres along the lane under ``xy`` (within
         3 m, heading within 45 degrees), one per branch through the successors (straight on past
         the lanes' end); empty when no lane fits. With ``times_s`` (the times of ``dist``) the
@@ -239,11 +292,9 @@ class LaneGraph:
         the lane as highway-env's drivers do (:func:`lane_return`); without, on the centre."""
         if len(self.pts) == 0:
             return []
-        d = np.linalg.norm(self.pts - xy, axis=1)
-        ok = (d < 3.0) & (np.abs(wrap_angle(self.heads - heading)) < np.pi / 4)
-        if not ok.any():
+        k = self._nearest_lane(xy, heading) if lane is None else lane
+        if k is None:
             return []
-        k = int(self.owner[np.flatnonzero(ok)[np.argmin(d[ok])]])
         ln, s = self.lines[k], self.s[k]
         seg = np.diff(ln, axis=0)
         t = np.clip(((xy - ln[:-1]) * seg).sum(1) / np.maximum((seg * seg).sum(1), 1e-12), 0, 1)
@@ -379,12 +430,14 @@ def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph |
             futures = []
             if lanes is not None and scene is not None and speed[a] > 0.1:
                 w = ego_to_world(now[a, :2], scene.ego_xy, scene.ego_heading)
-                for poses in lanes.follow(w, now[a, 2] + scene.ego_heading, step[a], t,
-                                          speed[a]):
-                    f = straight[a].copy()
-                    f[:, :2] = world_to_ego(poses[:, :2], scene.ego_xy, scene.ego_heading)
-                    f[:, 2] = poses[:, 2] - scene.ego_heading
-                    futures.append(f)
+                h = now[a, 2] + scene.ego_heading
+                into = lanes.lane_changes(w, h, float(step[a, -1]))
+                for lane in [None, *into]:  # its lane, then each lane it may change into
+                    for poses in lanes.follow(w, h, step[a], t, speed[a], lane):
+                        f = straight[a].copy()
+                        f[:, :2] = world_to_ego(poses[:, :2], scene.ego_xy, scene.ego_heading)
+                        f[:, 2] = poses[:, 2] - scene.ego_heading
+                        futures.append(f)
             if not futures:
                 futures = [straight[a]]
         boxes.extend(futures)

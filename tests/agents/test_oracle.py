@@ -170,6 +170,33 @@ def test_lane_futures_keep_the_offset_and_return_as_highway_env_drivers_do():
     np.testing.assert_allclose(kept[:, 2], 0.05 * kept[:, 1] / 0.64, atol=1e-12)
 
 
+def test_lane_change_hypotheses_for_cut_ins_and_ending_lanes():
+    from pad_sim.agents.oracle import LaneGraph
+
+    right = np.array([[0.0, 0.0], [200.0, 0.0]])
+    left = np.array([[0.0, 4.0], [200.0, 4.0]])
+    ramp = np.array([[0.0, -4.0], [60.0, -4.0]])  # an acceleration lane that ends at x = 60
+    oncoming = np.array([[200.0, 8.0], [0.0, 8.0]])
+    graph = LaneGraph([right, left, ramp, oncoming])
+    xy = np.array([20.0, 0.2])
+    assert graph.lane_changes(xy, 0.0, 60.0) == []  # straight on its lane: no lane change
+    assert graph.lane_changes(xy, 0.1, 60.0) == [1]  # heading left, towards the left lane
+    assert graph.lane_changes(xy, -0.1, 60.0) == [2]  # heading right, towards the ramp
+    # on the ramp, which ends within its 3 s of travel: it may merge whatever its heading
+    assert graph.lane_changes(np.array([30.0, -4.0]), 0.0, 60.0) == [0]
+    assert graph.lane_changes(np.array([30.0, -4.0]), 0.0, 10.0) == []  # it ends farther on
+    # the merge future moves it onto the right lane, from where it is
+    t = np.array([0.1, 1.0, 3.0])
+    fut, = graph.follow(np.array([30.0, -4.0]), 0.0, 20.0 * t, t, 20.0, lane=0)
+    assert fut[0, 1] < -3.0 and abs(fut[-1, 1]) < 0.1
+    # a curved lane (a ring): no lane-change hypotheses
+    a = np.linspace(0.0, np.pi, 60)
+    ring = LaneGraph([np.stack([20 * np.cos(a), 20 * np.sin(a)], 1),
+                      np.stack([24 * np.cos(a), 24 * np.sin(a)], 1)])
+    p = np.array([20 * np.cos(0.5), 20 * np.sin(0.5)])
+    assert ring.lane_changes(p, 0.5 + np.pi / 2 - 0.2, 30.0) == []
+
+
 def test_route_progress_is_along_the_route_and_drift_off_it():
     from pad_sim.agents.oracle import _route_progress
 
