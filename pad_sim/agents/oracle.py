@@ -244,6 +244,16 @@ class LaneGraph:
         ok = (d < 3.0) & (np.abs(wrap_angle(self.heads - heading)) < np.pi / 4)
         return int(self.owner[np.flatnonzero(ok)[np.argmin(d[ok])]]) if ok.any() else None
 
+    def _project(self, k: int, xy: np.ndarray) -> tuple[np.ndarray, float, float]:
+        """``(foot (2,), s0, heading)``: the point of lane ``k`` nearest ``xy``, its arc length
+        along the lane [m] and the lane's direction there [rad]."""
+        ln, s = self.lines[k], self.s[k]
+        seg = np.diff(ln, axis=0)
+        t = np.clip(((xy - ln[:-1]) * seg).sum(1) / np.maximum((seg * seg).sum(1), 1e-12), 0, 1)
+        foot = ln[:-1] + t[:, None] * seg
+        i = int(np.argmin(((foot - xy) ** 2).sum(1)))
+        return foot[i], float(s[i] + t[i] * (s[i + 1] - s[i])), float(np.arctan2(*seg[i, ::-1]))
+
     def lane_changes(self, xy: np.ndarray, heading: float, length_m: float) -> list[int]:
         """Neighbouring lanes (running the same way, centre within ``LANE_CHANGE_REACH_M``) that
         a driver at ``xy`` may be changing into within ``length_m`` of travel: every one when
@@ -254,14 +264,9 @@ class LaneGraph:
         k = self._nearest_lane(xy, heading)
         if k is None:
             return []
-        ln, s = self.lines[k], self.s[k]
-        seg = np.diff(ln, axis=0)
-        t = np.clip(((xy - ln[:-1]) * seg).sum(1) / np.maximum((seg * seg).sum(1), 1e-12), 0, 1)
-        foot = ln[:-1] + t[:, None] * seg
-        i = int(np.argmin(((foot - xy) ** 2).sum(1)))
-        lane_h = float(np.arctan2(seg[i, 1], seg[i, 0]))
+        s, seg = self.s[k], np.diff(self.lines[k], axis=0)
+        _, s0, lane_h = self._project(k, xy)
         err = float(wrap_angle(heading - lane_h))
-        s0 = s[i] + t[i] * (s[i + 1] - s[i])
         ahead = np.flatnonzero((s[:-1] >= s0 - 1e-9) & (s[:-1] <= s0 + 20.0))
         turn = np.arctan2(seg[ahead, 1], seg[ahead, 0]) if len(ahead) else np.zeros(1)
         if np.abs(wrap_angle(turn - lane_h)).max(initial=0.0) > self.LANE_CHANGE_MAX_TURN_RAD:
@@ -295,15 +300,9 @@ class LaneGraph:
         k = self._nearest_lane(xy, heading) if lane is None else lane
         if k is None:
             return []
-        ln, s = self.lines[k], self.s[k]
-        seg = np.diff(ln, axis=0)
-        t = np.clip(((xy - ln[:-1]) * seg).sum(1) / np.maximum((seg * seg).sum(1), 1e-12), 0, 1)
-        foot = ln[:-1] + t[:, None] * seg
-        i = int(np.argmin(((foot - xy) ** 2).sum(1)))
-        s0 = s[i] + t[i] * (s[i + 1] - s[i])
+        foot, s0, lane_h = self._project(k, xy)
         q = s0 + np.asarray(dist, dtype=np.float64)
-        lane_h = float(np.arctan2(seg[i, 1], seg[i, 0]))
-        rel = xy - foot[i]
+        rel = xy - foot
         offset = float(np.cos(lane_h) * rel[1] - np.sin(lane_h) * rel[0])  # + = left of it
         err = float(wrap_angle(heading - lane_h))
         if times_s is None:
