@@ -628,16 +628,18 @@ def body_slip(s: np.ndarray, s_end: np.ndarray, k0: float, k: np.ndarray, piece:
     slip = np.empty_like(kappa)
     slip[:, 0] = slip_from_curvature(kappa[:, 0], length_m)
     h = grid[:, 1] - grid[:, 0]  # (N,) uniform spacing per path
-    for i in range(_LAG_POINTS - 1):
-        # linearised about the current slip b: b' = kappa - c - r b, kappa linear over the
-        # step, so b relaxes (rate r) towards a target that moves linearly: solved exactly
-        b = slip[:, i]
-        r = (2.0 / length_m) * np.cos(b)
-        c = (2.0 / length_m) * (np.sin(b) - b * np.cos(b))
-        t0, t1 = (kappa[:, i] - c) / r, (kappa[:, i + 1] - c) / r
-        with np.errstate(divide="ignore", invalid="ignore"):
-            lag = np.where(h > 0, (t1 - t0) / (h * r), 0.0)  # steady lag behind the target
-        slip[:, i + 1] = t1 - lag + (b - t0 + lag) * np.exp(-r * h)
+    moving = h > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for i in range(_LAG_POINTS - 1):
+            # linearised about the current slip b: b' = kappa - c - r b, kappa linear over the
+            # step, so b relaxes (rate r) towards a target that moves linearly: solved exactly
+            b = slip[:, i]
+            cos_b = np.cos(b)
+            r = (2.0 / length_m) * cos_b
+            c = (2.0 / length_m) * (np.sin(b) - b * cos_b)
+            t0, t1 = (kappa[:, i] - c) / r, (kappa[:, i + 1] - c) / r
+            lag = np.where(moving, (t1 - t0) / (h * r), 0.0)  # steady lag behind the target
+            slip[:, i + 1] = t1 - lag + (b - t0 + lag) * np.exp(-r * h)
     with np.errstate(divide="ignore", invalid="ignore"):
         u = np.where(s_end[:, None] > 0, s / s_end[:, None], 0.0) * (_LAG_POINTS - 1)
     i0 = np.clip(np.floor(u).astype(np.intp), 0, _LAG_POINTS - 2)
