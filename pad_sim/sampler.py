@@ -586,8 +586,11 @@ class TrajectorySampler:
 
 _EGO_CIRCLE = -1
 """Curvature shape of the circle anchor (constant at the ego's curvature), in :func:`body_slip`."""
-_LAG_POINTS = 61
-"""Points, evenly spaced in arc length, on which :func:`body_slip` integrates the body's lag."""
+_LAG_STEPS = 8
+"""Steps of :func:`body_slip`'s integration over the stretch where a candidate's curvature
+changes: a clothoid's whole length, a lane change's four pieces (2 steps per piece, so the
+pieces' knots are grid points; a multiple of 4). Within 1e-3 rad of RK4 on every candidate of
+eight ego states from 0 to 30 m/s (3e-3 with the 61 uniform points it replaced)."""
 
 
 def body_slip(s: np.ndarray, s_end: np.ndarray, k0: float, k: np.ndarray, piece: np.ndarray,
@@ -600,9 +603,15 @@ def body_slip(s: np.ndarray, s_end: np.ndarray, k0: float, k: np.ndarray, piece:
     relaxes towards its steady value ``asin(kappa L / 2)`` over about ``L / 2`` of travel. Where
     the curvature changes over a shorter distance (a clothoid or a lane change while stopping)
     the steering swings the direction of travel, not the body: the steady value alone would
-    turn the body by up to 0.5 rad without moving. Integrated from ``slip(0) = asin(kappa(0)
-    L / 2)`` over :data:`_LAG_POINTS` points, linearised about the slip at each point and
-    solved exactly for the curvature's linear change between points.
+    turn the body by up to 0.5 rad without moving.
+
+    From ``slip(0) = asin(kappa(0) L / 2)``: lines and circles keep that steady slip (their
+    curvature is constant). Clothoids and lane changes are integrated over :data:`_LAG_STEPS`
+    steps of the stretch where their curvature changes (linear within each step), linearised
+    about the slip at each step's start and solved exactly for the curvature's linear change,
+    also between the steps' ends. A lane change's straight
+    tail after its four pieces relaxes in closed form, ``tan(slip / 2)`` falling as
+    ``exp(-2 s / L)``.
 
     Args:
         s: arc lengths where the slip is wanted (``0 <= s <= s_end``).
@@ -612,40 +621,56 @@ def body_slip(s: np.ndarray, s_end: np.ndarray, k0: float, k: np.ndarray, piece:
         families: ``(N,)`` the :class:`Family` of each candidate (``_EGO_CIRCLE``: constant
             ``k0``).
     """
-    n = len(s_end)
-    frac = np.linspace(0.0, 1.0, _LAG_POINTS)
-    grid = s_end[:, None] * frac[None, :]  # (N, P)
-    a, g = np.zeros_like(grid), np.zeros_like(grid)
-    a[families == _EGO_CIRCLE] = 1.0
-    g[families == Family.CIRCLE] = 1.0
-    clo = families == Family.CLOTHOID
-    f = np.where(s_end[clo, None] > 0, frac[None, :], 0.0)
-    a[clo], g[clo] = 1.0 - f, f
-    lc = families == Family.LANE_CHANGE
-    if lc.any():
-        a[lc], g[lc] = _lane_change_shape(grid[lc], piece)
-    kappa = k0 * a + np.asarray(k, dtype=np.float64)[:, None] * g  # (N, P)
+    k = np.asarray(k, dtype=np.float64)
+    out = np.empty(np.shape(s))
+    steady = np.where(families == _EGO_CIRCLE, k0, np.where(families == Family.STRAIGHT, 0.0, k))
+    out[:] = slip_from_curvature(steady, length_m)[:, None]  # lines and circles
+    clo, lc = families == Family.CLOTHOID, families == Family.LANE_CHANGE
+    rows = np.flatnonzero(clo | lc)
+    if not len(rows):
+        return out
+    is_lc = lc[rows]
+    stretch = s_end[rows].astype(np.float64)  # where the curvature changes
+    stretch[is_lc] = 4.0 * piece
+    frac = np.linspace(0.0, 1.0, _LAG_STEPS + 1)
+    grid = stretch[:, None] * frac[None, :]  # (M, P)
+    a = np.repeat(1.0 - frac[None, :], len(rows), axis=0)  # clothoids: k0 -> k linearly
+    g = np.repeat(frac[None, :], len(rows), axis=0)
+    if is_lc.any():
+        a[is_lc], g[is_lc] = _lane_change_shape(grid[is_lc], piece)
+    kappa = k0 * a + k[rows, None] * g  # (M, P)
     slip = np.empty_like(kappa)
     slip[:, 0] = slip_from_curvature(kappa[:, 0], length_m)
-    h = grid[:, 1] - grid[:, 0]  # (N,) uniform spacing per path
-    moving = h > 0
+
+    def advance(b: np.ndarray, kappa_a: np.ndarray, kappa_b: np.ndarray, h: np.ndarray,
+                d: np.ndarray) -> np.ndarray:
+        # linearised about the slip b at a step's start: b' = kappa - c - r b, kappa linear
+        # from kappa_a to kappa_b over the step of length h, so b relaxes (rate r) towards a
+        # target that moves linearly; solved exactly at distance d into the step
+        cos_b = np.cos(b)
+        r = (2.0 / length_m) * cos_b
+        c = (2.0 / length_m) * (np.sin(b) - b * cos_b)
+        t0, t1 = (kappa_a - c) / r, (kappa_b - c) / r
+        moving = h > 0
+        lag = np.where(moving, (t1 - t0) / (h * r), 0.0)  # steady lag behind the target
+        target = t0 + np.where(moving, (t1 - t0) * d / h, 0.0)
+        return target - lag + (b - t0 + lag) * np.exp(-r * d)
+
+    h = grid[:, 1]  # (M,) uniform spacing per path
     with np.errstate(divide="ignore", invalid="ignore"):
-        for i in range(_LAG_POINTS - 1):
-            # linearised about the current slip b: b' = kappa - c - r b, kappa linear over the
-            # step, so b relaxes (rate r) towards a target that moves linearly: solved exactly
-            b = slip[:, i]
-            cos_b = np.cos(b)
-            r = (2.0 / length_m) * cos_b
-            c = (2.0 / length_m) * (np.sin(b) - b * cos_b)
-            t0, t1 = (kappa[:, i] - c) / r, (kappa[:, i + 1] - c) / r
-            lag = np.where(moving, (t1 - t0) / (h * r), 0.0)  # steady lag behind the target
-            slip[:, i + 1] = t1 - lag + (b - t0 + lag) * np.exp(-r * h)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = np.where(s_end[:, None] > 0, s / s_end[:, None], 0.0) * (_LAG_POINTS - 1)
-    i0 = np.clip(np.floor(u).astype(np.intp), 0, _LAG_POINTS - 2)
-    w = np.clip(u - i0, 0.0, 1.0)
-    rows = np.arange(n)[:, None]
-    return slip[rows, i0] * (1.0 - w) + slip[rows, i0 + 1] * w
+        for i in range(_LAG_STEPS):
+            slip[:, i + 1] = advance(slip[:, i], kappa[:, i], kappa[:, i + 1], h, h)
+        sr = np.asarray(s, dtype=np.float64)[rows]
+        u = np.where(h[:, None] > 0, sr / h[:, None], 0.0)
+        i0 = np.clip(np.floor(u).astype(np.intp), 0, _LAG_STEPS - 1)
+        m = np.arange(len(rows))[:, None]
+        d = np.clip(sr - i0 * h[:, None], 0.0, h[:, None])
+        got = advance(slip[m, i0], kappa[m, i0], kappa[m, i0 + 1], h[:, None], d)
+    tail = sr - stretch[:, None]  # a lane change's straight tail (clothoids have none)
+    relaxed = 2.0 * np.arctan(np.tan(0.5 * slip[:, -1:]) * np.exp(-(2.0 / length_m)
+                                                                  * np.maximum(tail, 0.0)))
+    out[rows] = np.where(tail > 0, relaxed, got)
+    return out
 
 
 def _lane_change_shape(s: np.ndarray, piece: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
