@@ -330,3 +330,25 @@ def test_body_slip_matches_integrating_the_bicycle():
     body = 0.5 * k[0] * s_end[0] - got[0, -1]
     assert 0.0 < body < 0.2 * s_end[0]
     assert 0.5 * k[0] * s_end[0] - np.arcsin(k[0] * L / 2) < -0.3
+
+
+def test_body_slip_of_lane_changes_and_circles_matches_integrating_the_bicycle():
+    # lane changes from a turning ego (k0 != 0), short (stopping) and long, with a straight tail
+    # after the four pieces; the circle and the line keep their steady slip
+    from pad_sim.bicycle import VEHICLE_LENGTH_M as L
+    from pad_sim.sampler import _lane_change_shape, body_slip
+
+    k0 = 0.1
+    s_end = np.array([3.0, 37.0, 80.0, 20.0, 20.0])
+    k = np.array([-0.19, -0.028, 0.02, 0.05, 0.0])
+    piece = np.array([0.4, 8.5, 8.0])  # 4 pieces: 1.6 of 3 m, 34 of 37 m, 32 of 80 m
+    fam = np.array([Family.LANE_CHANGE] * 3 + [Family.CIRCLE, Family.STRAIGHT])
+    s = s_end[:, None] * np.linspace(0.0, 1.0, 13)[None, :]
+    got = body_slip(s, s_end, k0, k, piece, fam, L)
+    for i in range(3):
+        def kappa(x, i=i):
+            a, g = _lane_change_shape(np.array([[x]]), piece[i:i + 1])
+            return k0 * a[0, 0] + k[i] * g[0, 0]
+        np.testing.assert_allclose(got[i], _rk4_slip(kappa, s_end[i], s[i], 4000), atol=1e-3)
+    np.testing.assert_allclose(got[3], np.arcsin(0.05 * L / 2), atol=1e-12)
+    np.testing.assert_allclose(got[4], 0.0, atol=1e-12)
