@@ -235,6 +235,10 @@ class LaneGraph:
     LANE_CHANGE_HEADING_RAD = 0.03
     """A driver whose heading points this far across its lane, towards a neighbour, is changing
     into it."""
+    LANE_END_REACH_M = 100.0
+    """A driver whose lane (with its successors) ends within this may change out of it at any
+    moment, not only near the end: highway-env's drivers change lanes by MOBIL whenever it pays,
+    anywhere along an on-ramp's acceleration lane (80 m in the merge)."""
     LANE_CHANGE_MAX_TURN_RAD = 0.1
     """Lane changes are hypothesised only where the driver's lane turns by at most this over the
     next 20 m (straight roads: not on a roundabout's ring or through a junction's turns)."""
@@ -257,7 +261,8 @@ class LaneGraph:
     def lane_changes(self, xy: np.ndarray, heading: float, length_m: float) -> list[int]:
         """Neighbouring lanes (running the same way, centre within ``LANE_CHANGE_REACH_M``) that
         a driver at ``xy`` may be changing into within ``length_m`` of travel: every one when
-        its own lane ends before that (an on-ramp's acceleration lane), else those its heading
+        its own lane ends within that or ``LANE_END_REACH_M`` (an on-ramp's acceleration lane),
+        else those its heading
         points towards by more than ``LANE_CHANGE_HEADING_RAD`` (a lane change under way)."""
         if len(self.pts) == 0:
             return []
@@ -271,9 +276,9 @@ class LaneGraph:
         turn = np.arctan2(seg[ahead, 1], seg[ahead, 0]) if len(ahead) else np.zeros(1)
         if np.abs(wrap_angle(turn - lane_h)).max(initial=0.0) > self.LANE_CHANGE_MAX_TURN_RAD:
             return []
-        chains = self._chains(k, s0 + length_m)
-        ends = all(not self.next[c[-1]] and sum(self.s[j][-1] for j in c) < s0 + length_m
-                   for c in chains)
+        reach = s0 + max(length_m, self.LANE_END_REACH_M)
+        ends = all(not self.next[c[-1]] and sum(self.s[j][-1] for j in c) < reach
+                   for c in self._chains(k, reach))
         d = np.linalg.norm(self.pts - xy, axis=1)
         same = np.abs(wrap_angle(self.heads - lane_h)) < np.pi / 4
         out = []

@@ -182,9 +182,14 @@ def test_lane_change_hypotheses_for_cut_ins_and_ending_lanes():
     assert graph.lane_changes(xy, 0.0, 60.0) == []  # straight on its lane: no lane change
     assert graph.lane_changes(xy, 0.1, 60.0) == [1]  # heading left, towards the left lane
     assert graph.lane_changes(xy, -0.1, 60.0) == [2]  # heading right, towards the ramp
-    # on the ramp, which ends within its 3 s of travel: it may merge whatever its heading
+    # on the ramp, which ends 30 m on: it may merge whatever its heading, also when its 3 s of
+    # travel end before (highway-env's drivers merge anywhere along it: dev merge 524)
     assert graph.lane_changes(np.array([30.0, -4.0]), 0.0, 60.0) == [0]
-    assert graph.lane_changes(np.array([30.0, -4.0]), 0.0, 10.0) == []  # it ends farther on
+    assert graph.lane_changes(np.array([30.0, -4.0]), 0.0, 10.0) == [0]
+    # a lane that ends farther on than LANE_END_REACH_M and its travel: no merge hypothesis
+    far = LaneGraph([right, left, np.array([[0.0, -4.0], [160.0, -4.0]])])
+    assert far.lane_changes(np.array([30.0, -4.0]), 0.0, 60.0) == []
+    assert far.lane_changes(np.array([30.0, -4.0]), 0.0, 140.0) == [0]
     # the merge future moves it onto the right lane, from where it is
     t = np.array([0.1, 1.0, 3.0])
     fut, = graph.follow(np.array([30.0, -4.0]), 0.0, 20.0 * t, t, 20.0, lane=0)
