@@ -5,7 +5,8 @@
 speed and curvature and returns the one of lowest cost in the predicted cost volume
 (:func:`pad_sim.cost_volume.select`, bilinear lookup). It exposes ``last_attention`` (the
 ``(H/2, W/2)`` float32 0/1 mask actually used; None when dense), ``last_cost_volume``
-(``(T, H, W)``) and ``stats()`` = ``{"backbone_gflops", "sparsity"}`` for the mask of the last
+(``(T, H, W)``, the one it planned on), ``last_learned_cost_volume`` (the network's; the same
+unless the forecasts are added: ``[forecast_cost]``, :mod:`pad_sim.agents.forecast_cost`) and ``stats()`` = ``{"backbone_gflops", "sparsity"}`` for the mask of the last
 plan (:mod:`pad_sim.agents.flops` convention).
 
 The registry factory ``make_learned(name=...)`` (one per :data:`pad_sim.agents.registry.LEARNED`
@@ -60,6 +61,10 @@ are errors; ``*`` = required::
     num_samples = 2000              #   (pad_sim.sampler.SamplerConfig fields, strict)
     seed = 0                        #   the sampler's seed (not a SamplerConfig field)
 
+    [forecast_cost]                 #   optional: the model's forecasts added to its cost
+    weight = 3.0                    #   (pad_sim.agents.forecast_cost.ForecastCost fields,
+                                    #   strict; absent or weight = 0: the paper's planner)
+
     version = 2                     #   the weights' version (pad_sim.agents.versions: cards
                                     #   live at agents/<name>/v<k>.toml, the current one is
                                     #   copied to agents/<name>.toml)
@@ -86,6 +91,7 @@ import torch
 from pad_sim.agents import versions
 from pad_sim.agents.base import Agent
 from pad_sim.agents.flops import backbone_flops, mask_net_flops, sparsity
+from pad_sim.agents.forecast_cost import ForecastCost, decode_detections
 from pad_sim.agents.registry import LEARNED, SHIPPED_LEARNED
 from pad_sim.agents.sanmp import SANMP, ModelConfig
 from pad_sim.config import from_mapping, load_toml
@@ -181,6 +187,8 @@ class AgentCard:
     description: str = ""
     metrics: dict[str, float] = field(default_factory=dict)
     planner: dict[str, Any] = field(default_factory=dict)
+    forecast_cost: ForecastCost = field(default_factory=ForecastCost)
+    """How the planner adds the model's forecasts to its cost (default: off, the paper's)."""
     version: int | None = None
     """Version of the weights (None: a card from before versions)."""
     provenance: dict[str, Any] = field(default_factory=dict)
@@ -216,6 +224,7 @@ def parse_card(data: Mapping[str, Any], where: str = "agent card") -> AgentCard:
         "training",
         "metrics",
         "planner",
+        "forecast_cost",
         "version",
         "provenance",
     }
@@ -247,6 +256,8 @@ def parse_card(data: Mapping[str, Any], where: str = "agent card") -> AgentCard:
             description=data.get("description", ""),
             metrics=dict(data.get("metrics", {})),
             planner=planner,
+            forecast_cost=from_mapping(ForecastCost, data.get("forecast_cost", {}),
+                                       f"{where} [forecast_cost]"),
             version=_version(data.get("version")),
             provenance=_provenance(data.get("provenance", {})),
         )
@@ -342,6 +353,7 @@ class LearnedAgent(Agent):
         sampler_seed: int = 0,
         channels_last: bool = False,
         sparse: bool = True,
+        forecast_cost: ForecastCost | None = None,
     ) -> None:
         super().__init__()
         if model.config != config:
@@ -355,6 +367,8 @@ class LearnedAgent(Agent):
         if channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
         self.sampler = TrajectorySampler(sampler_config, sampler_seed)
+        self.forecast_cost = forecast_cost if forecast_cost is not None else ForecastCost()
+        self._anchors: np.ndarray | None = None
         # Inference runs the gated blocks block-sparsely where the mask is sparse enough
         # (pad_sim.agents.sparse: same numbers as the dense masked blocks, chosen per block by
         # the measured break-even); dense models and the NMP backbone have nothing to skip.
@@ -428,6 +442,10 @@ class LearnedAgent(Agent):
         ego = ego_motion(info)
         out = self.forward(obs, ego)
         cv = out["cost_volume"][0].float().numpy()  # (T, H, W)
+        self.last_learned_cost_volume = cv
+        self.last_occupancy = None
+        if self.forecast_cost.enabled:
+            cv, self.last_occupancy = self.add_forecasts(cv, out)
         best, _trajs, _costs = plan_from_cost_volume(cv, ego, self.sampler, self.config.grid)
         mask = out["mask"]
         self._mask = None if mask is None else mask.detach()
@@ -442,6 +460,19 @@ class LearnedAgent(Agent):
             "backbone_latency_ms": 1e3 * self.last_backbone_latency_s,
         }
         return best
+
+    def add_forecasts(self, cost_volume: np.ndarray, out: Mapping[str, Any]
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """``(cost volume with the forecasts, occupancy)`` (:class:`ForecastCost`): the
+        detection header's boxes at the plan times (t = 1 .. T) rendered into ``cost_volume``."""
+        from pad_sim.agents.sanmp import anchor_boxes
+
+        if self._anchors is None:
+            self._anchors = anchor_boxes(self.config)
+        boxes, scores = decode_detections(out["cls_logits"][0].float().numpy(),
+                                          out["reg"][0].float().numpy(), self._anchors,
+                                          self.forecast_cost.score_threshold)
+        return self.forecast_cost.apply(cost_volume, boxes[:, 1:], scores, self.config.grid)
 
     @property
     def mask_net_gflops(self) -> float:
@@ -473,9 +504,12 @@ def make_learned(
     sampler_seed: int | None = None,
     channels_last: bool = False,
     version: int | None = None,
+    forecast_cost: ForecastCost | None = None,
 ) -> LearnedAgent:
     """The learned agent ``name`` (a :data:`~pad_sim.agents.registry.LEARNED` entry): from its
-    card, or around an in-memory ``model`` (``config`` defaults to ``model.config``)."""
+    card, or around an in-memory ``model`` (``config`` defaults to ``model.config``).
+    ``forecast_cost`` replaces the card's ``[forecast_cost]`` (None: the card's; off without a
+    card)."""
     if name not in EXPECTED:
         raise ValueError(f"{name!r} is not a learned agent ({sorted(EXPECTED)})")
     if card is not None and version is not None:
@@ -493,6 +527,7 @@ def make_learned(
             sampler_config=sampler_config,
             sampler_seed=sampler_seed or 0,
             channels_last=channels_last,
+            forecast_cost=forecast_cost,
         )
     card_path = Path(card) if card is not None else versions.card_path(name, version)
     if not card_path.is_file():
@@ -517,4 +552,5 @@ def make_learned(
         sampler_config=sampler_config,
         sampler_seed=seed if sampler_seed is None else sampler_seed,
         channels_last=channels_last,
+        forecast_cost=c.forecast_cost if forecast_cost is None else forecast_cost,
     )

@@ -12,6 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from pad_sim.agents.base import register_agent
+from pad_sim.agents.forecast_cost import ForecastCost
+from pad_sim.agents.versions import FORECAST_SUFFIX
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -77,5 +79,11 @@ SHIPPED_LEARNED: tuple[str, ...] = tuple(n for n, s in LEARNED.items() if s.ship
 register_agent("expert", "pad_sim.agents.reference:ExpertAgent")
 register_agent("constant-velocity", "pad_sim.agents.reference:ConstantVelocityAgent")
 register_agent("privileged-cost", "pad_sim.agents.oracle:PrivilegedCostAgent")
+FORECAST_VARIANT = ForecastCost(weight=3.0)
+"""The forecast cost of the ``NAME+forecast`` variants of the shipped weights
+(:mod:`pad_sim.agents.forecast_cost`; a deviation from the paper)."""
+
 for _name in SHIPPED_LEARNED:
     register_agent(_name, "pad_sim.agents.learned:make_learned", name=_name)
+    register_agent(_name + FORECAST_SUFFIX, "pad_sim.agents.learned:make_learned", name=_name,
+                   forecast_cost=FORECAST_VARIANT)

@@ -11,7 +11,9 @@ wheel: :func:`pad_sim.config.data_dir`)::
 Versions are integers counted per agent (1, 2, ...); ``pad_sim.train.export`` adds the next one.
 An agent spec names one: ``"sa-nmp"`` is the current version, ``"sa-nmp@v1"`` version 1 (also
 ``make_agent("sa-nmp", version=1)``). Benchmark records keep the spec as the agent's name, so
-two versions of one agent are two agents in a report.
+two versions of one agent are two agents in a report. ``"sa-nmp+forecast"`` (and
+``"sa-nmp+forecast@v1"``) plans with the same weights, adding the model's own forecasts to its
+cost (:mod:`pad_sim.agents.forecast_cost`).
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from typing import Any
 from pad_sim.config import data_dir
 
 AGENTS_DIR = data_dir("agents")
+FORECAST_SUFFIX = "+forecast"
+"""Agent-name suffix of a learned agent planning with its forecasts in its cost."""
 _SPEC = re.compile(r"(?P<name>[^@]+)@v(?P<version>[1-9][0-9]*)")
 
 
@@ -63,6 +67,7 @@ def card_info(spec: str, agents_dir: str | Path | None = None) -> dict[str, Any]
     """``{"path", "sha256", "version"}`` of the card an agent spec loads; None when there is no
     card (reference agents, untrained learned agents)."""
     name, version = split_spec(spec)
+    name = name.removesuffix(FORECAST_SUFFIX)  # the same weights
     try:
         path = card_path(name, version, agents_dir)
     except ValueError:

@@ -1,0 +1,132 @@
+"""The model's own detections and forecasts rendered into its cost volume (a deviation from the
+paper, off unless asked for).
+
+SA-NMP and its baselines learn a detection header (boxes now and at the plan times,
+:class:`pad_sim.agents.sanmp.DetectionHeader`) beside the planning cost, but the paper plans on
+the cost volume alone. Trained by imitation on a few thousand frames, the learned cost ranks
+actors' future boxes near the median of the road (issue 14), while the same network's
+forecasts find them. :class:`ForecastCost` adds, to every slice ``t`` of the cost volume, a
+penalty where a detected actor will be at ``t``:
+
+    C'[t] = C[t] + weight * spread(C[t]) * occupancy[t]
+
+``occupancy[t]`` is, at each pixel, the highest detection score of the forecast boxes at ``t``
+that cover it, each box grown by ``margin_m`` on every side (the ego's half length: a pixel is
+the ego's centre, so the ego's box overlaps the actor's where the centre is within about half
+its length of it). ``spread(C[t])`` is the spread of the slice's own costs (95th minus 5th
+percentile), so ``weight`` is in units of the learned cost's range and means the same for
+every model. With ``weight = 0`` the planner is the paper's.
+
+Frames: the raster grid of :mod:`pad_sim.grid` (ego frame, ISO, rows along -x); boxes
+``[x, y, heading, length, width]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pad_sim.grid import GridSpec
+
+__all__ = ["ForecastCost", "decode_detections", "render_occupancy"]
+
+
+@dataclass(frozen=True)
+class ForecastCost:
+    """How a learned planner adds its own forecasts to its cost volume (module docstring)."""
+
+    weight: float = 0.0
+    """Penalty at a surely occupied pixel, in units of the slice's cost spread (0: off)."""
+    score_threshold: float = 0.3
+    """Detections scoring below this are not rendered."""
+    margin_m: float = 2.5
+    """Each forecast box grows by this on every side [m] (about the ego's half length)."""
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.weight) and self.weight >= 0):
+            raise ValueError(f"ForecastCost.weight must be finite and >= 0, got {self.weight}")
+        if not 0.0 <= self.score_threshold < 1.0:
+            raise ValueError("ForecastCost.score_threshold must be in [0, 1), got "
+                             f"{self.score_threshold}")
+        if not (np.isfinite(self.margin_m) and self.margin_m >= 0):
+            raise ValueError(f"ForecastCost.margin_m must be finite and >= 0, got {self.margin_m}")
+
+    @property
+    def enabled(self) -> bool:
+        return self.weight > 0
+
+    def apply(self, cost_volume: np.ndarray, boxes: np.ndarray, scores: np.ndarray,
+              grid: GridSpec) -> tuple[np.ndarray, np.ndarray]:
+        """``(C', occupancy)``, both ``(T, H, W)``: the cost volume with the forecasts added,
+        from ``boxes (K, T, 5)`` at the cost volume's time steps and their ``scores (K,)``."""
+        cost = np.asarray(cost_volume, dtype=np.float64)
+        occ = render_occupancy(boxes, scores, grid, self.margin_m)
+        lo, hi = np.percentile(cost.reshape(len(cost), -1), [5.0, 95.0], axis=1)
+        spread = np.maximum(hi - lo, 1e-6)[:, None, None]
+        return (cost + self.weight * spread * occ).astype(cost_volume.dtype), occ
+
+
+def decode_detections(cls_logits: np.ndarray, reg: np.ndarray, anchors: np.ndarray,
+                      score_threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """The detection header's boxes ``(K, T+1, 5)`` (t = 0 .. T) and scores ``(K,)`` for one
+    frame: every anchor whose score ``sigmoid(logit)`` reaches ``score_threshold``.
+
+    Args:
+        cls_logits: ``(A, h, w)`` anchor logits.
+        reg: ``(A, T+1, 6, h, w)`` box deltas (:func:`pad_sim.agents.sanmp.encode_boxes`).
+        anchors: ``(A, h, w, 5)`` :func:`pad_sim.agents.sanmp.anchor_boxes`.
+
+    No suppression: an actor is claimed by every cell inside its box, and the occupancy takes
+    the maximum over boxes, so duplicates cover the same pixels.
+    """
+    import torch
+
+    from pad_sim.agents.sanmp import decode_boxes
+
+    logits = np.asarray(cls_logits, dtype=np.float64)
+    scores = 1.0 / (1.0 + np.exp(-logits))
+    a, i, j = np.nonzero(scores >= score_threshold)
+    if not len(a):
+        return np.zeros((0, np.shape(reg)[1], 5)), np.zeros(0)
+    deltas = torch.as_tensor(np.asarray(reg)[a, :, :, i, j], dtype=torch.float64)  # (K, T+1, 6)
+    anchor = torch.as_tensor(np.asarray(anchors)[a, i, j], dtype=torch.float64)[:, None, :]
+    boxes = decode_boxes(deltas, anchor).numpy()
+    return boxes, scores[a, i, j]
+
+
+def render_occupancy(boxes: np.ndarray, scores: np.ndarray, grid: GridSpec,
+                     margin_m: float = 0.0) -> np.ndarray:
+    """``(T, H, W)`` float: at each pixel centre and step, the highest score of the boxes
+    ``(K, T, 5)`` that cover it, each grown by ``margin_m`` on every side (0 where none does;
+    non-finite boxes are skipped)."""
+    boxes = np.asarray(boxes, dtype=np.float64)
+    scores = np.asarray(scores, dtype=np.float64)
+    if boxes.ndim != 3 or boxes.shape[-1] != 5 or scores.shape != boxes.shape[:1]:
+        raise ValueError(f"render_occupancy: boxes must be (K, T, 5) with scores (K,), got "
+                         f"{boxes.shape} and {scores.shape}")
+    out = np.zeros((boxes.shape[1], *grid.shape))
+    res = grid.resolution_m
+    for k in range(len(boxes)):
+        for t in range(boxes.shape[1]):
+            x, y, h, length, width = boxes[k, t]
+            if not np.isfinite([x, y, h, length, width]).all():
+                continue
+            half_l, half_w = 0.5 * length + margin_m, 0.5 * width + margin_m
+            c, s = np.cos(h), np.sin(h)
+            ex, ey = abs(c) * half_l + abs(s) * half_w, abs(s) * half_l + abs(c) * half_w
+            # pixel window of the box's bounding box (rows along -x, columns along -y)
+            r0 = max(int(np.floor((grid.x_max_m - x - ex) / res)), 0)
+            r1 = min(int(np.ceil((grid.x_max_m - x + ex) / res)), grid.height)
+            c0 = max(int(np.floor((grid.y_half_m - y - ey) / res)), 0)
+            c1 = min(int(np.ceil((grid.y_half_m - y + ey) / res)), grid.width)
+            if r0 >= r1 or c0 >= c1:
+                continue
+            px = grid.x_max_m - (np.arange(r0, r1) + 0.5) * res - x  # (R,)
+            py = grid.y_half_m - (np.arange(c0, c1) + 0.5) * res - y  # (C,)
+            along = c * px[:, None] + s * py[None, :]
+            across = -s * px[:, None] + c * py[None, :]
+            inside = (np.abs(along) <= half_l) & (np.abs(across) <= half_w)
+            win = out[t, r0:r1, c0:c1]
+            np.maximum(win, np.where(inside, scores[k], 0.0), out=win)
+    return out

@@ -1,0 +1,116 @@
+"""The model's forecasts rendered into its cost volume: known answers on hand-built boxes, the
+detection decoding against the encoder, and the planner that uses them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from pad_sim.agents.forecast_cost import ForecastCost, decode_detections, render_occupancy
+from pad_sim.agents.learned import CardError, load_card, make_learned
+from pad_sim.agents.sanmp import SANMP, anchor_boxes, encode_boxes
+from pad_sim.grid import GridSpec
+from tests.agents.conftest import tiny_config
+from tests.agents.test_learned import INFO, SMALL, _card, _obs
+
+GRID = GridSpec(x_min_m=-10.0, x_max_m=30.0, y_half_m=10.0, resolution_m=0.5)
+
+
+def test_occupancy_of_hand_built_boxes():
+    # a 4 m x 2 m box at (10, 2) heading 0, score 0.8, and at step 1 the same box turned 90 deg
+    boxes = np.array([[[10.0, 2.0, 0.0, 4.0, 2.0], [10.0, 2.0, np.pi / 2, 4.0, 2.0]]])
+    occ = render_occupancy(boxes, np.array([0.8]), GRID)
+    xy = GRID.pixel_centres()
+    inside0 = (np.abs(xy[..., 0] - 10) <= 2) & (np.abs(xy[..., 1] - 2) <= 1)
+    inside1 = (np.abs(xy[..., 0] - 10) <= 1) & (np.abs(xy[..., 1] - 2) <= 2)
+    np.testing.assert_array_equal(occ[0], np.where(inside0, 0.8, 0.0))
+    np.testing.assert_array_equal(occ[1], np.where(inside1, 0.8, 0.0))
+    assert occ[0].sum() == pytest.approx(0.8 * 8 * 4)  # 4 m x 2 m at 0.5 m/px: 32 pixels
+    # grown by 1 m on every side: 6 m x 4 m
+    grown = render_occupancy(boxes[:, :1], np.array([1.0]), GRID, margin_m=1.0)
+    assert grown.sum() == pytest.approx(12 * 8)
+    # overlapping boxes: the highest score, never a sum; a box off the grid and a NaN box: nothing
+    two = np.array([[[10.0, 2.0, 0.0, 4.0, 2.0]], [[10.5, 2.0, 0.0, 4.0, 2.0]],
+                    [[90.0, 0.0, 0.0, 4.0, 2.0]], [[np.nan, 0.0, 0.0, 4.0, 2.0]]])
+    occ2 = render_occupancy(two, np.array([0.4, 0.9, 1.0, 1.0]), GRID)
+    assert occ2.max() == 0.9 and set(np.unique(occ2)) == {0.0, 0.4, 0.9}
+    with pytest.raises(ValueError, match="boxes must be"):
+        render_occupancy(np.zeros((2, 5)), np.zeros(2), GRID)
+
+
+def test_apply_scales_the_penalty_by_the_slice_spread():
+    cost = np.zeros((2, *GRID.shape), np.float32)
+    cost[0] = np.linspace(0.0, 10.0, cost[0].size).reshape(GRID.shape)  # spread 0.9 * 10 = 9
+    boxes = np.array([[[10.0, 2.0, 0.0, 4.0, 2.0], [10.0, 2.0, 0.0, 4.0, 2.0]]])
+    out, occ = ForecastCost(weight=2.0, margin_m=0.0).apply(cost, boxes, np.array([0.5]), GRID)
+    assert out.dtype == np.float32
+    np.testing.assert_allclose(out[0] - cost[0], 2.0 * 9.0 * occ[0], rtol=1e-5)
+    np.testing.assert_allclose(out[1] - cost[1], 2.0 * 1e-6 * occ[1], atol=1e-9)  # flat slice
+    assert occ[0].max() == 0.5
+    with pytest.raises(ValueError, match="weight"):
+        ForecastCost(weight=-1.0)
+    with pytest.raises(ValueError, match="score_threshold"):
+        ForecastCost(score_threshold=1.0)
+
+
+def test_decode_detections_inverts_the_encoder():
+    cfg = tiny_config(mask="none")
+    anchors = anchor_boxes(cfg)  # (A, h, w, 5)
+    a_n, h, w, _ = anchors.shape
+    t1 = cfg.horizon + 1
+    logits = np.full((a_n, h, w), -5.0)
+    logits[1, 2, 3] = 2.0  # one confident anchor
+    box = np.array([[3.0 + 0.5 * t, -1.0, 0.2, 4.5, 1.9] for t in range(t1)])
+    reg = np.zeros((a_n, t1, 6, h, w))
+    reg[1, :, :, 2, 3] = encode_boxes(torch.from_numpy(box),
+                                      torch.from_numpy(anchors[1, 2, 3])[None]).numpy()
+    boxes, scores = decode_detections(logits, reg, anchors, 0.3)
+    assert boxes.shape == (1, t1, 5) and scores == pytest.approx([1 / (1 + np.exp(-2.0))])
+    np.testing.assert_allclose(boxes[0], box, atol=1e-9)
+    none, s0 = decode_detections(logits, reg, anchors, 0.95)
+    assert none.shape == (0, t1, 5) and s0.shape == (0,)
+
+
+def test_learned_agent_plans_on_its_forecasts_when_asked(tmp_path: Path):
+    torch.manual_seed(0)
+    model = SANMP(config=tiny_config())
+    plain = make_learned(name="sa-nmp", model=model, sampler_config=SMALL)
+    plan0 = plain.act(_obs(), INFO)
+    assert plain.last_occupancy is None
+    np.testing.assert_array_equal(plain.last_cost_volume, plain.last_learned_cost_volume)
+    fc = ForecastCost(weight=5.0, score_threshold=0.0)  # every anchor: occupancy everywhere
+    agent = make_learned(name="sa-nmp", model=model, sampler_config=SMALL, forecast_cost=fc)
+    agent.act(_obs(), INFO)
+    np.testing.assert_array_equal(agent.last_learned_cost_volume, plain.last_learned_cost_volume)
+    added = agent.last_cost_volume - agent.last_learned_cost_volume
+    assert agent.last_occupancy.shape == added.shape and (added >= 0).all() and added.max() > 0
+    from pad_sim.cost_volume import select
+
+    trajs = agent.sampler.sample(INFO["ego_speed_mps"], 0.0)
+    best, _ = select(agent.last_cost_volume, trajs, agent.config.grid, out_of_grid_cost=None)
+    np.testing.assert_array_equal(agent.act(_obs(), INFO), best)
+    assert plan0.shape == best.shape
+    # from a card's [forecast_cost] table (strict), and off without one
+    path = _card(tmp_path, forecast_cost={"weight": 2.0, "margin_m": 1.0})
+    assert load_card(path).forecast_cost == ForecastCost(weight=2.0, margin_m=1.0)
+    assert make_learned(name="sa-nmp", card=path).forecast_cost.weight == 2.0
+    plain_dir, bad_dir = tmp_path / "plain", tmp_path / "bad"
+    plain_dir.mkdir(), bad_dir.mkdir()
+    assert load_card(_card(plain_dir)).forecast_cost == ForecastCost()
+    with pytest.raises(CardError, match="forecast_cost"):
+        load_card(_card(bad_dir, forecast_cost={"wieght": 2.0}))
+
+
+def test_forecast_variants_are_agents_with_the_same_weights():
+    from pad_sim.agents import agent_names
+    from pad_sim.agents.registry import FORECAST_VARIANT, SHIPPED_LEARNED
+    from pad_sim.agents.versions import card_info
+
+    for name in SHIPPED_LEARNED:
+        assert f"{name}+forecast" in agent_names()
+        assert card_info(f"{name}+forecast") == card_info(name)
+    assert card_info("sa-nmp+forecast@v1") == card_info("sa-nmp@v1")
+    assert FORECAST_VARIANT.enabled
