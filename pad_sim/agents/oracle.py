@@ -113,6 +113,11 @@ class OracleConfig:
     0: only a contact the ego does not move into is free. A plan that brakes into a car ends its
     approach below 0.1 m/s, but the tracked ego lags the plan and touches it sooner and faster
     (dev intersection 508: planned contact under 0.1 m/s, real contact at 0.27 m/s, at fault)."""
+    braking_mps2: float = 1.0
+    """An actor whose speed fell faster than this since the previous plan (in reactive traffic,
+    where its future is unknown) may go on braking as hard until it stops: a second future
+    beside constant speed. A car that brakes hard ahead has often hit another (dev merges 538,
+    541: pile-ups behind cars that crashed while changing lanes)."""
     resolution_m: float = 0.2
     """Cell size of the world map rasters [m]."""
     num_samples: int = 2000
@@ -387,8 +392,15 @@ def map_rasters(world_map, cfg: OracleConfig) -> MapRasters:
     return hit[1]
 
 
-def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph | None = None
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def braking_distance(speed_mps: float, decel_mps2: float, times_s: np.ndarray) -> np.ndarray:
+    """Distance [m] travelled at ``times_s`` by a car braking at ``decel_mps2`` (> 0) from
+    ``speed_mps`` until it stops."""
+    t = np.minimum(np.asarray(times_s, dtype=np.float64), speed_mps / decel_mps2)
+    return speed_mps * t - 0.5 * decel_mps2 * t * t
+
+
+def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph | None = None,
+                   decel_mps2: dict[int, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Possible futures of the actors: boxes ``(F, len(times_s), 5)`` [x, y, heading, length,
     width] in the ego frame at planning time, and ``owner (F,)`` the actor (row of
     ``labels["actor_boxes"]``) each belongs to.
@@ -398,6 +410,9 @@ def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph |
     lane (``lanes``), one future per branch at a fork, straight on past the lanes' end, starting
     from its offset off the lane centre and heading error and returning to the lane
     (:func:`lane_return`); off the lanes or without ``lanes``, constant speed along its heading.
+    An unknown future of an actor in ``decel_mps2`` (actor id -> deceleration > 0) is taken
+    both at constant speed and braking at that deceleration until it stops
+    (:func:`braking_distance`).
     """
     labels = info["labels"]
     now = np.asarray(labels["actor_boxes"], dtype=np.float64).reshape(-1, 5)
@@ -411,10 +426,7 @@ def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph |
         for k, i in enumerate(ids):
             if int(i) in row:
                 speed[k] = max(float(scene.actors[row[int(i)], State.SPEED]), 0.0)
-    straight = np.repeat(now[:, None, :], len(t), axis=1)
     step = speed[:, None] * t[None, :]
-    straight[..., 0] += step * np.cos(now[:, None, 2])
-    straight[..., 1] += step * np.sin(now[:, None, 2])
     known = np.zeros((n, PLAN_STEPS), dtype=bool)
     fut = labels.get("actor_future_boxes")
     if fut is not None and n:
@@ -432,18 +444,28 @@ def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph |
             futures = [np.stack([np.interp(t, knots_t, k[:, j]) for j in range(5)], -1)]
         else:
             futures = []
+            dists = [step[a]]  # at constant speed, and braking on when it brakes hard
+            brake = (decel_mps2 or {}).get(int(ids[a]))
+            if brake is not None and brake > 0:
+                dists.append(braking_distance(speed[a], brake, t))
             if lanes is not None and scene is not None and speed[a] > 0.1:
                 w = ego_to_world(now[a, :2], scene.ego_xy, scene.ego_heading)
                 h = now[a, 2] + scene.ego_heading
                 into = lanes.lane_changes(w, h, float(step[a, -1]))
-                for lane in [None, *into]:  # its lane, then each lane it may change into
-                    for poses in lanes.follow(w, h, step[a], t, speed[a], lane):
-                        f = straight[a].copy()
-                        f[:, :2] = world_to_ego(poses[:, :2], scene.ego_xy, scene.ego_heading)
-                        f[:, 2] = poses[:, 2] - scene.ego_heading
-                        futures.append(f)
-            if not futures:
-                futures = [straight[a]]
+                for dist in dists:
+                    for lane in [None, *into]:  # its lane, then each lane it may change into
+                        for poses in lanes.follow(w, h, dist, t, speed[a], lane):
+                            f = np.repeat(now[a:a + 1], len(t), axis=0)
+                            f[:, :2] = world_to_ego(poses[:, :2], scene.ego_xy,
+                                                    scene.ego_heading)
+                            f[:, 2] = poses[:, 2] - scene.ego_heading
+                            futures.append(f)
+            if not futures:  # off the lanes: along its heading
+                for dist in dists:
+                    f = np.repeat(now[a:a + 1], len(t), axis=0)
+                    f[:, 0] += dist * np.cos(now[a, 2])
+                    f[:, 1] += dist * np.sin(now[a, 2])
+                    futures.append(f)
         boxes.extend(futures)
         owner.extend([a] * len(futures))
     if not boxes:
@@ -510,7 +532,8 @@ def _ego_at_fault(hits: np.ndarray, poses: np.ndarray, speed: np.ndarray, actors
                     stopped_mps=stopped_mps)
 
 
-def score_candidates(cand, dense, info: dict[str, Any], cfg: OracleConfig
+def score_candidates(cand, dense, info: dict[str, Any], cfg: OracleConfig,
+                     decel_mps2: dict[int, float] | None = None
                      ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Costs ``(N,)`` of sampled candidates and each term ``(N,)``.
 
@@ -519,6 +542,7 @@ def score_candidates(cand, dense, info: dict[str, Any], cfg: OracleConfig
         dense: the same candidates at :data:`DENSE_TIMES_S`.
         info: a privileged PAD-v0 info (``labels``, ``scene``, ``map``).
         cfg: weights and margins.
+        decel_mps2: actors braking hard (id -> deceleration), :func:`actor_boxes_at`.
     """
     scene = info.get("scene")
     ego_l = float(scene.ego[State.LENGTH]) if scene is not None else VEHICLE_LENGTH_M
@@ -530,7 +554,8 @@ def score_candidates(cand, dense, info: dict[str, Any], cfg: OracleConfig
     # --- actors ---
     world_map = info.get("map")
     rasters = map_rasters(world_map, cfg) if world_map is not None and scene is not None else None
-    actors, owner = actor_boxes_at(info, DENSE_TIMES_S, rasters.lanes if rasters else None)
+    actors, owner = actor_boxes_at(info, DENSE_TIMES_S, rasters.lanes if rasters else None,
+                                   decel_mps2)
     now = np.asarray(info["labels"]["actor_boxes"], dtype=np.float64).reshape(-1, 5)[owner]
     follower = (now[:, 0] < -0.5 * ego_l) & (np.abs(now[:, 1]) < 0.5 * (ego_w + now[:, 4]))
     actors, now = actors[~follower], now[~follower]  # (F, S, 5): every possible future
@@ -658,7 +683,8 @@ class PrivilegedCostAgent(Agent):
     """Samples trajectories and takes the argmin of :func:`score_candidates` (privileged).
 
     ``last_costs`` (N,), ``last_terms`` (name -> (N,)) and ``last_candidates`` (N, T, 3) are
-    kept for inspection.
+    kept for inspection. Between plans of an episode it keeps the actors' speeds, to see which
+    of them brake hard (``OracleConfig.braking_mps2``); :meth:`reset` forgets them.
     """
 
     name = "privileged-cost"
@@ -675,6 +701,29 @@ class PrivilegedCostAgent(Agent):
         self.last_costs: np.ndarray | None = None
         self.last_terms: dict[str, np.ndarray] | None = None
         self.last_candidates: np.ndarray | None = None
+        self._speeds: tuple[float, dict[int, float]] | None = None
+
+    def reset(self, info: dict[str, Any]) -> None:
+        super().reset(info)
+        self._speeds = None
+
+    def braking_actors(self, info: dict[str, Any]) -> dict[int, float]:
+        """Actor id -> deceleration [m/s^2] of the actors whose speed fell by more than
+        ``braking_mps2`` per second since the previous plan (at most 1 s ago), from the scene's
+        speeds; remembers this plan's speeds."""
+        scene, now = info.get("scene"), info.get("time_s")
+        if scene is None or now is None:
+            return {}
+        speeds = {int(i): float(v) for i, v in zip(np.asarray(scene.actor_ids),
+                                                   scene.actors[:, State.SPEED], strict=True)}
+        out: dict[int, float] = {}
+        if self._speeds is not None and 0.0 < float(now) - self._speeds[0] <= 1.0:
+            dt, before = float(now) - self._speeds[0], self._speeds[1]
+            for i, v in speeds.items():
+                if i in before and (before[i] - v) / dt > self.cost_cfg.braking_mps2:
+                    out[i] = (before[i] - v) / dt
+        self._speeds = (float(now), speeds)
+        return out
 
     def plan(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         if "labels" not in info:
@@ -686,7 +735,8 @@ class PrivilegedCostAgent(Agent):
         length = float(scene.ego[State.LENGTH]) if scene is not None else VEHICLE_LENGTH_M
         cand = self.sampler.sample_detailed(speed, curvature, length_m=length)
         dense = self.dense_sampler.sample_detailed(speed, curvature, length_m=length)
-        costs, terms = score_candidates(cand, dense, info, self.cost_cfg)
+        costs, terms = score_candidates(cand, dense, info, self.cost_cfg,
+                                        self.braking_actors(info))
         best = int(np.argmin(costs))
         self.last_costs, self.last_terms, self.last_candidates = costs, terms, cand.poses
         return cand.poses[best].copy()

@@ -211,3 +211,37 @@ def test_route_progress_is_along_the_route_and_drift_off_it():
     progress, dist = _route_progress(route, pts, np.array([10.0, 0.0]))
     np.testing.assert_allclose(progress, [20.0, 110.0, 20.0])
     np.testing.assert_allclose(dist, [[0.0, 0.0], [0.0, 0.0], [6.0, 8.0]])
+
+
+def test_braking_distance_stops_the_car():
+    from pad_sim.agents.oracle import braking_distance
+
+    t = np.array([0.0, 0.5, 1.0, 1.5, 3.0])
+    np.testing.assert_allclose(braking_distance(15.0, 10.0, t), [0.0, 6.25, 10.0, 11.25, 11.25])
+
+
+def test_a_car_braking_hard_may_go_on_braking_until_it_stops():
+    from pad_sim.agents.oracle import braking_distance
+
+    # reactive traffic (unknown futures): the lead car's speed fell from 20 to 15 m/s in 0.5 s
+    before = dict(_info(15.0, [(25.0, 0.0, 0.0, 20.0)], future="unknown"), time_s=0.0,
+                  target_speed_mps=15.0)
+    now = dict(_info(15.0, [(22.0, 0.0, 0.0, 15.0)], future="unknown"), time_s=0.5,
+               target_speed_mps=15.0)
+    fresh = _agent()
+    assert fresh.braking_actors(now) == {}  # nothing to compare with: constant speed only
+    assert fresh.act(None, now)[-1, 0] > 35.0  # keeps its speed behind a car at its speed
+    agent = _agent()
+    agent.act(None, before)
+    assert agent.braking_actors(dict(now)) == pytest.approx({1: 10.0})
+    agent.reset(before)
+    agent.act(None, before)
+    plan = agent.act(None, now)
+    # braking on at 10 m/s^2 it stops 11.25 m on, at x = 33.25: the ego stops behind that
+    assert plan[-1, 0] < 33.25 - EGO_L
+    boxes, owner = actor_boxes_at(now, PLAN_TIMES_S, decel_mps2={1: 10.0})
+    np.testing.assert_allclose(boxes[:, :, 0], [22.0 + 15.0 * PLAN_TIMES_S,  # without lanes
+                                                22.0 + braking_distance(15.0, 10.0, PLAN_TIMES_S)])
+    assert owner.tolist() == [0, 0]
+    agent.reset(now)
+    assert agent.braking_actors(now) == {}  # reset forgets the speeds
