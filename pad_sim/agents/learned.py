@@ -6,8 +6,9 @@ speed and curvature and returns the one of lowest cost in the predicted cost vol
 (:func:`pad_sim.cost_volume.select`, bilinear lookup). It exposes ``last_attention`` (the
 ``(H/2, W/2)`` float32 0/1 mask actually used; None when dense), ``last_cost_volume``
 (``(T, H, W)``, the one it planned on), ``last_learned_cost_volume`` (the network's; the same
-unless the forecasts are added: ``[forecast_cost]``, :mod:`pad_sim.agents.forecast_cost`) and ``stats()`` = ``{"backbone_gflops", "sparsity"}`` for the mask of the last
-plan (:mod:`pad_sim.agents.flops` convention).
+unless the forecasts are added: ``[forecast_cost]``, :mod:`pad_sim.agents.forecast_cost`) and
+``stats()`` = ``{"backbone_gflops", "sparsity"}`` for the mask of the last plan
+(:mod:`pad_sim.agents.flops` convention).
 
 The registry factory ``make_learned(name=...)`` (one per :data:`pad_sim.agents.registry.LEARNED`
 entry) loads the shipped weights named by the agent card
