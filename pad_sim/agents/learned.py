@@ -63,7 +63,7 @@ are errors; ``*`` = required::
     seed = 0                        #   the sampler's seed (not a SamplerConfig field)
 
     [forecast_cost]                 #   optional: the model's forecasts added to its cost
-    weight = 3.0                    #   (pad_sim.agents.forecast_cost.ForecastCost fields,
+    weight = 10.0                   #   (pad_sim.agents.forecast_cost.ForecastCost fields,
                                     #   strict; absent or weight = 0: the paper's planner)
 
     version = 2                     #   the weights' version (pad_sim.agents.versions: cards

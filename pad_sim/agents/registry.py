@@ -79,7 +79,7 @@ SHIPPED_LEARNED: tuple[str, ...] = tuple(n for n, s in LEARNED.items() if s.ship
 register_agent("expert", "pad_sim.agents.reference:ExpertAgent")
 register_agent("constant-velocity", "pad_sim.agents.reference:ConstantVelocityAgent")
 register_agent("privileged-cost", "pad_sim.agents.oracle:PrivilegedCostAgent")
-FORECAST_VARIANT = ForecastCost(weight=3.0)
+FORECAST_VARIANT = ForecastCost(weight=10.0)
 """The forecast cost of the ``NAME+forecast`` variants of the shipped weights
 (:mod:`pad_sim.agents.forecast_cost`; a deviation from the paper)."""
 
