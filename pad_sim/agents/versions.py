@@ -67,7 +67,7 @@ def card_info(spec: str, agents_dir: str | Path | None = None) -> dict[str, Any]
     """``{"path", "sha256", "version"}`` of the card an agent spec loads; None when there is no
     card (reference agents, untrained learned agents)."""
     name, version = split_spec(spec)
-    name = name.removesuffix(FORECAST_SUFFIX)  # the same weights
+    name = name.split(FORECAST_SUFFIX)[0]  # NAME+forecast[...]: the same weights
     try:
         path = card_path(name, version, agents_dir)
     except ValueError:

@@ -114,3 +114,28 @@ def test_forecast_variants_are_agents_with_the_same_weights():
         assert card_info(f"{name}+forecast") == card_info(name)
     assert card_info("sa-nmp+forecast@v1") == card_info("sa-nmp@v1")
     assert FORECAST_VARIANT.enabled
+
+
+def test_sweep_script_runs_the_variants_beside_the_agent(tmp_path):
+    """benchmarks/forecast_sweep.py in a subprocess, one smoke episode: the variant's records
+    carry its weight and the agent's own card."""
+    import json
+    import subprocess
+    import sys
+
+    from pad_sim.config import REPO_ROOT
+
+    out = tmp_path / "run"
+    p = subprocess.run(
+        [sys.executable, str(REPO_ROOT / "benchmarks" / "forecast_sweep.py"), "--weights", "4",
+         "--agents", "dense", "--", "--suite", "smoke", "--mode", "closed-reactive",
+         "--episodes", "1", "--out", str(out), "--no-progress"],
+        capture_output=True, text=True, timeout=600, cwd=REPO_ROOT)
+    assert p.returncode == 0, p.stderr[-3000:]
+    recs = {json.loads(x)["agent"]: json.loads(x)
+            for x in (out / "records.jsonl").read_text().splitlines()}
+    assert set(recs) == {"dense", "dense+forecast4"}
+    assert recs["dense+forecast4"]["stats"]["forecast_cost_weight"] == 4.0
+    assert recs["dense"]["stats"]["forecast_cost_weight"] == 0.0
+    sha = recs["dense"]["provenance"]["weights_sha256"]
+    assert sha and recs["dense+forecast4"]["provenance"]["weights_sha256"] == sha
