@@ -267,8 +267,8 @@ class LaneGraph:
         """Neighbouring lanes (running the same way, centre within ``LANE_CHANGE_REACH_M``) that
         a driver at ``xy`` may be changing into within ``length_m`` of travel: every one when
         its own lane ends within that or ``LANE_END_REACH_M`` (an on-ramp's acceleration lane),
-        else those its heading
-        points towards by more than ``LANE_CHANGE_HEADING_RAD`` (a lane change under way)."""
+        else those its heading points towards by more than ``LANE_CHANGE_HEADING_RAD`` (a lane
+        change under way)."""
         if len(self.pts) == 0:
             return []
         k = self._nearest_lane(xy, heading)
