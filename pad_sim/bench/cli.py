@@ -127,7 +127,8 @@ def agents_epilog() -> str:
     from pad_sim.agents import agent_names
 
     lines = ["agents (--agent NAME; repeat for several):"]
-    lines += [f"  {n:<18} {AGENT_HELP.get(n, '')}".rstrip() for n in agent_names()]
+    width = max(map(len, agent_names()), default=0)
+    lines += [f"  {n:<{width}} {agent_help(n)}".rstrip() for n in agent_names()]
     lines += ["", "examples:", "  python -m pad_sim.bench --agent sa-nmp",
               "  python -m pad_sim.bench --agent sa-nmp --agent expert --mode closed-reactive "
               "--videos 1",
@@ -148,6 +149,16 @@ AGENT_HELP = {
     "nmp": "the original NMP backbone, no attention",
 }
 """One line per shipped agent for ``--help`` (agents registered later show their name)."""
+
+
+def agent_help(name: str) -> str:
+    """The ``--help`` line of an agent name (``NAME+forecast``: NAME's weights, forecasts added)."""
+    from pad_sim.agents.versions import FORECAST_SUFFIX
+
+    base = name.split(FORECAST_SUFFIX)[0]
+    if base != name and base in AGENT_HELP:
+        return f"{base}'s weights, its own forecasts added to its cost (a deviation)"
+    return AGENT_HELP.get(name, "")
 
 
 def build_parser() -> argparse.ArgumentParser:
