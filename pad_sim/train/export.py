@@ -164,10 +164,16 @@ class ExportArgs:
     """Store float tensors as float16 (halves the file; loaded back as float32)."""
     evaluate: bool = False
     """Re-run validation with the current code (whole validation split) for the card's metrics."""
+    forecast_cost_weight: float = 0.0
+    """Plan with the model's own forecasts added to its cost at this weight: the card's
+    ``[forecast_cost]`` (pad_sim.agents.forecast_cost, a deviation). 0: none, the paper's."""
 
     def __post_init__(self) -> None:
         if not self.name or "/" in self.name:
             raise ValueError(f"ExportArgs.name must be a plain agent name, got {self.name!r}")
+        from pad_sim.agents.forecast_cost import ForecastCost
+
+        ForecastCost(weight=self.forecast_cost_weight)  # a clear error for a bad weight
 
 
 def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
@@ -224,6 +230,8 @@ def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
         "metrics": metrics,
         "provenance": _provenance(run_provenance(), args.checkpoint),
     }
+    if args.forecast_cost_weight > 0:
+        card["forecast_cost"] = {"weight": float(args.forecast_cost_weight)}
     if extra:
         card.update(extra)
     header = (f"# Agent card for {args.name!r} v{version}, written by pad_sim.train.export from "

@@ -210,8 +210,10 @@ def test_export_writes_weights_and_a_verifiable_card(tiny_logs, tmp_path):
     v1 = (weights.read_bytes(), (weights.parent / "v1.toml").read_text())
     weights2, _ = export(args=ExportArgs(
         checkpoint=str(run / "last.pt"), name="road-mask", out_dir=str(tmp_path / "agents"),
-        data_command="python -m pad_sim.envs.record ...", train_command="python -m pad_sim.train"))
+        data_command="python -m pad_sim.envs.record ...", train_command="python -m pad_sim.train",
+        forecast_cost_weight=10.0))
     assert weights2.name == "v2.pt" and tomllib.loads(card_path.read_text())["version"] == 2
+    assert "forecast_cost" not in card  # v1: the paper's planner; v2 adds its forecasts
     assert (weights.read_bytes(), (weights.parent / "v1.toml").read_text()) == v1
     weights = weights2  # the current card's
     assert card["model"]["mask"] == "road" and card["training"]["train_steps"] == 1
@@ -220,6 +222,11 @@ def test_export_writes_weights_and_a_verifiable_card(tiny_logs, tmp_path):
     # the agents' loader accepts the card and verifies the sha256
     from pad_sim.agents.learned import CardError, load_card, load_weights
 
+    from pad_sim.agents.forecast_cost import ForecastCost
+
+    assert load_card(card_path).forecast_cost == ForecastCost(weight=10.0)
+    with pytest.raises(ValueError, match="weight"):
+        ExportArgs(checkpoint="x.pt", name="road-mask", forecast_cost_weight=-1.0)
     model = load_weights(load_card(card_path), card_path)
     assert model.config.mask == "road"
     weights.write_bytes(weights.read_bytes()[:-10])
