@@ -220,9 +220,8 @@ def test_export_writes_weights_and_a_verifiable_card(tiny_logs, tmp_path):
     assert card["metrics"]["val_sparsity"] == pytest.approx(metrics["val_sparsity"])
     assert card["training"]["data_command"].startswith("python -m pad_sim.envs.record")
     # the agents' loader accepts the card and verifies the sha256
-    from pad_sim.agents.learned import CardError, load_card, load_weights
-
     from pad_sim.agents.forecast_cost import ForecastCost
+    from pad_sim.agents.learned import CardError, load_card, load_weights
 
     assert load_card(card_path).forecast_cost == ForecastCost(weight=10.0)
     with pytest.raises(ValueError, match="weight"):
