@@ -245,3 +245,37 @@ def test_a_car_braking_hard_may_go_on_braking_until_it_stops():
     assert owner.tolist() == [0, 0]
     agent.reset(now)
     assert agent.braking_actors(now) == {}  # reset forgets the speeds
+
+
+def test_wrong_way_check_script_counts_what_the_events_flag(monkeypatch, tmp_path):
+    """benchmarks/oracle_wrong_way_check.py: with the events' rule forced to flag every pose,
+    every plan the oracle accepted counts; with the real rule, none on a short free episode;
+    and its command line in a subprocess."""
+    import importlib.util
+    import json
+    import subprocess
+    import sys
+
+    from pad_sim.config import REPO_ROOT
+    from pad_sim.envs.events import EventChecker
+
+    path = REPO_ROOT / "benchmarks" / "oracle_wrong_way_check.py"
+    spec = importlib.util.spec_from_file_location("oracle_wrong_way_check", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    real = mod.check_episode("highway", 0, "reactive", None, {"duration_s": 1.5,
+                                                              "vehicles_count": 5})
+    assert real["plans"] >= 3 and real["accepted_but_flagged"] == 0
+    monkeypatch.setattr(EventChecker, "wrong_way", lambda self, ego: True)
+    forced = mod.check_episode("highway", 0, "reactive", None, {"duration_s": 1.5,
+                                                                "vehicles_count": 5})
+    assert forced["accepted_but_flagged"] == forced["plans"] - forced["chosen_wrong_way"] > 0
+    assert forced["first_accepted_but_flagged"] == 0
+    p = subprocess.run([sys.executable, str(path), "--family", "highway", "--seeds", "0:1",
+                        "--set", "duration_s=1.5", "--set", "vehicles_count=5",
+                        "--out", str(tmp_path / "ww.jsonl")],
+                       capture_output=True, text=True, timeout=300, cwd=REPO_ROOT)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.strip().splitlines()[-1].startswith("episodes 1: plans ")
+    (row,) = [json.loads(x) for x in (tmp_path / "ww.jsonl").read_text().splitlines()]
+    assert row["accepted_but_flagged"] == 0 and row["seed"] == 0
