@@ -620,7 +620,9 @@ def score_candidates(cand, dense, info: dict[str, Any], cfg: OracleConfig,
         terms["solid_line"] = cfg.solid_line_cost * solid.any(1)
         centre_w = ego_to_world(poses[..., :2], ego_xy, ego_h)
         wrong = ~rasters.allowed_at(centre_w, poses[..., 2] + ego_h)
-        terms["wrong_way"] = cfg.wrong_way_cost * wrong.any(1)
+        # any wrong-way step costs the full weight, and each further one more (up to twice the
+        # weight): where every candidate starts wrong-way, the one that leaves soonest wins
+        terms["wrong_way"] = cfg.wrong_way_cost * (wrong.any(1) + wrong.mean(1))
         d_centre = rasters.lookup(rasters.centre, centre_w[:, _STRIDE - 1::_STRIDE], 2.0)
         terms["centerline"] = cfg.centerline_cost_per_m * np.minimum(d_centre, 2.0).sum(1)
         plan_w = centre_w[:, _STRIDE - 1::_STRIDE]
