@@ -279,3 +279,21 @@ def test_wrong_way_check_script_counts_what_the_events_flag(monkeypatch, tmp_pat
     assert p.stdout.strip().splitlines()[-1].startswith("episodes 1: plans ")
     (row,) = [json.loads(x) for x in (tmp_path / "ww.jsonl").read_text().splitlines()]
     assert row["accepted_but_flagged"] == 0 and row["seed"] == 0
+
+
+def test_when_every_candidate_starts_wrong_way_it_leaves_the_oncoming_lane():
+    # the ego sits on a lane that runs against it (every candidate is wrong-way from its first
+    # step); the lane on its left runs its way. A flat wrong-way term cannot rank the
+    # candidates and the old oracle drove on straight for 3 s; the graded one changes lanes
+    info = dict(_info(10.0, [], lanes=((-2.0, 2.0), (2.0, 6.0)), solid=(-2.0, 6.0)),
+                target_speed_mps=10.0)
+    m = info["map"]
+    against = m.centerlines[0][::-1].copy()
+    info["map"] = type(m)(centerlines=(against, m.centerlines[1]), solid_lines=m.solid_lines,
+                          dashed_lines=(), lane_polygons=m.lane_polygons)
+    agent = _agent()
+    plan = agent.act(None, info)
+    wrong = agent.last_terms["wrong_way"]
+    assert (wrong > 0).all()  # no candidate avoids it
+    assert wrong.max() > wrong.min()  # but they are ranked by how long they stay
+    assert plan[-1, 1] > 2.0  # in the left lane, which runs its way, by 3 s
