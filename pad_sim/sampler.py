@@ -609,9 +609,8 @@ def body_slip(s: np.ndarray, s_end: np.ndarray, k0: float, k: np.ndarray, piece:
     curvature is constant). Clothoids and lane changes are integrated over :data:`_LAG_STEPS`
     steps of the stretch where their curvature changes (linear within each step), linearised
     about the slip at each step's start and solved exactly for the curvature's linear change,
-    also between the steps' ends. A lane change's straight
-    tail after its four pieces relaxes in closed form, ``tan(slip / 2)`` falling as
-    ``exp(-2 s / L)``.
+    also between the steps' ends. A lane change's straight tail after its four pieces relaxes
+    in closed form, ``tan(slip / 2)`` falling as ``exp(-2 s / L)``.
 
     Args:
         s: arc lengths where the slip is wanted (``0 <= s <= s_end``).

@@ -248,7 +248,9 @@ class LaneGraph:
     """Lane changes are hypothesised only where the driver's lane turns by at most this over the
     next 20 m (straight roads: not on a roundabout's ring or through a junction's turns)."""
 
-    def _nearest_lane(self, xy: np.ndarray, heading: float) -> int | None:
+    def nearest_lane(self, xy: np.ndarray, heading: float) -> int | None:
+        """The lane under ``xy`` (a centre-line point within 3 m, heading within 45 degrees),
+        or None."""
         d = np.linalg.norm(self.pts - xy, axis=1)
         ok = (d < 3.0) & (np.abs(wrap_angle(self.heads - heading)) < np.pi / 4)
         return int(self.owner[np.flatnonzero(ok)[np.argmin(d[ok])]]) if ok.any() else None
@@ -263,15 +265,16 @@ class LaneGraph:
         i = int(np.argmin(((foot - xy) ** 2).sum(1)))
         return foot[i], float(s[i] + t[i] * (s[i + 1] - s[i])), float(np.arctan2(*seg[i, ::-1]))
 
-    def lane_changes(self, xy: np.ndarray, heading: float, length_m: float) -> list[int]:
+    def lane_changes(self, xy: np.ndarray, heading: float, length_m: float,
+                     lane: int | None = None) -> list[int]:
         """Neighbouring lanes (running the same way, centre within ``LANE_CHANGE_REACH_M``) that
         a driver at ``xy`` may be changing into within ``length_m`` of travel: every one when
         its own lane ends within that or ``LANE_END_REACH_M`` (an on-ramp's acceleration lane),
         else those its heading points towards by more than ``LANE_CHANGE_HEADING_RAD`` (a lane
-        change under way)."""
+        change under way). ``lane``: the driver's lane, if known (else :meth:`nearest_lane`)."""
         if len(self.pts) == 0:
             return []
-        k = self._nearest_lane(xy, heading)
+        k = self.nearest_lane(xy, heading) if lane is None else lane
         if k is None:
             return []
         s, seg = self.s[k], np.diff(self.lines[k], axis=0)
@@ -307,7 +310,7 @@ class LaneGraph:
         the lane as highway-env's drivers do (:func:`lane_return`); without, on the centre."""
         if len(self.pts) == 0:
             return []
-        k = self._nearest_lane(xy, heading) if lane is None else lane
+        k = self.nearest_lane(xy, heading) if lane is None else lane
         if k is None:
             return []
         foot, s0, lane_h = self._project(k, xy)
@@ -451,9 +454,11 @@ def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph |
             if lanes is not None and scene is not None and speed[a] > 0.1:
                 w = ego_to_world(now[a, :2], scene.ego_xy, scene.ego_heading)
                 h = now[a, 2] + scene.ego_heading
-                into = lanes.lane_changes(w, h, float(step[a, -1]))
+                own = lanes.nearest_lane(w, h)  # found once, for every future below
+                chosen = [] if own is None else [own, *lanes.lane_changes(
+                    w, h, float(step[a, -1]), own)]
                 for dist in dists:
-                    for lane in [None, *into]:  # its lane, then each lane it may change into
+                    for lane in chosen:  # its lane, then each lane it may change into
                         for poses in lanes.follow(w, h, dist, t, speed[a], lane):
                             f = np.repeat(now[a:a + 1], len(t), axis=0)
                             f[:, :2] = world_to_ego(poses[:, :2], scene.ego_xy,
