@@ -6,8 +6,8 @@
 Registers ``NAME+forecastW`` (:class:`pad_sim.agents.forecast_cost.ForecastCost` with
 ``weight = W``, the other fields at their defaults) for every agent and weight, adds them and
 the agents themselves to the arguments after ``--``, and runs ``python -m pad_sim.bench`` with
-them in this process (``--backend inline``: the extra names exist only here). The records of the
-variants name the agents' own cards.
+them in this process: the extra names exist only here, so only ``--backend inline`` (the
+default) can run them. The records of the variants name the agents' own cards.
 """
 
 from __future__ import annotations
@@ -28,6 +28,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--weights", default="1,3,10", help="comma-separated weights")
     ap.add_argument("--agents", default="sa-nmp,dense", help="comma-separated learned agents")
     args = ap.parse_args(own)
+    if "--backend" in rest and rest[rest.index("--backend") + 1:][:1] != ["inline"]:
+        ap.error("the NAME+forecastW agents exist only in this process: use --backend inline")
     names = []
     for name in args.agents.split(","):
         names.append(name)
