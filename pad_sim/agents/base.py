@@ -54,6 +54,8 @@ class Agent(ABC):
 # name -> "module:factory". Factories are imported on first use, so importing pad_sim never
 # imports torch; learned agents register here too.
 AGENT_FACTORIES: dict[str, str] = {}
+LEARNED_FACTORY = "pad_sim.agents.learned:make_learned"
+"""The one factory of the learned agents (bound with ``name=``)."""
 _BOUND: dict[str, dict[str, Any]] = {}
 
 
@@ -68,15 +70,33 @@ def agent_names() -> list[str]:
     return sorted(AGENT_FACTORIES)
 
 
-def make_agent(name: str, /, **kwargs: Any) -> Agent:
-    """Build a registered agent; unknown names fail with the valid choices. ``"NAME@vK"`` is
-    version K of a learned agent's weights (``version=K``; :mod:`pad_sim.agents.versions`)."""
-    from pad_sim.agents.versions import split_spec
+def resolve_agent(spec: str) -> tuple[str, dict[str, Any]]:
+    """``(registered name, keyword arguments)`` an agent spec builds: ``"NAME@vK"`` is version K
+    of a learned agent's weights (``version=K``; :mod:`pad_sim.agents.versions`), and
+    ``"NAME+forecastW[gG]"`` a learned agent with its forecasts in its cost
+    (:func:`pad_sim.agents.versions.forecast_variant`). Unknown names fail with the valid
+    choices."""
+    from pad_sim.agents.versions import forecast_variant, split_spec
 
-    name, version = split_spec(name)
-    if version is not None:
-        kwargs["version"] = version
+    name, version = split_spec(spec)
+    kwargs: dict[str, Any] = {} if version is None else {"version": version}
+    variant = forecast_variant(name) if name not in AGENT_FACTORIES else None
+    if variant is not None and variant[0] in AGENT_FACTORIES:
+        if AGENT_FACTORIES[variant[0]] != LEARNED_FACTORY:
+            raise ValueError(f"agent {spec!r}: only learned agents have forecasts to add to "
+                             f"their cost, and {variant[0]!r} is not one")
+        from pad_sim.agents.forecast_cost import ForecastCost
+
+        name, fields = variant
+        kwargs["forecast_cost"] = ForecastCost(**fields)
     if name not in AGENT_FACTORIES:
         raise ValueError(f"unknown agent {name!r}; valid agents: {agent_names()}")
+    return name, kwargs
+
+
+def make_agent(name: str, /, **kwargs: Any) -> Agent:
+    """Build a registered agent from its spec (:func:`resolve_agent`)."""
+    name, extra = resolve_agent(name)
     module, attr = AGENT_FACTORIES[name].split(":")
-    return getattr(importlib.import_module(module), attr)(**_BOUND.get(name, {}), **kwargs)
+    return getattr(importlib.import_module(module), attr)(**_BOUND.get(name, {}), **extra,
+                                                          **kwargs)

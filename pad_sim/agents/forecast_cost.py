@@ -13,7 +13,8 @@ penalty where a detected actor will be at ``t``:
 ``occupancy[t]`` is, at each pixel, the highest detection score of the forecast boxes at ``t``
 that cover it, each box grown by ``margin_m`` on every side (the ego's half length: a pixel is
 the ego's centre, so the ego's box overlaps the actor's where the centre is within about half
-its length of it). ``spread(C[t])`` is the spread of the slice's own costs (95th minus 5th
+its length of it) plus ``growth_mps * t`` (the forecasts' error grows with the horizon; 0: the
+same margin at every step). ``spread(C[t])`` is the spread of the slice's own costs (95th minus 5th
 percentile), so ``weight`` is in units of the learned cost's range and means the same for
 every model. With ``weight = 0`` the planner is the paper's.
 
@@ -27,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pad_sim.conventions import PLAN_TIMES_S
 from pad_sim.grid import GridSpec
 
 __all__ = ["ForecastCost", "decode_detections", "render_occupancy"]
@@ -42,6 +44,9 @@ class ForecastCost:
     """Detections scoring below this are not rendered."""
     margin_m: float = 2.5
     """Each forecast box grows by this on every side [m] (about the ego's half length)."""
+    growth_mps: float = 0.0
+    """... and by this times the step's time [m/s * s] more: the margin at plan time ``t`` is
+    ``margin_m + growth_mps * t``, for forecasts whose error grows with the horizon."""
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.weight) and self.weight >= 0):
@@ -51,17 +56,25 @@ class ForecastCost:
                              f"{self.score_threshold}")
         if not (np.isfinite(self.margin_m) and self.margin_m >= 0):
             raise ValueError(f"ForecastCost.margin_m must be finite and >= 0, got {self.margin_m}")
+        if not (np.isfinite(self.growth_mps) and self.growth_mps >= 0):
+            raise ValueError("ForecastCost.growth_mps must be finite and >= 0, got "
+                             f"{self.growth_mps}")
 
     @property
     def enabled(self) -> bool:
         return self.weight > 0
 
+    def margins_m(self, steps: int) -> np.ndarray:
+        """``(steps,)``: the margin [m] at each plan time (:data:`PLAN_TIMES_S`)."""
+        return self.margin_m + self.growth_mps * PLAN_TIMES_S[:steps]
+
     def apply(self, cost_volume: np.ndarray, boxes: np.ndarray, scores: np.ndarray,
               grid: GridSpec) -> tuple[np.ndarray, np.ndarray]:
         """``(C', occupancy)``, both ``(T, H, W)``: the cost volume with the forecasts added,
-        from ``boxes (K, T, 5)`` at the cost volume's time steps and their ``scores (K,)``."""
+        from ``boxes (K, T, 5)`` at the cost volume's time steps (the plan times) and their
+        ``scores (K,)``."""
         cost = np.asarray(cost_volume, dtype=np.float64)
-        occ = render_occupancy(boxes, scores, grid, self.margin_m)
+        occ = render_occupancy(boxes, scores, grid, self.margins_m(len(cost)))
         lo, hi = np.percentile(cost.reshape(len(cost), -1), [5.0, 95.0], axis=1)
         spread = np.maximum(hi - lo, 1e-6)[:, None, None]
         return (cost + self.weight * spread * occ).astype(cost_volume.dtype), occ
@@ -96,15 +109,16 @@ def decode_detections(cls_logits: np.ndarray, reg: np.ndarray, anchors: np.ndarr
 
 
 def render_occupancy(boxes: np.ndarray, scores: np.ndarray, grid: GridSpec,
-                     margin_m: float = 0.0) -> np.ndarray:
+                     margin_m: float | np.ndarray = 0.0) -> np.ndarray:
     """``(T, H, W)`` float: at each pixel centre and step, the highest score of the boxes
-    ``(K, T, 5)`` that cover it, each grown by ``margin_m`` on every side (0 where none does;
-    non-finite boxes are skipped)."""
+    ``(K, T, 5)`` that cover it, each grown by ``margin_m`` on every side (one value, or one
+    per step ``(T,)``; 0 where none does; non-finite boxes are skipped)."""
     boxes = np.asarray(boxes, dtype=np.float64)
     scores = np.asarray(scores, dtype=np.float64)
     if boxes.ndim != 3 or boxes.shape[-1] != 5 or scores.shape != boxes.shape[:1]:
         raise ValueError(f"render_occupancy: boxes must be (K, T, 5) with scores (K,), got "
                          f"{boxes.shape} and {scores.shape}")
+    margins = np.broadcast_to(np.asarray(margin_m, dtype=np.float64), boxes.shape[1:2])
     out = np.zeros((boxes.shape[1], *grid.shape))
     res = grid.resolution_m
     for k in range(len(boxes)):
@@ -112,7 +126,7 @@ def render_occupancy(boxes: np.ndarray, scores: np.ndarray, grid: GridSpec,
             x, y, h, length, width = boxes[k, t]
             if not np.isfinite([x, y, h, length, width]).all():
                 continue
-            half_l, half_w = 0.5 * length + margin_m, 0.5 * width + margin_m
+            half_l, half_w = 0.5 * length + margins[t], 0.5 * width + margins[t]
             c, s = np.cos(h), np.sin(h)
             ex, ey = abs(c) * half_l + abs(s) * half_w, abs(s) * half_l + abs(c) * half_w
             # pixel window of the box's bounding box (rows along -x, columns along -y)

@@ -460,6 +460,7 @@ class LearnedAgent(Agent):
             "sparsity": sparsity(self._mask),
             "backbone_latency_ms": 1e3 * self.last_backbone_latency_s,
             "forecast_cost_weight": self.forecast_cost.weight,
+            "forecast_growth_mps": self.forecast_cost.growth_mps,
         }
         return best
 
@@ -488,13 +489,14 @@ class LearnedAgent(Agent):
         """``backbone_gflops`` (per plan, mask-aware), ``mask_net_gflops`` (the mask network's,
         counted separately) and their sum ``total_gflops``, ``sparsity`` of the last plan's mask and
         ``backbone_latency_ms`` (measured wall time of stem + mask + blocks + down conv, with
-        block-sparse execution where chosen) and ``forecast_cost_weight`` (0: the paper's
-        planner). Before any plan: the dense count and 0."""
+        block-sparse execution where chosen), ``forecast_cost_weight`` (0: the paper's
+        planner) and ``forecast_growth_mps``. Before any plan: the dense count and 0."""
         if not self._stats:
             dense = backbone_flops(self.model, None) / 1e9
             return {"backbone_gflops": dense, "mask_net_gflops": self.mask_net_gflops,
                     "total_gflops": dense + self.mask_net_gflops, "sparsity": 0.0,
-                    "forecast_cost_weight": self.forecast_cost.weight}
+                    "forecast_cost_weight": self.forecast_cost.weight,
+                    "forecast_growth_mps": self.forecast_cost.growth_mps}
         return dict(self._stats)
 
 

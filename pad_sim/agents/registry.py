@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from pad_sim.agents.base import register_agent
+from pad_sim.agents.base import LEARNED_FACTORY, register_agent
 from pad_sim.agents.forecast_cost import ForecastCost
 from pad_sim.agents.versions import FORECAST_SUFFIX
 
@@ -84,6 +84,6 @@ FORECAST_VARIANT = ForecastCost(weight=10.0)
 (:mod:`pad_sim.agents.forecast_cost`; a deviation from the paper)."""
 
 for _name in SHIPPED_LEARNED:
-    register_agent(_name, "pad_sim.agents.learned:make_learned", name=_name)
-    register_agent(_name + FORECAST_SUFFIX, "pad_sim.agents.learned:make_learned", name=_name,
+    register_agent(_name, LEARNED_FACTORY, name=_name)
+    register_agent(_name + FORECAST_SUFFIX, LEARNED_FACTORY, name=_name,
                    forecast_cost=FORECAST_VARIANT)

@@ -13,7 +13,9 @@ An agent spec names one: ``"sa-nmp"`` is the current version, ``"sa-nmp@v1"`` ve
 ``make_agent("sa-nmp", version=1)``). Benchmark records keep the spec as the agent's name, so
 two versions of one agent are two agents in a report. ``"sa-nmp+forecast"`` (and
 ``"sa-nmp+forecast@v1"``) plans with the same weights, adding the model's own forecasts to its
-cost (:mod:`pad_sim.agents.forecast_cost`).
+cost (:mod:`pad_sim.agents.forecast_cost`); ``"sa-nmp+forecast3"`` with weight 3 and
+``"sa-nmp+forecast10g1.5"`` with weight 10 and margins growing by 1.5 m per second of horizon
+(:func:`forecast_variant`).
 """
 
 from __future__ import annotations
@@ -29,6 +31,19 @@ AGENTS_DIR = data_dir("agents")
 FORECAST_SUFFIX = "+forecast"
 """Agent-name suffix of a learned agent planning with its forecasts in its cost."""
 _SPEC = re.compile(r"(?P<name>[^@]+)@v(?P<version>[1-9][0-9]*)")
+_NUMBER = r"[0-9]+(?:\.[0-9]+)?"
+_FORECAST = re.compile(rf"(?P<name>.+?)\+forecast(?P<weight>{_NUMBER})(?:g(?P<growth>{_NUMBER}))?")
+
+
+def forecast_variant(name: str) -> tuple[str, dict[str, float]] | None:
+    """``"dense+forecast3"`` -> ``("dense", {"weight": 3.0, "growth_mps": 0.0})``;
+    ``"dense+forecast10g1.5"`` -> ``("dense", {"weight": 10.0, "growth_mps": 1.5})``: the agent
+    and the :class:`pad_sim.agents.forecast_cost.ForecastCost` fields a variant name spells
+    (without a version); None for any other name."""
+    m = _FORECAST.fullmatch(name)
+    if m is None:
+        return None
+    return m["name"], {"weight": float(m["weight"]), "growth_mps": float(m["growth"] or 0.0)}
 
 
 def split_spec(spec: str) -> tuple[str, int | None]:

@@ -77,13 +77,17 @@ class BenchArgs:
 
     def __post_init__(self) -> None:
         from pad_sim.agents import agent_names
-        from pad_sim.agents.versions import split_spec
+        from pad_sim.agents.base import resolve_agent
         from pad_sim.bench.suite import load_suite
 
-        names = agent_names()
-        bad = [a for a in self.agent if split_spec(a)[0] not in names]
+        bad = []
+        for spec in self.agent:
+            try:
+                resolve_agent(spec)
+            except ValueError as e:
+                bad.append(f"{spec} ({e})" if "only learned" in str(e) else spec)
         if bad:
-            raise ValueError(f"unknown agent(s) {bad}; valid agents: {names}")
+            raise ValueError(f"unknown agent(s) {bad}; valid agents: {agent_names()}")
         if len(set(self.agent)) != len(self.agent):
             raise ValueError(f"agent given twice: {list(self.agent)}")
         if self.mode not in MODE_CHOICES:

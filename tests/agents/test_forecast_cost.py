@@ -116,6 +116,36 @@ def test_forecast_variants_are_agents_with_the_same_weights():
     assert FORECAST_VARIANT.enabled
 
 
+def test_forecast_variant_names_spell_the_weight_and_the_growth():
+    from pad_sim.agents import make_agent
+    from pad_sim.agents.versions import card_info, forecast_variant
+
+    assert forecast_variant("dense+forecast3") == ("dense", {"weight": 3.0, "growth_mps": 0.0})
+    assert forecast_variant("sa-nmp+forecast10g1.5") == (
+        "sa-nmp", {"weight": 10.0, "growth_mps": 1.5})
+    for other in ("dense", "dense+forecast", "dense+forecastx", "dense+forecast3g", "+forecast3"):
+        assert forecast_variant(other) is None, other
+    agent = make_agent("dense+forecast10g1.5@v1")
+    assert agent.forecast_cost == ForecastCost(weight=10.0, growth_mps=1.5)
+    assert card_info("dense+forecast10g1.5@v1") == card_info("dense@v1")
+    with pytest.raises(ValueError, match="only learned agents"):
+        make_agent("expert+forecast3")
+    with pytest.raises(ValueError, match="unknown agent"):
+        make_agent("nobody+forecast3")
+
+
+def test_margins_grow_with_the_horizon():
+    fc = ForecastCost(weight=1.0, margin_m=0.5, growth_mps=2.0)
+    np.testing.assert_allclose(fc.margins_m(3), [1.5, 2.5, 3.5])  # plan times 0.5, 1, 1.5 s
+    # the same 4 m x 2 m box at three steps: 5 x 3 m, 7 x 5 m, 9 x 7 m
+    boxes = np.repeat(np.array([[[10.0, 2.0, 0.0, 4.0, 2.0]]]), 3, axis=1)
+    occ = render_occupancy(boxes, np.array([1.0]), GRID, fc.margins_m(3))
+    assert [occ[t].sum() for t in range(3)] == pytest.approx([(7 * 2) * (5 * 2), (9 * 2) * (7 * 2),
+                                                             (11 * 2) * (9 * 2)])
+    with pytest.raises(ValueError, match="growth_mps"):
+        ForecastCost(growth_mps=-1.0)
+
+
 def test_sweep_script_runs_the_variants_beside_the_agent(tmp_path):
     """benchmarks/forecast_sweep.py in a subprocess, one smoke episode: the variant's records
     carry its weight and the agent's own card."""
@@ -128,14 +158,16 @@ def test_sweep_script_runs_the_variants_beside_the_agent(tmp_path):
     out = tmp_path / "run"
     p = subprocess.run(
         [sys.executable, str(REPO_ROOT / "benchmarks" / "forecast_sweep.py"), "--weights", "4",
-         "--agents", "dense", "--", "--suite", "smoke", "--mode", "closed-reactive",
-         "--episodes", "1", "--out", str(out), "--no-progress"],
+         "--growths", "0,1", "--agents", "dense", "--", "--suite", "smoke", "--mode",
+         "closed-reactive", "--episodes", "1", "--out", str(out), "--no-progress",
+         "--backend", "process", "--workers", "1"],
         capture_output=True, text=True, timeout=600, cwd=REPO_ROOT)
     assert p.returncode == 0, p.stderr[-3000:]
     recs = {json.loads(x)["agent"]: json.loads(x)
             for x in (out / "records.jsonl").read_text().splitlines()}
-    assert set(recs) == {"dense", "dense+forecast4"}
+    assert set(recs) == {"dense", "dense+forecast4", "dense+forecast4g1"}
     assert recs["dense+forecast4"]["stats"]["forecast_cost_weight"] == 4.0
+    assert recs["dense+forecast4g1"]["stats"]["forecast_growth_mps"] == 1.0
     assert recs["dense"]["stats"]["forecast_cost_weight"] == 0.0
     sha = recs["dense"]["provenance"]["weights_sha256"]
     assert sha and recs["dense+forecast4"]["provenance"]["weights_sha256"] == sha
