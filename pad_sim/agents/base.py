@@ -82,9 +82,9 @@ def resolve_agent(spec: str) -> tuple[str, dict[str, Any]]:
     kwargs: dict[str, Any] = {} if version is None else {"version": version}
     variant = forecast_variant(name) if name not in AGENT_FACTORIES else None
     if variant is not None and variant[0] in AGENT_FACTORIES:
-        if AGENT_FACTORIES[variant[0]] != LEARNED_FACTORY:
+        if AGENT_FACTORIES[variant[0]] != LEARNED_FACTORY or "forecast_cost" in _BOUND[variant[0]]:
             raise ValueError(f"agent {spec!r}: only learned agents have forecasts to add to "
-                             f"their cost, and {variant[0]!r} is not one")
+                             f"their cost, and {variant[0]!r} is not one (or has them already)")
         from pad_sim.agents.forecast_cost import ForecastCost
 
         name, fields = variant

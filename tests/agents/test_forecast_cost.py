@@ -128,8 +128,9 @@ def test_forecast_variant_names_spell_the_weight_and_the_growth():
     agent = make_agent("dense+forecast10g1.5@v1")
     assert agent.forecast_cost == ForecastCost(weight=10.0, growth_mps=1.5)
     assert card_info("dense+forecast10g1.5@v1") == card_info("dense@v1")
-    with pytest.raises(ValueError, match="only learned agents"):
-        make_agent("expert+forecast3")
+    for bad in ("expert+forecast3", "dense+forecast+forecast3"):
+        with pytest.raises(ValueError, match="only learned agents"):
+            make_agent(bad)
     with pytest.raises(ValueError, match="unknown agent"):
         make_agent("nobody+forecast3")
 
