@@ -402,6 +402,13 @@ def braking_distance(speed_mps: float, decel_mps2: float, times_s: np.ndarray) -
     return speed_mps * t - 0.5 * decel_mps2 * t * t
 
 
+def crashed_distance(speed_mps: float, times_s: np.ndarray) -> np.ndarray:
+    """Distance [m] travelled at ``times_s`` by a crashed highway-env vehicle from
+    ``speed_mps``: it no longer steers and brakes with acceleration ``-speed``
+    (``Vehicle.clip_actions``), so ``v(t) = v0 exp(-t)`` and ``d(t) = v0 (1 - exp(-t))``."""
+    return speed_mps * (1.0 - np.exp(-np.asarray(times_s, dtype=np.float64)))
+
+
 def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph | None = None,
                    decel_mps2: dict[int, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Possible futures of the actors: boxes ``(F, len(times_s), 5)`` [x, y, heading, length,
@@ -415,7 +422,11 @@ def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph |
     (:func:`lane_return`); off the lanes or without ``lanes``, constant speed along its heading.
     An unknown future of an actor in ``decel_mps2`` (actor id -> deceleration > 0) is taken
     both at constant speed and braking at that deceleration until it stops
-    (:func:`braking_distance`).
+    (:func:`braking_distance`). An actor that has crashed into another (privileged
+    ``info["actor_crashed"]``, ids) goes straight on along its heading as highway-env moves it
+    (:func:`crashed_distance`): it neither follows nor returns to its lane (dev intersection
+    686: a car knocked 0.8 m off its lane by a crash was predicted back on its lane centre, and
+    the ego stopped against its side).
     """
     labels = info["labels"]
     now = np.asarray(labels["actor_boxes"], dtype=np.float64).reshape(-1, 5)
@@ -439,12 +450,19 @@ def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph |
         if valid is not None:
             known &= np.asarray(valid, dtype=bool)
     knots_t = np.concatenate([[0.0], PLAN_TIMES_S])
+    crashed = {int(i) for i in np.asarray(info.get("actor_crashed", ()), dtype=np.int64)}
     boxes, owner = [], []
     for a in range(n):
         if known[a].all():  # the log's future (partly unknown: it leaves or the log ends)
             k = np.concatenate([now[a:a + 1], fut[a]])
             k[:, 2] = np.unwrap(k[:, 2])
             futures = [np.stack([np.interp(t, knots_t, k[:, j]) for j in range(5)], -1)]
+        elif int(ids[a]) in crashed:  # straight on, braking as a crashed vehicle does
+            f = np.repeat(now[a:a + 1], len(t), axis=0)
+            dist = crashed_distance(speed[a], t)
+            f[:, 0] += dist * np.cos(now[a, 2])
+            f[:, 1] += dist * np.sin(now[a, 2])
+            futures = [f]
         else:
             futures = []
             dists = [step[a]]  # at constant speed, and braking on when it brakes hard

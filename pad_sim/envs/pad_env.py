@@ -16,7 +16,9 @@ with its :mod:`~pad_sim.envs.events`, and the observation and info come from
   the reward exists for Gymnasium's API).
 - ``privileged=True`` adds ``info["expert_plan"]`` (T, 3): the expert driver (highway-env IDM /
   MOBIL with yielding, :mod:`pad_sim.envs.expert_driver`) rolled out for 3 s in the ego's place
-  on a copy of the road; with non-reactive traffic, the logged ego's future.
+  on a copy of the road; with non-reactive traffic, the logged ego's future. It also adds
+  ``info["actor_crashed"]`` (int64 ids, sorted): the other vehicles that have crashed into one
+  another (highway-env's ``crashed``; they no longer steer and brake to a halt).
 - ``ego_perturbation`` (off by default, :class:`~pad_sim.envs.config.EgoPerturbation`): with
   reactive traffic, reset moves the ego off its lane centre, turns it and rescales its speed,
   drawn from the seed on a stream of its own (:func:`perturb_ego`); the log's
@@ -336,8 +338,17 @@ class PadEnv(gym.Env):
         if self.cfg.privileged:
             info["expert_plan"] = (self._logged_future() if self._traffic is not None
                                    else self._expert_rollout())
+            info["actor_crashed"] = self._crashed_ids()
         self._last_obs, self._last_info = obs, info
         return obs, info
+
+    def _crashed_ids(self) -> np.ndarray:
+        """Sorted ids of the other vehicles that have crashed into one another (highway-env's
+        ``crashed``: they stop steering and brake to a halt). Replayed vehicles never crash, and
+        the ego is not collidable (PAD's events detect its collisions)."""
+        ego = self._scenario.ego
+        return np.array(sorted(self._vid(v) for v in self._scenario.road.vehicles
+                               if v is not ego and getattr(v, "crashed", False)), dtype=np.int64)
 
     def _meta_light(self) -> dict[str, Any]:
         return {"scenario": self.cfg.scenario, "seed": self._seed, "sim_dt_s": self.cfg.sim_dt_s,

@@ -297,3 +297,25 @@ def test_when_every_candidate_starts_wrong_way_it_leaves_the_oncoming_lane():
     assert (wrong > 0).all()  # no candidate avoids it
     assert wrong.max() > wrong.min()  # but they are ranked by how long they stay
     assert plan[-1, 1] > 2.0  # in the left lane, which runs its way, by 3 s
+
+
+def test_a_crashed_car_goes_straight_on_braking_as_highway_env_moves_it():
+    from pad_sim.agents.oracle import crashed_distance, map_rasters
+
+    np.testing.assert_allclose(crashed_distance(10.0, np.array([0.0, 1.0, np.inf])),
+                               [0.0, 10.0 * (1 - np.exp(-1.0)), 10.0])
+    # a car 1.2 m off its lane's centre (y = 0), heading along it at 10 m/s, future unknown
+    info = _info(15.0, [(20.0, 1.2, 0.0, 10.0)], lanes=((-2.0, 2.0),), future="unknown")
+    lanes = map_rasters(info["map"], OracleConfig()).lanes
+    live, _ = actor_boxes_at(info, PLAN_TIMES_S, lanes)
+    assert abs(live[0, -1, 1]) < 0.5  # a driver returns to its lane centre
+    crashed, owner = actor_boxes_at(dict(info, actor_crashed=np.array([1])), PLAN_TIMES_S,
+                                    lanes, decel_mps2={1: 5.0})
+    assert owner.tolist() == [0]  # one future: no lane, no braking hypothesis
+    np.testing.assert_allclose(crashed[0, :, 0], 20.0 + crashed_distance(10.0, PLAN_TIMES_S))
+    np.testing.assert_allclose(crashed[0, :, 1], 1.2)  # it stays where the crash put it
+    # known futures (replayed traffic) are the log's, crashed or not
+    known = _info(15.0, [(20.0, 1.2, 0.0, 10.0)])
+    np.testing.assert_allclose(actor_boxes_at(dict(known, actor_crashed=np.array([1])),
+                                              PLAN_TIMES_S)[0], actor_boxes_at(known,
+                                                                              PLAN_TIMES_S)[0])

@@ -203,3 +203,17 @@ def test_record_video_wrapper_works(small, tmp_path):
         done = term or trunc
     env.close()
     assert list(folder.glob("*.mp4"))
+
+
+def test_privileged_info_names_the_crashed_vehicles(small):
+    env = gym.make("PAD-v0", scenario="highway", privileged=True, **small(vehicles_count=4))
+    _, info = env.reset(seed=0)
+    assert info["actor_crashed"].dtype == np.int64 and info["actor_crashed"].size == 0
+    pad = env.unwrapped
+    other = next(v for v in pad._scenario.road.vehicles if v is not pad._scenario.ego)
+    other.crashed = True  # as highway-env marks two vehicles that collide
+    _, _, _, _, info = env.step(info["expert_plan"].astype(np.float32))
+    assert info["actor_crashed"].tolist() == [pad._vid(other)]
+    assert pad._vid(other) in info["labels"]["actor_ids"]
+    assert "actor_crashed" not in gym.make("PAD-v0", scenario="highway",
+                                           **small(vehicles_count=4)).reset(seed=0)[1]
