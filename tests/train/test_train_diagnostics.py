@@ -90,9 +90,12 @@ def test_validation_writes_the_cost_diagnostics_to_tensorboard_and_jsonl(tiny_lo
     lines = [json.loads(x) for x in (out / "train.jsonl").read_text().splitlines()]
     for tag in TAGS:
         logged = acc.Scalars(tag)[-1].value  # float32 in the event file
-        assert logged == pytest.approx(direct[tag], rel=1e-4, abs=1e-4), tag
         key = tag.replace("/", "_", 1)
-        assert lines[-1][key] == pytest.approx(direct[tag], rel=1e-6, abs=1e-9), key
+        assert lines[-1][key] == pytest.approx(logged, rel=1e-6, abs=1e-6), key  # one number
+        # recomputed frame by frame: the batched validation's costs differ in the last float
+        # bits, and a rank statistic moves by a tie's share of a cell (seen: 4e-4 of 47.47)
+        assert logged == pytest.approx(direct[tag], rel=1e-4, abs=1e-4), tag
+        assert lines[-1][key] == pytest.approx(direct[tag], rel=1e-4, abs=1e-4), key
     assert 0 <= direct["val/diag_actor_pct"] <= 100 and 0 <= direct["val/diag_offroad_pct"] <= 100
 
 
