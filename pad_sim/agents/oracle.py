@@ -409,6 +409,15 @@ def crashed_distance(speed_mps: float, times_s: np.ndarray) -> np.ndarray:
     return speed_mps * (1.0 - np.exp(-np.asarray(times_s, dtype=np.float64)))
 
 
+def _straight_on(box: np.ndarray, dist_m: np.ndarray) -> np.ndarray:
+    """``(len(dist_m), 5)``: ``box`` [x, y, heading, length, width] moved ``dist_m`` along its
+    heading."""
+    f = np.repeat(box[None], len(dist_m), axis=0)
+    f[:, 0] += dist_m * np.cos(box[2])
+    f[:, 1] += dist_m * np.sin(box[2])
+    return f
+
+
 def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph | None = None,
                    decel_mps2: dict[int, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Possible futures of the actors: boxes ``(F, len(times_s), 5)`` [x, y, heading, length,
@@ -458,11 +467,7 @@ def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph |
             k[:, 2] = np.unwrap(k[:, 2])
             futures = [np.stack([np.interp(t, knots_t, k[:, j]) for j in range(5)], -1)]
         elif int(ids[a]) in crashed:  # straight on, braking as a crashed vehicle does
-            f = np.repeat(now[a:a + 1], len(t), axis=0)
-            dist = crashed_distance(speed[a], t)
-            f[:, 0] += dist * np.cos(now[a, 2])
-            f[:, 1] += dist * np.sin(now[a, 2])
-            futures = [f]
+            futures = [_straight_on(now[a], crashed_distance(speed[a], t))]
         else:
             futures = []
             dists = [step[a]]  # at constant speed, and braking on when it brakes hard
@@ -484,11 +489,7 @@ def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph |
                             f[:, 2] = poses[:, 2] - scene.ego_heading
                             futures.append(f)
             if not futures:  # off the lanes: along its heading
-                for dist in dists:
-                    f = np.repeat(now[a:a + 1], len(t), axis=0)
-                    f[:, 0] += dist * np.cos(now[a, 2])
-                    f[:, 1] += dist * np.sin(now[a, 2])
-                    futures.append(f)
+                futures = [_straight_on(now[a], dist) for dist in dists]
         boxes.extend(futures)
         owner.extend([a] * len(futures))
     if not boxes:
