@@ -79,11 +79,14 @@ def _key(k: str) -> str:
 
 # --- evaluation -----------------------------------------------------------------------------
 def evaluate_checkpoint(path: str | Path, *, logs: str | None = None, batches: int = 0,
-                        batch_size: int = 4) -> dict[str, float]:
+                        batch_size: int = 4, frames: int = 0) -> dict[str, float]:
     """Validation metrics (``val_*``) of a training checkpoint on the validation seeds of its
     training logs (or ``logs``), with the current :meth:`pad_sim.train.tasks.Task.evaluate`;
-    ``batches=0``: the whole validation split."""
-    from torch.utils.data import DataLoader
+    ``batches=0``: the whole validation split. ``frames > 0``: only that many frames, evenly
+    spaced over the split (every family and log, not the first logs' frames), and the result
+    holds ``val_frames``."""
+    import numpy as np
+    from torch.utils.data import DataLoader, Subset
 
     from pad_sim.config import from_mapping
     from pad_sim.train import tasks
@@ -104,8 +107,15 @@ def evaluate_checkpoint(path: str | Path, *, logs: str | None = None, batches: i
     ds = FrameDataset(val, num_negatives=task.loss_config.num_negatives, seed=args.seed,
                       targets=task.targets, loss_config=task.loss_config,
                       with_negatives=task.needs_negatives)
+    if frames < 0:
+        raise ValueError(f"evaluate_checkpoint: frames must be >= 0, got {frames}")
+    if 0 < frames < len(ds):
+        ds = Subset(ds, np.linspace(0, len(ds) - 1, frames).round().astype(int).tolist())
     loader = DataLoader(ds, batch_size=batch_size, collate_fn=collate)
-    return evaluate(task, loader, batches or len(loader))
+    metrics = evaluate(task, loader, batches or len(loader))
+    if frames:
+        metrics["val_frames"] = float(len(ds))
+    return metrics
 
 
 # --- command chains -------------------------------------------------------------------------
@@ -163,7 +173,11 @@ class ExportArgs:
     half: bool = False
     """Store float tensors as float16 (halves the file; loaded back as float32)."""
     evaluate: bool = False
-    """Re-run validation with the current code (whole validation split) for the card's metrics."""
+    """Re-run validation with the current code for the card's metrics (the whole validation
+    split, or --evaluate-frames of it)."""
+    evaluate_frames: int = 0
+    """With --evaluate: that many validation frames, evenly spaced over the split (0: all). The
+    card's metrics then hold val_frames."""
     forecast_cost_weight: float = 0.0
     """Plan with the model's own forecasts added to its cost at this weight: the card's
     ``[forecast_cost]`` (pad_sim.agents.forecast_cost, a deviation). 0: none, the paper's."""
@@ -174,6 +188,8 @@ class ExportArgs:
         from pad_sim.agents.forecast_cost import ForecastCost
 
         ForecastCost(weight=self.forecast_cost_weight)  # a clear error for a bad weight
+        if self.evaluate_frames < 0:
+            raise ValueError(f"ExportArgs.evaluate_frames must be >= 0, got {self.evaluate_frames}")
 
 
 def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
@@ -267,7 +283,8 @@ def main(argv: list[str] | None = None) -> None:
     from pad_sim.cli_args import parse
 
     args = parse(ExportArgs, argv, prog="python -m pad_sim.train.export")
-    metrics = evaluate_checkpoint(args.checkpoint) if args.evaluate else None
+    metrics = (evaluate_checkpoint(args.checkpoint, frames=args.evaluate_frames)
+               if args.evaluate else None)
     weights, card = export(args, metrics=metrics)
     print(f"wrote {weights} ({weights.stat().st_size / 1e6:.2f} MB), its card and {card}")
 

@@ -198,6 +198,18 @@ def test_export_writes_weights_and_a_verifiable_card(tiny_logs, tmp_path):
     metrics = evaluate_checkpoint(run / "last.pt")
     assert 0 < metrics["val_sparsity"] < 1 and metrics["val_cv_l2_3s_m"] >= 0
     assert metrics["val_plan_l2_3s_m"] >= 0 and 0 <= metrics["val_expert_rank_frac"] <= 1
+    assert "val_frames" not in metrics
+    # --evaluate-frames: evenly spaced frames of the split; all of them = the whole split
+    from pad_sim.train.dataset import FrameDataset, split_logs
+
+    val = split_logs(tiny_logs, 5)[1]
+    n = len(FrameDataset(val, num_negatives=1, seed=0, with_negatives=False))
+    every = evaluate_checkpoint(run / "last.pt", frames=n + 5)
+    assert every.pop("val_frames") == n and every == pytest.approx(metrics, rel=1e-6)
+    two = evaluate_checkpoint(run / "last.pt", frames=2)
+    assert two["val_frames"] == 2
+    with pytest.raises(ValueError, match="evaluate_frames must be >= 0"):
+        ExportArgs(checkpoint="x", name="road-mask", evaluate_frames=-1)
     weights, card_path = export(metrics=metrics, args=ExportArgs(
         checkpoint=str(run / "last.pt"), name="road-mask", out_dir=str(tmp_path / "agents"),
         data_command="python -m pad_sim.envs.record ...", train_command="python -m pad_sim.train",
