@@ -21,8 +21,11 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
 import os
+import re
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -129,12 +132,10 @@ def load(path: str | Path) -> EpisodeLog:
     """Read a log written by :meth:`EpisodeLog.save`; refuse corrupt, truncated or newer files."""
     path = Path(path)
     try:
-        raw = path.read_bytes()
-        with np.load(io.BytesIO(raw), allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
+        arrays = read_npz(path.read_bytes())
     except FileNotFoundError:
         raise LogError(f"{path}: no such log file") from None
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as e:
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, zlib.error) as e:
         raise LogError(f"{path}: corrupt or truncated log file ({e})") from None
     if "meta" not in arrays:
         raise LogError(f"{path}: not an EpisodeLog (no meta record)")
@@ -167,6 +168,55 @@ def load(path: str | Path) -> EpisodeLog:
         collided_with=arrays["collided_with"],
         map=MapGeometry(route=arrays["map_route"], **geometry), meta=meta,
     )
+
+
+_NPY_HEADER = re.compile(
+    r"^\{'descr': '([<>|=][a-zA-Z]\d*)', 'fortran_order': (True|False), "
+    r"'shape': \(((?:\d+, )*\d*|\d+(?:, \d+)*)\), \}\s*$")
+
+
+def read_npz(raw: bytes) -> dict[str, np.ndarray]:
+    """The arrays of an ``.npz`` archive, as ``np.load(allow_pickle=False)`` returns them
+    (same dtypes, shapes, memory order and values; writable copies), read a few times faster.
+
+    A log's map is stored as one small array per polyline (a highway log has about 1,600 of
+    them), and ``np.load`` parses each ``.npy`` header with ``ast.literal_eval``: that was most
+    of the time of reading a log. Headers of plain dtypes are matched here with one regular
+    expression; any other header (structured dtype, unusual spacing) falls back to
+    ``np.lib.format``, which also refuses object arrays."""
+    out: dict[str, np.ndarray] = {}
+    with zipfile.ZipFile(io.BytesIO(raw)) as zf:
+        for info in zf.infolist():
+            name = info.filename
+            data = zf.read(info)
+            key = name[:-4] if name.endswith(".npy") else name
+            out[key] = _npy_array(data)
+    return out
+
+
+def _npy_array(data: bytes) -> np.ndarray:
+    if data[:6] != b"\x93NUMPY":
+        raise ValueError("not a .npy entry (bad magic)")
+    major = data[6]
+    if major == 1:
+        (hlen,), start = np.frombuffer(data, "<u2", 1, 8), 10
+    elif major in (2, 3):
+        (hlen,), start = np.frombuffer(data, "<u4", 1, 8), 12
+    else:
+        raise ValueError(f"unknown .npy format version {major}")
+    header = data[start:start + int(hlen)].decode("latin1")
+    m = _NPY_HEADER.match(header)
+    if m is None:
+        return np.lib.format.read_array(io.BytesIO(data), allow_pickle=False)
+    dtype = np.dtype(m.group(1))
+    shape = tuple(int(x) for x in m.group(3).replace(" ", "").split(",") if x)
+    count = math.prod(shape)
+    offset = start + int(hlen)
+    if len(data) - offset < count * dtype.itemsize:
+        raise ValueError(f"truncated .npy entry: {len(data) - offset} bytes for {shape} {dtype}")
+    flat = np.frombuffer(data, dtype, count, offset)
+    order = "F" if m.group(2) == "True" else "C"
+    return flat.reshape(shape, order=order).copy(order=order)
 
 
 def _checksum(arrays: dict[str, np.ndarray]) -> str:

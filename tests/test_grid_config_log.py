@@ -105,3 +105,65 @@ def test_log_rejects_inconsistent_shapes():
     log = _log()
     with pytest.raises(LogError, match="plans"):
         EpisodeLog(**{**log.__dict__, "plans": np.zeros((2, 5, 3))})
+
+
+def test_read_npz_returns_what_np_load_returns(tmp_path):
+    """The fast reader against numpy's own: every dtype, shape (0-d, empty, 3-d), memory order
+    and value of a written archive, writable; headers it does not match fall back to numpy."""
+    import io
+
+    from pad_sim.episode_log import read_npz
+
+    rng = np.random.default_rng(1)
+    arrays = {
+        "f8": rng.normal(size=(5, 4, 3)), "b": rng.random((7, 2)) > 0.5,
+        "i8": np.arange(6, dtype=np.int64), "u1": np.frombuffer(b'{"a": 1}', np.uint8),
+        "f4_fortran": np.asfortranarray(rng.normal(size=(3, 5)).astype(np.float32)),
+        "scalar": np.array(2.5), "empty": np.zeros((0, 2)), "big_endian": np.arange(4, dtype=">i4"),
+        "structured": np.zeros(3, dtype=[("x", "<f8"), ("n", "<i4")]),
+    }
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    with np.load(io.BytesIO(buf.getvalue()), allow_pickle=False) as z:
+        ref = {k: z[k] for k in z.files}
+    got = read_npz(buf.getvalue())
+    assert got.keys() == ref.keys()
+    for k, a in ref.items():
+        b = got[k]
+        assert (b.dtype, b.shape, b.flags.f_contiguous, b.flags.c_contiguous) == (
+            a.dtype, a.shape, a.flags.f_contiguous, a.flags.c_contiguous), k
+        assert b.tobytes() == a.tobytes() and b.flags.writeable, k
+    # a real log, bit for bit
+    path = _log().save(tmp_path / "a.npz")
+    with np.load(path, allow_pickle=False) as z:
+        assert all(np.array_equal(read_npz(path.read_bytes())[k], z[k]) for k in z.files)
+    obj = io.BytesIO()
+    np.savez(obj, o=np.array([{"a": 1}], dtype=object))
+    with pytest.raises(ValueError, match="allow_pickle"):
+        read_npz(obj.getvalue())
+
+
+def test_dataset_reads_each_log_once_and_rereads_a_rewritten_one(tmp_path, monkeypatch):
+    import os
+
+    import pad_sim.train.dataset as ds
+
+    calls = []
+    real = ds.load
+    monkeypatch.setattr(ds, "load", lambda p: calls.append(p) or real(p))
+    path = _log().save(tmp_path / "a.npz")
+    first = ds.load_log(path)
+    assert ds.load_log(path) is first and len(calls) == 1
+    with pytest.raises(ValueError, match="read-only"):
+        first.states[0, 0, 0] = 1.0  # shared between the split, the index and the samples
+    changed = _log()
+    changed.save(path)
+    st = path.stat()
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+    assert ds.load_log(path) is not first and len(calls) == 2
+    path.write_bytes(path.read_bytes()[:100])
+    for _ in range(2):  # corrupt: an error every time, never kept
+        with pytest.raises(LogError, match="corrupt or truncated"):
+            ds.load_log(path)
+    with pytest.raises(LogError, match="no such log"):
+        ds.load_log(tmp_path / "missing.npz")

@@ -46,6 +46,31 @@ TargetFn = Callable[[dict[str, Any], np.ndarray, dict[str, Any]], dict[str, np.n
 """``targets(labels, obs, info) -> {name: array}`` for one frame (numpy, fixed shapes)."""
 
 
+_LOADED: dict[tuple[str, int, int], EpisodeLog] = {}
+
+
+def load_log(path: str | Path) -> EpisodeLog:
+    """:func:`pad_sim.episode_log.load`, kept per process by (resolved path, size, mtime): the
+    split, the raster check, the frame index and the samples read each log once, not four
+    times (a 1,600-log dataset costs minutes per read). A rewritten file is read again; a
+    corrupt one raises :class:`~pad_sim.episode_log.LogError` each time and is not kept. The
+    logs are shared, so their arrays are read-only."""
+    p = Path(path)
+    st = p.stat() if p.exists() else None
+    if st is None:
+        return load(p)  # the LogError that names the missing file
+    key = (str(p.resolve()), st.st_size, st.st_mtime_ns)
+    log = _LOADED.get(key)
+    if log is None:
+        log = load(p)
+        for a in (log.states, log.valid, log.plans, log.plan_steps, log.events, log.collided_with,
+                  log.map.route, *log.map.centerlines, *log.map.solid_lines,
+                  *log.map.dashed_lines, *log.map.lane_polygons):
+            a.flags.writeable = False  # shared: a write would change every later reader
+        _LOADED[key] = log
+    return log
+
+
 def log_seed(log: EpisodeLog) -> int:
     return int(log.meta["seed"])
 
@@ -80,7 +105,7 @@ def split_logs(
     train: list[Path] = []
     val: list[Path] = []
     for p in paths:
-        log = load(p)
+        log = load_log(p)
         if expert_collided(log):
             continue
         (val if log_seed(log) % val_every_nth_seed == val_every_nth_seed - 1 else train).append(p)
@@ -130,9 +155,9 @@ def raster_spec(logs: Sequence[str | Path]) -> RasterSpec:
     log whose channels or grid differ from the first log's."""
     if not logs:
         raise ValueError("raster_spec: no logs")
-    first = RasterSpec.of_log(load(logs[0]))
+    first = RasterSpec.of_log(load_log(logs[0]))
     for p in logs[1:]:
-        other = RasterSpec.of_log(load(p))
+        other = RasterSpec.of_log(load_log(p))
         if other != first:
             raise ValueError(
                 f"{p}: its raster (grid {other.grid}, {len(other.channel_names)} channels) differs "
@@ -166,7 +191,7 @@ class FrameDataset(Dataset):
         self.loss_config = loss_config
         index: list[tuple[int, int]] = []
         for li, p in enumerate(self.paths):
-            log = load(p)
+            log = load_log(p)
             index.extend((li, int(s)) for s in frame_steps(log))
         if max_frames and len(index) > max_frames:
             # an even spread over the logs, not the first few
@@ -189,7 +214,7 @@ class FrameDataset(Dataset):
         if li not in self._logs:
             from pad_sim.envs import frames
 
-            self._logs[li] = load(self.paths[li])
+            self._logs[li] = load_log(self.paths[li])
             self._cfgs[li] = env_config_of(self._logs[li])
             self._caches[li] = frames.FrameCache()
         return self._logs[li], self._cfgs[li], self._caches[li]
@@ -317,7 +342,7 @@ def diagnostic_frames(ds: FrameDataset, k: int) -> DiagnosticFrames | None:
     where = []
     for i in picks:
         path, step = ds.frame(int(i))
-        log = load(path)
+        log = load_log(path)
         cfg = env_config_of(log)
         obs, info = frames.observe(log, step, cfg, frames.FrameCache())
         obs0, _ = frames.observe(without_actors(log), step, cfg, frames.FrameCache())

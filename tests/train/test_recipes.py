@@ -132,37 +132,70 @@ def test_named_targets_need_their_group_and_unknown_names_are_refused(tmp_path):
         load_recipe(bad)
 
 
-def test_the_shipped_recipe_is_the_chain_of_every_card():
-    """Each shipped card's train_command is the recipe's chain up to the stage its export reads,
-    its data command and seeds are the recipe's, and its proximity radius is the helper's."""
+RECIPES = [Path("pad_sim/train/recipes.toml"), Path("pad_sim/train/recipes_v2.toml")]
+
+
+@pytest.mark.parametrize("recipe_path", RECIPES, ids=lambda p: p.name)
+def test_each_recipe_is_the_chain_of_the_cards_it_made(recipe_path):
+    """Each card ``agents/<name>/v<card_version>.toml`` of a recipe: its train_command is the
+    recipe's chain up to the stage its export reads, its data command and seeds are the recipe's,
+    and its proximity radius is the helper's. Every current card is one of them."""
     from pad_sim.train.recipes import proximity_radius_m
 
-    recipe = load_recipe()
+    recipe = load_recipe(REPO_ROOT / recipe_path)
+    version = int(recipe.vars["card_version"])
+    radius = {2: "8.6"}  # sa-nmp-l40's validation sparsity -> the shipped proximity radius
+    cards = 0
     for name in SHIPPED_LEARNED:
-        card = tomllib.loads((REPO_ROOT / "agents" / f"{name}.toml").read_text())["training"]
+        path = REPO_ROOT / "agents" / name / f"v{version}.toml"
+        if not path.exists():
+            continue
+        cards += 1
+        card = tomllib.loads(path.read_text())["training"]
+        reads = {"proximity-radius": radius.get(version, "")}
+        if name == "proximity-mask" and version not in radius:
+            model = tomllib.loads(path.read_text())["model"]
+            reads["proximity-radius"] = repr(model["proximity_radius_m"])
         export = recipe.stages[recipe.targets["export"][name]]
         checkpoint = export.command[export.command.index("--checkpoint") + 1]
         last = Path(checkpoint).parent.name
-        assert recipe.chain(last, reads={"proximity-radius": "8.6"}) == card["train_command"]
-        cmd = recipe.resolve(export, reads={"proximity-radius": "8.6"})
+        assert recipe.chain(last, reads=reads) == card["train_command"], name
+        cmd = recipe.resolve(export, reads=reads)
         assert cmd[cmd.index("--data-command") + 1] == card["data_command"]
         assert cmd[cmd.index("--data-seeds") + 1] == card["data_seeds"]
         assert card["init"] == f"{recipe.vars['runs']}/" + recipe.stages[last].inputs[0].split(
             recipe.vars["runs"] + "/")[1]
+    assert cards or version == max(int(load_recipe(REPO_ROOT / p).vars["card_version"])
+                                   for p in RECIPES), f"{recipe_path}: no card v{version}"
     assert proximity_radius_m(0.939) == 8.6  # sa-nmp-l40's 93.9% gave the shipped 8.6 m
 
 
-def test_training_seeds_are_disjoint_from_every_suite():
-    """The expert logs the recipe records (its seed range, data, not a parsed shell command)
-    never share a seed with a benchmark episode."""
+def test_every_current_card_is_a_recipes_card():
+    versions = {int(load_recipe(REPO_ROOT / p).vars["card_version"]) for p in RECIPES}
+    for name in SHIPPED_LEARNED:
+        current = tomllib.loads((REPO_ROOT / "agents" / f"{name}.toml").read_text())
+        assert current["version"] in versions, (name, current["version"])
+
+
+def _seed_range(text: str) -> range:
+    start, stop = text.split(":")
+    return range(int(start), int(stop))
+
+
+@pytest.mark.parametrize("recipe_path", RECIPES, ids=lambda p: p.name)
+def test_training_seeds_are_disjoint_from_every_suite(recipe_path):
+    """The expert logs a recipe records (its seed range, data, not a parsed shell command) cover
+    its seed_start:seed_stop and never share a seed with a benchmark episode."""
     from pad_sim.bench.suite import load_suite, suite_names
 
-    recipe = load_recipe()
+    recipe = load_recipe(REPO_ROOT / recipe_path)
     train_seeds = set(range(int(recipe.vars["seed_start"]), int(recipe.vars["seed_stop"])))
     record = [s for s in recipe.stages.values() if s.group == "record"]
-    assert record and all(s.command[s.command.index("--seeds") + 1] ==
-                          f"{recipe.vars['seed_start']}:{recipe.vars['seed_stop']}"
-                          for s in record)
+    assert record
+    for family in ("highway", "merge", "roundabout", "intersection"):
+        mine = [s for s in record if s.command[s.command.index("--scenario") + 1] == family]
+        seeds = [x for s in mine for x in _seed_range(s.command[s.command.index("--seeds") + 1])]
+        assert sorted(seeds) == sorted(train_seeds), (family, len(seeds))  # each seed once
     for suite_name in suite_names():
         suite = load_suite(suite_name)
         bench = {s for spec in suite.scenarios for s in suite.seeds(spec)}
