@@ -171,8 +171,8 @@ def load(path: str | Path) -> EpisodeLog:
 
 
 _NPY_HEADER = re.compile(
-    r"^\{'descr': '([<>|=][a-zA-Z]\d*)', 'fortran_order': (True|False), "
-    r"'shape': \(((?:\d+, )*\d*|\d+(?:, \d+)*)\), \}\s*$")
+    r"^\{'descr': '([<>|=][biufc]\d+)', 'fortran_order': (True|False), "
+    r"'shape': \(([\d, ]*)\), \}\s*$")
 
 
 def read_npz(raw: bytes) -> dict[str, np.ndarray]:
@@ -181,9 +181,9 @@ def read_npz(raw: bytes) -> dict[str, np.ndarray]:
 
     A log's map is stored as one small array per polyline (a highway log has about 1,600 of
     them), and ``np.load`` parses each ``.npy`` header with ``ast.literal_eval``: that was most
-    of the time of reading a log. Headers of plain dtypes are matched here with one regular
-    expression; any other header (structured dtype, unusual spacing) falls back to
-    ``np.lib.format``, which also refuses object arrays."""
+    of the time of reading a log. Headers of plain dtypes (booleans, integers, floats, complex)
+    are matched here with one regular expression; any other header (structured or object dtypes,
+    unusual spacing) falls back to ``np.lib.format``, which also refuses object arrays."""
     out: dict[str, np.ndarray] = {}
     with zipfile.ZipFile(io.BytesIO(raw)) as zf:
         for info in zf.infolist():
@@ -209,7 +209,7 @@ def _npy_array(data: bytes) -> np.ndarray:
     if m is None:
         return np.lib.format.read_array(io.BytesIO(data), allow_pickle=False)
     dtype = np.dtype(m.group(1))
-    shape = tuple(int(x) for x in m.group(3).replace(" ", "").split(",") if x)
+    shape = tuple(int(x) for x in m.group(3).split(",") if x.strip())
     count = math.prod(shape)
     offset = start + int(hlen)
     if len(data) - offset < count * dtype.itemsize:
