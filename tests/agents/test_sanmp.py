@@ -408,8 +408,9 @@ def test_scene_pool_key_defaults_to_the_old_behaviour_for_stored_configs() -> No
     assert NEW_MODEL_DEFAULTS["plan_scene_pool"] == "mask" and "mask" in SCENE_POOLS
     cards = sorted(AGENTS_DIR.glob("*/v*.toml"))
     assert cards
-    for path in cards:  # every shipped version pools over the whole grid, as it was trained
-        assert load_card(path).model.plan_scene_pool == "all", path
+    for path in cards:  # v1 and v2 pool over the whole grid, as they were trained; v3 on
+        card = load_card(path)  # with the new defaults pools over attended cells
+        assert card.model.plan_scene_pool == ("all" if (card.version or 0) <= 2 else "mask"), path
     with pytest.raises(ValueError, match="plan_scene_pool"):
         tiny_config(plan_scene_pool="attended")
     none = SANMP(config=tiny_config(plan_scene_pool="none"))
