@@ -121,7 +121,8 @@ class TrainArgs:
     """Print and record train losses every N steps."""
     bf16: str = "auto"
     """bf16 autocast of the forward pass on CPU (losses in fp32): auto (where measured to help
-    for this agent: pad_sim.agents.registry.LearnedSpec.fast_paths), on or off."""
+    for this agent, pad_sim.agents.registry.LearnedSpec.fast_paths, and only on a CPU with
+    native bf16: cpu_has_native_bf16), on or off."""
     channels_last: str = "auto"
     """channels_last memory format for model and inputs: auto, on or off."""
     progress: bool = True
@@ -260,6 +261,20 @@ def evaluate(task: Task, loader: DataLoader | None, batches: int, fast: Any = No
     return _all_mean({f"val_{k}": v / max(n, 1) for k, v in sums.items()}, d)
 
 
+def cpu_has_native_bf16(cpuinfo: str | None = None) -> bool:
+    """Whether the CPU computes bf16 natively (the ``avx512_bf16`` or ``amx_bf16`` flag of
+    ``/proc/cpuinfo``). Without it torch's CPU autocast emulates bf16: a dense training step took
+    1.70 s with it and 0.19 s without on a 2-core AMD EPYC (AVX2), so ``--bf16 auto`` is off
+    there whatever the agent's fast paths. No cpuinfo (not Linux): off."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return False
+    flags = set(cpuinfo.split())
+    return bool({"avx512_bf16", "amx_bf16"} & flags)
+
+
 @dataclass
 class _Run:
     """What one training run holds while it runs (built step by step by :func:`train`)."""
@@ -363,7 +378,7 @@ def _setup(args: TrainArgs, d: Dist) -> _Run:
         raise ValueError(f"{args.logs}: no training logs (all {len(val_logs)} are validation)")
     spec: RasterSpec = raster_spec(train_logs + val_logs)
     task = tasks.build_task(args, spec)
-    bf16 = {"on": True, "off": False}.get(args.bf16, task.fast_paths[0])
+    bf16 = {"on": True, "off": False}.get(args.bf16, task.fast_paths[0] and cpu_has_native_bf16())
     channels_last = {"on": True, "off": False}.get(args.channels_last, task.fast_paths[1])
     if channels_last:
         task.model = task.model.to(memory_format=torch.channels_last)

@@ -289,3 +289,15 @@ def test_open_loop_checkpoints_script(tiny_logs, tmp_path):
     r = _run([sys.executable, str(REPO_ROOT / "benchmarks" / "open_loop_checkpoints.py"),
               "--logs", str(tiny_logs), "--checkpoint", "no-path"])
     assert r.returncode == 2 and "LABEL=PATH" in r.stderr
+
+
+def test_bf16_auto_needs_a_cpu_with_native_bf16():
+    """--bf16 auto autocasts only where the CPU has bf16 instructions: emulated bf16 made a dense
+    step 8.8x slower on an AVX2 machine."""
+    from pad_sim.train.loop import cpu_has_native_bf16
+
+    avx2 = "flags\t\t: fpu sse sse2 avx avx2 fma\n"
+    assert not cpu_has_native_bf16(avx2) and not cpu_has_native_bf16("")
+    assert cpu_has_native_bf16(avx2.replace("fma", "fma avx512f avx512_bf16"))
+    assert cpu_has_native_bf16(avx2.replace("fma", "fma amx_bf16 amx_tile"))
+    assert not cpu_has_native_bf16("flags : avx512f avx512bw")  # AVX-512 without its bf16 part
