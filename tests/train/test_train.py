@@ -301,3 +301,14 @@ def test_bf16_auto_needs_a_cpu_with_native_bf16():
     assert cpu_has_native_bf16(avx2.replace("fma", "fma avx512f avx512_bf16"))
     assert cpu_has_native_bf16(avx2.replace("fma", "fma amx_bf16 amx_tile"))
     assert not cpu_has_native_bf16("flags : avx512f avx512bw")  # AVX-512 without its bf16 part
+
+
+def test_train_step_speed_benchmark_runs(tiny_logs):
+    """benchmarks/train_step_speed.py in a subprocess, tiny budget: both step modes and the
+    sample time are measured, and the ratio line parses."""
+    p = _run([sys.executable, "benchmarks/train_step_speed.py", "--logs", str(tiny_logs),
+              "--repeats", "1", "--batch-size", "1", "--negatives", "8"])
+    assert p.returncode == 0, p.stderr[-2000:]
+    lines = p.stdout.strip().splitlines()
+    assert any(line.startswith("fp32 step") for line in lines), p.stdout
+    assert lines[-1].startswith("bf16_over_fp32: ") and float(lines[-1].split()[-1]) > 0
