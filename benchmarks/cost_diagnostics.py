@@ -1,7 +1,7 @@
 """Do the learned cost volumes see the other cars? Open-loop diagnostics on expert logs.
 
     python benchmarks/cost_diagnostics.py --logs DEV_LOGS --agent sa-nmp --agent dense \\
-        [--every 8] [--limit 8] [--out diag.jsonl]
+        [--card runs/try/agents/dense.toml] [--every 8] [--limit 8] [--out diag.jsonl]
 
 For every ``--every``-th scored planning frame of each log (judge on **dev** logs:
 ``pad_sim.splits``), each agent plans as in the benchmark's open loop, and
@@ -10,7 +10,8 @@ actors' future boxes among road cells (the observation's drivable channel), the 
 the off-road cells, and the rise of the cost at the actors' boxes against the same frame with
 every other vehicle deleted from the input (LiDAR and all), in road-cost SDs. Prints the
 median over frames per agent and family (issue 14's bar: actors at or above the 90th
-percentile).
+percentile). ``--card PATH`` adds an agent from a card outside ``agents/`` (an export to another
+``--out-dir``, to diagnose weights before they ship); its rows are labelled with the path.
 """
 
 from __future__ import annotations
@@ -58,15 +59,23 @@ def frame_diagnostics(agent, log, empty, step: int, cfg, caches) -> dict[str, fl
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--logs", type=Path, required=True)
-    ap.add_argument("--agent", action="append", required=True)
+    ap.add_argument("--agent", action="append", default=[])
+    ap.add_argument("--card", action="append", default=[], type=Path,
+                    help="an agent card (TOML) outside agents/, e.g. an export to --out-dir")
     ap.add_argument("--every", type=int, default=8)
     ap.add_argument("--limit", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
+    if not args.agent and not args.card:
+        ap.error("give at least one --agent or --card")
+    import tomllib
+
+    agents = [(name, make_agent(name)) for name in args.agent]
+    for card in args.card:
+        agents.append((str(card), make_agent(tomllib.loads(card.read_text())["name"], card=card)))
     paths = sorted(args.logs.glob("*.npz"))[: args.limit or None]
     rows = []
-    for name in args.agent:
-        agent = make_agent(name)
+    for name, agent in agents:
         for path in paths:
             log = load(path)
             family = str(log.meta.get("scenario"))
@@ -83,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| agent | family | frames | actors' percentile (median) | off-road percentile "
           "(median) | actor rise [road SD] (median) |")
     print("|---|---|---|---|---|---|")
-    for name in args.agent:
+    for name, _ in agents:
         for family in sorted({r["family"] for r in rows}) + ["all"]:
             sel = [r for r in rows if r["agent"] == name and family in ("all", r["family"])
                    and r["actor_cells"] > 0]

@@ -78,11 +78,19 @@ def test_script_on_a_recorded_log(tmp_path):
     logs.mkdir()
     shutil.copy(REPO_ROOT / "tests" / "data" / "golden" / "frame_log.npz", logs / "frame_log.npz")
     out = tmp_path / "diag.jsonl"
+    card = REPO_ROOT / "agents" / "road-mask.toml"  # a card given by its path (--card)
     p = subprocess.run([sys.executable, str(REPO_ROOT / "benchmarks" / "cost_diagnostics.py"),
                         "--logs", str(logs), "--agent", "road-mask", "--every", "50",
-                        "--out", str(out)], capture_output=True, text=True, timeout=600)
+                        "--card", str(card), "--out", str(out)],
+                       capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
     rows = [json.loads(line) for line in out.read_text().splitlines()]
-    assert rows and all(r["agent"] == "road-mask" for r in rows)
+    by_card = [r for r in rows if r["agent"] == str(card)]
+    rows = [r for r in rows if r["agent"] == "road-mask"]
+    assert rows and len(by_card) == len(rows)
+    # the shipped card by path: the same weights, so the same numbers
+    same = [{k: v for k, v in r.items() if k != "agent"} for r in by_card]
+    assert json.dumps(same) == json.dumps([{k: v for k, v in r.items() if k != "agent"}
+                                           for r in rows])
     assert all(0.0 <= r["offroad_pct"] <= 100.0 for r in rows)
     assert "| `road-mask` |" in p.stdout or all(r["actor_cells"] == 0 for r in rows)
