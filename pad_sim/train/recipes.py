@@ -12,8 +12,8 @@ an ``output`` (the path it creates), ``inputs`` (paths that must exist before it
 - a stage is *done* when its output exists and is not older than its inputs and its
   dependencies' outputs; done stages are skipped, so an interrupted chain resumes where it
   stopped (a train stage's output is its ``summary.json``, which the trainer writes last and
-  atomically; a half-finished run folder is moved aside to ``<folder>.interrupted-<k>`` before
-  the stage runs again);
+  atomically; a half-finished run that left a checkpoint continues from it with ``--resume``,
+  one without is moved aside to ``<folder>.interrupted-<k>`` before the stage runs again);
 - a stage starts when its dependencies are done and its inputs exist; a dependency of another
   group that is not done is an error naming it (``train`` does not record logs, ``export`` does
   not train);
@@ -369,13 +369,19 @@ def _start(recipe: Recipe, st: Stage, echo) -> tuple[subprocess.Popen, Any]:
     if missing:
         raise RecipeError(f"stage {st.name!r} cannot start: input(s) {missing} do not exist")
     cmd = recipe.resolve(st)
-    _move_aside_interrupted(recipe, st, echo)
+    step = _resumable_step(recipe, st, cmd)
+    if step is not None:  # an interrupted run with a checkpoint: continue it
+        cmd = [*cmd, "--resume"]
+        _note(recipe, f"RESUME {st.name} from step {step}")
+        echo(f"[recipes] {st.name}: resuming the interrupted run from its step-{step} checkpoint")
+    else:
+        _move_aside_interrupted(recipe, st, echo)
     argv = [sys.executable, *cmd[1:]] if cmd[0] == "python" else cmd
     log = None
     if st.log:
         log_path = recipe.path(st.log)
         log_path.parent.mkdir(parents=True, exist_ok=True)
-        log = log_path.open("w")
+        log = log_path.open("w" if step is None else "a")
     else:
         recipe.path(st.output).parent.mkdir(parents=True, exist_ok=True)
     _note(recipe, f"START {st.name}")
@@ -385,9 +391,30 @@ def _start(recipe: Recipe, st: Stage, echo) -> tuple[subprocess.Popen, Any]:
     return proc, log
 
 
+def _resumable_step(recipe: Recipe, st: Stage, cmd: Sequence[str]) -> int | None:
+    """The step of the checkpoint an interrupted training run left (``last.pt`` that loads, for
+    the stage's agent, in a run folder without its summary), or None. Such a stage runs again
+    with ``--resume``: the trainer continues from that checkpoint (weights, optimiser,
+    schedule, data generator) up to the stage's ``--steps``, appending to its ``train.jsonl``,
+    so an interruption costs at most ``--checkpoint-every`` steps, not the whole stage."""
+    if not st.is_training or "--resume" in cmd:
+        return None
+    ckpt = recipe.path(st.output).parent / "last.pt"
+    if not ckpt.is_file():
+        return None
+    from pad_sim.train.checkpoint import CheckpointError, load_checkpoint
+
+    agent = cmd[cmd.index("--agent") + 1] if "--agent" in cmd else None
+    try:
+        return int(load_checkpoint(ckpt, agent=agent)["step"])
+    except (CheckpointError, KeyError, ValueError):
+        return None  # corrupt or foreign: moved aside, the stage starts over
+
+
 def _move_aside_interrupted(recipe: Recipe, st: Stage, echo) -> None:
-    """A training run folder without its summary is what an interrupted run left: keep it, but
-    out of the way (the trainer would append to its train.jsonl)."""
+    """A training run folder without its summary and without a usable checkpoint is what an
+    interrupted run left: keep it, but out of the way (the trainer would append to its
+    train.jsonl)."""
     if not st.is_training:
         return
     folder = recipe.path(st.output).parent

@@ -119,6 +119,38 @@ def test_an_interrupted_training_run_is_moved_aside_and_rerun(tmp_path):
     assert run(recipe, "train", echo=lambda *_: None) == ["x"] and recipe.is_done(st)
 
 
+def test_an_interrupted_training_run_with_a_checkpoint_resumes_from_it(tmp_path, tiny_logs):
+    """A run killed after a checkpoint continues from it (``--resume``) instead of starting over:
+    the folder stays, the log and train.jsonl go on, the steps before the checkpoint are not
+    trained again, and timing.txt says so."""
+    import json
+
+    from train_fixtures import TINY_LOSS, TINY_MODEL
+
+    run_dir = tmp_path / "runs" / "x"
+    flags = [f for kv in TINY_MODEL for f in ("--model", kv)] + [
+        f for kv in TINY_LOSS for f in ("--loss", kv)]
+    cmd = [PY, "-m", "pad_sim.train", "--agent", "dense", "--logs", str(tiny_logs),
+           "--out", str(run_dir), "--batch-size", "2", "--workers", "0", "--val-batches", "1",
+           "--log-every", "1", "--checkpoint-every", "1", "--diag-frames", "0", "--no-progress",
+           *flags]
+    first = subprocess.run([sys.executable, *cmd[1:], "--steps", "2"], capture_output=True,
+                           text=True, cwd=REPO_ROOT, timeout=300)
+    assert first.returncode == 0, first.stderr[-2000:]
+    (run_dir / "summary.json").unlink()  # killed after its step-2 checkpoint
+    path = _recipe(tmp_path, [{"name": "x", "group": "train", "command": [*cmd, "--steps", "3"],
+                               "output": str(run_dir / "summary.json")}])
+    recipe = load_recipe(path, root=tmp_path)
+    said = []
+    assert run(recipe, "train", echo=said.append) == ["x"] and recipe.is_done(recipe.stages["x"])
+    assert any("resuming the interrupted run from its step-2 checkpoint" in s for s in said)
+    assert not list(tmp_path.glob("runs/x.interrupted-*"))
+    steps = [json.loads(line).get("step") for line in
+             (run_dir / "train.jsonl").read_text().splitlines()]
+    assert steps.count(3) >= 1 and steps.count(1) == 1  # step 1 was trained once
+    assert "RESUME x from step 2" in (tmp_path / "runs" / "timing.txt").read_text()
+
+
 def test_named_targets_need_their_group_and_unknown_names_are_refused(tmp_path):
     recipe = load_recipe()
     with pytest.raises(RecipeError, match=r"record-highway.*not done.*recipes record"):
