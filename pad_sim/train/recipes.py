@@ -393,15 +393,20 @@ def _start(recipe: Recipe, st: Stage, echo) -> tuple[subprocess.Popen, Any]:
 
 def _resumable_step(recipe: Recipe, st: Stage, cmd: Sequence[str]) -> int | None:
     """The step of the checkpoint an interrupted training run left (``last.pt`` that loads, for
-    the stage's agent, in a run folder without its summary), or None. Such a stage runs again
-    with ``--resume``: the trainer continues from that checkpoint (weights, optimiser,
-    schedule, data generator) up to the stage's ``--steps``, appending to its ``train.jsonl``,
-    so an interruption costs at most ``--checkpoint-every`` steps, not the whole stage."""
+    the stage's agent, in a run folder without its summary, newer than the stage's inputs), or
+    None. Such a stage runs again with ``--resume``: the trainer continues from that checkpoint
+    (weights, optimiser, schedule, data generator) up to the stage's ``--steps``, appending to
+    its ``train.jsonl``, so an interruption costs at most ``--checkpoint-every`` steps, not the
+    whole stage."""
     if not st.is_training or "--resume" in cmd:
         return None
     ckpt = recipe.path(st.output).parent / "last.pt"
     if not ckpt.is_file():
         return None
+    written = ckpt.stat().st_mtime
+    if any(recipe.path(i).exists() and recipe.path(i).stat().st_mtime > written
+           for i in st.inputs):
+        return None  # an input changed since (re-trained upstream): start over
     from pad_sim.train.checkpoint import CheckpointError, load_checkpoint
 
     agent = cmd[cmd.index("--agent") + 1] if "--agent" in cmd else None

@@ -149,6 +149,16 @@ def test_an_interrupted_training_run_with_a_checkpoint_resumes_from_it(tmp_path,
              (run_dir / "train.jsonl").read_text().splitlines()]
     assert steps.count(3) >= 1 and steps.count(1) == 1  # step 1 was trained once
     assert "RESUME x from step 2" in (tmp_path / "runs" / "timing.txt").read_text()
+    # an input rewritten after the checkpoint (re-trained upstream): start over, not resume
+    from pad_sim.train import recipes
+
+    (run_dir / "summary.json").unlink()
+    init = tmp_path / "init.txt"
+    st = type(recipe.stages["x"])(**{**recipe.stages["x"].__dict__, "inputs": (str(init),)})
+    init.write_text("new")
+    os.utime(init, (time.time() + 5, time.time() + 5))
+    assert recipes._resumable_step(recipe, st, recipe.resolve(st)) is None
+    assert recipes._resumable_step(recipe, recipe.stages["x"], recipe.resolve(st)) == 3
 
 
 def test_named_targets_need_their_group_and_unknown_names_are_refused(tmp_path):
