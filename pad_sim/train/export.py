@@ -94,6 +94,8 @@ def evaluate_checkpoint(path: str | Path, *, logs: str | None = None, batches: i
     from pad_sim.train.dataset import FrameDataset, collate, raster_spec, split_logs
     from pad_sim.train.loop import TrainArgs, evaluate
 
+    if frames < 0:
+        raise ValueError(f"evaluate_checkpoint: frames must be >= 0, got {frames}")
     ckpt = load_checkpoint(path)
     cfg = dict(ckpt["train_config"], progress=False, tensorboard=False, resume=False, init=None)
     if logs:
@@ -107,8 +109,6 @@ def evaluate_checkpoint(path: str | Path, *, logs: str | None = None, batches: i
     ds = FrameDataset(val, num_negatives=task.loss_config.num_negatives, seed=args.seed,
                       targets=task.targets, loss_config=task.loss_config,
                       with_negatives=task.needs_negatives)
-    if frames < 0:
-        raise ValueError(f"evaluate_checkpoint: frames must be >= 0, got {frames}")
     if 0 < frames < len(ds):
         ds = Subset(ds, np.linspace(0, len(ds) - 1, frames).round().astype(int).tolist())
     loader = DataLoader(ds, batch_size=batch_size, collate_fn=collate)

@@ -219,16 +219,12 @@ def test_every_current_card_is_a_recipes_card():
         assert current["version"] in versions, (name, current["version"])
 
 
-def _seed_range(text: str) -> range:
-    start, stop = text.split(":")
-    return range(int(start), int(stop))
-
-
 @pytest.mark.parametrize("recipe_path", RECIPES, ids=lambda p: p.name)
 def test_training_seeds_are_disjoint_from_every_suite(recipe_path):
     """The expert logs a recipe records (its seed range, data, not a parsed shell command) cover
     its seed_start:seed_stop and never share a seed with a benchmark episode."""
     from pad_sim.bench.suite import load_suite, suite_names
+    from pad_sim.envs.record import parse_seeds
 
     recipe = load_recipe(REPO_ROOT / recipe_path)
     train_seeds = set(range(int(recipe.vars["seed_start"]), int(recipe.vars["seed_stop"])))
@@ -236,7 +232,7 @@ def test_training_seeds_are_disjoint_from_every_suite(recipe_path):
     assert record
     for family in ("highway", "merge", "roundabout", "intersection"):
         mine = [s for s in record if s.command[s.command.index("--scenario") + 1] == family]
-        seeds = [x for s in mine for x in _seed_range(s.command[s.command.index("--seeds") + 1])]
+        seeds = [x for s in mine for x in parse_seeds(s.command[s.command.index("--seeds") + 1])]
         assert sorted(seeds) == sorted(train_seeds), (family, len(seeds))  # each seed once
     for suite_name in suite_names():
         suite = load_suite(suite_name)
