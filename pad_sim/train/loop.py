@@ -264,8 +264,9 @@ def evaluate(task: Task, loader: DataLoader | None, batches: int, fast: Any = No
 def cpu_has_native_bf16(cpuinfo: str | None = None) -> bool:
     """Whether the CPU computes bf16 natively (the ``avx512_bf16`` or ``amx_bf16`` flag of
     ``/proc/cpuinfo``). Without it torch's CPU autocast emulates bf16: a dense training step took
-    1.70 s with it and 0.19 s without on a 2-core AMD EPYC (AVX2), so ``--bf16 auto`` is off
-    there whatever the agent's fast paths. No cpuinfo (not Linux): off."""
+    8.2x as long with it on a 2-core AMD EPYC (AVX2; ``benchmarks/train_step_speed.py``, 2.40 s
+    against 0.29 s), so ``--bf16 auto`` is off there whatever the agent's fast paths. No cpuinfo
+    (not Linux): off."""
     if cpuinfo is None:
         try:
             cpuinfo = Path("/proc/cpuinfo").read_text()
