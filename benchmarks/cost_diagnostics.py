@@ -17,7 +17,6 @@ percentile). ``--card PATH`` adds an agent from a card outside ``agents/`` (an e
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 from pathlib import Path
 
@@ -29,13 +28,7 @@ from pad_sim.bench import metrics as M
 from pad_sim.bench.runner import env_config
 from pad_sim.envs.frames import FrameCache, observe
 from pad_sim.episode_log import load
-
-
-def without_actors(log):
-    """The log with every other vehicle deleted (only the ego valid)."""
-    valid = log.valid.copy()
-    valid[:, 1:] = False
-    return dataclasses.replace(log, valid=valid)
+from pad_sim.train.dataset import without_actors
 
 
 def frame_diagnostics(agent, log, empty, step: int, cfg, caches) -> dict[str, float]:
