@@ -91,7 +91,9 @@ def split_logs(
     """Sorted ``(train, val)`` log paths: a log whose ``seed % n == n - 1`` is validation.
 
     ``folder`` is a folder of ``*.npz`` logs (searched recursively) or a list of files. Logs where
-    the expert collided are dropped. Raises ``ValueError`` if no usable log is found.
+    the expert collided are dropped. Raises ``ValueError`` if no usable log is found, or if two
+    logs are the same episode (scenario and seed): a copy would be trained on twice, or leak a
+    validation seed into training.
     """
     if isinstance(folder, str | Path):
         root = Path(folder)
@@ -104,8 +106,14 @@ def split_logs(
         paths = sorted(Path(p) for p in folder)
     train: list[Path] = []
     val: list[Path] = []
+    seen: dict[tuple[str, int], Path] = {}
     for p in paths:
         log = load_log(p)
+        episode = (str(log.meta.get("scenario")), log_seed(log))
+        if episode in seen:
+            raise ValueError(f"{seen[episode]} and {p} are the same episode ({episode[0]} seed "
+                             f"{episode[1]}): remove one")
+        seen[episode] = p
         if expert_collided(log):
             continue
         (val if log_seed(log) % val_every_nth_seed == val_every_nth_seed - 1 else train).append(p)

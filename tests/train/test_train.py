@@ -43,6 +43,18 @@ def test_split_is_by_seed_and_drops_expert_collisions(tiny_logs):
     assert [p.name for p in val_logs] == ["highway_004.npz"]  # seed 9 collided: excluded
 
 
+def test_split_refuses_a_copy_of_an_episode(tiny_logs, tmp_path):
+    import shutil
+
+    logs = tmp_path / "logs"
+    shutil.copytree(tiny_logs, logs)
+    (logs / "old").mkdir()
+    shutil.copy(logs / "highway_002.npz", logs / "old" / "highway_002.npz")
+    with pytest.raises(ValueError, match=r"highway_002.npz and .*old/highway_002.npz are the same "
+                                         r"episode \(highway seed 2\)"):
+        split_logs(logs, 5)
+
+
 def test_frames_and_negatives_are_deterministic(tiny_logs):
     from pad_sim.train.losses import LossConfig
 
