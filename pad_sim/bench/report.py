@@ -343,6 +343,8 @@ PAIRED = (
 )
 """(mode, record metric, heading, digits) of :func:`paired_differences`."""
 REFERENCE_AGENT = "constant-velocity"
+PAPER_REFERENCE_AGENT = "sa-nmp"
+"""The paper's comparison: the report also pairs every other learned agent against it."""
 
 
 def paired_differences(records: Iterable[dict[str, Any]], *, reference: str = REFERENCE_AGENT,
@@ -571,6 +573,17 @@ def write_report(records: list[dict], rows: list[dict], out: Path, *,
             f"`{REFERENCE_AGENT}`; negative is better), mean [paired bootstrap 95% CI] "
             "(pairs). **better**: the whole interval is below zero; worse: above.", "",
             paired_table(diffs), "",
+        ]
+    paper = [d for d in paired_differences(records, reference=PAPER_REFERENCE_AGENT)
+             if d["agent"] != REFERENCE_AGENT]
+    if paper:
+        lines += [
+            f"## Paired against `{PAPER_REFERENCE_AGENT}` (the paper's comparison)", "",
+            f"Each agent minus `{PAPER_REFERENCE_AGENT}` on the same logs / seeds, as above: "
+            f"positive: `{PAPER_REFERENCE_AGENT}` is better; **better**: the agent is better "
+            f"than `{PAPER_REFERENCE_AGENT}` (the whole interval below zero); worse: "
+            f"`{PAPER_REFERENCE_AGENT}` is better (above).", "",
+            paired_table(paper, reference=PAPER_REFERENCE_AGENT), "",
         ]
     lines += [
         "## All scenarios", "", markdown_table(rows, scenario="all"), "",

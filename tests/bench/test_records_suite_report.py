@@ -177,3 +177,23 @@ def test_paired_differences_known_answers():
     cells = [x.strip() for x in table[2].strip("|").split("|")]
     assert cells[0] == "`a`" and cells[1].startswith("-2.50 [") and cells[1].endswith("**better**")
     assert cells[2] == "-" and cells[3] == "-1.000 [-1.000, -1.000] (3) **better**"
+
+
+def test_report_pairs_every_learned_agent_against_sa_nmp(tmp_path):
+    cv, sa, d = "constant-velocity", "sa-nmp", "dense"
+    records = [  # closed-reactive collisions: cv 1, sa-nmp 0 and dense 1 on both seeds
+        *(rec(cv, "closed-reactive", "highway", s, collision=1.0) for s in range(2)),
+        *(rec(sa, "closed-reactive", "highway", s, collision=0.0) for s in range(2)),
+        *(rec(d, "closed-reactive", "highway", s, collision=1.0) for s in range(2)),
+    ]
+    paper = report.paired_differences(records, reference=sa)
+    assert {(x["agent"], x["diff"]) for x in paper} == {(cv, 1.0), (d, 1.0)}
+    text = report.write_report(records, report.summarise(records), tmp_path).read_text()
+    section = text.split("## Paired against `sa-nmp` (the paper's comparison)")[1]
+    section = section.split("## ")[0]
+    assert "| `dense` | - | - | +1.000 [+1.000, +1.000] (2) worse |" in section
+    assert "`constant-velocity`" not in section.split("|---")[1]  # only learned agents
+    # without sa-nmp among the agents there is no such section
+    only = [r for r in records if r["agent"] != sa]
+    assert "the paper's comparison" not in report.write_report(
+        only, report.summarise(only), tmp_path / "b").read_text()
