@@ -70,12 +70,17 @@ def agent_names() -> list[str]:
     return sorted(AGENT_FACTORIES)
 
 
+class UnknownAgentError(ValueError):
+    """An agent spec names no registered agent (the message lists the valid ones)."""
+
+
 def resolve_agent(spec: str) -> tuple[str, dict[str, Any]]:
     """``(registered name, keyword arguments)`` an agent spec builds: ``"NAME@vK"`` is version K
     of a learned agent's weights (``version=K``; :mod:`pad_sim.agents.versions`), and
     ``"NAME+forecastW[gG]"`` a learned agent with its forecasts in its cost
     (:func:`pad_sim.agents.versions.forecast_variant`). Unknown names fail with the valid
-    choices."""
+    choices (:class:`UnknownAgentError`); a known name with an impossible option fails with a
+    plain ``ValueError`` saying why."""
     from pad_sim.agents.versions import forecast_variant, split_spec
 
     name, version = split_spec(spec)
@@ -90,7 +95,7 @@ def resolve_agent(spec: str) -> tuple[str, dict[str, Any]]:
         name, fields = variant
         kwargs["forecast_cost"] = ForecastCost(**fields)
     if name not in AGENT_FACTORIES:
-        raise ValueError(f"unknown agent {name!r}; valid agents: {agent_names()}")
+        raise UnknownAgentError(f"unknown agent {name!r}; valid agents: {agent_names()}")
     return name, kwargs
 
 

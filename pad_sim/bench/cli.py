@@ -77,15 +77,17 @@ class BenchArgs:
 
     def __post_init__(self) -> None:
         from pad_sim.agents import agent_names
-        from pad_sim.agents.base import resolve_agent
+        from pad_sim.agents.base import UnknownAgentError, resolve_agent
         from pad_sim.bench.suite import load_suite
 
         bad = []
         for spec in self.agent:
             try:
                 resolve_agent(spec)
-            except ValueError as e:
-                bad.append(f"{spec} ({e})" if "only learned" in str(e) else spec)
+            except UnknownAgentError:
+                bad.append(spec)
+            except ValueError as e:  # a known agent with an option it cannot take
+                bad.append(f"{spec} ({e})")
         if bad:
             raise ValueError(f"unknown agent(s) {bad}; valid agents: {agent_names()}")
         if len(set(self.agent)) != len(self.agent):

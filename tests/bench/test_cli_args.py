@@ -43,6 +43,19 @@ def test_defaults_and_repeatable_agent():
         BenchArgs(workers=0)
 
 
+def test_bad_agent_specs_say_which_and_why():
+    from pad_sim.agents.base import UnknownAgentError, resolve_agent
+
+    with pytest.raises(UnknownAgentError):
+        resolve_agent("nobody+forecast3")
+    with pytest.raises(ValueError) as e:
+        BenchArgs(agent=("nobody", "expert+forecast3"))
+    message = str(e.value)
+    # the unknown name alone; the known one with the reason it cannot take the option
+    assert message.startswith("unknown agent(s) ['nobody', \"expert+forecast3 (agent ")
+    assert "only learned agents have forecasts" in message and "valid agents: [" in message
+
+
 def test_agent_that_cannot_be_built_fails_clearly():
     register_agent("broken-test-agent", "pad_sim.no_such_module:make")
     try:
