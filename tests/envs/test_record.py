@@ -10,9 +10,9 @@ import subprocess
 import sys
 import time
 
-import gymnasium as gym
 import numpy as np
 import pytest
+from replay_helpers import replay_plans
 
 import pad_sim  # noqa: F401
 from pad_sim.conventions import State
@@ -101,13 +101,7 @@ def test_perturbed_log_replays_exactly(tmp_path, small):
     record.record("merge", [3], tmp_path, perturb_share=1.0, duration_s=2.0, **small())
     log = load(tmp_path / "merge_00003.npz")
     assert "perturbation" in log.meta
-    env = gym.make("PAD-v0", scenario="merge", traffic="nonreactive", log=log, **small())
-    env.reset()
-    for plan in log.plans:
-        _, _, term, trunc, _ = env.step(plan.astype(np.float32))
-        if term or trunc:
-            break
-    rep = env.unwrapped.episode_log()
+    _, rep = replay_plans(log, "merge", **small())
     assert np.array_equal(rep.states, log.states[: rep.num_steps], equal_nan=True)
 
 

@@ -7,6 +7,7 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+from replay_helpers import replay_plans
 
 import pad_sim  # noqa: F401
 from pad_sim.conventions import PLAN_STEPS
@@ -24,13 +25,7 @@ def merge_log(tmp_path_factory):
 
 def test_replay_with_logged_plans_reproduces_the_log(merge_log):
     log = merge_log
-    env = gym.make("PAD-v0", scenario="merge", traffic="nonreactive", log=log)
-    env.reset(seed=123)  # the seed is the log's; this one is ignored
-    for plan in log.plans:
-        _, _, term, trunc, _ = env.step(plan.astype(np.float32))
-        if term or trunc:
-            break
-    rep = env.unwrapped.episode_log()
+    _, rep = replay_plans(log, "merge", reset_seed=123)  # the seed is the log's: ignored
     assert rep.num_steps == log.num_steps
     assert np.array_equal(rep.states, log.states, equal_nan=True)
     assert np.array_equal(rep.valid, log.valid)
@@ -84,13 +79,7 @@ def test_intersection_replay_survives_priority_rules(tmp_path):
     "'NoneType' object has no attribute 'priority'") and the replay must still match the log."""
     record.record("intersection", [102], tmp_path, duration_s=8.0)
     log = load(tmp_path / "intersection_00102.npz")
-    env = gym.make("PAD-v0", scenario="intersection", traffic="nonreactive", log=log)
-    env.reset()
-    for plan in log.plans:
-        _, _, term, trunc, _ = env.step(plan.astype(np.float32))
-        if term or trunc:
-            break
-    rep = env.unwrapped.episode_log()
+    env, rep = replay_plans(log, "intersection")
     assert np.array_equal(rep.states, log.states[: rep.num_steps], equal_nan=True)
     road = env.unwrapped._scenario.road
     other = next(v for v in road.vehicles if v is not road.vehicles[0])
