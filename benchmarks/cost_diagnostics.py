@@ -12,6 +12,9 @@ every other vehicle deleted from the input (LiDAR and all), in road-cost SDs. Pr
 median over frames per agent and family (issue 14's bar: actors at or above the 90th
 percentile). ``--card PATH`` adds an agent from a card outside ``agents/`` (an export to another
 ``--out-dir``, to diagnose weights before they ship); its rows are labelled with the path.
+``--forecast W`` (repeatable) adds, for each agent and card, its variant with the model's own
+forecasts in the cost at weight W (``NAME+forecastW``, :mod:`pad_sim.agents.forecast_cost`),
+labelled ``LABEL+forecastW``.
 """
 
 from __future__ import annotations
@@ -55,6 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--agent", action="append", default=[])
     ap.add_argument("--card", action="append", default=[], type=Path,
                     help="an agent card (TOML) outside agents/, e.g. an export to --out-dir")
+    ap.add_argument("--forecast", action="append", default=[], type=float, metavar="W",
+                    help="also each agent and card with its forecasts in the cost at weight W")
     ap.add_argument("--every", type=int, default=8)
     ap.add_argument("--limit", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None)
@@ -63,9 +68,11 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("give at least one --agent or --card")
     import tomllib
 
-    agents = [(name, make_agent(name)) for name in args.agent]
+    suffixes = ["", *(f"+forecast{w:g}" for w in args.forecast)]
+    agents = [(name + x, make_agent(name + x)) for name in args.agent for x in suffixes]
     for card in args.card:
-        agents.append((str(card), make_agent(tomllib.loads(card.read_text())["name"], card=card)))
+        name = tomllib.loads(card.read_text())["name"]
+        agents += [(str(card) + x, make_agent(name + x, card=card)) for x in suffixes]
     paths = sorted(args.logs.glob("*.npz"))[: args.limit or None]
     rows = []
     for name, agent in agents:

@@ -81,11 +81,17 @@ def test_script_on_a_recorded_log(tmp_path):
     card = REPO_ROOT / "agents" / "road-mask.toml"  # a card given by its path (--card)
     p = subprocess.run([sys.executable, str(REPO_ROOT / "benchmarks" / "cost_diagnostics.py"),
                         "--logs", str(logs), "--agent", "road-mask", "--every", "50",
-                        "--card", str(card), "--out", str(out)],
+                        "--card", str(card), "--forecast", "10", "--out", str(out)],
                        capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
     rows = [json.loads(line) for line in out.read_text().splitlines()]
     by_card = [r for r in rows if r["agent"] == str(card)]
+    forecast = [r for r in rows if r["agent"] == "road-mask+forecast10"]
+    assert len(forecast) == len(by_card) and [r["agent"] for r in rows].count(
+        f"{card}+forecast10") == len(by_card)
+    # the forecasts add cost where the model sees the other cars (six of them on this log)
+    assert any(f["actor_pct"] > r["actor_pct"] for f, r in zip(forecast, by_card, strict=True)
+               if r["actor_cells"] > 0)
     rows = [r for r in rows if r["agent"] == "road-mask"]
     assert rows and len(by_card) == len(rows)
     # the shipped card by path: the same weights, so the same numbers
