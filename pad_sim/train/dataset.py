@@ -92,8 +92,8 @@ def split_logs(
 
     ``folder`` is a folder of ``*.npz`` logs (searched recursively) or a list of files. Logs where
     the expert collided are dropped. Raises ``ValueError`` if no usable log is found, or if two
-    logs are the same episode (scenario and seed): a copy would be trained on twice, or leak a
-    validation seed into training.
+    logs are the same episode (scenario and seed): a copy would be trained (or validated) on
+    twice.
     """
     if isinstance(folder, str | Path):
         root = Path(folder)
