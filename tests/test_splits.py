@@ -36,7 +36,15 @@ def test_every_shipped_suite_draws_from_its_split():
 
 
 def test_shipped_training_data_are_train_seeds():
-    card = tomllib.loads((REPO_ROOT / "agents" / "dense.toml").read_text())
-    text = str(card)
-    assert "1000:1040" in text  # the recorded range (pad_sim.train.recipes records it)
-    assert all(s in TRAIN for s in range(1000, 1040))
+    import re
+
+    cards = sorted((REPO_ROOT / "agents").glob("*.toml"))
+    assert len(cards) == 6
+    for path in cards:  # the recorded seed ranges (pad_sim.train.recipes records them)
+        training = tomllib.loads(path.read_text())["training"]
+        text = training["data_command"] + " " + training["data_seeds"]
+        ranges = [range(int(a), int(b)) for a, b in re.findall(r"\b(\d{3,}):(\d{3,})\b", text)]
+        assert ranges, path.name
+        assert all(s in TRAIN for r in ranges for s in r), (path.name, ranges)
+    dense = tomllib.loads((REPO_ROOT / "agents" / "dense.toml").read_text())["training"]
+    assert "1040:1290" in dense["data_command"] and "1040:1390" in dense["data_seeds"]  # v3
