@@ -205,8 +205,11 @@ def test_each_recipe_is_the_chain_of_the_cards_it_made(recipe_path):
         cmd = recipe.resolve(export, reads=reads)
         assert cmd[cmd.index("--data-command") + 1] == card["data_command"]
         assert cmd[cmd.index("--data-seeds") + 1] == card["data_seeds"]
-        assert card["init"] == f"{recipe.vars['runs']}/" + recipe.stages[last].inputs[0].split(
-            recipe.vars["runs"] + "/")[1]
+        train = recipe.resolve(recipe.stages[last], reads=reads)
+        if "--init" in train:  # the checkpoint the last stage started from
+            assert card["init"] == train[train.index("--init") + 1], name
+        else:  # trained from scratch (v3 nmp)
+            assert "init" not in card, name
     assert cards or version == max(int(load_recipe(REPO_ROOT / p).vars["card_version"])
                                    for p in RECIPES), f"{recipe_path}: no card v{version}"
     assert proximity_radius_m(0.939) == 8.6  # sa-nmp-l40's 93.9% gave the shipped 8.6 m
