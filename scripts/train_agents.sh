@@ -2,10 +2,11 @@
 # Train and export every shipped learned agent: a thin wrapper of the recipe runner
 # (python -m pad_sim.train.recipes; the stages are data in pad_sim/train/recipes.toml).
 #
-#   scripts/train_agents.sh record            # expert logs -> data/logs-v3 (~10 min on 2 cores)
-#   scripts/train_agents.sh train             # every agent -> runs/agents (~2.5 h on 2 cores)
+#   scripts/train_agents.sh record            # expert logs -> data/logs-v4 (~1.5 h on 2 cores)
+#   scripts/train_agents.sh train             # every agent -> runs/agents-v3
 #   scripts/train_agents.sh train sa-nmp      # what sa-nmp needs, up to its last stage
 #   scripts/train_agents.sh export [NAME ...] # runs/agents -> agents/<name>, with validation
+#   scripts/train_agents.sh ablation          # the measured sa-nmp runs the chain did not keep
 #   scripts/train_agents.sh list              # every stage, done or to do
 #
 # LOGS / RUNS override the logs and runs folders. Done stages are skipped (re-run after an
@@ -16,7 +17,7 @@ args=()
 if [ -n "${LOGS:-}" ]; then args+=(--set "logs=$LOGS"); fi
 if [ -n "${RUNS:-}" ]; then args+=(--set "runs=$RUNS"); fi
 case "${1:-}" in
-record|train|export|list) ;;
-*) echo "usage: $0 record | train [NAME ...] | export [NAME ...] | list" >&2; exit 2;;
+record|train|export|ablation|list) ;;
+*) echo "usage: $0 record | train [NAME ...] | export [NAME ...] | ablation [NAME ...] | list" >&2; exit 2;;
 esac
 exec python -m pad_sim.train.recipes "$1" "${@:2}" "${args[@]}"

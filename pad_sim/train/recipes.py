@@ -1,9 +1,10 @@
 """Training recipes as data: a graph of stages run in dependency order, resumable.
 
-``python -m pad_sim.train.recipes record | train | export [NAME ...]`` runs the stages of one
-group of a recipe (default: ``pad_sim/train/recipes.toml``, the chain that made the shipped
-weights); ``list`` prints them; ``radius`` is the proximity-disc helper stage. Named targets run
-only what they need: ``train sa-nmp`` runs every missing stage up to ``ego-sa-nmp``.
+``python -m pad_sim.train.recipes record | train | export | ablation [NAME ...]`` runs the stages
+of one group of a recipe (default: ``pad_sim/train/recipes.toml``, the chain that made the shipped
+weights; ``ablation`` holds the measured alternatives the chain did not keep); ``list`` prints
+them; ``radius`` is the proximity-disc helper stage. Named targets run only what they need:
+``train sa-nmp`` runs every missing stage up to the recipe's sa-nmp target.
 
 A stage (``[[stage]]`` in the TOML) has a ``name``, a ``group``, a ``command`` (argument list),
 an ``output`` (the path it creates), ``inputs`` (paths that must exist before it starts) and
@@ -481,9 +482,9 @@ def _radius_main(summary: str, out: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m pad_sim.train.recipes",
-        description="Run a training recipe (record | train | export [NAME ...]), list its "
+        description="Run a training recipe (record | train | export | ablation [NAME ...]), list its "
                     "stages, or compute the proximity radius (radius SUMMARY --out FILE).")
-    p.add_argument("command", choices=("record", "train", "export", "list", "radius"))
+    p.add_argument("command", choices=("record", "train", "export", "ablation", "list", "radius"))
     p.add_argument("names", nargs="*", help="targets (agent or stage names); none = the group")
     p.add_argument("--recipe", default=str(DEFAULT_RECIPE), help="recipe TOML")
     p.add_argument("--set", action="append", default=[], metavar="VAR=VALUE",
@@ -506,7 +507,7 @@ def main(argv: list[str] | None = None) -> int:
             for st in recipe.stages.values():
                 state = "done" if recipe.is_done(st) else "todo"
                 deps = ", ".join(st.depends_on) or "-"
-                print(f"{st.group:7s} {st.name:22s} {state}  after: {deps}")
+                print(f"{st.group:8s} {st.name:22s} {state}  after: {deps}")
             return 0
         run(recipe, a.command, a.names, jobs=a.jobs, dry_run=a.dry_run)
     except RecipeError as e:

@@ -254,5 +254,6 @@ def test_train_agents_script_is_a_thin_wrapper(tmp_path):
         assert p.returncode == 2 and says in p.stderr, (args, p.returncode, p.stderr)
     p = subprocess.run(["bash", str(script), "list"], capture_output=True, text=True, env=env,
                        timeout=60)
-    assert p.returncode == 0 and re.search(r"train\s+sa-nmp-l40\s+todo", p.stdout), p.stdout
+    assert p.returncode == 0 and re.search(r"train\s+sa-nmp-detach\s+todo", p.stdout), p.stdout
+    assert re.search(r"ablation\s+sa-nmp-l40\s+todo", p.stdout), p.stdout
     assert not (tmp_path / "runs" / "sa-nmpp").exists()
