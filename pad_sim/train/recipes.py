@@ -482,8 +482,8 @@ def _radius_main(summary: str, out: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m pad_sim.train.recipes",
-        description="Run a training recipe (record | train | export | ablation [NAME ...]), list its "
-                    "stages, or compute the proximity radius (radius SUMMARY --out FILE).")
+        description="Run a training recipe (record | train | export | ablation [NAME ...]), "
+                    "list its stages, or compute the proximity radius (radius SUMMARY --out FILE).")
     p.add_argument("command", choices=("record", "train", "export", "ablation", "list", "radius"))
     p.add_argument("names", nargs="*", help="targets (agent or stage names); none = the group")
     p.add_argument("--recipe", default=str(DEFAULT_RECIPE), help="recipe TOML")
