@@ -174,6 +174,24 @@ def test_named_targets_need_their_group_and_unknown_names_are_refused(tmp_path):
         load_recipe(bad)
 
 
+def test_no_shipped_agent_needs_an_ablation_stage():
+    """The `ablation` group (the measured runs the chain did not keep) is outside every export's
+    dependencies, so `train` and `export` never run it; v3 sa-nmp is the detached run."""
+    recipe = load_recipe()
+    ablation = {n for n, st in recipe.stages.items() if st.group == "ablation"}
+    assert ablation == {"sa-nmp-l40", "sa-nmp-l20", "sa-nmp-l10"}
+    for agent, export in recipe.targets["export"].items():
+        seen, todo = set(), [export]
+        while todo:
+            name = todo.pop()
+            if name not in seen:
+                seen.add(name)
+                todo.extend(recipe.stages[name].depends_on)
+        assert not seen & ablation, (agent, sorted(seen & ablation))
+    assert recipe.targets["train"]["sa-nmp"] == "sa-nmp-detach"
+    assert "detach_reweight=true" in recipe.resolve(recipe.stages["sa-nmp-detach"])
+
+
 RECIPES = [Path("pad_sim/train/recipes.toml"), Path("pad_sim/train/recipes_v2.toml")]
 
 
