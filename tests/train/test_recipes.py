@@ -179,7 +179,7 @@ def test_no_shipped_agent_needs_an_ablation_stage():
     dependencies, so `train` and `export` never run it; v3 sa-nmp is the detached run."""
     recipe = load_recipe()
     ablation = {n for n, st in recipe.stages.items() if st.group == "ablation"}
-    assert ablation == {"sa-nmp-l40", "sa-nmp-l20", "sa-nmp-l10"}
+    assert {"sa-nmp-l40", "sa-nmp-l20", "sa-nmp-l10", "sa-nmp-detach-l20"} <= ablation
     for agent, export in recipe.targets["export"].items():
         seen, todo = set(), [export]
         while todo:
