@@ -14,7 +14,8 @@ an ``output`` (the path it creates), ``inputs`` (paths that must exist before it
   dependencies' outputs; done stages are skipped, so an interrupted chain resumes where it
   stopped (a train stage's output is its ``summary.json``, which the trainer writes last and
   atomically; a half-finished run that left a checkpoint continues from it with ``--resume``,
-  one without is moved aside to ``<folder>.interrupted-<k>`` before the stage runs again);
+  one without is moved aside to ``<folder>.interrupted-<k>`` before the stage runs again; a
+  stale finished run, to ``<folder>.stale-<k>``: it starts over, never resumed);
 - a stage starts when its dependencies are done and its inputs exist; a dependency of another
   group that is not done is an error naming it (``train`` does not record logs, ``export`` does
   not train);
@@ -394,20 +395,22 @@ def _start(recipe: Recipe, st: Stage, echo) -> tuple[subprocess.Popen, Any]:
 
 def _resumable_step(recipe: Recipe, st: Stage, cmd: Sequence[str]) -> int | None:
     """The step of the checkpoint an interrupted training run left (``last.pt`` that loads, for
-    the stage's agent, in a run folder without its summary, newer than the stage's inputs), or
-    None. Such a stage runs again with ``--resume``: the trainer continues from that checkpoint
-    (weights, optimiser, schedule, data generator) up to the stage's ``--steps``, appending to
-    its ``train.jsonl``, so an interruption costs at most ``--checkpoint-every`` steps, not the
-    whole stage."""
-    if not st.is_training or "--resume" in cmd:
+    the stage's agent, in a run folder without its summary, newer than the stage's inputs and
+    its dependencies' outputs), or None. Such a stage runs again with ``--resume``: the trainer
+    continues from that checkpoint (weights, optimiser, schedule, data generator) up to the
+    stage's ``--steps``, appending to its ``train.jsonl``, so an interruption costs at most
+    ``--checkpoint-every`` steps, not the whole stage. A finished run (its summary written)
+    that runs again is stale, never resumed: it starts over."""
+    if not st.is_training or "--resume" in cmd or recipe.path(st.output).exists():
         return None
     ckpt = recipe.path(st.output).parent / "last.pt"
     if not ckpt.is_file():
         return None
     written = ckpt.stat().st_mtime
-    if any(recipe.path(i).exists() and recipe.path(i).stat().st_mtime > written
-           for i in st.inputs):
-        return None  # an input changed since (re-trained upstream): start over
+    before = [recipe.path(i) for i in st.inputs]
+    before += [recipe.path(recipe.stages[d].output) for d in st.depends_on]
+    if any(p.exists() and p.stat().st_mtime > written for p in before):
+        return None  # an input or a dependency changed since (re-run upstream): start over
     from pad_sim.train.checkpoint import CheckpointError, load_checkpoint
 
     agent = cmd[cmd.index("--agent") + 1] if "--agent" in cmd else None
@@ -418,19 +421,22 @@ def _resumable_step(recipe: Recipe, st: Stage, cmd: Sequence[str]) -> int | None
 
 
 def _move_aside_interrupted(recipe: Recipe, st: Stage, echo) -> None:
-    """A training run folder without its summary and without a usable checkpoint is what an
-    interrupted run left: keep it, but out of the way (the trainer would append to its
-    train.jsonl)."""
+    """A training run folder that will not be resumed is kept, but out of the way (the trainer
+    would append to its train.jsonl): ``<folder>.interrupted-<k>`` when it has no summary (an
+    interrupted run without a usable checkpoint), ``<folder>.stale-<k>`` when it has one (a
+    finished run whose inputs or dependencies changed since)."""
     if not st.is_training:
         return
     folder = recipe.path(st.output).parent
     if folder.is_dir() and any(folder.iterdir()):
+        kind = "stale" if recipe.path(st.output).exists() else "interrupted"
         k = 1
-        while folder.with_name(f"{folder.name}.interrupted-{k}").exists():
+        while folder.with_name(f"{folder.name}.{kind}-{k}").exists():
             k += 1
-        aside = folder.with_name(f"{folder.name}.interrupted-{k}")
+        aside = folder.with_name(f"{folder.name}.{kind}-{k}")
         folder.rename(aside)
-        echo(f"[recipes] {st.name}: moved the unfinished run to {aside}")
+        what = "the stale finished run" if kind == "stale" else "the unfinished run"
+        echo(f"[recipes] {st.name}: moved {what} to {aside}")
 
 
 def _stop(proc: subprocess.Popen) -> None:

@@ -159,6 +159,20 @@ def test_an_interrupted_training_run_with_a_checkpoint_resumes_from_it(tmp_path,
     os.utime(init, (time.time() + 5, time.time() + 5))
     assert recipes._resumable_step(recipe, st, recipe.resolve(st)) is None
     assert recipes._resumable_step(recipe, recipe.stages["x"], recipe.resolve(st)) == 3
+    # a dependency's output rewritten after the checkpoint (the proximity radius recomputed):
+    # start over too
+    dep = type(st)(**{**st.__dict__, "name": "dep", "output": str(init), "inputs": (),
+                      "depends_on": ()})
+    recipe.stages["dep"] = dep
+    st = type(st)(**{**recipe.stages["x"].__dict__, "depends_on": ("dep",)})
+    assert recipes._resumable_step(recipe, st, recipe.resolve(st)) is None
+    # a finished run that runs again is stale: never resumed, moved aside as stale
+    (run_dir / "summary.json").write_text("{}")
+    assert recipes._resumable_step(recipe, recipe.stages["x"], recipe.resolve(st)) is None
+    said = []
+    recipes._move_aside_interrupted(recipe, recipe.stages["x"], said.append)
+    assert (tmp_path / "runs" / "x.stale-1" / "summary.json").exists() and not run_dir.exists()
+    assert "stale finished run" in said[0]
 
 
 def test_named_targets_need_their_group_and_unknown_names_are_refused(tmp_path):
