@@ -312,8 +312,16 @@ def run(recipe: Recipe, group: str, names: Sequence[str] = (), *, jobs: int = 2,
     start."""
     if jobs < 1:
         raise RecipeError(f"jobs must be >= 1, got {jobs}")
-    todo = [n for n in recipe.select(group, names) if not recipe.is_done(recipe.stages[n])]
-    for n in recipe.select(group, names):
+    selected = recipe.select(group, names)
+    stale = {n for n in selected if not recipe.is_done(recipe.stages[n])}
+    grew = True
+    while grew:  # a stage that will run again makes every selected stage after it stale too
+        more = {n for n in selected if n not in stale
+                and any(d in stale for d in recipe.stages[n].depends_on)}
+        stale |= more
+        grew = bool(more)
+    todo = [n for n in selected if n in stale]
+    for n in selected:
         if n not in todo:
             echo(f"[recipes] {n}: done ({recipe.stages[n].output})")
     if dry_run:

@@ -96,6 +96,19 @@ def test_resume_skips_done_stages_and_reruns_what_is_stale(tmp_path):
     (tmp_path / "a.txt").write_text("newer")  # an input newer than b's output: b is stale
     os.utime(tmp_path / "a.txt", (time.time() + 5, time.time() + 5))
     assert run(recipe, "g", echo=lambda *_: None) == ["b"]
+    # a is stale (its input changed): it runs again, and so does b after it, though b's output
+    # is newer than a's old output when the run starts
+    src = tmp_path / "src.txt"
+    stages = [{"name": "a", "group": "g", "command": _touch(str(tmp_path / "a.txt"),
+                                                            str(count_a)),
+               "output": str(tmp_path / "a.txt"), "inputs": [str(src)]},
+              {"name": "b", "group": "g", "command": [PY, "-c", b_code],
+               "output": str(tmp_path / "b.txt"), "depends_on": ["a"]}]
+    recipe = load_recipe(_recipe(tmp_path, stages), root=tmp_path)
+    src.write_text("changed")
+    os.utime(src, (time.time() + 10, time.time() + 10))
+    os.utime(tmp_path / "b.txt", (time.time() + 8, time.time() + 8))
+    assert run(recipe, "g", echo=lambda *_: None) == ["a", "b"]
 
 
 def test_an_interrupted_training_run_is_moved_aside_and_rerun(tmp_path):
