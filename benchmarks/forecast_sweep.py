@@ -6,7 +6,7 @@
 Adds, for every agent, weight and margin growth, the variant ``NAME+forecastW`` (growth 0) or
 ``NAME+forecastWgG`` (:class:`pad_sim.agents.forecast_cost.ForecastCost` with ``weight = W``
 and ``growth_mps = G``, the other fields at their defaults; the names are parsed by
-:func:`pad_sim.agents.versions.forecast_variant`, so any backend builds them), and the agents
+:func:`pad_sim.agents.versions.planner_variant`, so any backend builds them), and the agents
 themselves, to the arguments after ``--``, and runs ``python -m pad_sim.bench`` with them. The
 records of the variants name the agents' own cards.
 """

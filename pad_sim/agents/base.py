@@ -77,23 +77,31 @@ class UnknownAgentError(ValueError):
 def resolve_agent(spec: str) -> tuple[str, dict[str, Any]]:
     """``(registered name, keyword arguments)`` an agent spec builds: ``"NAME@vK"`` is version K
     of a learned agent's weights (``version=K``; :mod:`pad_sim.agents.versions`), and
-    ``"NAME+forecastW[gG]"`` a learned agent with its forecasts in its cost
-    (:func:`pad_sim.agents.versions.forecast_variant`). Unknown names fail with the valid
-    choices (:class:`UnknownAgentError`); a known name with an impossible option fails with a
-    plain ``ValueError`` saying why."""
-    from pad_sim.agents.versions import forecast_variant, split_spec
+    ``"NAME+forecast[W[gG]][+map[W]]"`` a learned agent with its forecasts and / or the
+    drivable area in its cost (:func:`pad_sim.agents.versions.planner_variant`). Unknown names
+    fail with the valid choices (:class:`UnknownAgentError`); a known name with an impossible
+    option fails with a plain ``ValueError`` saying why."""
+    from pad_sim.agents.versions import planner_variant, split_spec
 
     name, version = split_spec(spec)
     kwargs: dict[str, Any] = {} if version is None else {"version": version}
-    variant = forecast_variant(name) if name not in AGENT_FACTORIES else None
+    variant = planner_variant(name) if name not in AGENT_FACTORIES else None
     if variant is not None and variant[0] in AGENT_FACTORIES:
-        if AGENT_FACTORIES[variant[0]] != LEARNED_FACTORY or "forecast_cost" in _BOUND[variant[0]]:
-            raise ValueError(f"agent {spec!r}: only learned agents have forecasts to add to "
-                             f"their cost, and {variant[0]!r} is not one (or has them already)")
+        base, terms = variant
+        if AGENT_FACTORIES[base] != LEARNED_FACTORY or set(terms) & set(_BOUND[base]):
+            raise ValueError(f"agent {spec!r}: only learned agents have a cost to add forecasts "
+                             f"or the map to, and {base!r} is not one (or has them already)")
         from pad_sim.agents.forecast_cost import ForecastCost
+        from pad_sim.agents.map_cost import MapCost
+        from pad_sim.agents.registry import FORECAST_VARIANT, MAP_VARIANT
 
-        name, fields = variant
-        kwargs["forecast_cost"] = ForecastCost(**fields)
+        name = base
+        if "forecast_cost" in terms:
+            f = terms["forecast_cost"]
+            kwargs["forecast_cost"] = ForecastCost(**f) if f else FORECAST_VARIANT
+        if "map_cost" in terms:
+            f = terms["map_cost"]
+            kwargs["map_cost"] = MapCost(**f) if f else MAP_VARIANT
     if name not in AGENT_FACTORIES:
         raise UnknownAgentError(f"unknown agent {name!r}; valid agents: {agent_names()}")
     return name, kwargs

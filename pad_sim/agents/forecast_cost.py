@@ -14,9 +14,9 @@ penalty where a detected actor will be at ``t``:
 that cover it, each box grown by ``margin_m`` on every side (the ego's half length: a pixel is
 the ego's centre, so the ego's box overlaps the actor's where the centre is within about half
 its length of it) plus ``growth_mps * t`` (the forecasts' error grows with the horizon; 0: the
-same margin at every step). ``spread(C[t])`` is the spread of the slice's own costs (95th minus 5th
-percentile), so ``weight`` is in units of the learned cost's range and means the same for
-every model. With ``weight = 0`` the planner is the paper's.
+same margin at every step). ``spread(C[t])`` is the spread of the slice's own costs (95th minus
+5th percentile, :func:`slice_spread`), so ``weight`` is in units of the learned cost's range and
+means the same for every model. With ``weight = 0`` the planner is the paper's.
 
 Frames: the raster grid of :mod:`pad_sim.grid` (ego frame, ISO, rows along -x); boxes
 ``[x, y, heading, length, width]``.
@@ -31,7 +31,17 @@ import numpy as np
 from pad_sim.conventions import PLAN_TIMES_S
 from pad_sim.grid import GridSpec
 
-__all__ = ["ForecastCost", "decode_detections", "render_occupancy"]
+__all__ = ["ForecastCost", "decode_detections", "render_occupancy", "slice_spread"]
+
+
+def slice_spread(cost_volume: np.ndarray) -> np.ndarray:
+    """``(T,)``: each slice's cost spread, its 95th minus its 5th percentile (at least 1e-6):
+    the unit of the penalties the planner adds to a learned cost volume (:class:`ForecastCost`,
+    :class:`pad_sim.agents.map_cost.MapCost`), so that a weight means the same for every
+    model."""
+    cost = np.asarray(cost_volume, dtype=np.float64)
+    lo, hi = np.percentile(cost.reshape(len(cost), -1), [5.0, 95.0], axis=1)
+    return np.maximum(hi - lo, 1e-6)
 
 
 @dataclass(frozen=True)
@@ -69,15 +79,16 @@ class ForecastCost:
         return self.margin_m + self.growth_mps * PLAN_TIMES_S[:steps]
 
     def apply(self, cost_volume: np.ndarray, boxes: np.ndarray, scores: np.ndarray,
-              grid: GridSpec) -> tuple[np.ndarray, np.ndarray]:
+              grid: GridSpec, spread: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``(C', occupancy)``, both ``(T, H, W)``: the cost volume with the forecasts added,
         from ``boxes (K, T, 5)`` at the cost volume's time steps (the plan times) and their
-        ``scores (K,)``."""
+        ``scores (K,)``. ``spread`` ``(T,)``: the cost spread to scale by (default: this cost
+        volume's own, :func:`slice_spread`)."""
         cost = np.asarray(cost_volume, dtype=np.float64)
         occ = render_occupancy(boxes, scores, grid, self.margins_m(len(cost)))
-        lo, hi = np.percentile(cost.reshape(len(cost), -1), [5.0, 95.0], axis=1)
-        spread = np.maximum(hi - lo, 1e-6)[:, None, None]
-        return (cost + self.weight * spread * occ).astype(cost_volume.dtype), occ
+        s = slice_spread(cost) if spread is None else np.asarray(spread, dtype=np.float64)
+        out = cost + self.weight * s.reshape(-1, 1, 1) * occ
+        return out.astype(np.asarray(cost_volume).dtype), occ
 
 
 def decode_detections(cls_logits: np.ndarray, reg: np.ndarray, anchors: np.ndarray,

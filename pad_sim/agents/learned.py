@@ -6,7 +6,8 @@ speed and curvature and returns the one of lowest cost in the predicted cost vol
 (:func:`pad_sim.cost_volume.select`, bilinear lookup). It exposes ``last_attention`` (the
 ``(H/2, W/2)`` float32 0/1 mask actually used; None when dense), ``last_cost_volume``
 (``(T, H, W)``, the one it planned on), ``last_learned_cost_volume`` (the network's; the same
-unless the forecasts are added: ``[forecast_cost]``, :mod:`pad_sim.agents.forecast_cost`) and
+unless the forecasts or the map are added: ``[forecast_cost]``, :mod:`pad_sim.agents.forecast_cost`;
+``[map_cost]``, :mod:`pad_sim.agents.map_cost`) and
 ``stats()`` = ``{"backbone_gflops", "sparsity"}`` for the mask of the last plan
 (:mod:`pad_sim.agents.flops` convention).
 
@@ -65,6 +66,9 @@ are errors; ``*`` = required::
     [forecast_cost]                 #   optional: the model's forecasts added to its cost
     weight = 10.0                   #   (pad_sim.agents.forecast_cost.ForecastCost fields,
                                     #   strict; absent or weight = 0: the paper's planner)
+    [map_cost]                      #   optional: the drivable area added to its cost
+    weight = 3.0                    #   (pad_sim.agents.map_cost.MapCost fields, strict;
+                                    #   absent or weight = 0: the paper's planner)
 
     version = 2                     #   the weights' version (pad_sim.agents.versions: cards
                                     #   live at agents/<name>/v<k>.toml, the current one is
@@ -92,7 +96,8 @@ import torch
 from pad_sim.agents import versions
 from pad_sim.agents.base import Agent
 from pad_sim.agents.flops import backbone_flops, mask_net_flops, sparsity
-from pad_sim.agents.forecast_cost import ForecastCost, decode_detections
+from pad_sim.agents.forecast_cost import ForecastCost, decode_detections, slice_spread
+from pad_sim.agents.map_cost import MapCost
 from pad_sim.agents.registry import LEARNED, SHIPPED_LEARNED
 from pad_sim.agents.sanmp import SANMP, ModelConfig
 from pad_sim.config import from_mapping, load_toml
@@ -190,6 +195,8 @@ class AgentCard:
     planner: dict[str, Any] = field(default_factory=dict)
     forecast_cost: ForecastCost = field(default_factory=ForecastCost)
     """How the planner adds the model's forecasts to its cost (default: off, the paper's)."""
+    map_cost: MapCost = field(default_factory=MapCost)
+    """How the planner adds the drivable area to its cost (default: off, the paper's)."""
     version: int | None = None
     """Version of the weights (None: a card from before versions)."""
     provenance: dict[str, Any] = field(default_factory=dict)
@@ -226,6 +233,7 @@ def parse_card(data: Mapping[str, Any], where: str = "agent card") -> AgentCard:
         "metrics",
         "planner",
         "forecast_cost",
+        "map_cost",
         "version",
         "provenance",
     }
@@ -259,6 +267,7 @@ def parse_card(data: Mapping[str, Any], where: str = "agent card") -> AgentCard:
             planner=planner,
             forecast_cost=from_mapping(ForecastCost, data.get("forecast_cost", {}),
                                        f"{where} [forecast_cost]"),
+            map_cost=from_mapping(MapCost, data.get("map_cost", {}), f"{where} [map_cost]"),
             version=_version(data.get("version")),
             provenance=_provenance(data.get("provenance", {})),
         )
@@ -339,6 +348,25 @@ def load_weights(card: AgentCard, card_path: str | Path) -> SANMP:
     return model.eval()
 
 
+def _drivable_channel(config: ModelConfig, name: str) -> int:
+    """Index of the ``drivable`` map channel in the weights' input: by the recorded channel
+    names, or, for cards from before they were recorded, by the observation's layout (the map
+    channels last, in :data:`pad_sim.raster.MAP_CHANNELS` order)."""
+    from pad_sim.raster import MAP_CHANNELS
+
+    names = tuple(config.channel_names)
+    if names:
+        if "drivable" not in names:
+            raise ValueError(f"agent {name!r}: map_cost needs the 'drivable' channel, and the "
+                             f"weights' channel names {names} lack it")
+        return names.index("drivable")
+    if config.num_map_channels != len(MAP_CHANNELS):
+        raise ValueError(f"agent {name!r}: map_cost needs the 'drivable' channel; the card "
+                         f"records no channel names and {config.num_map_channels} map channels, "
+                         f"not the {len(MAP_CHANNELS)} of {MAP_CHANNELS}")
+    return config.in_channels - len(MAP_CHANNELS) + MAP_CHANNELS.index("drivable")
+
+
 class LearnedAgent(Agent):
     """A cost-volume planner around an :class:`SANMP` (module docstring)."""
 
@@ -355,6 +383,7 @@ class LearnedAgent(Agent):
         channels_last: bool = False,
         sparse: bool = True,
         forecast_cost: ForecastCost | None = None,
+        map_cost: MapCost | None = None,
     ) -> None:
         super().__init__()
         if model.config != config:
@@ -369,6 +398,9 @@ class LearnedAgent(Agent):
             self.model = self.model.to(memory_format=torch.channels_last)
         self.sampler = TrajectorySampler(sampler_config, sampler_seed)
         self.forecast_cost = forecast_cost if forecast_cost is not None else ForecastCost()
+        self.map_cost = map_cost if map_cost is not None else MapCost()
+        self._drivable_channel = _drivable_channel(config, name) if self.map_cost.enabled else None
+        self.last_off_road: np.ndarray | None = None
         self._anchors: np.ndarray | None = None
         # Inference runs the gated blocks block-sparsely where the mask is sparse enough
         # (pad_sim.agents.sparse: same numbers as the dense masked blocks, chosen per block by
@@ -444,9 +476,13 @@ class LearnedAgent(Agent):
         out = self.forward(obs, ego)
         cv = out["cost_volume"][0].float().numpy()  # (T, H, W)
         self.last_learned_cost_volume = cv
-        self.last_occupancy = None
+        self.last_occupancy = self.last_off_road = None
+        spread = slice_spread(cv)  # the learned cost's: both added terms are in its units
         if self.forecast_cost.enabled:
-            cv, self.last_occupancy = self.add_forecasts(cv, out)
+            cv, self.last_occupancy = self.add_forecasts(cv, out, spread)
+        if self.map_cost.enabled:
+            cv, self.last_off_road = self.map_cost.apply(
+                cv, np.asarray(obs)[self._drivable_channel], self.config.grid, spread)
         best, _trajs, _costs = plan_from_cost_volume(cv, ego, self.sampler, self.config.grid)
         mask = out["mask"]
         self._mask = None if mask is None else mask.detach()
@@ -461,11 +497,12 @@ class LearnedAgent(Agent):
             "backbone_latency_ms": 1e3 * self.last_backbone_latency_s,
             "forecast_cost_weight": self.forecast_cost.weight,
             "forecast_growth_mps": self.forecast_cost.growth_mps,
+            "map_cost_weight": self.map_cost.weight,
         }
         return best
 
-    def add_forecasts(self, cost_volume: np.ndarray, out: Mapping[str, Any]
-                      ) -> tuple[np.ndarray, np.ndarray]:
+    def add_forecasts(self, cost_volume: np.ndarray, out: Mapping[str, Any],
+                      spread: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``(cost volume with the forecasts, occupancy)`` (:class:`ForecastCost`): the
         detection header's boxes at the plan times (t = 1 .. T) rendered into ``cost_volume``."""
         from pad_sim.agents.sanmp import anchor_boxes
@@ -475,7 +512,8 @@ class LearnedAgent(Agent):
         boxes, scores = decode_detections(out["cls_logits"][0].float().numpy(),
                                           out["reg"][0].float().numpy(), self._anchors,
                                           self.forecast_cost.score_threshold)
-        return self.forecast_cost.apply(cost_volume, boxes[:, 1:], scores, self.config.grid)
+        return self.forecast_cost.apply(cost_volume, boxes[:, 1:], scores, self.config.grid,
+                                        spread)
 
     @property
     def mask_net_gflops(self) -> float:
@@ -490,13 +528,15 @@ class LearnedAgent(Agent):
         counted separately) and their sum ``total_gflops``, ``sparsity`` of the last plan's mask and
         ``backbone_latency_ms`` (measured wall time of stem + mask + blocks + down conv, with
         block-sparse execution where chosen), ``forecast_cost_weight`` (0: the paper's
-        planner) and ``forecast_growth_mps``. Before any plan: the dense count and 0."""
+        planner), ``forecast_growth_mps`` and ``map_cost_weight`` (0: the paper's). Before any
+        plan: the dense count and 0."""
         if not self._stats:
             dense = backbone_flops(self.model, None) / 1e9
             return {"backbone_gflops": dense, "mask_net_gflops": self.mask_net_gflops,
                     "total_gflops": dense + self.mask_net_gflops, "sparsity": 0.0,
                     "forecast_cost_weight": self.forecast_cost.weight,
-                    "forecast_growth_mps": self.forecast_cost.growth_mps}
+                    "forecast_growth_mps": self.forecast_cost.growth_mps,
+                    "map_cost_weight": self.map_cost.weight}
         return dict(self._stats)
 
 
@@ -511,11 +551,12 @@ def make_learned(
     channels_last: bool = False,
     version: int | None = None,
     forecast_cost: ForecastCost | None = None,
+    map_cost: MapCost | None = None,
 ) -> LearnedAgent:
     """The learned agent ``name`` (a :data:`~pad_sim.agents.registry.LEARNED` entry): from its
     card, or around an in-memory ``model`` (``config`` defaults to ``model.config``).
-    ``forecast_cost`` replaces the card's ``[forecast_cost]`` (None: the card's; off without a
-    card)."""
+    ``forecast_cost`` / ``map_cost`` replace the card's ``[forecast_cost]`` / ``[map_cost]``
+    (None: the card's; off without a card)."""
     if name not in EXPECTED:
         raise ValueError(f"{name!r} is not a learned agent ({sorted(EXPECTED)})")
     if card is not None and version is not None:
@@ -534,6 +575,7 @@ def make_learned(
             sampler_seed=sampler_seed or 0,
             channels_last=channels_last,
             forecast_cost=forecast_cost,
+            map_cost=map_cost,
         )
     card_path = Path(card) if card is not None else versions.card_path(name, version)
     if not card_path.is_file():
@@ -559,4 +601,5 @@ def make_learned(
         sampler_seed=seed if sampler_seed is None else sampler_seed,
         channels_last=channels_last,
         forecast_cost=c.forecast_cost if forecast_cost is None else forecast_cost,
+        map_cost=c.map_cost if map_cost is None else map_cost,
     )

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 from pad_sim.agents.base import LEARNED_FACTORY, register_agent
 from pad_sim.agents.forecast_cost import ForecastCost
-from pad_sim.agents.versions import FORECAST_SUFFIX
+from pad_sim.agents.map_cost import MapCost
+from pad_sim.agents.versions import FORECAST_SUFFIX, MAP_SUFFIX
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -82,8 +83,13 @@ register_agent("privileged-cost", "pad_sim.agents.oracle:PrivilegedCostAgent")
 FORECAST_VARIANT = ForecastCost(weight=10.0)
 """The forecast cost of the ``NAME+forecast`` variants of the shipped weights
 (:mod:`pad_sim.agents.forecast_cost`; a deviation from the paper)."""
+MAP_VARIANT = MapCost(weight=10.0)
+"""The map cost of the ``NAME+map`` variants (:mod:`pad_sim.agents.map_cost`; a deviation from
+the paper): chosen on dev with the forecasts at weight 10 growing by 1.5 m/s
+(``NAME+forecast10g1.5+map10m0.5``, docs/results/map-cost.md)."""
 
 for _name in SHIPPED_LEARNED:
     register_agent(_name, LEARNED_FACTORY, name=_name)
     register_agent(_name + FORECAST_SUFFIX, LEARNED_FACTORY, name=_name,
                    forecast_cost=FORECAST_VARIANT)
+    register_agent(_name + MAP_SUFFIX, LEARNED_FACTORY, name=_name, map_cost=MAP_VARIANT)

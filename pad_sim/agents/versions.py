@@ -14,8 +14,10 @@ An agent spec names one: ``"sa-nmp"`` is the current version, ``"sa-nmp@v1"`` ve
 two versions of one agent are two agents in a report. ``"sa-nmp+forecast"`` (and
 ``"sa-nmp+forecast@v1"``) plans with the same weights, adding the model's own forecasts to its
 cost (:mod:`pad_sim.agents.forecast_cost`); ``"sa-nmp+forecast3"`` with weight 3 and
-``"sa-nmp+forecast10g1.5"`` with weight 10 and margins growing by 1.5 m per second of horizon
-(:func:`forecast_variant`).
+``"sa-nmp+forecast10g1.5"`` with weight 10 and margins growing by 1.5 m per second of horizon.
+``"sa-nmp+map"`` adds the drivable area instead (:mod:`pad_sim.agents.map_cost`;
+``"sa-nmp+map3"``: weight 3, ``"sa-nmp+map3m0.5"``: weight 3 and a 0.5 m margin),
+``"sa-nmp+forecast+map"`` both (:func:`planner_variant`).
 """
 
 from __future__ import annotations
@@ -30,20 +32,36 @@ from pad_sim.config import data_dir
 AGENTS_DIR = data_dir("agents")
 FORECAST_SUFFIX = "+forecast"
 """Agent-name suffix of a learned agent planning with its forecasts in its cost."""
+MAP_SUFFIX = "+map"
+"""Agent-name suffix of a learned agent planning with the drivable area in its cost."""
 _SPEC = re.compile(r"(?P<name>[^@]+)@v(?P<version>[1-9][0-9]*)")
 _NUMBER = r"[0-9]+(?:\.[0-9]+)?"
-_FORECAST = re.compile(rf"(?P<name>.+?)\+forecast(?P<weight>{_NUMBER})(?:g(?P<growth>{_NUMBER}))?")
+_VARIANT = re.compile(
+    rf"(?P<name>.+?)(?P<forecast>\+forecast(?:(?P<fw>{_NUMBER})(?:g(?P<fg>{_NUMBER}))?)?)?"
+    rf"(?P<map>\+map(?:(?P<mw>{_NUMBER})(?:m(?P<mm>{_NUMBER}))?)?)?")
 
 
-def forecast_variant(name: str) -> tuple[str, dict[str, float]] | None:
-    """``"dense+forecast3"`` -> ``("dense", {"weight": 3.0, "growth_mps": 0.0})``;
-    ``"dense+forecast10g1.5"`` -> ``("dense", {"weight": 10.0, "growth_mps": 1.5})``: the agent
-    and the :class:`pad_sim.agents.forecast_cost.ForecastCost` fields a variant name spells
-    (without a version); None for any other name."""
-    m = _FORECAST.fullmatch(name)
-    if m is None:
+def planner_variant(name: str) -> tuple[str, dict[str, dict[str, float]]] | None:
+    """The agent and the terms its planner adds that a variant name (without a version) spells:
+    ``"dense+forecast3"`` -> ``("dense", {"forecast_cost": {"weight": 3.0, "growth_mps": 0.0}})``,
+    ``"dense+forecast10g1.5+map2m0.5"`` -> ``("dense", {"forecast_cost": {"weight": 10.0,
+    "growth_mps": 1.5}, "map_cost": {"weight": 2.0, "margin_m": 0.5}})``; a suffix without a number
+    (``"dense+forecast+map"``) gives ``{}``: the default variant's fields
+    (:data:`pad_sim.agents.registry.FORECAST_VARIANT`, ``MAP_VARIANT``). Keys are
+    :class:`~pad_sim.agents.forecast_cost.ForecastCost` / :class:`~pad_sim.agents.map_cost.MapCost`
+    fields. None for a name without a variant suffix (``+forecast`` comes before ``+map``)."""
+    m = _VARIANT.fullmatch(name)
+    if m is None or not (m["forecast"] or m["map"]):
         return None
-    return m["name"], {"weight": float(m["weight"]), "growth_mps": float(m["growth"] or 0.0)}
+    terms: dict[str, dict[str, float]] = {}
+    if m["forecast"]:
+        terms["forecast_cost"] = ({} if m["fw"] is None else
+                                  {"weight": float(m["fw"]), "growth_mps": float(m["fg"] or 0.0)})
+    if m["map"]:
+        terms["map_cost"] = {} if m["mw"] is None else {"weight": float(m["mw"])}
+        if m["mm"] is not None:
+            terms["map_cost"]["margin_m"] = float(m["mm"])
+    return m["name"], terms
 
 
 def split_spec(spec: str) -> tuple[str, int | None]:
@@ -82,7 +100,7 @@ def card_info(spec: str, agents_dir: str | Path | None = None) -> dict[str, Any]
     """``{"path", "sha256", "version"}`` of the card an agent spec loads; None when there is no
     card (reference agents, untrained learned agents)."""
     name, version = split_spec(spec)
-    name = name.split(FORECAST_SUFFIX)[0]  # NAME+forecast[...]: the same weights
+    name = name.split("+")[0]  # NAME+forecast[...][+map[...]]: the same weights
     try:
         path = card_path(name, version, agents_dir)
     except ValueError:

@@ -135,6 +135,12 @@ def agents_epilog() -> str:
     lines = ["agents (--agent NAME; repeat for several):"]
     width = max(map(len, agent_names()), default=0)
     lines += [f"  {n:<{width}} {agent_help(n)}".rstrip() for n in agent_names()]
+    lines += ["", "learned agents take planner additions (deviations from the paper) in their "
+              "name:", "  NAME+forecast[W[gG]]  its own forecasts in its cost, weight W (10), "
+              "margins growing G m/s (0)",
+              "  NAME+map[W[mM]]       the drivable area in its cost, weight W (10), margin M m "
+              "(0.5)",
+              "  NAME+forecast10g1.5+map10m0.5   both (the safety variant reported in the README)"]
     lines += ["", "examples:", "  python -m pad_sim.bench --agent sa-nmp",
               "  python -m pad_sim.bench --agent sa-nmp --agent expert --mode closed-reactive "
               "--videos 1",
@@ -158,12 +164,15 @@ AGENT_HELP = {
 
 
 def agent_help(name: str) -> str:
-    """The ``--help`` line of an agent name (``NAME+forecast``: NAME's weights, forecasts added)."""
-    from pad_sim.agents.versions import FORECAST_SUFFIX
+    """The ``--help`` line of an agent name (``NAME+forecast[+map]``: NAME's weights, its
+    forecasts [and the drivable area] added to its cost)."""
+    from pad_sim.agents.versions import planner_variant
 
-    base = name.split(FORECAST_SUFFIX)[0]
-    if base != name and base in AGENT_HELP:
-        return f"{base}'s weights, its own forecasts added to its cost (a deviation)"
+    variant = planner_variant(name)
+    if variant is not None and variant[0] in AGENT_HELP:
+        added = {"forecast_cost": "its own forecasts", "map_cost": "the drivable area"}
+        what = " and ".join(added[k] for k in variant[1])
+        return f"{variant[0]}'s weights, {what} added to its cost (a deviation)"
     return AGENT_HELP.get(name, "")
 
 

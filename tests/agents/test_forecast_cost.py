@@ -118,13 +118,14 @@ def test_forecast_variants_are_agents_with_the_same_weights():
 
 def test_forecast_variant_names_spell_the_weight_and_the_growth():
     from pad_sim.agents import make_agent
-    from pad_sim.agents.versions import card_info, forecast_variant
+    from pad_sim.agents.versions import card_info, planner_variant
 
-    assert forecast_variant("dense+forecast3") == ("dense", {"weight": 3.0, "growth_mps": 0.0})
-    assert forecast_variant("sa-nmp+forecast10g1.5") == (
-        "sa-nmp", {"weight": 10.0, "growth_mps": 1.5})
-    for other in ("dense", "dense+forecast", "dense+forecastx", "dense+forecast3g", "+forecast3"):
-        assert forecast_variant(other) is None, other
+    assert planner_variant("dense+forecast3") == (
+        "dense", {"forecast_cost": {"weight": 3.0, "growth_mps": 0.0}})
+    assert planner_variant("sa-nmp+forecast10g1.5") == (
+        "sa-nmp", {"forecast_cost": {"weight": 10.0, "growth_mps": 1.5}})
+    for other in ("dense", "dense+forecastx", "dense+forecast3g", "+forecast3"):
+        assert planner_variant(other) is None, other
     agent = make_agent("dense+forecast10g1.5@v1")
     assert agent.forecast_cost == ForecastCost(weight=10.0, growth_mps=1.5)
     assert card_info("dense+forecast10g1.5@v1") == card_info("dense@v1")

@@ -53,7 +53,8 @@ def test_bad_agent_specs_say_which_and_why():
     message = str(e.value)
     # the unknown name alone; the known one with the reason it cannot take the option
     assert message.startswith("unknown agent(s) ['nobody', \"expert+forecast3 (agent ")
-    assert "only learned agents have forecasts" in message and "valid agents: [" in message
+    assert "only learned agents have a cost to add forecasts" in message
+    assert "valid agents: [" in message
 
 
 def test_agent_that_cannot_be_built_fails_clearly():
