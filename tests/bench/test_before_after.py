@@ -51,3 +51,20 @@ def test_safety_table_rates_and_cis():
         r["family"] = "merge" if r["seed"] % 2 else "highway"
     by = {row["family"]: row for row in safety_table.rows(recs, per_family=True)}
     assert set(by) == {"highway", "merge"} and by["highway"]["collision_at_fault"][0] == 0.5
+
+
+def test_safety_table_pairs_two_agents_by_episode():
+    import safety_table
+
+    a = [_rec("a", "closed-reactive", s, collision_at_fault=float(s < 2), collision=1.0,
+              off_road=0.0, wrong_way=0.0, progress_ratio=0.5) for s in range(4)]
+    b = [_rec("b", "closed-reactive", s, collision_at_fault=0.0, collision=1.0,
+              off_road=float(s == 0), wrong_way=0.0, progress_ratio=0.75) for s in range(5)]
+    (row,) = safety_table.paired_rows(a + b, [("b", "a")])
+    assert row["pairs"] == 4  # seed 4 has no record of a: not paired
+    assert row["collision_at_fault"][0] == -0.5 and row["collision"] == (0.0, 0.0, 0.0)
+    assert row["off_road"][0] == 0.25 and row["progress_ratio"][0] == 0.25
+    assert row["collision_at_fault"][1] <= -0.5 <= row["collision_at_fault"][2]
+    assert "`b` - `a` | closed-reactive | 4 | -0.500 [" in safety_table.paired_table(
+        a + b, [("b", "a")])
+    assert safety_table.paired_rows(a + b, [("a", "nobody")]) == []
