@@ -67,7 +67,7 @@ are errors; ``*`` = required::
     weight = 10.0                   #   (pad_sim.agents.forecast_cost.ForecastCost fields,
                                     #   strict; absent or weight = 0: the paper's planner)
     [map_cost]                      #   optional: the drivable area added to its cost
-    weight = 3.0                    #   (pad_sim.agents.map_cost.MapCost fields, strict;
+    weight = 10.0                   #   (pad_sim.agents.map_cost.MapCost fields, strict;
                                     #   absent or weight = 0: the paper's planner)
 
     version = 2                     #   the weights' version (pad_sim.agents.versions: cards

@@ -14,10 +14,10 @@ volume, a penalty where the ego's centre would put its body off that area:
 ``margin_m`` to its edge, 0 elsewhere; the same map at every ``t``. The default margin, 0.5 m,
 is half the ego's half width: on dev the full half width (1 m, where a side of the ego's box
 would touch the edge) left too narrow a band on the roundabout ring, and the sparse agents
-crawled round it (docs/results/map-cost.md). ``spread(C[t])`` is the
-slice's cost spread (95th minus 5th percentile, :func:`pad_sim.agents.forecast_cost.slice_spread`),
-so ``weight`` is in the units of :class:`~pad_sim.agents.forecast_cost.ForecastCost`'s. With
-``weight = 0`` the planner is the paper's.
+crawled round it (docs/results/map-cost.md). ``spread(C[t])`` is the slice's cost spread
+(95th minus 5th percentile, :func:`pad_sim.agents.forecast_cost.slice_spread`), so ``weight``
+is in the units of :class:`~pad_sim.agents.forecast_cost.ForecastCost`'s. With ``weight = 0``
+the planner is the paper's.
 
 The edge is the rasterised one: the distance from a pixel centre to the nearest off-road pixel
 centre, less half a pixel. Pixels outside the raster are unknown, not off-road (the planner
