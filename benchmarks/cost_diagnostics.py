@@ -14,7 +14,9 @@ percentile). ``--card PATH`` adds an agent from a card outside ``agents/`` (an e
 ``--out-dir``, to diagnose weights before they ship); its rows are labelled with the path.
 ``--forecast W`` (repeatable) adds, for each agent and card, its variant with the model's own
 forecasts in the cost at weight W (``NAME+forecastW``, :mod:`pad_sim.agents.forecast_cost`),
-labelled ``LABEL+forecastW``.
+labelled ``LABEL+forecastW``. Every ``--out`` record carries ``provenance``: the commit, dirty
+flag and package versions of this process and the weights' sha256 and version
+(:mod:`pad_sim.provenance`, as benchmark records do; ``card``: the path of a ``--card``).
 """
 
 from __future__ import annotations
@@ -68,11 +70,18 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("give at least one --agent or --card")
     import tomllib
 
+    from pad_sim.provenance import for_agent, run_provenance
+
     suffixes = ["", *(f"+forecast{w:g}" for w in args.forecast)]
     agents = [(name + x, make_agent(name + x)) for name in args.agent for x in suffixes]
+    provenance = {label: for_agent(label) for label, _ in agents}
     for card in args.card:
-        name = tomllib.loads(card.read_text())["name"]
-        agents += [(str(card) + x, make_agent(name + x, card=card)) for x in suffixes]
+        data = tomllib.loads(card.read_text())
+        agents += [(str(card) + x, make_agent(data["name"] + x, card=card)) for x in suffixes]
+        provenance.update({str(card) + x: {**run_provenance(), "card": str(card),
+                                           "weights_sha256": data.get("sha256"),
+                                           "weights_version": data.get("version")}
+                           for x in suffixes})
     paths = sorted(args.logs.glob("*.npz"))[: args.limit or None]
     rows = []
     for name, agent in agents:
@@ -86,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
                     agent.reset(observe(log, int(step), cfg, caches[0])[1])
                 row = frame_diagnostics(agent, log, empty, int(step), cfg, caches)
                 rows.append({"agent": name, "log": path.name, "family": family,
-                             "step": int(step), **row})
+                             "step": int(step), **row, "provenance": provenance[name]})
     if args.out is not None:
         args.out.write_text("".join(json.dumps(r) + "\n" for r in rows))
     print("| agent | family | frames | actors' percentile (median) | off-road percentile "

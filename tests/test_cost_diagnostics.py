@@ -71,6 +71,7 @@ def test_script_on_a_recorded_log(tmp_path):
     import shutil
     import subprocess
     import sys
+    import tomllib
 
     from pad_sim.config import REPO_ROOT
 
@@ -95,8 +96,14 @@ def test_script_on_a_recorded_log(tmp_path):
     rows = [r for r in rows if r["agent"] == "road-mask"]
     assert rows and len(by_card) == len(rows)
     # the shipped card by path: the same weights, so the same numbers
-    same = [{k: v for k, v in r.items() if k != "agent"} for r in by_card]
-    assert json.dumps(same) == json.dumps([{k: v for k, v in r.items() if k != "agent"}
-                                           for r in rows])
+    same = [{k: v for k, v in r.items() if k not in ("agent", "provenance")} for r in by_card]
+    assert json.dumps(same) == json.dumps([{k: v for k, v in r.items()
+                                            if k not in ("agent", "provenance")} for r in rows])
+    # every record names the code and the weights that made it
+    sha = tomllib.loads(card.read_text())["sha256"]
+    for r in rows + by_card:
+        assert r["provenance"]["commit"] is None or len(r["provenance"]["commit"]) == 40
+        assert r["provenance"]["weights_sha256"] == sha and "torch" in r["provenance"]["versions"]
+    assert by_card[0]["provenance"]["card"] == str(card)
     assert all(0.0 <= r["offroad_pct"] <= 100.0 for r in rows)
     assert "| `road-mask` |" in p.stdout or all(r["actor_cells"] == 0 for r in rows)
