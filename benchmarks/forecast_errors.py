@@ -1,0 +1,113 @@
+"""How well do the learned agents' detection headers find and forecast the cars near the ego?
+
+    python benchmarks/forecast_errors.py --logs DEV_LOGS --agent dense --agent sa-nmp \\
+        [--every 32] [--radius 20] [--out errors.jsonl]
+
+For every ``--every``-th scored planning frame of each expert log (judge on **dev** logs:
+``pad_sim.splits``), each agent's network runs on the frame as in the benchmark's open loop, and
+its detection header's boxes (score >= the forecast cost's threshold, 0.3:
+:func:`pad_sim.agents.forecast_cost.decode_detections`) are matched to every labelled actor
+whose centre is within ``--radius`` m of the ego now and on the raster. An actor is *detected*
+when a box's centre now is within 2 m of it. For a detected actor whose 3 s label is valid, the
+*3 s error* is the distance from the box's 3 s centre to the actor's. Prints per agent and
+family the actors, the detected share and the median 3 s error. ``--out`` writes one JSON
+record per actor, with provenance (:mod:`pad_sim.provenance`).
+
+The forecast cost (``NAME+forecast``) can only mark a car where these boxes put it, so this
+separates the two ways it fails: a missed car, or a car found now and forecast elsewhere.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+MATCH_M = 2.0
+"""A detection's centre now within this of an actor's centre [m] claims it."""
+
+
+def match_actors(boxes: np.ndarray, actors_now: np.ndarray, actors_future: np.ndarray,
+                 radius_m: float, grid) -> list[dict[str, float]]:
+    """One row per actor within ``radius_m`` of the ego and on the raster (x inside the grid):
+    ``distance_m``, ``detected`` (0/1) and ``error_3s_m`` (NaN unless detected with a valid
+    last future box). ``boxes`` ``(K, T+1, 5)`` are detections (t = 0 .. T), ``actors_now``
+    ``(A, 5)`` and ``actors_future`` ``(A, T, 5)`` the labels."""
+    rows = []
+    for now, future in zip(actors_now, actors_future, strict=True):
+        dist = float(np.hypot(now[0], now[1]))
+        if dist > radius_m or not grid.x_min_m < now[0] < grid.x_max_m:
+            continue
+        detected, error = 0.0, float("nan")
+        if len(boxes):
+            d = np.hypot(boxes[:, 0, 0] - now[0], boxes[:, 0, 1] - now[1])
+            k = int(np.argmin(d))
+            if d[k] < MATCH_M:
+                detected = 1.0
+                if np.isfinite(future[-1]).all():
+                    error = float(np.hypot(*(boxes[k, -1, :2] - future[-1, :2])))
+        rows.append({"distance_m": dist, "detected": detected, "error_3s_m": error})
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    from pad_sim.agents import make_agent
+    from pad_sim.agents.forecast_cost import ForecastCost, decode_detections
+    from pad_sim.agents.sanmp import anchor_boxes
+    from pad_sim.bench import metrics as M
+    from pad_sim.bench.runner import env_config
+    from pad_sim.envs.frames import FrameCache, observe
+    from pad_sim.episode_log import load
+    from pad_sim.provenance import for_agent
+    from pad_sim.sampler import ego_motion
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--logs", type=Path, required=True)
+    ap.add_argument("--agent", action="append", required=True)
+    ap.add_argument("--every", type=int, default=32)
+    ap.add_argument("--radius", type=float, default=20.0, help="actors within this of the ego [m]")
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args(argv)
+    paths = sorted(args.logs.glob("*.npz"))
+    if not paths:
+        ap.error(f"no expert logs (*.npz) in {args.logs}")
+    threshold = ForecastCost().score_threshold
+    rows = []
+    for name in args.agent:
+        agent = make_agent(name)
+        anchors, prov = anchor_boxes(agent.config), for_agent(name)
+        for path in paths:
+            log = load(path)
+            family = str(log.meta.get("scenario"))
+            cfg, cache = env_config(family, {}), FrameCache()
+            for step in M.open_loop_steps(log)[:: args.every]:
+                obs, info = observe(log, int(step), cfg, cache)
+                out = agent.forward(obs, ego_motion(info))
+                boxes, _ = decode_detections(out["cls_logits"][0].float().numpy(),
+                                             out["reg"][0].float().numpy(), anchors, threshold)
+                now = np.asarray(info["labels"]["actor_boxes"], dtype=np.float64).reshape(-1, 5)
+                future = np.asarray(info["labels"]["actor_future_boxes"], dtype=np.float64)
+                for row in match_actors(boxes, now, future.reshape(len(now), -1, 5),
+                                        args.radius, cfg.grid):
+                    rows.append({"agent": name, "log": path.name, "family": family,
+                                 "step": int(step), **row, "provenance": prov})
+    if args.out is not None:
+        args.out.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    print(f"| agent | family | actors within {args.radius:g} m | detected | median 3 s error [m] |")
+    print("|---|---|---|---|---|")
+    for name in args.agent:
+        for family in sorted({r["family"] for r in rows}) + ["all"]:
+            sel = [r for r in rows if r["agent"] == name and family in ("all", r["family"])]
+            if not sel:
+                continue
+            errors = [r["error_3s_m"] for r in sel if np.isfinite(r["error_3s_m"])]
+            median = f"{np.median(errors):.1f}" if errors else "-"
+            detected = np.mean([r["detected"] for r in sel])
+            print(f"| `{name}` | {family} | {len(sel)} | {detected:.2f} | {median} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

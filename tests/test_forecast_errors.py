@@ -1,0 +1,60 @@
+"""benchmarks/forecast_errors.py: actor matching with known answers, and the script on a log."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+
+from pad_sim.config import REPO_ROOT
+from pad_sim.grid import GridSpec
+
+sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
+import forecast_errors  # noqa: E402
+
+GRID = GridSpec()
+
+
+def test_match_actors_knows_detected_missed_and_far_cars():
+    # detections (K=2, t = 0 .. 2): one at (10, 0) moving 5 m per step, one at (-8, 3.5) still
+    boxes = np.array([[[10.0, 0.0, 0, 4.5, 2], [15.0, 0.0, 0, 4.5, 2], [20.0, 0.0, 0, 4.5, 2]],
+                      [[-8.0, 3.5, 0, 4.5, 2]] * 3])
+    now = np.array([[11.0, 0.5, 0, 4.5, 2],   # detected (1.1 m off); 3 s label at (23, 4)
+                    [5.0, -6.0, 0, 4.5, 2],   # missed: no box within 2 m
+                    [40.0, 0.0, 0, 4.5, 2],   # beyond the 20 m radius: not counted
+                    [-8.0, 3.0, 0, 4.5, 2]])  # detected, its 3 s label invalid (NaN)
+    future = np.array([[[16, 0, 0, 4.5, 2], [23, 4, 0, 4.5, 2]],
+                       [[5, -6, 0, 4.5, 2]] * 2,
+                       [[45, 0, 0, 4.5, 2]] * 2,
+                       [[-8, 3, 0, 4.5, 2], [np.nan] * 5]], dtype=np.float64)
+    rows = forecast_errors.match_actors(boxes, now, future, 20.0, GRID)
+    assert [r["detected"] for r in rows] == [1.0, 0.0, 1.0]
+    assert rows[0]["error_3s_m"] == 5.0  # (20, 0) against (23, 4)
+    assert np.isnan(rows[1]["error_3s_m"]) and np.isnan(rows[2]["error_3s_m"])
+    assert rows[0]["distance_m"] == np.hypot(11.0, 0.5)
+    none = forecast_errors.match_actors(np.zeros((0, 3, 5)), now, future, 20.0, GRID)
+    assert [r["detected"] for r in none] == [0.0, 0.0, 0.0]
+
+
+def test_script_on_a_recorded_log(tmp_path):
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    shutil.copy(REPO_ROOT / "tests" / "data" / "golden" / "frame_log.npz", logs / "frame_log.npz")
+    out = tmp_path / "errors.jsonl"
+    p = subprocess.run([sys.executable, str(REPO_ROOT / "benchmarks" / "forecast_errors.py"),
+                        "--logs", str(logs), "--agent", "dense", "--every", "40", "--radius", "40",
+                        "--out", str(out)], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert rows and all(r["agent"] == "dense" and r["distance_m"] <= 40 for r in rows)
+    assert all(r["provenance"]["weights_sha256"] for r in rows)
+    assert "| `dense` | all |" in p.stdout
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    bad = subprocess.run([sys.executable, str(REPO_ROOT / "benchmarks" / "forecast_errors.py"),
+                          "--logs", str(empty), "--agent", "dense"], capture_output=True,
+                         text=True, timeout=600)
+    assert bad.returncode == 2 and "no expert logs" in bad.stderr
