@@ -85,8 +85,9 @@ FORECAST_VARIANT = ForecastCost(weight=10.0)
 (:mod:`pad_sim.agents.forecast_cost`; a deviation from the paper)."""
 MAP_VARIANT = MapCost(weight=10.0)
 """The map cost of the ``NAME+map`` variants (:mod:`pad_sim.agents.map_cost`; a deviation from
-the paper): chosen on dev with the forecasts at weight 10 growing by 1.5 m/s
-(``NAME+forecast10g1.5+map10m0.5``, docs/results/map-cost.md)."""
+the paper): chosen on dev together with the forecasts at weight 10, their boxes growing by
+1.5 m/s (``NAME+forecast10g1.5+map10m0.5``) and then 0.75 m/s (``NAME+forecast10g0.75+map10m0.5``,
+docs/results/map-cost.md)."""
 
 for _name in SHIPPED_LEARNED:
     register_agent(_name, LEARNED_FACTORY, name=_name)

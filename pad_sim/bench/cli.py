@@ -140,7 +140,7 @@ def agents_epilog() -> str:
               "margins growing G m/s (0)",
               "  NAME+map[W[mM]]       the drivable area in its cost, weight W (10), margin M m "
               "(0.5)",
-              "  NAME+forecast10g1.5+map10m0.5   both (the safety variant reported in the README)"]
+              "  NAME+forecast10g0.75+map10m0.5  both (the safety variant in the README)"]
     lines += ["", "examples:", "  python -m pad_sim.bench --agent sa-nmp",
               "  python -m pad_sim.bench --agent sa-nmp --agent expert --mode closed-reactive "
               "--videos 1",
