@@ -477,7 +477,8 @@ class LearnedAgent(Agent):
         cv = out["cost_volume"][0].float().numpy()  # (T, H, W)
         self.last_learned_cost_volume = cv
         self.last_occupancy = self.last_off_road = None
-        spread = slice_spread(cv)  # the learned cost's: both added terms are in its units
+        if self.forecast_cost.enabled or self.map_cost.enabled:
+            spread = slice_spread(cv)  # the learned cost's: both added terms are in its units
         if self.forecast_cost.enabled:
             cv, self.last_occupancy = self.add_forecasts(cv, out, spread)
         if self.map_cost.enabled:
