@@ -10,7 +10,10 @@ actors' future boxes among road cells (the observation's drivable channel), the 
 the off-road cells, and the rise of the cost at the actors' boxes against the same frame with
 every other vehicle deleted from the input (LiDAR and all), in road-cost SDs. Prints the
 median over frames per agent and family (issue 14's bar: actors at or above the 90th
-percentile). ``--card PATH`` adds an agent from a card outside ``agents/`` (an export to another
+percentile), and the same over the *seen* actors only, those with at least one LiDAR return
+in the input (``labels["actor_lidar_points"]``,
+:func:`pad_sim.cost_diagnostics.seen_actor_percentile`; over the frames that have seen actor
+cells). ``--card PATH`` adds an agent from a card outside ``agents/`` (an export to another
 ``--out-dir``, to diagnose weights before they ship); its rows are labelled with the path.
 ``--forecast W`` (repeatable) adds, for each agent and card, its variant with the model's own
 forecasts in the cost at weight W (``NAME+forecastW``, :mod:`pad_sim.agents.forecast_cost`),
@@ -48,10 +51,14 @@ def frame_diagnostics(agent, log, empty, step: int, cfg, caches) -> dict[str, fl
     boxes = np.asarray(info["labels"]["actor_future_boxes"], dtype=np.float64).reshape(
         -1, cost.shape[0], 5)
     actors = cd.box_cells(boxes, cfg.grid)
+    seen = np.asarray(info["labels"]["actor_lidar_points"]) > 0
+    seen_cells = cd.box_cells(boxes[seen], cfg.grid)
+    unseen_cells = cd.box_cells(boxes[~seen], cfg.grid)
     return {"actor_pct": cd.actor_percentile(cost, actors, road),
+            "seen_actor_pct": cd.seen_actor_percentile(cost, seen_cells, unseen_cells, road),
             "offroad_pct": cd.offroad_percentile(cost, road),
             "actor_rise_sd": cd.actor_sensitivity(cost, cost0, actors, road),
-            "actor_cells": int(actors.sum())}
+            "actor_cells": int(actors.sum()), "seen_actor_cells": int(seen_cells.sum())}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -98,9 +105,9 @@ def main(argv: list[str] | None = None) -> int:
                              "step": int(step), **row, "provenance": provenance[name]})
     if args.out is not None:
         args.out.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    print("| agent | family | frames | actors' percentile (median) | off-road percentile "
-          "(median) | actor rise [road SD] (median) |")
-    print("|---|---|---|---|---|---|")
+    print("| agent | family | frames | actors' percentile (median) | seen actors' percentile "
+          "(median; frames) | off-road percentile (median) | actor rise [road SD] (median) |")
+    print("|---|---|---|---|---|---|---|")
     for name, _ in agents:
         for family in sorted({r["family"] for r in rows}) + ["all"]:
             sel = [r for r in rows if r["agent"] == name and family in ("all", r["family"])
@@ -111,7 +118,9 @@ def main(argv: list[str] | None = None) -> int:
             def med(key, sel=sel):
                 return float(np.nanmedian([r[key] for r in sel]))
 
-            print(f"| `{name}` | {family} | {len(sel)} | {med('actor_pct'):.1f} | "
+            seen = [r["seen_actor_pct"] for r in sel if r["seen_actor_cells"] > 0]
+            seen_med = f"{np.median(seen):.1f}; {len(seen)}" if seen else "-"
+            print(f"| `{name}` | {family} | {len(sel)} | {med('actor_pct'):.1f} | {seen_med} | "
                   f"{med('offroad_pct'):.1f} | {med('actor_rise_sd'):+.2f} |")
     return 0
 

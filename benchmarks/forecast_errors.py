@@ -10,8 +10,10 @@ its detection header's boxes (score >= the forecast cost's threshold, 0.3:
 whose centre is within ``--radius`` m of the ego now and on the raster. An actor is *detected*
 when a box's centre now is within 2 m of it. For a detected actor whose 3 s label is valid, the
 *3 s error* is the distance from the box's 3 s centre to the actor's. Prints per agent and
-family the actors, the detected share and the median 3 s error. ``--out`` writes one JSON
-record per actor, with provenance (:mod:`pad_sim.provenance`).
+family the actors, the detected share and the median 3 s error, and the detected share apart
+for the actors *seen* (at least one LiDAR return in the input, ``labels["actor_lidar_points"]``)
+and for those with none, which no sensor-based model can find. ``--out`` writes one JSON record
+per actor, with provenance (:mod:`pad_sim.provenance`).
 
 The forecast cost (``NAME+forecast``) can only mark a car where these boxes put it, so this
 separates the two ways it fails: a missed car, or a car found now and forecast elsewhere.
@@ -30,15 +32,19 @@ MATCH_M = 2.0
 
 
 def match_actors(boxes: np.ndarray, actors_now: np.ndarray, actors_future: np.ndarray,
-                 radius_m: float, grid) -> list[dict[str, float]]:
-    """One row per actor within ``radius_m`` of the ego and on the raster (x inside the grid):
-    ``distance_m``, ``detected`` (0/1) and ``error_3s_m`` (NaN unless detected with a valid
-    last future box). ``boxes`` ``(K, T+1, 5)`` are detections (t = 0 .. T), ``actors_now``
-    ``(A, 5)`` and ``actors_future`` ``(A, T, 5)`` the labels."""
+                 radius_m: float, grid, lidar_points: np.ndarray | None = None
+                 ) -> list[dict[str, float]]:
+    """One row per actor within ``radius_m`` of the ego and on the raster now (centre inside
+    the grid): ``distance_m``, ``detected`` (0/1), ``error_3s_m`` (NaN unless detected with a
+    valid last future box) and ``lidar_points`` (the actor's LiDAR returns in the input, from
+    ``lidar_points`` ``(A,)``; -1 when not given). ``boxes`` ``(K, T+1, 5)`` are detections
+    (t = 0 .. T), ``actors_now`` ``(A, 5)`` and ``actors_future`` ``(A, T, 5)`` the labels."""
     rows = []
-    for now, future in zip(actors_now, actors_future, strict=True):
+    points = np.full(len(actors_now), -1) if lidar_points is None else np.asarray(lidar_points)
+    for now, future, pts in zip(actors_now, actors_future, points, strict=True):
         dist = float(np.hypot(now[0], now[1]))
-        if dist > radius_m or not grid.x_min_m < now[0] < grid.x_max_m:
+        if (dist > radius_m or not grid.x_min_m < now[0] < grid.x_max_m
+                or not abs(now[1]) < grid.y_half_m):
             continue
         detected, error = 0.0, float("nan")
         if len(boxes):
@@ -48,7 +54,8 @@ def match_actors(boxes: np.ndarray, actors_now: np.ndarray, actors_future: np.nd
                 detected = 1.0
                 if np.isfinite(future[-1]).all():
                     error = float(np.hypot(*(boxes[k, -1, :2] - future[-1, :2])))
-        rows.append({"distance_m": dist, "detected": detected, "error_3s_m": error})
+        rows.append({"distance_m": dist, "detected": detected, "error_3s_m": error,
+                     "lidar_points": int(pts)})
     return rows
 
 
@@ -90,13 +97,15 @@ def main(argv: list[str] | None = None) -> int:
                 now = np.asarray(info["labels"]["actor_boxes"], dtype=np.float64).reshape(-1, 5)
                 future = np.asarray(info["labels"]["actor_future_boxes"], dtype=np.float64)
                 for row in match_actors(boxes, now, future.reshape(len(now), -1, 5),
-                                        args.radius, cfg.grid):
+                                        args.radius, cfg.grid,
+                                        info["labels"]["actor_lidar_points"]):
                     rows.append({"agent": name, "log": path.name, "family": family,
                                  "step": int(step), **row, "provenance": prov})
     if args.out is not None:
         args.out.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    print(f"| agent | family | actors within {args.radius:g} m | detected | median 3 s error [m] |")
-    print("|---|---|---|---|---|")
+    print(f"| agent | family | actors within {args.radius:g} m | detected | median 3 s error [m] "
+          "| seen: actors | detected | no LiDAR return: actors | detected |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for name in args.agent:
         for family in sorted({r["family"] for r in rows}) + ["all"]:
             sel = [r for r in rows if r["agent"] == name and family in ("all", r["family"])]
@@ -104,8 +113,14 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             errors = [r["error_3s_m"] for r in sel if np.isfinite(r["error_3s_m"])]
             median = f"{np.median(errors):.1f}" if errors else "-"
+            split = []
+            for part in ([r for r in sel if r["lidar_points"] > 0],
+                         [r for r in sel if r["lidar_points"] == 0]):
+                share = f"{np.mean([r['detected'] for r in part]):.2f}" if part else "-"
+                split += [str(len(part)), share]
             detected = np.mean([r["detected"] for r in sel])
-            print(f"| `{name}` | {family} | {len(sel)} | {detected:.2f} | {median} |")
+            print(f"| `{name}` | {family} | {len(sel)} | {detected:.2f} | {median} | "
+                  + " | ".join(split) + " |")
     return 0
 
 

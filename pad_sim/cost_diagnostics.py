@@ -6,6 +6,10 @@ A learned cost volume can imitate the expert's path while ignoring other vehicle
 - :func:`actor_percentile`: where the cost at the actors' future boxes ranks among the road
   cells of the same time slice, 0 - 100 (100: costlier than every road cell; 50: no different
   from the road; a planner that sees actors puts them near 100).
+- :func:`seen_actor_percentile`: the same over the actors the input holds (at least one LiDAR
+  return in its sweeps: ``labels["actor_lidar_points"] > 0``); the other actors' cells are
+  left out of the target and of the road. No cost computed from the sensor can mark a car the
+  sensor never saw, so this is the share of the bar that perception and planning can meet.
 - :func:`offroad_percentile`: the same for the off-road cells (they too should rank high).
 - :func:`actor_sensitivity`: how much the cost at the actors' boxes rises when the actors are
   in the input, against the same frame with every other vehicle deleted, in standard deviations
@@ -21,7 +25,8 @@ import numpy as np
 
 from pad_sim.grid import GridSpec
 
-__all__ = ["actor_percentile", "actor_sensitivity", "box_cells", "offroad_percentile"]
+__all__ = ["actor_percentile", "actor_sensitivity", "box_cells", "offroad_percentile",
+           "seen_actor_percentile"]
 
 
 def box_cells(boxes: np.ndarray, grid: GridSpec) -> np.ndarray:
@@ -84,6 +89,15 @@ def actor_percentile(cost: np.ndarray, actors: np.ndarray, road: np.ndarray) -> 
     if actors.shape != cost.shape:
         raise ValueError(f"actor_percentile: actors {actors.shape} must be {cost.shape}")
     return _percentile_of(cost, actors, road & ~actors)
+
+
+def seen_actor_percentile(cost: np.ndarray, seen: np.ndarray, unseen: np.ndarray,
+                          road: np.ndarray) -> float:
+    """:func:`actor_percentile` over the cells of the actors the input holds (``seen``, bool
+    ``(T, H, W)``), against the road cells that are in no actor's box (``unseen``: the cells of
+    the actors with no LiDAR return, left out of both)."""
+    road = np.asarray(road, dtype=bool) & ~np.asarray(unseen, dtype=bool)
+    return actor_percentile(cost, seen, road)
 
 
 def offroad_percentile(cost: np.ndarray, road: np.ndarray) -> float:

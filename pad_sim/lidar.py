@@ -217,6 +217,36 @@ def sweep(scene: Scene, cfg: LidarConfig) -> np.ndarray:
     )
 
 
+RETURN_TOLERANCE_M = 0.05
+"""A return within this of a box's footprint counts as the box's (hits lie on its faces)."""
+
+
+def returns_per_box(points: np.ndarray, boxes: np.ndarray,
+                    tol_m: float = RETURN_TOLERANCE_M) -> np.ndarray:
+    """int64 ``(N,)``: how many of the hit ``points`` ``(P, >=2)`` lie in each box's footprint
+    grown by ``tol_m`` on every side. ``boxes`` ``(N, >=5)`` are ``[x, y, heading, length,
+    width]`` in the points' frame; a box with a non-finite field counts 0. A point on two grown
+    footprints counts for both (ray hits are on the nearest face, so this needs boxes closer
+    than ``2 tol_m``)."""
+    points = np.asarray(points, dtype=np.float64)
+    boxes = np.asarray(boxes, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] < 2 or boxes.ndim != 2 or boxes.shape[1] < 5:
+        raise ValueError(f"returns_per_box: points (P, >=2) and boxes (N, >=5), got "
+                         f"{points.shape} and {boxes.shape}")
+    out = np.zeros(len(boxes), dtype=np.int64)
+    ok = np.isfinite(boxes[:, :5]).all(1)
+    if not ok.any() or len(points) == 0:
+        return out
+    b = boxes[ok]
+    dx = points[None, :, 0] - b[:, None, 0]  # (N', P)
+    dy = points[None, :, 1] - b[:, None, 1]
+    c, s = np.cos(b[:, 2:3]), np.sin(b[:, 2:3])
+    inside = ((np.abs(c * dx + s * dy) <= 0.5 * b[:, 3:4] + tol_m)
+              & (np.abs(-s * dx + c * dy) <= 0.5 * b[:, 4:5] + tol_m))
+    out[ok] = inside.sum(1)
+    return out
+
+
 def bev_occupancy(
     sweeps: Sequence[np.ndarray],
     ego_xy: np.ndarray,

@@ -10,6 +10,7 @@ from pad_sim.cost_diagnostics import (
     actor_sensitivity,
     box_cells,
     offroad_percentile,
+    seen_actor_percentile,
 )
 from pad_sim.grid import GridSpec
 
@@ -53,6 +54,27 @@ def test_percentiles_know_the_answer():
     assert actor_percentile(inverted, cells, road) == 0.0
 
 
+def test_seen_actor_percentile_leaves_the_unseen_car_out_of_target_and_road():
+    road, seen = _scene()
+    other = np.full((1, 2, 5), np.nan)
+    other[0, :, :] = (20.0, 0.0, 0.0, 4.0, 2.0)  # a car the sensor never saw
+    unseen = box_cells(other, GRID)
+    rng = np.random.default_rng(2)
+    cost = rng.normal(size=(2, *GRID.shape))
+    cost[seen] = 10.0  # the cost marks the car it saw ...
+    cost[unseen] = -10.0  # ... and, unable to know it, none of the car it did not
+    both = seen | unseen
+    assert actor_percentile(cost, both, road) == pytest.approx(50.0)  # half at 100, half at 0
+    assert seen_actor_percentile(cost, seen, unseen, road) == 100.0
+    # The unseen car's cheap cells are not road either: counted as road they would not move
+    # a percentile already at 100, so check it from below too.
+    cost[seen] = -5.0  # cheaper than every road cell, dearer than the unseen car's
+    assert seen_actor_percentile(cost, seen, unseen, road) == 0.0
+    assert actor_percentile(cost, seen, road) > 0.0
+    no_seen = np.zeros_like(seen)
+    assert np.isnan(seen_actor_percentile(cost, no_seen, unseen, road))
+
+
 def test_sensitivity_in_road_standard_deviations():
     road, cells = _scene()
     rng = np.random.default_rng(1)
@@ -93,6 +115,10 @@ def test_script_on_a_recorded_log(tmp_path):
     # the forecasts add cost where the model sees the other cars (six of them on this log)
     assert any(f["actor_pct"] > r["actor_pct"] for f, r in zip(forecast, by_card, strict=True)
                if r["actor_cells"] > 0)
+    # the seen actors are a part of all of them, and where every car is seen the two agree
+    assert all(r["seen_actor_cells"] <= r["actor_cells"] for r in rows)
+    assert all(r["seen_actor_pct"] == r["actor_pct"] for r in rows
+               if r["seen_actor_cells"] == r["actor_cells"] > 0)
     rows = [r for r in rows if r["agent"] == "road-mask"]
     assert rows and len(by_card) == len(rows)
     # the shipped card by path: the same weights, so the same numbers

@@ -35,8 +35,14 @@ def test_match_actors_knows_detected_missed_and_far_cars():
     assert rows[0]["error_3s_m"] == 5.0  # (20, 0) against (23, 4)
     assert np.isnan(rows[1]["error_3s_m"]) and np.isnan(rows[2]["error_3s_m"])
     assert rows[0]["distance_m"] == np.hypot(11.0, 0.5)
-    none = forecast_errors.match_actors(np.zeros((0, 3, 5)), now, future, 20.0, GRID)
+    assert [r["lidar_points"] for r in rows] == [-1, -1, -1]  # not given
+    none = forecast_errors.match_actors(np.zeros((0, 3, 5)), now, future, 20.0, GRID,
+                                        lidar_points=np.array([7, 0, 3, 2]))
     assert [r["detected"] for r in none] == [0.0, 0.0, 0.0]
+    assert [r["lidar_points"] for r in none] == [7, 0, 2]
+    # "on the raster" is both axes: a car 30 m to the side (|y| > 24 m) is not counted
+    side = np.array([[5.0, 30.0, 0, 4.5, 2]])
+    assert forecast_errors.match_actors(boxes, side, future[:1], 40.0, GRID) == []
 
 
 def test_script_on_a_recorded_log(tmp_path):
@@ -52,6 +58,7 @@ def test_script_on_a_recorded_log(tmp_path):
     assert rows and all(r["agent"] == "dense" and r["distance_m"] <= 40 for r in rows)
     assert all(r["provenance"]["weights_sha256"] for r in rows)
     assert "| `dense` | all |" in p.stdout
+    assert all(r["lidar_points"] >= 0 for r in rows)  # from the frame's labels
     empty = tmp_path / "empty"
     empty.mkdir()
     bad = subprocess.run([sys.executable, str(REPO_ROOT / "benchmarks" / "forecast_errors.py"),

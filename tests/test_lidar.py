@@ -250,3 +250,26 @@ def test_bev_height_bins_range_and_sweep_count():
         bev_occupancy([pts] * (LIDAR_SWEEPS + 1), np.zeros(2), 0.0, GRID, cfg)
     with pytest.raises(ValueError, match=r"\(P, 3\)"):
         bev_occupancy([pts[:, :2]], np.zeros(2), 0.0, GRID, cfg)
+
+
+def test_returns_per_box_counts_each_box_its_own_hits():
+    from pad_sim.lidar import returns_per_box
+
+    cfg = LidarConfig(azimuth_beams=1024)
+    truck = car(12.0, 0.0, length=8.0, width=2.5, height=3.2)
+    hidden, side = car(25.0, 0.0), car(10.0, 9.0, heading=0.7)
+    pts = sweep(scene([truck, hidden, side]), cfg)
+    boxes = np.array([[b[0], b[1], b[2], b[4], b[5]] for b in (truck, hidden, side)])
+    counts = returns_per_box(pts, boxes)
+    assert counts[1] == 0  # in the truck's shadow
+    assert counts[0] == near_box(pts, truck).sum() > 0
+    assert counts[2] == near_box(pts, side).sum() > 0
+    assert counts.sum() == len(pts)  # every hit is on exactly one box
+    nan_box = np.vstack([boxes, [np.nan, 0.0, 0.0, 4.0, 2.0]])
+    assert returns_per_box(pts, nan_box).tolist() == [*counts.tolist(), 0]
+    assert returns_per_box(np.zeros((0, 3)), boxes).tolist() == [0, 0, 0]
+    # Tolerance: a point 4 cm outside the footprint counts, one 6 cm outside does not.
+    edge = np.array([[2.0 + 0.04, 0.0], [0.0, 1.0 + 0.06]])
+    assert returns_per_box(edge, np.array([[0.0, 0.0, 0.0, 4.0, 2.0]])).tolist() == [1]
+    with pytest.raises(ValueError, match="returns_per_box"):
+        returns_per_box(pts, boxes[:, :4])

@@ -24,7 +24,7 @@ import numpy as np
 from pad_sim import lidar
 from pad_sim.conventions import State, wrap_angle
 from pad_sim.envs.config import EnvConfig
-from pad_sim.envs.labels import frame_labels
+from pad_sim.envs.labels import Labels, frame_labels
 from pad_sim.episode_log import EVENT_NAMES, EpisodeLog
 from pad_sim.geometry import box_corners, poses_to_ego
 from pad_sim.grid import GridSpec
@@ -73,17 +73,19 @@ def ego_history(log: EpisodeLog, step: int, sweeps: int, grid: GridSpec) -> np.n
 
 @dataclass
 class FrameCache:
-    """Per-episode cache of :func:`observe` (map raster, LiDAR sweeps by step)."""
+    """Per-episode cache of :func:`observe` (map raster, LiDAR sweeps and their returns per
+    vehicle, by step)."""
 
     map: MapGeometry | None = None
     raster: MapRaster | None = None
     sweeps: dict[int, np.ndarray] = field(default_factory=dict)
+    returns: dict[int, np.ndarray] = field(default_factory=dict)
 
     def bind(self, log: EpisodeLog, cfg: EnvConfig) -> None:
         if self.map is not log.map:
             self.map = log.map
             self.raster = MapRaster.build(log.map, cfg.grid.resolution_m, MAP_MARGIN_M)
-            self.sweeps = {}
+            self.sweeps, self.returns = {}, {}
 
     def sweep(self, log: EpisodeLog, step: int, cfg: EnvConfig) -> np.ndarray:
         pts = self.sweeps.get(step)
@@ -92,7 +94,22 @@ class FrameCache:
             self.sweeps[step] = pts
             for old in [k for k in self.sweeps if k < step - 4 * cfg.lidar.sweeps]:
                 del self.sweeps[old]
+                self.returns.pop(old, None)
         return pts
+
+    def vehicle_returns(self, log: EpisodeLog, step: int, cfg: EnvConfig) -> np.ndarray:
+        """int64 ``(N,)``: the returns of sweep ``step`` on each of the ``N`` vehicle slots
+        ``log`` has when first asked (0 for the ego and for slots absent then)."""
+        hits = self.returns.get(step)
+        if hits is None:
+            pts = self.sweep(log, step, cfg)
+            boxes = log.states[step][:, [State.X, State.Y, State.HEADING, State.LENGTH,
+                                         State.WIDTH]].copy()
+            boxes[~log.valid[step]] = np.nan
+            boxes[0] = np.nan
+            hits = lidar.returns_per_box(pts, boxes)
+            self.returns[step] = hits
+        return hits
 
 
 def ego_kinematics(log: EpisodeLog, step: int) -> tuple[float, float, float]:
@@ -125,13 +142,19 @@ def observe(log: EpisodeLog, step: int, cfg: EnvConfig, cache: FrameCache | None
         ego_history(log, step, cfg.lidar.sweeps, cfg.grid)[None],
         cache.raster.crop(scene.ego_xy, scene.ego_heading, cfg.grid),
     ])
+    labels = frame_labels(log, step)
+    seen = np.zeros(log.states.shape[1], dtype=np.int64)
+    for k in range(step, first - 1, -1):  # a live log gains slots as vehicles enter
+        hits = cache.vehicle_returns(log, k, cfg)
+        seen[: len(hits)] += hits
+    labels = Labels({**labels, "actor_lidar_points": seen[labels["actor_ids"]]})
     speed, curvature, accel = ego_kinematics(log, step)
     events = {name: float(log.events[step, i]) for i, name in enumerate(EVENT_NAMES)}
     events["collided_with"] = int(log.collided_with[step])
     info = {
         "scene": scene,
         "map": log.map,
-        "labels": frame_labels(log, step),
+        "labels": labels,
         "events": events,
         "ego_speed_mps": speed,
         "ego_curvature_1pm": curvature,

@@ -9,6 +9,13 @@
 - ``expert_future (T, 3)`` the logged ego's future poses, NaN where unknown;
 - ``solid_lines``, ``lane_polygons``: tuples of ``(K, 2)`` polylines near the grid.
 
+:func:`pad_sim.envs.frames.observe`, which has the sensor, adds ``actor_lidar_points (N,)``
+int64: the LiDAR returns on each actor's box over the observation's sweeps (each sweep against
+the actor's box at that sweep's step, :func:`pad_sim.lidar.returns_per_box`). 0 means the input
+holds no trace of the actor (hidden behind other cars, out of range, or off the raster until
+now): detection benchmarks leave such actors out of their scores (nuScenes keeps boxes with at
+least one LiDAR or radar point), and :mod:`pad_sim.cost_diagnostics` reports them apart.
+
 Futures are known wherever the log has them: for a recorded log (dataset, open-loop frames,
 replayed traffic) every step up to the log's end; during a live reactive run the log ends at
 the current step, so every future is unknown (NaN, ``actor_future_valid`` all False).

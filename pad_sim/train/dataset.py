@@ -328,6 +328,11 @@ class DiagnosticFrames:
     actors: np.ndarray
     """``(K, T, H, W)`` bool, pixels inside the actors' future boxes (where known) at each step
     (:func:`pad_sim.cost_diagnostics.box_cells`)."""
+    seen: np.ndarray
+    """``(K, T, H, W)`` bool, as ``actors`` for the actors with a LiDAR return in the input
+    (``labels["actor_lidar_points"] > 0``)."""
+    unseen: np.ndarray
+    """``(K, T, H, W)`` bool, as ``actors`` for the others."""
     road: np.ndarray
     """``(K, H, W)`` bool, the raster's ``drivable`` channel > 0.5."""
 
@@ -346,7 +351,8 @@ def diagnostic_frames(ds: FrameDataset, k: int) -> DiagnosticFrames | None:
     if k <= 0 or len(ds) == 0:
         return None
     picks = np.unique(np.linspace(0, len(ds) - 1, min(k, len(ds))).round().astype(int))
-    rows: dict[str, list[Any]] = {"raster": [], "empty": [], "ego": [], "actors": [], "road": []}
+    rows: dict[str, list[Any]] = {"raster": [], "empty": [], "ego": [], "actors": [], "seen": [],
+                                  "unseen": [], "road": []}
     where = []
     for i in picks:
         path, step = ds.frame(int(i))
@@ -363,12 +369,16 @@ def diagnostic_frames(ds: FrameDataset, k: int) -> DiagnosticFrames | None:
         rows["empty"].append(np.asarray(obs0, np.float32))
         rows["ego"].append(np.array(ego_motion(info), np.float32))
         rows["actors"].append(cd.box_cells(boxes, cfg.grid))
+        seen = np.asarray(labels["actor_lidar_points"]) > 0
+        rows["seen"].append(cd.box_cells(boxes[seen], cfg.grid))
+        rows["unseen"].append(cd.box_cells(boxes[~seen], cfg.grid))
         rows["road"].append(np.asarray(obs[names.index("drivable")]) > 0.5)
         where.append((str(path), int(step)))
     return DiagnosticFrames(
         frames=tuple(where), raster=np.stack(rows["raster"]),
         raster_without_actors=np.stack(rows["empty"]), ego_state=np.stack(rows["ego"]),
-        actors=np.stack(rows["actors"]), road=np.stack(rows["road"]))
+        actors=np.stack(rows["actors"]), seen=np.stack(rows["seen"]),
+        unseen=np.stack(rows["unseen"]), road=np.stack(rows["road"]))
 
 
 def collate(samples: list[dict[str, Any]]) -> dict[str, torch.Tensor]:

@@ -138,18 +138,20 @@ def cost_diagnostics(cost_with: np.ndarray, cost_without: np.ndarray, frames: An
                      ) -> dict[str, float]:
     """Medians over frames of :mod:`pad_sim.cost_diagnostics` (what
     ``benchmarks/cost_diagnostics.py`` reports): ``diag_actor_pct`` (percentile of the cost at
-    the actors' future boxes among road cells), ``diag_offroad_pct`` (the off-road cells'
-    percentile) and ``diag_actor_rise_sd`` (rise of the cost at the actors' boxes from the
-    frame without them, in road-cost SDs). The actor values are over the frames that have
-    actor cells; a value with no frame to take it from is left out (not NaN).
+    the actors' future boxes among road cells), ``diag_seen_actor_pct`` (the same over the
+    actors with a LiDAR return in the input:
+    :func:`pad_sim.cost_diagnostics.seen_actor_percentile`), ``diag_offroad_pct`` (the
+    off-road cells' percentile) and ``diag_actor_rise_sd`` (rise of the cost at the actors'
+    boxes from the frame without them, in road-cost SDs). The actor values are over the frames
+    that have such actor cells; a value with no frame to take it from is left out (not NaN).
 
     ``cost_with`` / ``cost_without`` ``(K, T, H, W)``: the cost volumes of ``frames`` (a
     :class:`~pad_sim.train.dataset.DiagnosticFrames`) and of the same frames without actors.
     """
     from pad_sim import cost_diagnostics as cd
 
-    rows: dict[str, list[float]] = {"diag_actor_pct": [], "diag_offroad_pct": [],
-                                    "diag_actor_rise_sd": []}
+    rows: dict[str, list[float]] = {"diag_actor_pct": [], "diag_seen_actor_pct": [],
+                                    "diag_offroad_pct": [], "diag_actor_rise_sd": []}
     for k in range(len(frames)):
         cost, cost0 = np.asarray(cost_with[k], np.float64), np.asarray(cost_without[k], np.float64)
         actors, road = frames.actors[k], frames.road[k]
@@ -157,6 +159,9 @@ def cost_diagnostics(cost_with: np.ndarray, cost_without: np.ndarray, frames: An
         if actors.any():
             rows["diag_actor_pct"].append(cd.actor_percentile(cost, actors, road))
             rows["diag_actor_rise_sd"].append(cd.actor_sensitivity(cost, cost0, actors, road))
+        if frames.seen[k].any():
+            rows["diag_seen_actor_pct"].append(cd.seen_actor_percentile(
+                cost, frames.seen[k], frames.unseen[k], road))
     out = {}
     for key, vals in rows.items():
         vals = [v for v in vals if np.isfinite(v)]

@@ -20,7 +20,8 @@ from pad_sim.agents.sanmp import SANMP, ModelConfig
 from pad_sim.config import REPO_ROOT, from_mapping
 from pad_sim.train.checkpoint import load_checkpoint
 
-TAGS = ("val/diag_actor_pct", "val/diag_offroad_pct", "val/diag_actor_rise_sd")
+TAGS = ("val/diag_actor_pct", "val/diag_seen_actor_pct", "val/diag_offroad_pct",
+        "val/diag_actor_rise_sd")
 TINY = ["--batch-size", "2", "--workers", "0", "--threads", "1", "--val-batches", "1",
         "--log-every", "1", "--no-progress", *sum((["--model", m] for m in TINY_MODEL), []),
         *sum((["--loss", m] for m in TINY_LOSS), [])]
@@ -44,7 +45,7 @@ def _direct(ckpt_path: Path, frames: list[dict]) -> dict[str, float]:
     model = SANMP(config=from_mapping(ModelConfig, ckpt["model_config"]))
     model.load_state_dict(ckpt["model"])
     model.eval()
-    rows = {"actor": [], "offroad": [], "rise": []}
+    rows = {"actor": [], "seen": [], "offroad": [], "rise": []}
     for fr in frames:
         log = load(fr["log"])
         cfg = env_config_of(log)
@@ -68,8 +69,14 @@ def _direct(ckpt_path: Path, frames: list[dict]) -> dict[str, float]:
         if actors.any():
             rows["actor"].append(cd.actor_percentile(cost, actors, road))
             rows["rise"].append(cd.actor_sensitivity(cost, cost0, actors, road))
+        # seen: a LiDAR return in the input; the rest left out of the target and the road
+        hit = np.asarray(lab["actor_lidar_points"]) > 0
+        seen, unseen = cd.box_cells(boxes[hit], cfg.grid), cd.box_cells(boxes[~hit], cfg.grid)
+        if seen.any():
+            rows["seen"].append(cd.actor_percentile(cost, seen, road & ~unseen))
     return {f"val/diag_{k}": float(np.median(rows[v])) for k, v in
-            (("actor_pct", "actor"), ("offroad_pct", "offroad"), ("actor_rise_sd", "rise"))}
+            (("actor_pct", "actor"), ("seen_actor_pct", "seen"), ("offroad_pct", "offroad"),
+             ("actor_rise_sd", "rise"))}
 
 
 def test_validation_writes_the_cost_diagnostics_to_tensorboard_and_jsonl(tiny_logs, tmp_path):
