@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -72,7 +73,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--every", type=int, default=8)
     ap.add_argument("--limit", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch threads (1, as the benchmark's workers: several threads wait on "
+                         "each other for a busy core, 14x slower beside a running job)")
     args = ap.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(max(1, args.threads))
     if not args.agent and not args.card:
         ap.error("give at least one --agent or --card")
     import tomllib
@@ -91,8 +98,10 @@ def main(argv: list[str] | None = None) -> int:
                            for x in suffixes})
     paths = sorted(args.logs.glob("*.npz"))[: args.limit or None]
     rows = []
-    for name, agent in agents:
-        for path in paths:
+    for a, (name, agent) in enumerate(agents):
+        for i, path in enumerate(paths):
+            print(f"[cost_diagnostics] {name} ({a + 1}/{len(agents)}): log {i + 1}/{len(paths)}",
+                  file=sys.stderr, flush=True)
             log = load(path)
             family = str(log.meta.get("scenario"))
             cfg = env_config(family, {})

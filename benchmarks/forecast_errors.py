@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -76,7 +77,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--every", type=int, default=32)
     ap.add_argument("--radius", type=float, default=20.0, help="actors within this of the ego [m]")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch threads (1, as the benchmark's workers: several threads wait on "
+                         "each other for a busy core, 14x slower beside a running job)")
     args = ap.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(max(1, args.threads))
     paths = sorted(args.logs.glob("*.npz"))
     if not paths:
         ap.error(f"no expert logs (*.npz) in {args.logs}")
@@ -85,7 +92,9 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.agent:
         agent = make_agent(name)
         anchors, prov = anchor_boxes(agent.config), for_agent(name)
-        for path in paths:
+        for i, path in enumerate(paths):
+            print(f"[forecast_errors] {name}: log {i + 1}/{len(paths)}", file=sys.stderr,
+                  flush=True)
             log = load(path)
             family = str(log.meta.get("scenario"))
             cfg, cache = env_config(family, {}), FrameCache()
