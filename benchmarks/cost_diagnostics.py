@@ -13,8 +13,11 @@ median over frames per agent and family (issue 14's bar: actors at or above the 
 percentile), and the same over the *seen* actors only, those with at least one LiDAR return
 in the input (``labels["actor_lidar_points"]``,
 :func:`pad_sim.cost_diagnostics.seen_actor_percentile`; over the frames that have seen actor
-cells). ``--card PATH`` adds an agent from a card outside ``agents/`` (an export to another
-``--out-dir``, to diagnose weights before they ship); its rows are labelled with the path.
+cells). A second table gives the seen actors' percentile at each future step, apart for the
+actors within 20 m of the ego now and beyond (records: ``seen_near_pct_t``, ``seen_far_pct_t``,
+null where a step has no such cells). ``--card PATH`` adds an agent from a card outside
+``agents/`` (an export to another ``--out-dir``, to diagnose weights before they ship); its rows
+are labelled with the path.
 ``--forecast W`` (repeatable) adds, for each agent and card, its variant with the model's own
 forecasts in the cost at weight W (``NAME+forecastW``, :mod:`pad_sim.agents.forecast_cost`),
 labelled ``LABEL+forecastW``. Every ``--out`` record carries ``provenance``: the commit, dirty
@@ -35,9 +38,13 @@ from pad_sim import cost_diagnostics as cd
 from pad_sim.agents import make_agent
 from pad_sim.bench import metrics as M
 from pad_sim.bench.runner import env_config
+from pad_sim.conventions import PLAN_DT_S
 from pad_sim.envs.frames import FrameCache, observe
 from pad_sim.episode_log import load
 from pad_sim.train.dataset import without_actors
+
+NEAR_M = 20.0
+"""The per-horizon table splits the seen actors at this distance from the ego now [m]."""
 
 
 def frame_diagnostics(agent, log, empty, step: int, cfg, caches) -> dict[str, float]:
@@ -55,11 +62,41 @@ def frame_diagnostics(agent, log, empty, step: int, cfg, caches) -> dict[str, fl
     seen = np.asarray(info["labels"]["actor_lidar_points"]) > 0
     seen_cells = cd.box_cells(boxes[seen], cfg.grid)
     unseen_cells = cd.box_cells(boxes[~seen], cfg.grid)
+    now = np.asarray(info["labels"]["actor_boxes"], np.float64).reshape(-1, 5)
+    near = np.hypot(now[:, 0], now[:, 1]) < NEAR_M
+    by_t = {}
+    for key, part in (("seen_near_pct_t", seen & near), ("seen_far_pct_t", seen & ~near)):
+        cells = cd.box_cells(boxes[part], cfg.grid)
+        others = actors & ~cells  # every other actor's cells are neither target nor road
+        by_t[key] = [_finite(cd.actor_percentile(cost[t:t + 1], cells[t:t + 1],
+                                                 (road & ~others[t])[None]))
+                     for t in range(cost.shape[0])]
     return {"actor_pct": cd.actor_percentile(cost, actors, road),
             "seen_actor_pct": cd.seen_actor_percentile(cost, seen_cells, unseen_cells, road),
             "offroad_pct": cd.offroad_percentile(cost, road),
             "actor_rise_sd": cd.actor_sensitivity(cost, cost0, actors, road),
-            "actor_cells": int(actors.sum()), "seen_actor_cells": int(seen_cells.sum())}
+            "actor_cells": int(actors.sum()), "seen_actor_cells": int(seen_cells.sum()), **by_t}
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def horizon_table(rows: list[dict], names: list[str], steps: int) -> list[str]:
+    """Markdown lines: per agent, the seen actors' percentile at each future step (median over
+    the frames that have such cells), for the actors within ``NEAR_M`` of the ego now and
+    beyond."""
+    head = " | ".join(f"{PLAN_DT_S * (t + 1):g} s" for t in range(steps))
+    out = [f"| agent | seen actors | {head} |", "|---|---|" + "---|" * steps]
+    for name in names:
+        for key, label in (("seen_near_pct_t", f"within {NEAR_M:g} m"),
+                           ("seen_far_pct_t", f"{NEAR_M:g} m and beyond")):
+            cells = []
+            for t in range(steps):
+                vals = [r[key][t] for r in rows if r["agent"] == name and r[key][t] is not None]
+                cells.append(f"{np.median(vals):.1f} ({len(vals)})" if vals else "-")
+            out.append(f"| `{name}` | {label} | " + " | ".join(cells) + " |")
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -131,6 +168,10 @@ def main(argv: list[str] | None = None) -> int:
             seen_med = f"{np.median(seen):.1f}; {len(seen)}" if seen else "-"
             print(f"| `{name}` | {family} | {len(sel)} | {med('actor_pct'):.1f} | {seen_med} | "
                   f"{med('offroad_pct'):.1f} | {med('actor_rise_sd'):+.2f} |")
+    if rows:
+        print()
+        steps = len(rows[0]["seen_near_pct_t"])
+        print("\n".join(horizon_table(rows, [n for n, _ in agents], steps)))
     return 0
 
 

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 
+from pad_sim.config import REPO_ROOT
 from pad_sim.cost_diagnostics import (
     actor_percentile,
     actor_sensitivity,
@@ -119,6 +122,10 @@ def test_script_on_a_recorded_log(tmp_path):
     assert all(r["seen_actor_cells"] <= r["actor_cells"] for r in rows)
     assert all(r["seen_actor_pct"] == r["actor_pct"] for r in rows
                if r["seen_actor_cells"] == r["actor_cells"] > 0)
+    # per future step, near and far: one value (or null) per step of the volume
+    assert all(len(r["seen_near_pct_t"]) == len(r["seen_far_pct_t"]) == 6 for r in rows)
+    assert any(v is not None for r in rows for v in r["seen_near_pct_t"] + r["seen_far_pct_t"])
+    assert "| seen actors | 0.5 s |" in p.stdout and "| `road-mask` | within 20 m |" in p.stdout
     rows = [r for r in rows if r["agent"] == "road-mask"]
     assert rows and len(by_card) == len(rows)
     # the shipped card by path: the same weights, so the same numbers
@@ -133,3 +140,17 @@ def test_script_on_a_recorded_log(tmp_path):
     assert by_card[0]["provenance"]["card"] == str(card)
     assert all(0.0 <= r["offroad_pct"] <= 100.0 for r in rows)
     assert "| `road-mask` |" in p.stdout or all(r["actor_cells"] == 0 for r in rows)
+
+
+def test_horizon_table_takes_medians_per_step_over_the_frames_that_have_cells():
+    sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
+    import cost_diagnostics as script
+
+    rows = [{"agent": "a", "seen_near_pct_t": [90.0, None], "seen_far_pct_t": [10.0, 20.0]},
+            {"agent": "a", "seen_near_pct_t": [100.0, 70.0], "seen_far_pct_t": [30.0, None]},
+            {"agent": "b", "seen_near_pct_t": [0.0, 0.0], "seen_far_pct_t": [None, None]}]
+    lines = script.horizon_table(rows, ["a", "b"], 2)
+    assert lines[0] == "| agent | seen actors | 0.5 s | 1 s |"
+    assert lines[2] == "| `a` | within 20 m | 95.0 (2) | 70.0 (1) |"
+    assert lines[3] == "| `a` | 20 m and beyond | 20.0 (2) | 20.0 (1) |"
+    assert lines[5] == "| `b` | 20 m and beyond | - | - |"
