@@ -47,11 +47,19 @@ NEAR_M = 20.0
 """The per-horizon table splits the seen actors at this distance from the ego now [m]."""
 
 
-def frame_diagnostics(agent, log, empty, step: int, cfg, caches) -> dict[str, float]:
-    obs, info = observe(log, step, cfg, caches[0])
+def log_frames(log, every: int) -> list[tuple]:
+    """``(step, obs, info, obs0, info0)`` of every ``every``-th scored planning frame of ``log``,
+    observed as it is and with every other vehicle deleted (computed once, shared by agents)."""
+    cfg = env_config(str(log.meta.get("scenario")), {})
+    empty, caches = without_actors(log), (FrameCache(), FrameCache())
+    return [(int(step), *observe(log, int(step), cfg, caches[0]),
+             *observe(empty, int(step), cfg, caches[1]))
+            for step in M.open_loop_steps(log)[::every]]
+
+
+def frame_diagnostics(agent, obs, info, obs0, info0, cfg) -> dict[str, float]:
     agent.plan(obs, info)
     cost = np.asarray(agent.last_cost_volume, dtype=np.float64)
-    obs0, info0 = observe(empty, step, cfg, caches[1])
     agent.plan(obs0, info0)
     cost0 = np.asarray(agent.last_cost_volume, dtype=np.float64)
     road = obs[list(info.get("channel_names", ())).index("drivable")] > 0.5 \
@@ -134,21 +142,22 @@ def main(argv: list[str] | None = None) -> int:
                                            "weights_version": data.get("version")}
                            for x in suffixes})
     paths = sorted(args.logs.glob("*.npz"))[: args.limit or None]
-    rows = []
-    for a, (name, agent) in enumerate(agents):
-        for i, path in enumerate(paths):
-            print(f"[cost_diagnostics] {name} ({a + 1}/{len(agents)}): log {i + 1}/{len(paths)}",
-                  file=sys.stderr, flush=True)
-            log = load(path)
-            family = str(log.meta.get("scenario"))
-            cfg = env_config(family, {})
-            empty, caches = without_actors(log), (FrameCache(), FrameCache())
-            for i, step in enumerate(M.open_loop_steps(log)[:: args.every]):
-                if i == 0:
-                    agent.reset(observe(log, int(step), cfg, caches[0])[1])
-                row = frame_diagnostics(agent, log, empty, int(step), cfg, caches)
-                rows.append({"agent": name, "log": path.name, "family": family,
-                             "step": int(step), **row, "provenance": provenance[name]})
+    by_agent: dict[str, list[dict]] = {name: [] for name, _ in agents}
+    for i, path in enumerate(paths):
+        print(f"[cost_diagnostics] log {i + 1}/{len(paths)} ({len(agents)} agents)",
+              file=sys.stderr, flush=True)
+        log = load(path)
+        family = str(log.meta.get("scenario"))
+        cfg = env_config(family, {})
+        frames = log_frames(log, args.every)
+        for name, agent in agents:
+            for k, (step, *frame) in enumerate(frames):
+                if k == 0:
+                    agent.reset(frame[1])
+                row = frame_diagnostics(agent, *frame, cfg)
+                by_agent[name].append({"agent": name, "log": path.name, "family": family,
+                                       "step": step, **row, "provenance": provenance[name]})
+    rows = [r for name, _ in agents for r in by_agent[name]]  # agent by agent, as before
     if args.out is not None:
         args.out.write_text("".join(json.dumps(r) + "\n" for r in rows))
     print("| agent | family | frames | actors' percentile (median) | seen actors' percentile "
