@@ -2,6 +2,7 @@
 
     python benchmarks/cost_diagnostics.py --logs DEV_LOGS --agent sa-nmp --agent dense \\
         [--card runs/try/agents/dense.toml] [--every 8] [--limit 8] [--out diag.jsonl]
+    python benchmarks/cost_diagnostics.py --records diag.jsonl   # the tables again
 
 For every ``--every``-th scored planning frame of each log (judge on **dev** logs:
 ``pad_sim.splits``), each agent plans as in the benchmark's open loop, and
@@ -9,9 +10,9 @@ For every ``--every``-th scored planning frame of each log (judge on **dev** log
 actors' future boxes among road cells (the observation's drivable channel), the percentile of
 the off-road cells, and the rise of the cost at the actors' boxes against the same frame with
 every other vehicle deleted from the input (LiDAR and all), in road-cost SDs. Prints the
-median over frames per agent and family (issue 14's bar: actors at or above the 90th
-percentile), and the same over the *seen* actors only, those with at least one LiDAR return
-in the input (``labels["actor_lidar_points"]``,
+median over frames per agent and family, with a 95% bootstrap interval resampling the logs
+(issue 14's bar: actors at or above the 90th percentile), and the same over the *seen* actors
+only, those with at least one LiDAR return in the input (``labels["actor_lidar_points"]``,
 :func:`pad_sim.cost_diagnostics.seen_actor_percentile`; over the frames that have seen actor
 cells). A second table gives the seen actors' percentile at each future step, apart for the
 actors within 20 m of the ego now and beyond (records: ``seen_near_pct_t``, ``seen_far_pct_t``,
@@ -86,6 +87,31 @@ def frame_diagnostics(agent, obs, info, obs0, info0, cfg) -> dict[str, float]:
             "actor_cells": int(actors.sum()), "seen_actor_cells": int(seen_cells.sum()), **by_t}
 
 
+def median_ci(values, groups, *, n_boot: int = 2000, seed: int = 0,
+              level: float = 0.95) -> tuple[float, float, float]:
+    """(median, low, high): the median of ``values`` and its percentile bootstrap interval,
+    resampling the ``groups`` (the logs: frames of one log are not independent) with
+    replacement, seeded. NaN values are dropped; none left -> all NaN."""
+    v, g = np.asarray(values, np.float64), np.asarray(groups)
+    keep = np.isfinite(v)
+    v, g = v[keep], g[keep]
+    if not len(v):
+        return float("nan"), float("nan"), float("nan")
+    names = np.unique(g)
+    members = [v[g == n] for n in names]
+    rng = np.random.default_rng(seed)
+    boots = [np.median(np.concatenate([members[i] for i in rng.integers(0, len(names),
+                                                                         len(names))]))
+             for _ in range(n_boot)]
+    lo, hi = np.quantile(boots, [(1 - level) / 2, (1 + level) / 2])
+    return float(np.median(v)), float(lo), float(hi)
+
+
+def _with_ci(values, groups) -> str:
+    m, lo, hi = median_ci(values, groups)
+    return f"{m:.1f} [{lo:.1f}, {hi:.1f}]"
+
+
 def _finite(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
 
@@ -107,9 +133,41 @@ def horizon_table(rows: list[dict], names: list[str], steps: int) -> list[str]:
     return out
 
 
+def print_tables(rows: list[dict], names: list[str]) -> None:
+    """Print the per-family table and the per-step table of ``rows`` (records), agents in
+    ``names`` order."""
+    print("| agent | family | frames | actors' percentile (median [95% CI]) | seen actors' "
+          "percentile (median [95% CI]; frames) | off-road percentile (median) | actor rise "
+          "[road SD] (median) |")
+    print("|---|---|---|---|---|---|---|")
+    for name in names:
+        for family in sorted({r["family"] for r in rows}) + ["all"]:
+            sel = [r for r in rows if r["agent"] == name and family in ("all", r["family"])
+                   and r["actor_cells"] > 0]
+            if not sel:
+                continue
+
+            def med(key, sel=sel):
+                return float(np.nanmedian([r[key] for r in sel]))
+
+            seen = [r for r in sel if r.get("seen_actor_cells", 0) > 0]  # older records: none
+            seen_med = (_with_ci([r["seen_actor_pct"] for r in seen], [r["log"] for r in seen])
+                        + f"; {len(seen)}") if seen else "-"
+            actors = _with_ci([r["actor_pct"] for r in sel], [r["log"] for r in sel])
+            print(f"| `{name}` | {family} | {len(sel)} | {actors} | {seen_med} | "
+                  f"{med('offroad_pct'):.1f} | {med('actor_rise_sd'):+.2f} |")
+    if rows and "seen_near_pct_t" in rows[0]:
+        print()
+        steps = len(rows[0]["seen_near_pct_t"])
+        print("\n".join(horizon_table(rows, names, steps)))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--logs", type=Path, required=True)
+    src = ap.add_mutually_exclusive_group(required=True)
+    src.add_argument("--logs", type=Path, help="expert logs (*.npz) to diagnose")
+    src.add_argument("--records", type=Path,
+                     help="print the tables of earlier --out records instead, running nothing")
     ap.add_argument("--agent", action="append", default=[])
     ap.add_argument("--card", action="append", default=[], type=Path,
                     help="an agent card (TOML) outside agents/, e.g. an export to --out-dir")
@@ -125,6 +183,10 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(max(1, args.threads))
+    if args.records is not None:
+        rows = [json.loads(line) for line in args.records.read_text().splitlines() if line]
+        print_tables(rows, list(dict.fromkeys(r["agent"] for r in rows)))
+        return 0
     if not args.agent and not args.card:
         ap.error("give at least one --agent or --card")
     import tomllib
@@ -160,27 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = [r for name, _ in agents for r in by_agent[name]]  # agent by agent, as before
     if args.out is not None:
         args.out.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    print("| agent | family | frames | actors' percentile (median) | seen actors' percentile "
-          "(median; frames) | off-road percentile (median) | actor rise [road SD] (median) |")
-    print("|---|---|---|---|---|---|---|")
-    for name, _ in agents:
-        for family in sorted({r["family"] for r in rows}) + ["all"]:
-            sel = [r for r in rows if r["agent"] == name and family in ("all", r["family"])
-                   and r["actor_cells"] > 0]
-            if not sel:
-                continue
-
-            def med(key, sel=sel):
-                return float(np.nanmedian([r[key] for r in sel]))
-
-            seen = [r["seen_actor_pct"] for r in sel if r["seen_actor_cells"] > 0]
-            seen_med = f"{np.median(seen):.1f}; {len(seen)}" if seen else "-"
-            print(f"| `{name}` | {family} | {len(sel)} | {med('actor_pct'):.1f} | {seen_med} | "
-                  f"{med('offroad_pct'):.1f} | {med('actor_rise_sd'):+.2f} |")
-    if rows:
-        print()
-        steps = len(rows[0]["seen_near_pct_t"])
-        print("\n".join(horizon_table(rows, [n for n, _ in agents], steps)))
+    print_tables(rows, [name for name, _ in agents])
     return 0
 
 

@@ -126,6 +126,9 @@ def test_script_on_a_recorded_log(tmp_path):
     assert all(len(r["seen_near_pct_t"]) == len(r["seen_far_pct_t"]) == 6 for r in rows)
     assert any(v is not None for r in rows for v in r["seen_near_pct_t"] + r["seen_far_pct_t"])
     assert "| seen actors | 0.5 s |" in p.stdout and "| `road-mask` | within 20 m |" in p.stdout
+    again = subprocess.run([sys.executable, str(REPO_ROOT / "benchmarks" / "cost_diagnostics.py"),
+                            "--records", str(out)], capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0 and again.stdout == p.stdout  # the tables, from the records
     rows = [r for r in rows if r["agent"] == "road-mask"]
     assert rows and len(by_card) == len(rows)
     # the shipped card by path: the same weights, so the same numbers
@@ -154,3 +157,19 @@ def test_horizon_table_takes_medians_per_step_over_the_frames_that_have_cells():
     assert lines[2] == "| `a` | within 20 m | 95.0 (2) | 70.0 (1) |"
     assert lines[3] == "| `a` | 20 m and beyond | 20.0 (2) | 20.0 (1) |"
     assert lines[5] == "| `b` | 20 m and beyond | - | - |"
+
+
+def test_median_ci_resamples_whole_logs():
+    sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
+    import cost_diagnostics as script
+
+    assert script.median_ci([7.0, 7.0, 7.0], ["a", "a", "b"]) == (7.0, 7.0, 7.0)
+    # two logs, each constant: every resample's median is 0, 5 or 10
+    m, lo, hi = script.median_ci([0.0, 0.0, 10.0, 10.0], ["a", "a", "b", "b"])
+    assert m == 5.0 and lo == 0.0 and hi == 10.0
+    # many logs agreeing closely: a narrow interval around the median; NaN dropped
+    rng = np.random.default_rng(0)
+    v = list(50.0 + rng.normal(size=200)) + [float("nan")]
+    m, lo, hi = script.median_ci(v, [str(i // 2) for i in range(201)])
+    assert lo < m < hi and hi - lo < 1.0
+    assert all(np.isnan(x) for x in script.median_ci([float("nan")], ["a"]))
