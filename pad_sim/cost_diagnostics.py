@@ -8,8 +8,8 @@ A learned cost volume can imitate the expert's path while ignoring other vehicle
   from the road; a planner that sees actors puts them near 100).
 - :func:`seen_actor_percentile`: the same over the actors the input holds (at least one LiDAR
   return in its sweeps: ``labels["actor_lidar_points"] > 0``); the other actors' cells are
-  left out of the target and of the road. No cost computed from the sensor can mark a car the
-  sensor never saw, so this is the share of the bar that perception and planning can meet.
+  left out of the target and of the road. A cost computed from the sensor has no evidence of
+  a car the sensor never saw, so this separates what the input showed from what it did not.
 - :func:`offroad_percentile`: the same for the off-road cells (they too should rank high).
 - :func:`actor_sensitivity`: how much the cost at the actors' boxes rises when the actors are
   in the input, against the same frame with every other vehicle deleted, in standard deviations
