@@ -191,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("give at least one --agent or --card")
     import tomllib
 
-    from pad_sim.provenance import for_agent, run_provenance
+    from pad_sim.provenance import for_agent
 
     suffixes = ["", *(f"+forecast{w:g}" for w in args.forecast)]
     agents = [(name + x, make_agent(name + x)) for name in args.agent for x in suffixes]
@@ -199,9 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     for card in args.card:
         data = tomllib.loads(card.read_text())
         agents += [(str(card) + x, make_agent(data["name"] + x, card=card)) for x in suffixes]
-        provenance.update({str(card) + x: {**run_provenance(), "card": str(card),
-                                           "weights_sha256": data.get("sha256"),
-                                           "weights_version": data.get("version")}
+        provenance.update({str(card) + x: for_agent(data["name"] + x, card=card)
                            for x in suffixes})
     paths = sorted(args.logs.glob("*.npz"))[: args.limit or None]
     by_agent: dict[str, list[dict]] = {name: [] for name, _ in agents}

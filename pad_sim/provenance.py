@@ -96,11 +96,19 @@ def weights_of(spec: str) -> dict[str, Any]:
     return {"weights_sha256": info["sha256"], "weights_version": info["version"]}
 
 
-def for_agent(spec: str) -> dict[str, Any]:
+def for_agent(spec: str, card: str | Path | None = None) -> dict[str, Any]:
     """The provenance stored in a record of agent ``spec``: :func:`run_provenance` plus
-    :func:`weights_of`."""
+    :func:`weights_of`; with ``card`` (a card's path, e.g. an export outside ``agents/``) the
+    weights are that card's, and ``card`` names its path."""
     prov = run_provenance()
-    return {**prov, "versions": dict(prov["versions"]), **weights_of(spec)}
+    prov = {**prov, "versions": dict(prov["versions"])}
+    if card is None:
+        return {**prov, **weights_of(spec)}
+    import tomllib
+
+    data = tomllib.loads(Path(card).read_text())
+    return {**prov, "card": str(card), "weights_sha256": data.get("sha256"),
+            "weights_version": data.get("version")}
 
 
 # --- reading records back -------------------------------------------------------------------

@@ -39,6 +39,12 @@ def test_this_process_names_its_commit_versions_and_weights():
     assert re.fullmatch(r"[0-9a-f]{64}", sa["weights_sha256"]) and sa["weights_version"] >= 2
     assert P.for_agent("sa-nmp@v1")["weights_version"] == 1
     assert P.for_agent("expert")["weights_sha256"] is None
+    # a card given by its path (an export outside agents/): its weights, and its path
+    card = P.PACKAGE_ROOT / "agents" / "road-mask.toml"
+    by_path = P.for_agent("road-mask", card=card)
+    assert by_path["card"] == str(card)
+    assert by_path["weights_sha256"] == P.for_agent("road-mask")["weights_sha256"]
+    assert by_path["commit"] == prov["commit"] and "card" not in P.for_agent("road-mask")
 
 
 def test_outside_a_checkout_the_commit_is_none(tmp_path):
