@@ -134,6 +134,26 @@ def load_checkpoint(
     return ckpt
 
 
+def load_init(path: str | Path) -> dict[str, Any]:
+    """The start of a fine-tune (``--init``): a training checkpoint (:func:`load_checkpoint`),
+    or a shipped agent card (``.toml``, e.g. ``agents/dense/v3.toml``) whose weights are read
+    with their sha256 verified. A card gives ``{"model", "step", "agent", "card"}`` (``step``:
+    the card's training steps), so a chain whose ``runs/`` is gone can start again from what it
+    shipped. Raises :class:`CheckpointError` naming the file."""
+    path = Path(path)
+    if path.suffix != ".toml":
+        return load_checkpoint(path)
+    from pad_sim.agents.learned import CardError, load_card, load_weights
+
+    try:
+        card = load_card(path)
+        model = load_weights(card, path)
+    except CardError as e:
+        raise CheckpointError(f"{path}: cannot initialise from this card: {e}") from None
+    return {"model": model.state_dict(), "step": card.training.train_steps or 0,
+            "agent": card.name, "card": card}
+
+
 def restore_model(
     model: torch.nn.Module, state: dict[str, torch.Tensor], path: str | Path, *, strict: bool = True
 ) -> list[str]:

@@ -30,7 +30,7 @@ import torch
 from pad_sim.agents.learned import sha256_of
 from pad_sim.agents.versions import versions
 from pad_sim.config import data_dir
-from pad_sim.train.checkpoint import load_checkpoint
+from pad_sim.train.checkpoint import load_checkpoint, load_init
 
 
 # --- a small TOML writer (tomllib only reads) --------------------------------------------------
@@ -122,8 +122,9 @@ def evaluate_checkpoint(path: str | Path, *, logs: str | None = None, batches: i
 def command_chain(checkpoint: str | Path, commands_file: str | Path) -> str:
     """The exact training commands that produced ``checkpoint``, in order, joined by `` && ``:
     its own command and, recursively, those of its ``--init`` and ``--seg-checkpoint``
-    checkpoints. ``commands_file`` holds one ``python -m pad_sim.train ...`` line per run (the
-    run is matched by its ``--out`` folder). Raises ``ValueError`` naming a run with no line."""
+    checkpoints (an ``--init`` card contributes the chain its card records).
+    ``commands_file`` holds one ``python -m pad_sim.train ...`` line per run (the run is matched
+    by its ``--out`` folder). Raises ``ValueError`` naming a run with no line."""
     lines = Path(commands_file).read_text().splitlines()
     by_out: dict[str, str] = {}
     for line in lines:
@@ -133,6 +134,11 @@ def command_chain(checkpoint: str | Path, commands_file: str | Path) -> str:
     order: list[str] = []
 
     def visit(ckpt_path: Path) -> None:
+        if ckpt_path.suffix == ".toml":  # --init from a shipped card: its own recorded chain
+            chain = load_init(ckpt_path)["card"].training.train_command
+            if chain not in order:
+                order.append(chain)
+            return
         cfg = load_checkpoint(ckpt_path)["train_config"]
         for dep in (cfg.get("init"), cfg.get("seg_checkpoint")):
             if dep:

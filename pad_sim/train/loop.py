@@ -35,6 +35,7 @@ from pad_sim.train import tasks
 from pad_sim.train.checkpoint import (
     CheckpointError,
     load_checkpoint,
+    load_init,
     restore_model,
     save_checkpoint,
 )
@@ -71,7 +72,8 @@ class TrainArgs:
     """Folder of expert EpisodeLog .npz files (python -m pad_sim.envs.record ...). Under torchrun
     (Python 3.11) spell it --expert-logs: torchrun's own parser takes --logs for --logs-specs."""
     init: str | None = None
-    """Checkpoint to fine-tune from (e.g. runs/dense/last.pt); keys that match are loaded."""
+    """Checkpoint to fine-tune from (e.g. runs/dense/last.pt), or a shipped card whose verified
+    weights start it (e.g. agents/dense/v3.toml); keys that match are loaded."""
     resume: bool = False
     """Continue from <out>/last.pt (model, optimizer, schedule, step, generators)."""
     steps: int = 1000
@@ -399,7 +401,7 @@ def _load_start_weights(run: _Run) -> None:
     elif args.resume and d.main:
         print(f"[train] --resume: no {run.ckpt_path} yet, starting from step 0", file=sys.stderr)
     elif args.init:
-        init = load_checkpoint(args.init)
+        init = load_init(args.init)
         missing = restore_model(run.model, init["model"], args.init, strict=False)
         if d.main:
             print(f"[train] initialised from {args.init} (step {init['step']}, agent "

@@ -276,6 +276,36 @@ def test_command_chain_follows_init_and_seg_checkpoints(tiny_logs, tmp_path):
         command_chain(vm / "last.pt", cmds)
 
 
+def test_init_from_a_shipped_card_starts_from_its_verified_weights(tiny_logs, tmp_path):
+    """--init CARD.toml: a chain whose runs/ is gone starts again from the weights it shipped
+    (sha256 verified); the export's command chain takes the card's recorded chain."""
+    from pad_sim.train.checkpoint import CheckpointError, load_init
+    from pad_sim.train.export import ExportArgs, command_chain, export
+
+    dense = tmp_path / "dense"
+    train(_args(tiny_logs, dense, steps=1))
+    weights, card = export(args=ExportArgs(
+        checkpoint=str(dense / "last.pt"), name="dense", out_dir=str(tmp_path / "agents"),
+        data_command="python -m pad_sim.envs.record ...",
+        train_command=f"python -m pad_sim.train --agent dense --out {dense}"))
+    shipped = load_checkpoint(dense / "last.pt")["model"]
+    init = load_init(card)
+    assert init["agent"] == "dense" and init["step"] == 1
+    assert init["model"].keys() == shipped.keys()
+    assert all(torch.equal(init["model"][k], v) for k, v in shipped.items())
+    vm = tmp_path / "vm"
+    train(_args(tiny_logs, vm, steps=1, agent="road-mask", init=str(card)))
+    assert load_checkpoint(vm / "last.pt")["train_config"]["init"] == str(card)
+    cmds = tmp_path / "commands.txt"
+    mine = f"python -m pad_sim.train --agent road-mask --out {vm} --init {card}"
+    cmds.write_text(mine + "\n")
+    assert command_chain(vm / "last.pt", cmds) == (
+        f"python -m pad_sim.train --agent dense --out {dense} && {mine}")
+    weights.write_bytes(weights.read_bytes()[:-10])  # a damaged shipped file is refused by name
+    with pytest.raises(CheckpointError, match="sha256"):
+        load_init(card)
+
+
 def test_open_loop_checkpoints_script(tiny_logs, tmp_path):
     """benchmarks/open_loop_checkpoints.py on a fresh checkpoint (subprocess, tiny budget). On the
     synthetic logs every vehicle drives straight at constant speed: constant-velocity and the
