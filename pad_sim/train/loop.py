@@ -398,9 +398,10 @@ def _load_start_weights(run: _Run) -> None:
                                       model_config=run.task.model_config_dict)
         restore_model(run.model, run.resumed["model"], run.ckpt_path)
         run.start_step = int(run.resumed["step"])
-    elif args.resume and d.main:
+        return
+    if args.resume and d.main:
         print(f"[train] --resume: no {run.ckpt_path} yet, starting from step 0", file=sys.stderr)
-    elif args.init:
+    if args.init:  # a first start with --resume takes its --init too, on every rank
         init = load_init(args.init)
         missing = restore_model(run.model, init["model"], args.init, strict=False)
         if d.main:

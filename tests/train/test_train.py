@@ -163,6 +163,23 @@ def test_resume_continues_from_the_saved_step(tiny_logs, tmp_path):
     assert steps == [1, 2, 2, 3, 4, 4]  # per-step records + the final record of each run
 
 
+def test_a_first_start_with_resume_still_takes_its_init(tiny_logs, tmp_path, monkeypatch):
+    """--resume with no checkpoint yet starts from --init (it used to start fresh, silently)."""
+    import pad_sim.train.loop as loop
+
+    dense = tmp_path / "dense"
+    train(_args(tiny_logs, dense, steps=1))
+    seen = []
+    real = loop.restore_model
+    monkeypatch.setattr(loop, "restore_model", lambda model, state, path, **kw: (
+        seen.append((str(path), kw.get("strict", True))), real(model, state, path, **kw))[1])
+    train(_args(tiny_logs, tmp_path / "ft", steps=1, init=str(dense / "last.pt"), resume=True))
+    assert seen == [(str(dense / "last.pt"), False)]  # loaded, as without --resume
+    seen.clear()
+    train(_args(tiny_logs, tmp_path / "ft", steps=2, init=str(dense / "last.pt"), resume=True))
+    assert seen == [(str(tmp_path / "ft" / "last.pt"), True)]  # now its own checkpoint
+
+
 def test_non_finite_loss_stops_with_the_step_and_part(tiny_logs, tmp_path, monkeypatch):
     from pad_sim.train import tasks
 
