@@ -48,6 +48,19 @@ NEAR_M = 20.0
 """The per-horizon table splits the seen actors at this distance from the ego now [m]."""
 
 
+def add_threads_argument(ap: argparse.ArgumentParser) -> None:
+    """``--threads`` (default 1), for this script and ``forecast_errors.py``."""
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch threads (1, as the benchmark's workers: several threads wait on "
+                         "each other for a busy core, 14x slower beside a running job)")
+
+
+def set_threads(args: argparse.Namespace) -> None:
+    import torch
+
+    torch.set_num_threads(max(1, args.threads))
+
+
 def log_frames(log, every: int) -> list[tuple]:
     """``(step, obs, info, obs0, info0)`` of every ``every``-th scored planning frame of ``log``,
     observed as it is and with every other vehicle deleted (computed once, shared by agents)."""
@@ -67,15 +80,16 @@ def frame_diagnostics(agent, obs, info, obs0, info0, cfg) -> dict[str, float]:
         if "channel_names" in info else obs[-5] > 0.5
     boxes = np.asarray(info["labels"]["actor_future_boxes"], dtype=np.float64).reshape(
         -1, cost.shape[0], 5)
-    actors = cd.box_cells(boxes, cfg.grid)
     seen = np.asarray(info["labels"]["actor_lidar_points"]) > 0
-    seen_cells = cd.box_cells(boxes[seen], cfg.grid)
-    unseen_cells = cd.box_cells(boxes[~seen], cfg.grid)
     now = np.asarray(info["labels"]["actor_boxes"], np.float64).reshape(-1, 5)
     near = np.hypot(now[:, 0], now[:, 1]) < NEAR_M
+    # box_cells is a union over boxes: rasterise three disjoint groups once, join the rest
+    near_cells, far_cells, unseen_cells = (cd.box_cells(boxes[part], cfg.grid)
+                                           for part in (seen & near, seen & ~near, ~seen))
+    seen_cells = near_cells | far_cells
+    actors = seen_cells | unseen_cells
     by_t = {}
-    for key, part in (("seen_near_pct_t", seen & near), ("seen_far_pct_t", seen & ~near)):
-        cells = cd.box_cells(boxes[part], cfg.grid)
+    for key, cells in (("seen_near_pct_t", near_cells), ("seen_far_pct_t", far_cells)):
         others = actors & ~cells  # every other actor's cells are neither target nor road
         by_t[key] = [_finite(cd.actor_percentile(cost[t:t + 1], cells[t:t + 1],
                                                  (road & ~others[t])[None]))
@@ -176,13 +190,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--every", type=int, default=8)
     ap.add_argument("--limit", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None)
-    ap.add_argument("--threads", type=int, default=1,
-                    help="torch threads (1, as the benchmark's workers: several threads wait on "
-                         "each other for a busy core, 14x slower beside a running job)")
+    add_threads_argument(ap)
     args = ap.parse_args(argv)
-    import torch
-
-    torch.set_num_threads(max(1, args.threads))
+    set_threads(args)
     if args.records is not None:
         rows = [json.loads(line) for line in args.records.read_text().splitlines() if line]
         print_tables(rows, list(dict.fromkeys(r["agent"] for r in rows)))

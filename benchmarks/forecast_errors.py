@@ -61,6 +61,8 @@ def match_actors(boxes: np.ndarray, actors_now: np.ndarray, actors_future: np.nd
 
 
 def main(argv: list[str] | None = None) -> int:
+    from cost_diagnostics import add_threads_argument, set_threads  # benchmarks/, beside this
+
     from pad_sim.agents import make_agent
     from pad_sim.agents.forecast_cost import ForecastCost, decode_detections
     from pad_sim.agents.sanmp import anchor_boxes
@@ -77,13 +79,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--every", type=int, default=32)
     ap.add_argument("--radius", type=float, default=20.0, help="actors within this of the ego [m]")
     ap.add_argument("--out", type=Path, default=None)
-    ap.add_argument("--threads", type=int, default=1,
-                    help="torch threads (1, as the benchmark's workers: several threads wait on "
-                         "each other for a busy core, 14x slower beside a running job)")
+    add_threads_argument(ap)
     args = ap.parse_args(argv)
-    import torch
-
-    torch.set_num_threads(max(1, args.threads))
+    set_threads(args)
     paths = sorted(args.logs.glob("*.npz"))
     if not paths:
         ap.error(f"no expert logs (*.npz) in {args.logs}")

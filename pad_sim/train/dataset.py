@@ -368,10 +368,10 @@ def diagnostic_frames(ds: FrameDataset, k: int) -> DiagnosticFrames | None:
         rows["raster"].append(np.asarray(obs, np.float32))
         rows["empty"].append(np.asarray(obs0, np.float32))
         rows["ego"].append(np.array(ego_motion(info), np.float32))
-        rows["actors"].append(cd.box_cells(boxes, cfg.grid))
         seen = np.asarray(labels["actor_lidar_points"]) > 0
         rows["seen"].append(cd.box_cells(boxes[seen], cfg.grid))
         rows["unseen"].append(cd.box_cells(boxes[~seen], cfg.grid))
+        rows["actors"].append(rows["seen"][-1] | rows["unseen"][-1])  # box_cells is a union
         rows["road"].append(np.asarray(obs[names.index("drivable")]) > 0.5)
         where.append((str(path), int(step)))
     return DiagnosticFrames(

@@ -27,10 +27,10 @@ from typing import Any
 
 import torch
 
-from pad_sim.agents.learned import sha256_of
+from pad_sim.agents.learned import load_card, sha256_of
 from pad_sim.agents.versions import versions
 from pad_sim.config import data_dir
-from pad_sim.train.checkpoint import load_checkpoint, load_init
+from pad_sim.train.checkpoint import load_checkpoint
 
 
 # --- a small TOML writer (tomllib only reads) --------------------------------------------------
@@ -135,7 +135,7 @@ def command_chain(checkpoint: str | Path, commands_file: str | Path) -> str:
 
     def visit(ckpt_path: Path) -> None:
         if ckpt_path.suffix == ".toml":  # --init from a shipped card: its own recorded chain
-            chain = load_init(ckpt_path)["card"].training.train_command
+            chain = load_card(ckpt_path).training.train_command
             if chain not in order:
                 order.append(chain)
             return
