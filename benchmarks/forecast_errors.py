@@ -9,8 +9,11 @@ its detection header's boxes (score >= the forecast cost's threshold, 0.3:
 :func:`pad_sim.agents.forecast_cost.decode_detections`) are matched to every labelled actor
 whose centre is within ``--radius`` m of the ego now and on the raster. An actor is *detected*
 when a box's centre now is within 2 m of it. For a detected actor whose 3 s label is valid, the
-*3 s error* is the distance from the box's 3 s centre to the actor's. Prints per agent and
-family the actors, the detected share and the median 3 s error, and the detected share apart
+*3 s error* is the distance from the box's 3 s centre to the actor's; it is also split along
+the actor's heading and across it, and set beside a constant-velocity reference that
+extrapolates the same detection's own first second (:func:`constant_velocity_point`). Prints
+per agent and family the actors, the detected share, the median 3 s errors (absolute: total,
+along, across, constant velocity), and the detected share apart
 for the actors *seen* (at least one LiDAR return in the input, ``labels["actor_lidar_points"]``)
 and for those with none, which no sensor-based model can find. ``--out`` writes one JSON record
 per actor, with provenance (:mod:`pad_sim.provenance`).
@@ -32,6 +35,26 @@ MATCH_M = 2.0
 """A detection's centre now within this of an actor's centre [m] claims it."""
 
 
+CV_FROM_STEP = 2
+"""The constant-velocity reference extrapolates a detection's own motion from t = 0 to this
+index of its boxes (t = 0, 0.5, 1.0 s, ...: 1 s) out to its last step."""
+
+
+def track_components(error_xy: np.ndarray, heading: float) -> tuple[float, float]:
+    """``(along, cross)`` [m]: a position error split along the true box's heading (positive:
+    ahead of the car) and across it (positive: to its left)."""
+    c, s = np.cos(heading), np.sin(heading)
+    return (float(error_xy[0] * c + error_xy[1] * s), float(-error_xy[0] * s + error_xy[1] * c))
+
+
+def constant_velocity_point(box_track: np.ndarray, from_step: int) -> np.ndarray:
+    """``(2,)``: where a detection ``(T+1, 5)`` (t = 0 .. T at the plan interval) would be at its
+    last step if it kept the mean velocity of its own boxes from step 0 to ``from_step``."""
+    track = np.asarray(box_track, dtype=np.float64)
+    velocity = (track[from_step, :2] - track[0, :2]) / from_step
+    return track[0, :2] + velocity * (len(track) - 1)
+
+
 def match_actors(boxes: np.ndarray, actors_now: np.ndarray, actors_future: np.ndarray,
                  radius_m: float, grid, lidar_points: np.ndarray | None = None
                  ) -> list[dict[str, float]]:
@@ -48,6 +71,7 @@ def match_actors(boxes: np.ndarray, actors_now: np.ndarray, actors_future: np.nd
                 or not abs(now[1]) < grid.y_half_m):
             continue
         detected, error = 0.0, float("nan")
+        along = cross = cv_error = float("nan")
         if len(boxes):
             d = np.hypot(boxes[:, 0, 0] - now[0], boxes[:, 0, 1] - now[1])
             k = int(np.argmin(d))
@@ -55,7 +79,12 @@ def match_actors(boxes: np.ndarray, actors_now: np.ndarray, actors_future: np.nd
                 detected = 1.0
                 if np.isfinite(future[-1]).all():
                     error = float(np.hypot(*(boxes[k, -1, :2] - future[-1, :2])))
+                    along, cross = track_components(boxes[k, -1, :2] - future[-1, :2],
+                                                    future[-1, 2])
+                    cv = constant_velocity_point(boxes[k], CV_FROM_STEP)
+                    cv_error = float(np.hypot(*(cv - future[-1, :2])))
         rows.append({"distance_m": dist, "detected": detected, "error_3s_m": error,
+                     "along_3s_m": along, "cross_3s_m": cross, "cv_error_3s_m": cv_error,
                      "lidar_points": int(pts)})
     return rows
 
@@ -111,22 +140,25 @@ def main(argv: list[str] | None = None) -> int:
     if args.out is not None:
         args.out.write_text("".join(json.dumps(r) + "\n" for r in rows))
     print(f"| agent | family | actors within {args.radius:g} m | detected | median 3 s error [m] "
-          "| seen: actors | detected | no LiDAR return: actors | detected |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "| along | across | constant velocity | seen: actors | detected "
+          "| no LiDAR return: actors | detected |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name in args.agent:
         for family in sorted({r["family"] for r in rows}) + ["all"]:
             sel = [r for r in rows if r["agent"] == name and family in ("all", r["family"])]
             if not sel:
                 continue
-            errors = [r["error_3s_m"] for r in sel if np.isfinite(r["error_3s_m"])]
-            median = f"{np.median(errors):.1f}" if errors else "-"
+            errors = [r for r in sel if np.isfinite(r["error_3s_m"])]
+            medians = [f"{np.median([abs(r[key]) for r in errors]):.1f}" if errors else "-"
+                       for key in ("error_3s_m", "along_3s_m", "cross_3s_m", "cv_error_3s_m")]
             split = []
             for part in ([r for r in sel if r["lidar_points"] > 0],
                          [r for r in sel if r["lidar_points"] == 0]):
                 share = f"{np.mean([r['detected'] for r in part]):.2f}" if part else "-"
                 split += [str(len(part)), share]
             detected = np.mean([r["detected"] for r in sel])
-            print(f"| `{name}` | {family} | {len(sel)} | {detected:.2f} | {median} | "
+            print(f"| `{name}` | {family} | {len(sel)} | {detected:.2f} | "
+                  + " | ".join(medians) + " | "
                   + " | ".join(split) + " |")
     return 0
 

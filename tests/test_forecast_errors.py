@@ -33,6 +33,8 @@ def test_match_actors_knows_detected_missed_and_far_cars():
     rows = forecast_errors.match_actors(boxes, now, future, 20.0, GRID)
     assert [r["detected"] for r in rows] == [1.0, 0.0, 1.0]
     assert rows[0]["error_3s_m"] == 5.0  # (20, 0) against (23, 4)
+    assert (rows[0]["along_3s_m"], rows[0]["cross_3s_m"]) == (-3.0, -4.0)  # behind, to the right
+    assert rows[0]["cv_error_3s_m"] == 5.0  # its own motion is steady: the same point
     assert np.isnan(rows[1]["error_3s_m"]) and np.isnan(rows[2]["error_3s_m"])
     assert rows[0]["distance_m"] == np.hypot(11.0, 0.5)
     assert [r["lidar_points"] for r in rows] == [-1, -1, -1]  # not given
@@ -43,6 +45,22 @@ def test_match_actors_knows_detected_missed_and_far_cars():
     # "on the raster" is both axes: a car 30 m to the side (|y| > 24 m) is not counted
     side = np.array([[5.0, 30.0, 0, 4.5, 2]])
     assert forecast_errors.match_actors(boxes, side, future[:1], 40.0, GRID) == []
+
+
+def test_track_components_and_constant_velocity_reference():
+    # a car heading +y (pi/2): an error of +x is to its right, +y is ahead
+    along, cross = forecast_errors.track_components(np.array([1.0, 2.0]), np.pi / 2)
+    assert np.isclose(along, 2.0) and np.isclose(cross, -1.0)
+    along, cross = forecast_errors.track_components(np.array([3.0, 4.0]), 0.0)
+    assert (along, cross) == (3.0, 4.0)
+    # a detection that moves 2 m in x per step for its first second (steps 0 - 2), then stops:
+    # at step 6 the constant-velocity reference is 12 m on, whatever the later boxes say
+    track = np.zeros((7, 5))
+    track[:, 0] = [0, 2, 4, 4, 4, 4, 4]
+    track[:, 1] = 1.0
+    assert np.allclose(forecast_errors.constant_velocity_point(track, 2), [12.0, 1.0])
+    assert np.allclose(forecast_errors.constant_velocity_point(track, 1), [12.0, 1.0])
+    assert np.allclose(forecast_errors.constant_velocity_point(track, 3), [8.0, 1.0])
 
 
 def test_script_on_a_recorded_log(tmp_path):
