@@ -13,7 +13,8 @@ when a box's centre now is within 2 m of it. For a detected actor whose 3 s labe
 the actor's heading and across it, and set beside a constant-velocity reference that
 extrapolates the same detection's own first second (:func:`constant_velocity_point`). Prints
 per agent and family the actors, the detected share, the median 3 s errors (absolute: total,
-along, across, constant velocity), and the detected share apart
+along, across, constant velocity; and along, signed: negative is behind the car), and the
+detected share apart
 for the actors *seen* (at least one LiDAR return in the input, ``labels["actor_lidar_points"]``)
 and for those with none, which no sensor-based model can find. ``--out`` writes one JSON record
 per actor, with provenance (:mod:`pad_sim.provenance`).
@@ -140,9 +141,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.out is not None:
         args.out.write_text("".join(json.dumps(r) + "\n" for r in rows))
     print(f"| agent | family | actors within {args.radius:g} m | detected | median 3 s error [m] "
-          "| along | across | constant velocity | seen: actors | detected "
+          "| along | along, signed | across | constant velocity | seen: actors | detected "
           "| no LiDAR return: actors | detected |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name in args.agent:
         for family in sorted({r["family"] for r in rows}) + ["all"]:
             sel = [r for r in rows if r["agent"] == name and family in ("all", r["family"])]
@@ -151,6 +152,8 @@ def main(argv: list[str] | None = None) -> int:
             errors = [r for r in sel if np.isfinite(r["error_3s_m"])]
             medians = [f"{np.median([abs(r[key]) for r in errors]):.1f}" if errors else "-"
                        for key in ("error_3s_m", "along_3s_m", "cross_3s_m", "cv_error_3s_m")]
+            medians.insert(2, f"{np.median([r['along_3s_m'] for r in errors]):+.1f}"
+                           if errors else "-")
             split = []
             for part in ([r for r in sel if r["lidar_points"] > 0],
                          [r for r in sel if r["lidar_points"] == 0]):
