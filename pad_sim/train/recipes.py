@@ -1,8 +1,9 @@
 """Training recipes as data: a graph of stages run in dependency order, resumable.
 
 ``python -m pad_sim.train.recipes record | train | export | ablation [NAME ...]`` runs the stages
-of one group of a recipe (default: ``pad_sim/train/recipes.toml``, the chain that made the shipped
-weights; ``ablation`` holds the measured alternatives the chain did not keep); ``list`` prints
+of one group of a recipe (default: ``pad_sim/train/recipes.toml``, the current chain, v4; each
+``recipes_vK.toml`` is the frozen chain of the ``vK`` cards; ``ablation`` holds the measured
+alternatives a chain did not keep); ``list`` prints
 them; ``radius`` is the proximity-disc helper stage. Named targets run only what they need:
 ``train sa-nmp`` runs every missing stage up to the recipe's sa-nmp target.
 
@@ -129,7 +130,9 @@ class Recipe:
     def chain(self, name: str, reads: Mapping[str, str] | None = None) -> str:
         """The training commands that led to stage ``name`` in the order a card records them
         (depth first over training dependencies, in ``depends_on`` order: ``--init`` before
-        ``--seg-checkpoint``), joined by `` && ``."""
+        ``--seg-checkpoint``), joined by `` && ``. A stage that starts from a shipped card
+        (``--init agents/<name>/vK.toml``) is preceded by the chain that card records, as
+        :func:`pad_sim.train.export.command_chain` composes it from checkpoints."""
         order: list[str] = []
 
         def visit(n: str) -> None:
@@ -141,7 +144,23 @@ class Recipe:
                 order.append(n)
 
         visit(name)
-        return " && ".join(" ".join(self.resolve(self.stages[n], reads)) for n in order)
+        commands: list[str] = []
+        for n in order:
+            cmd = self.resolve(self.stages[n], reads)
+            init = cmd[cmd.index("--init") + 1] if "--init" in cmd[:-1] else ""
+            if init.endswith(".toml"):
+                card = self.path(init)
+                if not card.is_file():
+                    raise RecipeError(f"stage {n!r}: --init card {card} does not exist")
+                recorded = tomllib.loads(card.read_text()).get("training", {}).get(
+                    "train_command")
+                if not recorded:
+                    raise RecipeError(f"stage {n!r}: --init card {card} records no "
+                                      "[training] train_command")
+                if recorded not in commands:
+                    commands.append(recorded)
+            commands.append(" ".join(cmd))
+        return " && ".join(commands)
 
     # --- state ---------------------------------------------------------------------------------
     def is_done(self, stage: Stage) -> bool:
