@@ -1,7 +1,7 @@
 """How well do the learned agents' detection headers find and forecast the cars near the ego?
 
     python benchmarks/forecast_errors.py --logs DEV_LOGS --agent dense --agent sa-nmp \\
-        [--every 32] [--radius 20] [--out errors.jsonl]
+        [--card path/to/card.toml] [--every 32] [--radius 20] [--out errors.jsonl]
 
 For every ``--every``-th scored planning frame of each expert log (judge on **dev** logs:
 ``pad_sim.splits``), each agent's network runs on the frame as in the benchmark's open loop, and
@@ -105,23 +105,32 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--logs", type=Path, required=True)
-    ap.add_argument("--agent", action="append", required=True)
+    ap.add_argument("--agent", action="append", default=[])
+    ap.add_argument("--card", action="append", default=[], type=Path,
+                    help="an agent card (TOML) outside agents/, e.g. an export to --out-dir")
     ap.add_argument("--every", type=int, default=32)
     ap.add_argument("--radius", type=float, default=20.0, help="actors within this of the ego [m]")
     ap.add_argument("--out", type=Path, default=None)
     add_threads_argument(ap)
     args = ap.parse_args(argv)
     set_threads(args)
+    if not args.agent and not args.card:
+        ap.error("give at least one --agent or --card")
     paths = sorted(args.logs.glob("*.npz"))
     if not paths:
         ap.error(f"no expert logs (*.npz) in {args.logs}")
     threshold = ForecastCost().score_threshold
+    import tomllib
+
+    specs = [(name, name, None) for name in args.agent]
+    specs += [(str(card), tomllib.loads(card.read_text())["name"], card) for card in args.card]
     rows = []
-    for name in args.agent:
-        agent = make_agent(name)
-        anchors, prov = anchor_boxes(agent.config), for_agent(name)
+    for label, name, card in specs:
+        agent = make_agent(name, card=card) if card else make_agent(name)
+        anchors = anchor_boxes(agent.config)
+        prov = for_agent(name, card=card) if card else for_agent(name)
         for i, path in enumerate(paths):
-            print(f"[forecast_errors] {name}: log {i + 1}/{len(paths)}", file=sys.stderr,
+            print(f"[forecast_errors] {label}: log {i + 1}/{len(paths)}", file=sys.stderr,
                   flush=True)
             log = load(path)
             family = str(log.meta.get("scenario"))
@@ -136,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
                 for row in match_actors(boxes, now, future.reshape(len(now), -1, 5),
                                         args.radius, cfg.grid,
                                         info["labels"]["actor_lidar_points"]):
-                    rows.append({"agent": name, "log": path.name, "family": family,
+                    rows.append({"agent": label, "log": path.name, "family": family,
                                  "step": int(step), **row, "provenance": prov})
     if args.out is not None:
         args.out.write_text("".join(json.dumps(r) + "\n" for r in rows))
@@ -144,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
           "| along | along, signed | across | constant velocity | seen: actors | detected "
           "| no LiDAR return: actors | detected |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for name in args.agent:
+    for name, _, _ in specs:
         for family in sorted({r["family"] for r in rows}) + ["all"]:
             sel = [r for r in rows if r["agent"] == name and family in ("all", r["family"])]
             if not sel:

@@ -6,6 +6,7 @@ import json
 import shutil
 import subprocess
 import sys
+import tomllib
 
 import numpy as np
 
@@ -68,12 +69,21 @@ def test_script_on_a_recorded_log(tmp_path):
     logs.mkdir()
     shutil.copy(REPO_ROOT / "tests" / "data" / "golden" / "frame_log.npz", logs / "frame_log.npz")
     out = tmp_path / "errors.jsonl"
+    version = tomllib.loads((REPO_ROOT / "agents" / "dense.toml").read_text())["version"]
+    card = REPO_ROOT / "agents" / "dense" / f"v{version}.toml"
     p = subprocess.run([sys.executable, str(REPO_ROOT / "benchmarks" / "forecast_errors.py"),
                         "--logs", str(logs), "--agent", "dense", "--every", "40", "--radius", "40",
-                        "--out", str(out)], capture_output=True, text=True, timeout=600)
+                        "--card", str(card), "--out", str(out)],
+                       capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
     rows = [json.loads(line) for line in out.read_text().splitlines()]
-    assert rows and all(r["agent"] == "dense" and r["distance_m"] <= 40 for r in rows)
+    by_card = [r for r in rows if r["agent"] == str(card)]
+    rows = [r for r in rows if r["agent"] == "dense"]
+    assert rows and all(r["distance_m"] <= 40 for r in rows)
+    # the current dense card, given by path: the same weights, so the same rows
+    keys = ("distance_m", "detected", "error_3s_m", "along_3s_m", "lidar_points")
+    assert ([[r[k] for k in keys] for r in by_card] == [[r[k] for k in keys] for r in rows])
+    assert by_card[0]["provenance"]["weights_sha256"] == rows[0]["provenance"]["weights_sha256"]
     assert all(r["provenance"]["weights_sha256"] for r in rows)
     assert "| `dense` | all |" in p.stdout
     assert all(r["lidar_points"] >= 0 for r in rows)  # from the frame's labels
@@ -83,3 +93,6 @@ def test_script_on_a_recorded_log(tmp_path):
                           "--logs", str(empty), "--agent", "dense"], capture_output=True,
                          text=True, timeout=600)
     assert bad.returncode == 2 and "no expert logs" in bad.stderr
+    none = subprocess.run([sys.executable, str(REPO_ROOT / "benchmarks" / "forecast_errors.py"),
+                           "--logs", str(logs)], capture_output=True, text=True, timeout=600)
+    assert none.returncode == 2 and "give at least one --agent or --card" in none.stderr
