@@ -1,20 +1,17 @@
 #!/bin/bash
-# Train and export the shipped learned agents: a thin wrapper of the recipe runner
-# (python -m pad_sim.train.recipes; the stages are data in pad_sim/train/recipes.toml, the v4
-# chain of sa-nmp and proximity-mask; RECIPE=pad_sim/train/recipes_v3.toml runs the v3 chain of
-# all six, whose cards the other four agents ship).
+# Train and export every shipped learned agent: a thin wrapper of the recipe runner
+# (python -m pad_sim.train.recipes; the stages are data in pad_sim/train/recipes.toml).
 #
-#   scripts/train_agents.sh record            # expert logs -> data/logs-v4 (~1.5 h on 2 cores)
-#   scripts/train_agents.sh train             # the recipe's agents -> runs/agents-v4
+#   scripts/train_agents.sh record            # expert logs -> data/logs-v4 (~40 min on 2 cores)
+#   scripts/train_agents.sh train             # every agent -> runs/agents-v3
 #   scripts/train_agents.sh train sa-nmp      # what sa-nmp needs, up to its last stage
-#   scripts/train_agents.sh export [NAME ...] # runs/agents-v4 -> agents/<name>, with validation
+#   scripts/train_agents.sh export [NAME ...] # runs/agents -> agents/<name>, with validation
+#   scripts/train_agents.sh ablation [NAME]   # the measured sa-nmp runs the chain did not keep
 #   scripts/train_agents.sh list              # every stage, done or to do
-#   RECIPE=pad_sim/train/recipes_v3.toml scripts/train_agents.sh ablation
-#                                             # the measured v3 sa-nmp runs its chain did not keep
 #
-# LOGS / RUNS override the logs and runs folders, RECIPE the recipe. Done stages are skipped
-# (re-run after an interruption to resume); a failing stage stops the chain, named with its exit
-# status.
+# LOGS / RUNS override the logs and runs folders, RECIPE the recipe (e.g.
+# pad_sim/train/recipes_v2.toml, the v2 cards' chain). Done stages are skipped (re-run after an
+# interruption to resume); a failing stage stops the chain, named with its exit status.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 args=()

@@ -204,7 +204,7 @@ def test_named_targets_need_their_group_and_unknown_names_are_refused(tmp_path):
 def test_no_shipped_agent_needs_an_ablation_stage():
     """The `ablation` group (the measured runs the chain did not keep) is outside every export's
     dependencies, so `train` and `export` never run it; v3 sa-nmp is the detached run."""
-    recipe = load_recipe(REPO_ROOT / "pad_sim" / "train" / "recipes_v3.toml")
+    recipe = load_recipe()
     ablation = {n for n, st in recipe.stages.items() if st.group == "ablation"}
     assert {"sa-nmp-l40", "sa-nmp-l20", "sa-nmp-l10", "sa-nmp-detach-l20"} <= ablation
     for agent, export in recipe.targets["export"].items():
@@ -219,32 +219,26 @@ def test_no_shipped_agent_needs_an_ablation_stage():
     assert "detach_reweight=true" in recipe.resolve(recipe.stages["sa-nmp-detach"])
 
 
-def test_v4_ships_the_run_v3s_rule_chose_and_a_matching_proximity_disc():
-    """recipes.toml (v4): sa-nmp is v3's sa-nmp-detach-l20 stage (lambda_A 2.0, detached), the
-    proximity radius is read from that run's sparsity, and both start from the dense v3 card, so
-    their chains begin with the chain that card records."""
+def test_the_reruns_are_the_candidates_from_the_dense_card():
+    """The ablation reruns of the two detached candidates are their stages' runs but for the
+    folder, the --init (the shipped dense v3 card, dense-12k's weights) and the seed, and their
+    chains begin with the chain that card records."""
     recipe = load_recipe()
-    assert int(recipe.vars["card_version"]) == 4
-    assert set(recipe.targets["export"]) == {"sa-nmp", "proximity-mask"}
-    assert recipe.targets["train"]["sa-nmp"] == "sa-nmp-detach-l20"
-    v3 = load_recipe(REPO_ROOT / "pad_sim" / "train" / "recipes_v3.toml")
-    sa = recipe.resolve(recipe.stages["sa-nmp-detach-l20"])
-    sa_v3 = v3.resolve(v3.stages["sa-nmp-detach-l20"])
-    init = sa.index("--init")
-    assert sa[init + 1] == "agents/dense/v3.toml"
-    # the same run as v3's ablation stage but for its folder and the --init it names
-    assert (sa[:init] + sa[init + 2:] == [a.replace("agents-v3", "agents-v4") for a in
-                                          sa_v3[:init] + sa_v3[init + 2:]])
-    assert "lambda_attention=2.0" in sa and "detach_reweight=true" in sa
-    radius = recipe.resolve(recipe.stages["proximity-radius"])
-    assert radius[radius.index("radius") + 1].endswith("sa-nmp-detach-l20/summary.json")
     dense = tomllib.loads((REPO_ROOT / "agents" / "dense" / "v3.toml").read_text())
-    for stage in ("sa-nmp-detach-l20", "proximity-mask"):
-        chain = recipe.chain(stage, reads={"proximity-radius": "7.8"})
-        head, _, last = chain.rpartition(" && ")
-        assert head == dense["training"]["train_command"], stage
-        assert last == " ".join(recipe.resolve(recipe.stages[stage],
-                                               reads={"proximity-radius": "7.8"}))
+    for original, runs in (("sa-nmp-detach", ("sa-nmp-detach-rerun", "sa-nmp-detach-seed1")),
+                           ("sa-nmp-detach-l20", ("sa-nmp-detach-l20-rerun",
+                                                  "sa-nmp-detach-l20-seed1"))):
+        base = recipe.resolve(recipe.stages[original])
+        for name, seed in zip(runs, ([], ["--seed", "1"]), strict=True):
+            stage = recipe.stages[name]
+            assert stage.group == "ablation"
+            cmd = recipe.resolve(stage)
+            expect = list(base)
+            expect[expect.index("--out") + 1] = f"runs/agents-v3/{name}"
+            expect[expect.index("--init") + 1] = "agents/dense/v3.toml"
+            assert cmd == expect + seed, name
+            head, _, last = recipe.chain(name).rpartition(" && ")
+            assert head == dense["training"]["train_command"] and last == " ".join(cmd)
 
 
 def test_chain_puts_an_init_cards_recorded_chain_first(tmp_path):
@@ -268,8 +262,7 @@ def test_chain_puts_an_init_cards_recorded_chain_first(tmp_path):
         recipe.chain("b")
 
 
-RECIPES = [Path("pad_sim/train/recipes.toml"), Path("pad_sim/train/recipes_v3.toml"),
-           Path("pad_sim/train/recipes_v2.toml")]
+RECIPES = [Path("pad_sim/train/recipes.toml"), Path("pad_sim/train/recipes_v2.toml")]
 
 
 @pytest.mark.parametrize("recipe_path", RECIPES, ids=lambda p: p.name)
@@ -349,8 +342,10 @@ def test_train_agents_script_is_a_thin_wrapper(tmp_path):
         assert p.returncode == 2 and says in p.stderr, (args, p.returncode, p.stderr)
     p = subprocess.run(["bash", str(script), "list"], capture_output=True, text=True, env=env,
                        timeout=60)
-    assert p.returncode == 0 and re.search(r"train\s+sa-nmp-detach-l20\s+todo", p.stdout), p.stdout
-    v3 = subprocess.run(["bash", str(script), "list"], capture_output=True, text=True, timeout=60,
-                        env=dict(env, RECIPE=str(REPO_ROOT / "pad_sim/train/recipes_v3.toml")))
-    assert v3.returncode == 0 and re.search(r"ablation\s+sa-nmp-l40\s+todo", v3.stdout), v3.stdout
+    assert p.returncode == 0 and re.search(r"train\s+sa-nmp-detach\s+todo", p.stdout), p.stdout
+    assert re.search(r"ablation\s+sa-nmp-l40\s+todo", p.stdout), p.stdout
+    v2 = subprocess.run(["bash", str(script), "list"], capture_output=True, text=True, timeout=60,
+                        env=dict(env, RECIPE=str(REPO_ROOT / "pad_sim/train/recipes_v2.toml")))
+    assert v2.returncode == 0 and re.search(r"train\s+ego-sa-nmp\s+todo", v2.stdout), v2.stdout
+    assert "ego-sa-nmp" not in p.stdout  # RECIPE chose the v2 chain, and only there
     assert not (tmp_path / "runs" / "sa-nmpp").exists()
