@@ -222,7 +222,8 @@ def test_no_shipped_agent_needs_an_ablation_stage():
 def test_the_reruns_are_the_candidates_from_the_dense_card():
     """The ablation reruns of the two detached candidates are their stages' runs but for the
     folder, the --init (the shipped dense v3 card, dense-12k's weights) and the seed, and their
-    chains begin with the chain that card records."""
+    chains begin with the chain that card records; the dense fine-tunes are dense-12k's stage
+    from the same card."""
     recipe = load_recipe()
     dense = tomllib.loads((REPO_ROOT / "agents" / "dense" / "v3.toml").read_text())
     for original, runs in (("sa-nmp-detach", ("sa-nmp-detach-rerun", "sa-nmp-detach-seed1")),
@@ -239,6 +240,15 @@ def test_the_reruns_are_the_candidates_from_the_dense_card():
             assert cmd == expect + seed, name
             head, _, last = recipe.chain(name).rpartition(" && ")
             assert head == dense["training"]["train_command"] and last == " ".join(cmd)
+    # the box-regression fine-tunes: dense-12k's stage from the card, 1,500 steps, one weight
+    base = recipe.resolve(recipe.stages["dense-12k"])
+    for name, extra in (("dense-ft-reg05", []), ("dense-ft-reg20", ["--loss", "lambda_reg=2.0"])):
+        expect = list(base)
+        expect[expect.index("--out") + 1] = f"runs/agents-v3/{name}"
+        expect[expect.index("--init") + 1] = "agents/dense/v3.toml"
+        expect[expect.index("--steps") + 1] = "1500"
+        assert recipe.resolve(recipe.stages[name]) == expect + extra, name
+        assert recipe.stages[name].group == "ablation"
 
 
 def test_chain_puts_an_init_cards_recorded_chain_first(tmp_path):
