@@ -27,7 +27,13 @@ from typing import Any
 
 import torch
 import torch.distributed as dist
-from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, SequentialSampler
+from torch.utils.data import (
+    DataLoader,
+    DistributedSampler,
+    RandomSampler,
+    Sampler,
+    SequentialSampler,
+)
 
 from pad_sim.agents.registry import LEARNED
 from pad_sim.config import to_dict
@@ -75,7 +81,8 @@ class TrainArgs:
     """Checkpoint to fine-tune from (e.g. runs/dense/last.pt), or a shipped card whose verified
     weights start it (e.g. agents/dense/v3.toml); keys that match are loaded."""
     resume: bool = False
-    """Continue from <out>/last.pt (model, optimizer, schedule, step, generators)."""
+    """Continue from <out>/last.pt (model, optimizer, schedule, step, generators, the epoch's
+    data order): the run ends where it would have without the interruption."""
     steps: int = 1000
     """Optimisation steps in total (a resumed run continues up to this count)."""
     batch_size: int = 4
@@ -198,14 +205,52 @@ def _all_mean(values: dict[str, float], d: Dist) -> dict[str, float]:
 
 
 # --- the loop --------------------------------------------------------------------------------
-def _infinite(loader: DataLoader, epoch0: int):
-    epoch = epoch0
-    while True:
-        sampler = loader.sampler
-        if isinstance(sampler, DistributedSampler):
-            sampler.set_epoch(epoch)
-        yield from loader
-        epoch += 1
+class _SkipFirst(Sampler):
+    """A sampler that drops the first ``skip`` indices of its next pass over ``inner`` (then
+    passes whole): a run resumed mid-epoch continues the epoch's order where it stopped, without
+    loading the frames it already trained on."""
+
+    def __init__(self, inner: Sampler) -> None:
+        self.inner, self.skip = inner, 0
+
+    def __iter__(self):
+        it, skip, self.skip = iter(self.inner), self.skip, 0
+        for _ in range(skip):
+            next(it, None)
+        yield from it
+
+    def __len__(self) -> int:
+        return len(self.inner)
+
+    def set_epoch(self, epoch: int) -> None:
+        if isinstance(self.inner, DistributedSampler):
+            self.inner.set_epoch(epoch)
+
+
+class _Batches:
+    """The endless batch stream of a run. At each epoch start it notes the data generator's
+    state (the sampler then draws that epoch's order from it), which the checkpoint keeps, so a
+    run resumed mid-epoch draws the same order again and skips what it already used."""
+
+    def __init__(self, loader: DataLoader, data_gen: torch.Generator, epoch0: int) -> None:
+        self.loader, self.data_gen, self.epoch = loader, data_gen, epoch0
+        self.epoch_state = data_gen.get_state()
+        self._it = None
+
+    def start_epoch(self) -> None:
+        self.epoch_state = self.data_gen.get_state()
+        self.loader.sampler.set_epoch(self.epoch)
+        self._it = iter(self.loader)
+        self.epoch += 1
+
+    def __next__(self):
+        if self._it is None:
+            self.start_epoch()
+        try:
+            return next(self._it)
+        except StopIteration:
+            self.start_epoch()
+            return next(self._it)
 
 
 def check_finite(step: int, loss: torch.Tensor, parts: dict[str, torch.Tensor], d: Dist) -> None:
@@ -221,8 +266,16 @@ def check_finite(step: int, loss: torch.Tensor, parts: dict[str, torch.Tensor], 
         raise NonFiniteLossError(f"non-finite loss at step {step}: {where}")
 
 
-def _rng_state(gen: torch.Generator) -> dict[str, torch.Tensor]:
-    return {"data": gen.get_state(), "torch": torch.get_rng_state()}
+def _rng_state(gen: torch.Generator, epoch_state: torch.Tensor,
+               model: torch.nn.Module) -> dict[str, torch.Tensor]:
+    """The generators a resume needs: the data generator now and at the current epoch's start
+    (its order is drawn from that), torch's global one, and the model's own for the attention
+    noise (SA-NMP's ``generator``), when it has one."""
+    state = {"data": gen.get_state(), "data_epoch": epoch_state, "torch": torch.get_rng_state()}
+    noise = getattr(model, "generator", None)
+    if isinstance(noise, torch.Generator):
+        state["attention"] = noise.get_state()
+    return state
 
 
 def diagnose(task: Task, frames: DiagnosticFrames | None) -> dict[str, float]:
@@ -294,6 +347,8 @@ class _Run:
     resumed: dict[str, Any] | None = None
     diag: DiagnosticFrames | None = None
     """Rank 0's fixed validation frames of the cost-volume diagnostics."""
+    batches: Any = None
+    """The training batch stream (:class:`_Batches`)."""
 
     @property
     def model(self) -> torch.nn.Module:
@@ -319,6 +374,7 @@ def train(args: TrainArgs) -> dict[str, Any]:
     params = [p for p in run.model.parameters() if p.requires_grad]
     optimizer, scheduler, data_gen = _optimizer(run, params)
     train_ds, train_loader, val_ds, val_loader = _loaders(run, data_gen)
+    _start_batches(run, train_loader, data_gen)
     if d.main and run.val_logs and args.diag_frames:
         spread = FrameDataset(run.val_logs, num_negatives=1, seed=args.seed, with_negatives=False,
                               max_frames=args.diag_frames)  # evenly over every validation log
@@ -343,7 +399,8 @@ def train(args: TrainArgs) -> dict[str, Any]:
                 run.ckpt_path, agent=args.agent, step=step, model_state=run.model.state_dict(),
                 model_config=run.task.model_config_dict, train_config=to_dict(args),
                 optimizer_state=optimizer.state_dict(), scheduler_state=scheduler.state_dict(),
-                rng=_rng_state(data_gen), metrics=metrics,
+                rng=_rng_state(data_gen, run.batches.epoch_state, run.model),
+                metrics=metrics,
             )
 
     t_start = time.perf_counter()
@@ -424,11 +481,30 @@ def _optimizer(run: _Run, params: list[torch.nn.Parameter]):
         if run.resumed.get("scheduler"):
             scheduler.load_state_dict(run.resumed["scheduler"])
         rng = run.resumed.get("rng", {})
-        if "data" in rng:
+        if "data_epoch" in rng:  # the epoch's order is drawn again, then its used part skipped
+            data_gen.set_state(rng["data_epoch"])
+        elif "data" in rng:  # a checkpoint from before data_epoch: a new order from here
             data_gen.set_state(rng["data"])
-        if "torch" in rng:
-            torch.set_rng_state(rng["torch"])
     return optimizer, scheduler, data_gen
+
+
+def _start_batches(run: _Run, train_loader: DataLoader, data_gen: torch.Generator) -> None:
+    """``run.batches``, from the epoch ``run.start_step`` is in. A resumed run draws that
+    epoch's order again (the data generator is at its start, :func:`_optimizer`), skips the
+    batches it already trained on, and only then takes torch's generator back, because opening
+    the loader draws from it."""
+    run.batches = _Batches(train_loader, data_gen, run.start_step // len(train_loader))
+    if run.resumed is None:
+        return
+    rng = run.resumed.get("rng", {})
+    if "data_epoch" in rng:
+        train_loader.sampler.skip = (run.start_step % len(train_loader)) * run.args.batch_size
+    run.batches.start_epoch()
+    if "torch" in rng:
+        torch.set_rng_state(rng["torch"])
+    noise = getattr(run.model, "generator", None)
+    if "attention" in rng and isinstance(noise, torch.Generator):
+        noise.set_state(rng["attention"])
 
 
 def _loaders(run: _Run, data_gen: torch.Generator):
@@ -446,6 +522,7 @@ def _loaders(run: _Run, data_gen: torch.Generator):
                                      shuffle=True, seed=args.seed, drop_last=True)
     else:
         sampler = RandomSampler(train_ds, generator=data_gen)
+    sampler = _SkipFirst(sampler)
     loader_kwargs: dict[str, Any] = dict(
         batch_size=args.batch_size, collate_fn=collate, num_workers=args.workers,
         persistent_workers=args.workers > 0,
@@ -532,8 +609,7 @@ def _optimise(run: _Run, ddp_model: torch.nn.Module, params, optimizer, schedule
             metrics.update(diagnose(task, run.diag))
         return metrics
 
-    # epochs consumed so far, so a resumed run continues the same data order
-    batches = _infinite(train_loader, run.start_step // len(train_loader))
+    batches = run.batches
     last: dict[str, float] = {}
     running: dict[str, float] = {}
     n_running = 0

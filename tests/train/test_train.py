@@ -371,3 +371,48 @@ def test_train_step_speed_benchmark_runs(tiny_logs):
     lines = p.stdout.strip().splitlines()
     assert any(line.startswith("fp32 step") for line in lines), p.stdout
     assert lines[-1].startswith("bf16_over_fp32: ") and float(lines[-1].split()[-1]) > 0
+
+
+def _weights(path):
+    return load_checkpoint(path)["model"]
+
+
+def test_same_seed_same_run_and_a_resumed_run_is_the_uninterrupted_one(tiny_logs, tmp_path,
+                                                                      monkeypatch):
+    """Training is a function of its arguments on one machine: the same seed gives the same
+    weights and losses, another seed other weights, and a run killed after its step-2
+    checkpoint and resumed ends where the uninterrupted run does (the recipe runner resumes
+    interrupted stages)."""
+    import pad_sim.train.loop as loop
+
+    kw = dict(agent="sa-nmp", steps=4, attention_noise_end=0.0)
+    train(_args(tiny_logs, tmp_path / "a", **kw))
+    train(_args(tiny_logs, tmp_path / "b", **kw))
+    train(_args(tiny_logs, tmp_path / "c", seed=1, **kw))
+
+    class Killed(Exception):
+        pass
+
+    real = loop.save_checkpoint
+
+    def save_then_die(path, **state):
+        real(path, **state)
+        if state["step"] == 2:
+            raise Killed
+
+    monkeypatch.setattr(loop, "save_checkpoint", save_then_die)
+    with pytest.raises(Killed):
+        train(_args(tiny_logs, tmp_path / "d", **kw))
+    monkeypatch.setattr(loop, "save_checkpoint", real)
+    assert load_checkpoint(tmp_path / "d" / "last.pt")["step"] == 2
+    train(_args(tiny_logs, tmp_path / "d", resume=True, **kw))
+    a, b, c, d = (_weights(tmp_path / x / "last.pt") for x in "abcd")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not all(torch.equal(a[k], c[k]) for k in a)
+    assert all(torch.equal(a[k], d[k]) for k in a), [k for k in a if not torch.equal(a[k], d[k])]
+
+    def losses(x):
+        rows = [json.loads(r) for r in (tmp_path / x / "train.jsonl").read_text().splitlines()]
+        return [(r["step"], r["train_loss"]) for r in rows if "train_loss" in r]
+
+    assert losses("a") == losses("b") and losses("a") != losses("c")
