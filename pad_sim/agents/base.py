@@ -91,20 +91,30 @@ def resolve_agent(spec: str) -> tuple[str, dict[str, Any]]:
         if AGENT_FACTORIES[base] != LEARNED_FACTORY or set(terms) & set(_BOUND[base]):
             raise ValueError(f"agent {spec!r}: only learned agents have a cost to add forecasts "
                              f"or the map to, and {base!r} is not one (or has them already)")
-        from pad_sim.agents.forecast_cost import ForecastCost
-        from pad_sim.agents.map_cost import MapCost
-        from pad_sim.agents.registry import FORECAST_VARIANT, MAP_VARIANT
-
         name = base
-        if "forecast_cost" in terms:
-            f = terms["forecast_cost"]
-            kwargs["forecast_cost"] = ForecastCost(**f) if f else FORECAST_VARIANT
-        if "map_cost" in terms:
-            f = terms["map_cost"]
-            kwargs["map_cost"] = MapCost(**f) if f else MAP_VARIANT
+        kwargs.update(planner_additions(terms))
     if name not in AGENT_FACTORIES:
         raise UnknownAgentError(f"unknown agent {name!r}; valid agents: {agent_names()}")
     return name, kwargs
+
+
+def planner_additions(terms: dict[str, dict[str, float]]) -> dict[str, Any]:
+    """The ``forecast_cost`` / ``map_cost`` objects of parsed variant terms
+    (:func:`pad_sim.agents.versions.planner_variant`): the fields given, or the default
+    variant's (:data:`pad_sim.agents.registry.FORECAST_VARIANT`, ``MAP_VARIANT``) for a term
+    spelled without numbers."""
+    from pad_sim.agents.forecast_cost import ForecastCost
+    from pad_sim.agents.map_cost import MapCost
+    from pad_sim.agents.registry import FORECAST_VARIANT, MAP_VARIANT
+
+    out: dict[str, Any] = {}
+    if "forecast_cost" in terms:
+        f = terms["forecast_cost"]
+        out["forecast_cost"] = ForecastCost(**f) if f else FORECAST_VARIANT
+    if "map_cost" in terms:
+        f = terms["map_cost"]
+        out["map_cost"] = MapCost(**f) if f else MAP_VARIANT
+    return out
 
 
 def make_agent(name: str, /, **kwargs: Any) -> Agent:

@@ -21,7 +21,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -187,6 +187,11 @@ class ExportArgs:
     forecast_cost_weight: float = 0.0
     """Plan with the model's own forecasts added to its cost at this weight: the card's
     ``[forecast_cost]`` (pad_sim.agents.forecast_cost, a deviation). 0: none, the paper's."""
+    planner: str = ""
+    """Instead: the planner additions as an agent name spells them after its own, e.g.
+    '+forecast10g0.75+map10m0.5' (pad_sim.agents.versions.planner_variant): the card's
+    ``[forecast_cost]`` and / or ``[map_cost]`` (deviations), so the version plans that way by
+    default. Empty: the paper's planner."""
 
     def __post_init__(self) -> None:
         if not self.name or "/" in self.name:
@@ -194,8 +199,30 @@ class ExportArgs:
         from pad_sim.agents.forecast_cost import ForecastCost
 
         ForecastCost(weight=self.forecast_cost_weight)  # a clear error for a bad weight
+        if self.planner:
+            if self.forecast_cost_weight > 0:
+                raise ValueError("ExportArgs: give planner or forecast_cost_weight, not both")
+            planner_terms(self.name, self.planner)  # a clear error for a bad spelling
         if self.evaluate_frames < 0:
             raise ValueError(f"ExportArgs.evaluate_frames must be >= 0, got {self.evaluate_frames}")
+
+
+def planner_terms(name: str, planner: str) -> dict[str, dict[str, float]]:
+    """The card tables (``forecast_cost`` / ``map_cost``: every field) of the planner
+    additions ``planner`` spells after ``name`` (``'+forecast10g0.75+map10m0.5'``; ``''``:
+    none). A spelling that is not a variant of ``name`` is a ``ValueError`` naming it."""
+    if not planner:
+        return {}
+    from pad_sim.agents.base import planner_additions
+    from pad_sim.agents.registry import LEARNED
+    from pad_sim.agents.versions import planner_variant
+
+    variant = planner_variant(name + planner)
+    if name not in LEARNED or variant is None or variant[0] != name:
+        raise ValueError(f"planner {planner!r}: not a planner variant of {name!r}; spell it as "
+                         "an agent name does after the agent's, e.g. '+forecast10g0.75+map10m0.5'")
+    terms = planner_additions(variant[1])
+    return {k: asdict(v) for k, v in terms.items()}
 
 
 def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
@@ -254,6 +281,7 @@ def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
     }
     if args.forecast_cost_weight > 0:
         card["forecast_cost"] = {"weight": float(args.forecast_cost_weight)}
+    card.update(planner_terms(args.name, args.planner))
     if extra:
         card.update(extra)
     header = (f"# Agent card for {args.name!r} v{version}, written by pad_sim.train.export from "

@@ -267,6 +267,24 @@ def test_export_writes_weights_and_a_verifiable_card(tiny_logs, tmp_path):
     assert load_card(card_path).forecast_cost == ForecastCost(weight=10.0)
     with pytest.raises(ValueError, match="weight"):
         ExportArgs(checkpoint="x.pt", name="road-mask", forecast_cost_weight=-1.0)
+    # --planner: the card plans with the variant an agent name spells (v3 of the same weights)
+    from pad_sim.agents.map_cost import MapCost
+
+    export(args=ExportArgs(
+        checkpoint=str(run / "last.pt"), name="road-mask", out_dir=str(tmp_path / "agents"),
+        data_command="python -m pad_sim.envs.record ...", train_command="python -m pad_sim.train",
+        planner="+forecast10g0.75+map10m0.5"))
+    v3 = load_card(tmp_path / "agents" / "road-mask" / "v3.toml")
+    assert v3.forecast_cost == ForecastCost(weight=10.0, growth_mps=0.75)
+    assert v3.map_cost == MapCost(weight=10.0, margin_m=0.5)
+    assert load_card(tmp_path / "agents" / "road-mask" / "v2.toml").map_cost == MapCost()
+    for bad, says in (({"planner": "+fly"}, "not a planner variant of 'road-mask'"),
+                      ({"planner": "+map", "forecast_cost_weight": 3.0}, "not both")):
+        with pytest.raises(ValueError, match=says):
+            ExportArgs(checkpoint="x.pt", name="road-mask", **bad)
+    assert parse(ExportArgs, ["--checkpoint", "x.pt", "--name", "dense", "--planner",
+                              "+forecast"]).planner == "+forecast"
+    card_path = tmp_path / "agents" / "road-mask" / "v2.toml"  # its weights are v2's
     model = load_weights(load_card(card_path), card_path)
     assert model.config.mask == "road"
     weights.write_bytes(weights.read_bytes()[:-10])
