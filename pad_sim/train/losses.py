@@ -103,6 +103,12 @@ class LossConfig:
     """Ego box used for violations (highway-env's vehicle: 5 m x 2 m)."""
     ego_width_m: float = 2.0
     smooth_l1_beta: float = 1.0
+    lambda_actor_cost: float = 0.0
+    """Weight of the actor-cost term (:func:`actor_cost_loss`; a deviation from the paper, whose
+    cost volume learns from the planning loss alone; 0: off): the cost at the actors' future
+    boxes should stand ``actor_cost_margin`` road-cost SDs above the road's mean."""
+    actor_cost_margin: float = 1.5
+    """In road-cost SDs of the same slice (1.28 is the 90th percentile of a normal road)."""
     weight_decay: float = 1e-4
     """For the optimizer (NOT added by :func:`total_loss`)."""
 
@@ -121,6 +127,8 @@ class LossConfig:
             "weight_decay",
             "hard_negative_share",
             "near_actor_share",
+            "lambda_actor_cost",
+            "actor_cost_margin",
         ):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and np.isfinite(v) and v >= 0):
@@ -543,6 +551,31 @@ def attention_loss(outputs: Mapping[str, Any]) -> torch.Tensor | None:
     return outputs["mask"].float().mean()
 
 
+def actor_cost_loss(cost_volume: torch.Tensor, actor_cells: torch.Tensor,
+                    road_cells: torch.Tensor, margin: float) -> torch.Tensor:
+    """Mean over the actors' cells of ``relu(margin - z)``, ``z`` the cell's cost in SDs above
+    the mean of the same slice's road cells (road and not an actor's; the mean and SD are held
+    fixed, so only the actors' cells are pushed, up). ``cost_volume`` ``(B, T, H, W)``,
+    ``actor_cells`` bool ``(B, T, H, W)`` (:func:`pad_sim.cost_diagnostics.box_cells`),
+    ``road_cells`` bool ``(B, H, W)``. 0 (with a gradient path) without actor cells."""
+    cost = cost_volume.float()
+    actors = actor_cells.bool()
+    if actors.shape != cost.shape or road_cells.shape != (cost.shape[0], *cost.shape[2:]):
+        raise ValueError(f"actor_cost_loss: actor cells {tuple(actors.shape)} and road cells "
+                         f"{tuple(road_cells.shape)} do not fit the cost volume "
+                         f"{tuple(cost.shape)}")
+    road = road_cells.bool()[:, None] & ~actors
+    with torch.no_grad():
+        n = road.sum((2, 3)).clamp(min=1)
+        mean = (cost * road).sum((2, 3)) / n
+        var = (((cost - mean[..., None, None]) ** 2) * road).sum((2, 3)) / n
+        sd = var.sqrt().clamp(min=1e-6)
+    z = (cost - mean[..., None, None]) / sd[..., None, None]
+    hinge = torch.relu(margin - z) * actors
+    count = actors.sum()
+    return hinge.sum() / count.clamp(min=1)
+
+
 def total_loss(
     outputs: Mapping[str, Any],
     batch: Mapping[str, torch.Tensor],
@@ -581,6 +614,14 @@ def total_loss(
         loss = loss + config.lambda_attention * l_att
     mask = outputs.get("mask")
     zero = torch.zeros((), device=loss.device)
+    l_actor = zero
+    if config.lambda_actor_cost > 0:
+        if "actor_cells" not in batch or "road_cells" not in batch:
+            raise ValueError("total_loss: lambda_actor_cost > 0 needs the batch's actor_cells "
+                             "and road_cells (the task's targets add them)")
+        l_actor = actor_cost_loss(outputs["cost_volume"], batch["actor_cells"],
+                                  batch["road_cells"], config.actor_cost_margin)
+        loss = loss + config.lambda_actor_cost * l_actor
     parts = {
         "plan": l_plan.detach(),
         "cls": l_cls.detach(),
@@ -588,4 +629,6 @@ def total_loss(
         "attention": (l_att.detach() if l_att is not None else zero),
         "sparsity": (1.0 - mask.detach().float().mean()) if mask is not None else zero,
     }
+    if config.lambda_actor_cost > 0:
+        parts["actor_cost"] = l_actor.detach()
     return loss, parts

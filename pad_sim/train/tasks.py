@@ -42,6 +42,7 @@ import torch
 from torch import nn
 
 from pad_sim.config import from_mapping, merge, to_dict
+from pad_sim.conventions import PLAN_STEPS
 
 
 def parse_overrides(items: tuple[str, ...]) -> dict[str, Any]:
@@ -198,7 +199,7 @@ class Task:
     @property
     def targets(self) -> Any:
         """Picklable per-frame target function ``(labels, obs, info) -> {name: array}``."""
-        return _DetTargets(self.model_config)
+        return _DetTargets(self.model_config, self.loss_config.lambda_actor_cost > 0)
 
     def before_step(self, step: int, steps: int) -> dict[str, float]:
         """Called before optimisation step ``step`` (0-based) of ``steps``; returns values to log
@@ -363,14 +364,22 @@ def build_task(args: Any, spec: Any) -> Task:
 class _DetTargets:
     """Picklable per-frame target function: detection / forecasting targets from the labels."""
 
-    def __init__(self, config: Any) -> None:
-        self.config = config
+    def __init__(self, config: Any, actor_cells: bool = False) -> None:
+        self.config, self.actor_cells = config, actor_cells
 
     def __call__(self, labels: dict[str, Any], obs: np.ndarray, info: dict[str, Any]
                  ) -> dict[str, np.ndarray]:
         from pad_sim.train import losses
 
-        return losses.frame_detection_targets(labels, self.config)
+        out = losses.frame_detection_targets(labels, self.config)
+        if self.actor_cells:  # for lambda_actor_cost: the actors' future cells and the road
+            from pad_sim.cost_diagnostics import box_cells
+
+            boxes = np.asarray(labels["actor_future_boxes"], dtype=np.float64)
+            out["actor_cells"] = box_cells(boxes.reshape(-1, PLAN_STEPS, 5), self.config.grid)
+            drivable = list(info["channel_names"]).index("drivable")
+            out["road_cells"] = np.asarray(obs[drivable]) > 0.5
+        return out
 
 
 class _SegTargets:
