@@ -109,6 +109,10 @@ class LossConfig:
     boxes should stand ``actor_cost_margin`` road-cost SDs above the road's mean."""
     actor_cost_margin: float = 1.5
     """In road-cost SDs of the same slice (1.28 is the 90th percentile of a normal road)."""
+    lambda_offroad_cost: float = 0.0
+    """Weight of the same term over the off-road cells (the raster's ``drivable`` < 0.5; a
+    deviation, 0: off), at the same margin: with the actors' term alone they fall below the
+    road."""
     weight_decay: float = 1e-4
     """For the optimizer (NOT added by :func:`total_loss`)."""
 
@@ -129,6 +133,7 @@ class LossConfig:
             "near_actor_share",
             "lambda_actor_cost",
             "actor_cost_margin",
+            "lambda_offroad_cost",
         ):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and np.isfinite(v) and v >= 0):
@@ -614,14 +619,19 @@ def total_loss(
         loss = loss + config.lambda_attention * l_att
     mask = outputs.get("mask")
     zero = torch.zeros((), device=loss.device)
-    l_actor = zero
-    if config.lambda_actor_cost > 0:
+    l_actor = l_offroad = zero
+    if config.lambda_actor_cost > 0 or config.lambda_offroad_cost > 0:
         if "actor_cells" not in batch or "road_cells" not in batch:
-            raise ValueError("total_loss: lambda_actor_cost > 0 needs the batch's actor_cells "
-                             "and road_cells (the task's targets add them)")
-        l_actor = actor_cost_loss(outputs["cost_volume"], batch["actor_cells"],
-                                  batch["road_cells"], config.actor_cost_margin)
-        loss = loss + config.lambda_actor_cost * l_actor
+            raise ValueError("total_loss: lambda_actor_cost / lambda_offroad_cost > 0 needs the "
+                             "batch's actor_cells and road_cells (the task's targets add them)")
+        cv, road = outputs["cost_volume"], batch["road_cells"].bool()
+        if config.lambda_actor_cost > 0:
+            l_actor = actor_cost_loss(cv, batch["actor_cells"], road, config.actor_cost_margin)
+            loss = loss + config.lambda_actor_cost * l_actor
+        if config.lambda_offroad_cost > 0:  # off the road, against the same road statistics
+            off = (~road)[:, None].expand(cv.shape).clone() & ~batch["actor_cells"].bool()
+            l_offroad = actor_cost_loss(cv, off, road, config.actor_cost_margin)
+            loss = loss + config.lambda_offroad_cost * l_offroad
     parts = {
         "plan": l_plan.detach(),
         "cls": l_cls.detach(),
@@ -631,4 +641,6 @@ def total_loss(
     }
     if config.lambda_actor_cost > 0:
         parts["actor_cost"] = l_actor.detach()
+    if config.lambda_offroad_cost > 0:
+        parts["offroad_cost"] = l_offroad.detach()
     return loss, parts

@@ -199,7 +199,9 @@ class Task:
     @property
     def targets(self) -> Any:
         """Picklable per-frame target function ``(labels, obs, info) -> {name: array}``."""
-        return _DetTargets(self.model_config, self.loss_config.lambda_actor_cost > 0)
+        lc = self.loss_config
+        return _DetTargets(self.model_config,
+                           lc.lambda_actor_cost > 0 or lc.lambda_offroad_cost > 0)
 
     def before_step(self, step: int, steps: int) -> dict[str, float]:
         """Called before optimisation step ``step`` (0-based) of ``steps``; returns values to log

@@ -50,11 +50,15 @@ def test_the_weight_is_checked_and_the_task_adds_the_targets(tiny_logs, tmp_path
         LossConfig(lambda_actor_cost=-1.0)
     args = TrainArgs(agent="dense", logs=str(tiny_logs), out=str(tmp_path / "run"), steps=2,
                      batch_size=2, workers=0, val_batches=1, log_every=1, progress=False,
-                     model=TINY_MODEL, loss=(*TINY_LOSS, "lambda_actor_cost=1.0"),
+                     model=TINY_MODEL, loss=(*TINY_LOSS, "lambda_actor_cost=1.0",
+                                             "lambda_offroad_cost=0.5"),
                      checkpoint_every=1)
     train(args)
     import json
 
     rows = [json.loads(x) for x in (tmp_path / "run" / "train.jsonl").read_text().splitlines()]
-    assert all(r["train_actor_cost"] >= 0 for r in rows if "train_actor_cost" in r)
-    assert any("train_actor_cost" in r for r in rows)
+    for part in ("train_actor_cost", "train_offroad_cost"):
+        assert any(part in r for r in rows), part
+        assert all(r[part] >= 0 for r in rows if part in r)
+    with pytest.raises(ValueError, match="lambda_offroad_cost"):
+        LossConfig(lambda_offroad_cost=float("nan"))
