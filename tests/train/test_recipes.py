@@ -244,7 +244,11 @@ def test_the_reruns_are_the_candidates_from_the_dense_card():
     base = recipe.resolve(recipe.stages["dense-12k"])
     for name, extra in (("dense-ft-reg05", []), ("dense-ft-reg20", ["--loss", "lambda_reg=2.0"]),
                         ("dense-ft-ac03", ["--loss", "lambda_actor_cost=0.3"]),
-                        ("dense-ft-ac10", ["--loss", "lambda_actor_cost=1.0"])):
+                        ("dense-ft-ac10", ["--loss", "lambda_actor_cost=1.0"]),
+                        ("dense-ft-ac10-off03", ["--loss", "lambda_actor_cost=1.0", "--loss",
+                                                 "lambda_offroad_cost=0.3"]),
+                        ("dense-ft-ac10-off10", ["--loss", "lambda_actor_cost=1.0", "--loss",
+                                                 "lambda_offroad_cost=1.0"])):
         expect = list(base)
         expect[expect.index("--out") + 1] = f"runs/agents-v3/{name}"
         expect[expect.index("--init") + 1] = "agents/dense/v3.toml"
