@@ -248,7 +248,11 @@ def test_the_reruns_are_the_candidates_from_the_dense_card():
                         ("dense-ft-ac10-off03", ["--loss", "lambda_actor_cost=1.0", "--loss",
                                                  "lambda_offroad_cost=0.3"]),
                         ("dense-ft-ac10-off10", ["--loss", "lambda_actor_cost=1.0", "--loss",
-                                                 "lambda_offroad_cost=1.0"])):
+                                                 "lambda_offroad_cost=1.0"]),
+                        ("dense-ft-ac10-off30", ["--loss", "lambda_actor_cost=1.0", "--loss",
+                                                 "lambda_offroad_cost=3.0"]),
+                        ("dense-ft-ac10-off100", ["--loss", "lambda_actor_cost=1.0", "--loss",
+                                                  "lambda_offroad_cost=10.0"])):
         expect = list(base)
         expect[expect.index("--out") + 1] = f"runs/agents-v3/{name}"
         expect[expect.index("--init") + 1] = "agents/dense/v3.toml"
