@@ -79,9 +79,9 @@ def match_actors(boxes: np.ndarray, actors_now: np.ndarray, actors_future: np.nd
             if d[k] < MATCH_M:
                 detected = 1.0
                 if np.isfinite(future[-1]).all():
-                    error = float(np.hypot(*(boxes[k, -1, :2] - future[-1, :2])))
-                    along, cross = track_components(boxes[k, -1, :2] - future[-1, :2],
-                                                    future[-1, 2])
+                    miss = boxes[k, -1, :2] - future[-1, :2]
+                    error = float(np.hypot(*miss))
+                    along, cross = track_components(miss, future[-1, 2])
                     cv = constant_velocity_point(boxes[k], CV_FROM_STEP)
                     cv_error = float(np.hypot(*(cv - future[-1, :2])))
         rows.append({"distance_m": dist, "detected": detected, "error_3s_m": error,
