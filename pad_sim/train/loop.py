@@ -467,8 +467,9 @@ def _load_start_weights(run: _Run) -> None:
 
 
 def _optimizer(run: _Run, params: list[torch.nn.Parameter]):
-    """Adam with L2 weight decay, the step schedule and the data-order generator (restored from
-    the resumed checkpoint, if any)."""
+    """Adam with L2 weight decay and the step schedule (both restored from the resumed
+    checkpoint, if any), and the data-order generator (a resume restores it in
+    :func:`_start_batches`, with the others)."""
     args = run.args
     optimizer = torch.optim.Adam(params, lr=args.lr,
                                  weight_decay=run.task.loss_config.weight_decay)
@@ -480,25 +481,23 @@ def _optimizer(run: _Run, params: list[torch.nn.Parameter]):
             optimizer.load_state_dict(run.resumed["optimizer"])
         if run.resumed.get("scheduler"):
             scheduler.load_state_dict(run.resumed["scheduler"])
-        rng = run.resumed.get("rng", {})
-        if "data_epoch" in rng:  # the epoch's order is drawn again, then its used part skipped
-            data_gen.set_state(rng["data_epoch"])
-        elif "data" in rng:  # a checkpoint from before data_epoch: a new order from here
-            data_gen.set_state(rng["data"])
     return optimizer, scheduler, data_gen
 
 
 def _start_batches(run: _Run, train_loader: DataLoader, data_gen: torch.Generator) -> None:
-    """``run.batches``, from the epoch ``run.start_step`` is in. A resumed run draws that
-    epoch's order again (the data generator is at its start, :func:`_optimizer`), skips the
-    batches it already trained on, and only then takes torch's generator back, because opening
-    the loader draws from it."""
+    """``run.batches``, from the epoch ``run.start_step`` is in, and a resumed run's generators.
+    It draws that epoch's order again from the data generator's state at the epoch's start,
+    skips the batches it already trained on, and only then takes torch's generator back,
+    because opening the loader draws from it."""
+    rng = run.resumed.get("rng", {}) if run.resumed is not None else {}
+    if "data_epoch" in rng:
+        data_gen.set_state(rng["data_epoch"])
+        train_loader.sampler.skip = (run.start_step % len(train_loader)) * run.args.batch_size
+    elif "data" in rng:  # a checkpoint from before data_epoch: a new order from here
+        data_gen.set_state(rng["data"])
     run.batches = _Batches(train_loader, data_gen, run.start_step // len(train_loader))
     if run.resumed is None:
         return
-    rng = run.resumed.get("rng", {})
-    if "data_epoch" in rng:
-        train_loader.sampler.skip = (run.start_step % len(train_loader)) * run.args.batch_size
     run.batches.start_epoch()
     if "torch" in rng:
         torch.set_rng_state(rng["torch"])
