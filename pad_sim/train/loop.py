@@ -111,7 +111,8 @@ class TrainArgs:
     at step 0 to this value at 3/4 of the steps and stays there (0 = the last quarter trains on
     exactly the thresholded mask used at inference; 1.0 = no annealing)."""
     seg_checkpoint: str | None = None
-    """vehicle-mask only: the trained vehicle-seg checkpoint whose output is the static mask."""
+    """vehicle-mask only: the trained vehicle-seg checkpoint whose output is the static mask
+    (not needed when ``--init`` is a vehicle-mask card: its segmentation net is in the card)."""
     max_train_frames: int = 0
     """Use at most this many training frames (0 = all); for smoke tests."""
     val_batches: int = 8
@@ -163,8 +164,10 @@ class TrainArgs:
             if getattr(self, name) not in ("auto", "on", "off"):
                 raise ValueError(f"TrainArgs.{name} must be auto, on or off, got "
                                  f"{getattr(self, name)!r}")
-        if LEARNED[self.agent].needs_seg_checkpoint and not self.seg_checkpoint:
-            raise ValueError(f"TrainArgs.seg_checkpoint is required for agent {self.agent}")
+        if LEARNED[self.agent].needs_seg_checkpoint and not (
+                self.seg_checkpoint or str(self.init or "").endswith(".toml")):
+            raise ValueError(f"TrainArgs.seg_checkpoint is required for agent {self.agent} "
+                             "(or --init a card of it, which holds its segmentation net)")
 
 
 # --- distributed helpers ---------------------------------------------------------------------
@@ -461,6 +464,10 @@ def _load_start_weights(run: _Run) -> None:
     if args.init:  # a first start with --resume takes its --init too, on every rank
         init = load_init(args.init)
         missing = restore_model(run.model, init["model"], args.init, strict=False)
+        frozen_seg = [k for k in missing if k.startswith("vehicle_net.")]
+        if LEARNED[args.agent].needs_seg_checkpoint and not args.seg_checkpoint and frozen_seg:
+            raise CheckpointError(f"{args.init}: holds no segmentation net for {args.agent} "
+                                  f"(missing {frozen_seg[0]}, ...); pass --seg-checkpoint")
         if d.main:
             print(f"[train] initialised from {args.init} (step {init['step']}, agent "
                   f"{init['agent']}); newly initialised: {len(missing)} tensors", file=sys.stderr)

@@ -353,9 +353,10 @@ def build_task(args: Any, spec: Any) -> Task:
         seg = VehicleSegNet(in_channels=mcfg.lidar_channels, width=mcfg.vehicle_seg_width)
         return SegmentationTask(model=seg, **common)
     model = SANMP(config=mcfg)
-    if entry.needs_seg_checkpoint:
-        seg_ckpt = load_checkpoint(args.seg_checkpoint, agent="vehicle-seg")
-        restore_model(model.vehicle_net, seg_ckpt["model"], args.seg_checkpoint)
+    if entry.needs_seg_checkpoint:  # frozen; without a checkpoint, the --init card holds it
+        if args.seg_checkpoint:
+            seg_ckpt = load_checkpoint(args.seg_checkpoint, agent="vehicle-seg")
+            restore_model(model.vehicle_net, seg_ckpt["model"], args.seg_checkpoint)
         model.vehicle_net.requires_grad_(False)
     if cls is AttentionTask:
         model.generator = torch.Generator().manual_seed(int(args.seed))

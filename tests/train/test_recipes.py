@@ -17,6 +17,9 @@ from pad_sim.agents.registry import SHIPPED_LEARNED
 from pad_sim.config import REPO_ROOT
 from pad_sim.train.recipes import RecipeError, StageFailed, load_recipe, main, run
 
+V3 = REPO_ROOT / "pad_sim" / "train" / "recipes_v3.toml"
+"""The frozen chain of the v3 cards, with the ablations measured on them."""
+
 PY = "python"
 
 
@@ -204,7 +207,7 @@ def test_named_targets_need_their_group_and_unknown_names_are_refused(tmp_path):
 def test_no_shipped_agent_needs_an_ablation_stage():
     """The `ablation` group (the measured runs the chain did not keep) is outside every export's
     dependencies, so `train` and `export` never run it; v3 sa-nmp is the detached run."""
-    recipe = load_recipe()
+    recipe = load_recipe(V3)
     ablation = {n for n, st in recipe.stages.items() if st.group == "ablation"}
     assert {"sa-nmp-l40", "sa-nmp-l20", "sa-nmp-l10", "sa-nmp-detach-l20"} <= ablation
     for agent, export in recipe.targets["export"].items():
@@ -224,7 +227,7 @@ def test_the_reruns_are_the_candidates_from_the_dense_card():
     folder, the --init (the shipped dense v3 card, dense-12k's weights) and the seed, and their
     chains begin with the chain that card records; the dense fine-tunes are dense-12k's stage
     from the same card."""
-    recipe = load_recipe()
+    recipe = load_recipe(V3)
     dense = tomllib.loads((REPO_ROOT / "agents" / "dense" / "v3.toml").read_text())
     for original, runs in (("sa-nmp-detach", ("sa-nmp-detach-rerun", "sa-nmp-detach-seed1")),
                            ("sa-nmp-detach-l20", ("sa-nmp-detach-l20-rerun",
@@ -282,7 +285,36 @@ def test_chain_puts_an_init_cards_recorded_chain_first(tmp_path):
         recipe.chain("b")
 
 
-RECIPES = [Path("pad_sim/train/recipes.toml"), Path("pad_sim/train/recipes_v2.toml")]
+def _overrides(cmd: list[str]) -> set[tuple[str, str]]:
+    """The (flag, value) pairs of a training command that set the model, loss and noise."""
+    return {(f, v) for f, v in zip(cmd, cmd[1:])
+            if f in ("--model", "--loss", "--attention-noise-end")}
+
+
+def test_v4_fine_tunes_each_v3_agent_from_its_card_with_the_cost_terms():
+    """Each v4 stage is its agent's last v3 stage (same model, loss and noise settings; the
+    proximity radius as the v3 card has it) started from the v3 card, for 1,500 steps, plus the
+    two hinge terms; its chain is the v3 card's chain followed by it."""
+    v3, v4 = load_recipe(V3), load_recipe()
+    terms = {("--loss", "lambda_actor_cost=1.0"), ("--loss", "lambda_offroad_cost=3.0")}
+    for agent in SHIPPED_LEARNED:
+        card_path = REPO_ROOT / "agents" / agent / "v3.toml"
+        card = tomllib.loads(card_path.read_text())
+        reads = {"proximity-radius": repr(card["model"]["proximity_radius_m"])}
+        old = v3.resolve(v3.stages[v3.targets["train"][agent]], reads=reads)
+        stage = v4.stages[v4.targets["train"][agent]]
+        new = v4.resolve(stage)
+        assert new[new.index("--agent") + 1] == agent
+        assert new[new.index("--init") + 1] == f"agents/{agent}/v3.toml"
+        assert new[new.index("--steps") + 1] == "1500"
+        assert _overrides(new) == _overrides(old) | terms, agent
+        assert "--seg-checkpoint" not in new  # vehicle-mask: the card holds its segmentation net
+        head, _, last = v4.chain(stage.name).rpartition(" && ")
+        assert head == card["training"]["train_command"] and last == " ".join(new), agent
+
+
+RECIPES = [Path("pad_sim/train/recipes.toml"), Path("pad_sim/train/recipes_v3.toml"),
+           Path("pad_sim/train/recipes_v2.toml")]
 
 
 @pytest.mark.parametrize("recipe_path", RECIPES, ids=lambda p: p.name)
@@ -362,8 +394,11 @@ def test_train_agents_script_is_a_thin_wrapper(tmp_path):
         assert p.returncode == 2 and says in p.stderr, (args, p.returncode, p.stderr)
     p = subprocess.run(["bash", str(script), "list"], capture_output=True, text=True, env=env,
                        timeout=60)
-    assert p.returncode == 0 and re.search(r"train\s+sa-nmp-detach\s+todo", p.stdout), p.stdout
-    assert re.search(r"ablation\s+sa-nmp-l40\s+todo", p.stdout), p.stdout
+    assert p.returncode == 0 and re.search(r"train\s+sa-nmp-ft\s+todo", p.stdout), p.stdout
+    v3 = subprocess.run(["bash", str(script), "list"], capture_output=True, text=True, timeout=60,
+                        env=dict(env, RECIPE=str(V3)))
+    assert v3.returncode == 0 and re.search(r"train\s+sa-nmp-detach\s+todo", v3.stdout)
+    assert re.search(r"ablation\s+sa-nmp-l40\s+todo", v3.stdout), v3.stdout
     v2 = subprocess.run(["bash", str(script), "list"], capture_output=True, text=True, timeout=60,
                         env=dict(env, RECIPE=str(REPO_ROOT / "pad_sim/train/recipes_v2.toml")))
     assert v2.returncode == 0 and re.search(r"train\s+ego-sa-nmp\s+todo", v2.stdout), v2.stdout

@@ -341,6 +341,39 @@ def test_init_from_a_shipped_card_starts_from_its_verified_weights(tiny_logs, tm
         load_init(card)
 
 
+def test_a_vehicle_mask_fine_tune_from_its_card_keeps_the_cards_segmentation_net(tiny_logs,
+                                                                                   tmp_path):
+    """--init a vehicle-mask card without --seg-checkpoint: the frozen segmentation net is the
+    card's, bit for bit, after training; a card without one (dense) or a checkpoint init
+    without --seg-checkpoint is refused by name."""
+    from pad_sim.train.checkpoint import CheckpointError
+    from pad_sim.train.export import ExportArgs, export
+
+    seg, vm, ft = tmp_path / "seg", tmp_path / "vm", tmp_path / "ft"
+    train(_args(tiny_logs, seg, steps=1, agent="vehicle-seg"))
+    train(_args(tiny_logs, vm, steps=1, agent="vehicle-mask", seg_checkpoint=str(seg / "last.pt")))
+    cmd = "python -m pad_sim.train --agent vehicle-mask --out x"
+    _, card = export(args=ExportArgs(checkpoint=str(vm / "last.pt"), name="vehicle-mask",
+                                     out_dir=str(tmp_path / "agents"), data_command="record ...",
+                                     train_command=cmd))
+    train(_args(tiny_logs, ft, steps=2, agent="vehicle-mask", init=str(card)))
+    before = load_checkpoint(vm / "last.pt")["model"]
+    after = load_checkpoint(ft / "last.pt")["model"]
+    seg_keys = [k for k in before if k.startswith("vehicle_net.")]
+    assert seg_keys and all(torch.equal(before[k], after[k]) for k in seg_keys)
+    assert any(not torch.equal(before[k], after[k]) for k in before if k not in seg_keys)
+    with pytest.raises(ValueError, match="seg_checkpoint is required for agent vehicle-mask"):
+        _args(tiny_logs, ft, agent="vehicle-mask", init=str(vm / "last.pt"))
+    dense = tmp_path / "dense"
+    train(_args(tiny_logs, dense, steps=1))
+    _, dense_card = export(args=ExportArgs(checkpoint=str(dense / "last.pt"), name="dense",
+                                           out_dir=str(tmp_path / "agents"),
+                                           data_command="record ...", train_command=cmd))
+    with pytest.raises(CheckpointError, match="holds no segmentation net for vehicle-mask"):
+        train(_args(tiny_logs, tmp_path / "bad", steps=1, agent="vehicle-mask",
+                    init=str(dense_card)))
+
+
 def test_open_loop_checkpoints_script(tiny_logs, tmp_path):
     """benchmarks/open_loop_checkpoints.py on a fresh checkpoint (subprocess, tiny budget). On the
     synthetic logs every vehicle drives straight at constant speed: constant-velocity and the
