@@ -97,7 +97,9 @@ def evaluate_checkpoint(path: str | Path, *, logs: str | None = None, batches: i
     if frames < 0:
         raise ValueError(f"evaluate_checkpoint: frames must be >= 0, got {frames}")
     ckpt = load_checkpoint(path)
-    cfg = dict(ckpt["train_config"], progress=False, tensorboard=False, resume=False, init=None)
+    # the run's --init stays: nothing loads it here (the checkpoint holds every weight), and a
+    # vehicle-mask fine-tuned from its card has no --seg-checkpoint without it
+    cfg = dict(ckpt["train_config"], progress=False, tensorboard=False, resume=False)
     if logs:
         cfg["logs"] = logs
     args = from_mapping(TrainArgs, cfg)

@@ -362,6 +362,9 @@ def test_a_vehicle_mask_fine_tune_from_its_card_keeps_the_cards_segmentation_net
     seg_keys = [k for k in before if k.startswith("vehicle_net.")]
     assert seg_keys and all(torch.equal(before[k], after[k]) for k in seg_keys)
     assert any(not torch.equal(before[k], after[k]) for k in before if k not in seg_keys)
+    from pad_sim.train.export import evaluate_checkpoint
+
+    assert evaluate_checkpoint(ft / "last.pt", frames=2)["val_frames"] == 2  # export --evaluate
     with pytest.raises(ValueError, match="seg_checkpoint is required for agent vehicle-mask"):
         _args(tiny_logs, ft, agent="vehicle-mask", init=str(vm / "last.pt"))
     dense = tmp_path / "dense"
