@@ -203,8 +203,15 @@ def main(argv: list[str] | None = None) -> int:
 
     from pad_sim.provenance import for_agent
 
+    from pad_sim.agents.versions import split_spec
+
     suffixes = ["", *(f"+forecast{w:g}" for w in args.forecast)]
-    agents = [(name + x, make_agent(name + x)) for name in args.agent for x in suffixes]
+
+    def variant(spec: str, suffix: str) -> str:  # dense@v3 + "+forecast10" -> dense+forecast10@v3
+        name, version = split_spec(spec)
+        return name + suffix + (f"@v{version}" if version is not None else "")
+
+    agents = [(variant(n, x), make_agent(variant(n, x))) for n in args.agent for x in suffixes]
     provenance = {label: for_agent(label) for label, _ in agents}
     for card in args.card:
         data = tomllib.loads(card.read_text())

@@ -106,7 +106,8 @@ def test_script_on_a_recorded_log(tmp_path):
     out = tmp_path / "diag.jsonl"
     card = REPO_ROOT / "agents" / "road-mask.toml"  # a card given by its path (--card)
     p = subprocess.run([sys.executable, str(REPO_ROOT / "benchmarks" / "cost_diagnostics.py"),
-                        "--logs", str(logs), "--agent", "road-mask", "--every", "50",
+                        "--logs", str(logs), "--agent", "road-mask", "--agent", "road-mask@v3",
+                        "--every", "50",
                         "--card", str(card), "--forecast", "10", "--out", str(out)],
                        capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
@@ -115,6 +116,8 @@ def test_script_on_a_recorded_log(tmp_path):
     forecast = [r for r in rows if r["agent"] == "road-mask+forecast10"]
     assert len(forecast) == len(by_card) and [r["agent"] for r in rows].count(
         f"{card}+forecast10") == len(by_card)
+    # a version's forecast variant is spelled as an agent name: NAME+forecastW@vK
+    assert [r["agent"] for r in rows].count("road-mask+forecast10@v3") == len(by_card)
     # the forecasts add cost where the model sees the other cars (six of them on this log)
     assert any(f["actor_pct"] > r["actor_pct"] for f, r in zip(forecast, by_card, strict=True)
                if r["actor_cells"] > 0)
