@@ -201,9 +201,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("give at least one --agent or --card")
     import tomllib
 
-    from pad_sim.provenance import for_agent
-
     from pad_sim.agents.versions import split_spec
+    from pad_sim.provenance import for_agent
 
     suffixes = ["", *(f"+forecast{w:g}" for w in args.forecast)]
 

@@ -287,7 +287,7 @@ def test_chain_puts_an_init_cards_recorded_chain_first(tmp_path):
 
 def _overrides(cmd: list[str]) -> set[tuple[str, str]]:
     """The (flag, value) pairs of a training command that set the model, loss and noise."""
-    return {(f, v) for f, v in zip(cmd, cmd[1:])
+    return {(f, v) for f, v in zip(cmd, cmd[1:], strict=False)
             if f in ("--model", "--loss", "--attention-noise-end")}
 
 
