@@ -113,6 +113,10 @@ class LossConfig:
     """Weight of the same term over the off-road cells (the raster's ``drivable`` < 0.5; a
     deviation, 0: off), at the same margin: with the actors' term alone they fall below the
     road."""
+    actor_cost_sweep: int = 0
+    """The actors' term marks, in each future slice, an actor's boxes of this many neighbouring
+    steps on either side too (:func:`sweep_cells`: the box swept along its logged path; 0: the
+    slice's own box)."""
     weight_decay: float = 1e-4
     """For the optimizer (NOT added by :func:`total_loss`)."""
 
@@ -138,6 +142,9 @@ class LossConfig:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and np.isfinite(v) and v >= 0):
                 raise ValueError(f"LossConfig.{name} must be a finite number >= 0, got {v!r}")
+        if not (isinstance(self.actor_cost_sweep, int) and self.actor_cost_sweep >= 0):
+            raise ValueError("LossConfig.actor_cost_sweep must be an integer >= 0, got "
+                             f"{self.actor_cost_sweep!r}")
         for name in ("hard_negative_share", "near_actor_share"):
             if getattr(self, name) > 1:
                 raise ValueError(f"LossConfig.{name} must be in [0, 1], got {getattr(self, name)}")
@@ -556,6 +563,16 @@ def attention_loss(outputs: Mapping[str, Any]) -> torch.Tensor | None:
     return outputs["mask"].float().mean()
 
 
+def sweep_cells(cells: torch.Tensor, steps: int) -> torch.Tensor:
+    """``cells`` (bool ``(B, T, H, W)``) with each slice ``t`` also holding the cells of slices
+    ``t - steps .. t + steps`` (those that exist): a box swept along its path in time."""
+    out = cells.bool().clone()
+    for s in range(1, min(steps, cells.shape[1] - 1) + 1):
+        out[:, s:] |= cells[:, :-s].bool()
+        out[:, :-s] |= cells[:, s:].bool()
+    return out
+
+
 def actor_cost_loss(cost_volume: torch.Tensor, actor_cells: torch.Tensor,
                     road_cells: torch.Tensor, margin: float) -> torch.Tensor:
     """Mean over the actors' cells of ``relu(margin - z)``, ``z`` the cell's cost in SDs above
@@ -626,7 +643,10 @@ def total_loss(
                              "batch's actor_cells and road_cells (the task's targets add them)")
         cv, road = outputs["cost_volume"], batch["road_cells"].bool()
         if config.lambda_actor_cost > 0:
-            l_actor = actor_cost_loss(cv, batch["actor_cells"], road, config.actor_cost_margin)
+            actors = batch["actor_cells"]
+            if config.actor_cost_sweep:
+                actors = sweep_cells(actors, config.actor_cost_sweep)
+            l_actor = actor_cost_loss(cv, actors, road, config.actor_cost_margin)
             loss = loss + config.lambda_actor_cost * l_actor
         if config.lambda_offroad_cost > 0:  # off the road, against the same road statistics
             off = (~road)[:, None].expand(cv.shape).clone() & ~batch["actor_cells"].bool()

@@ -8,7 +8,7 @@ import pytest
 import torch
 from train_fixtures import TINY_LOSS, TINY_MODEL
 
-from pad_sim.train.losses import LossConfig, actor_cost_loss
+from pad_sim.train.losses import LossConfig, actor_cost_loss, sweep_cells
 
 
 def _volume():
@@ -62,3 +62,19 @@ def test_the_weight_is_checked_and_the_task_adds_the_targets(tiny_logs, tmp_path
         assert all(r[part] >= 0 for r in rows if part in r)
     with pytest.raises(ValueError, match="lambda_offroad_cost"):
         LossConfig(lambda_offroad_cost=float("nan"))
+
+
+def test_a_swept_box_holds_its_neighbouring_steps_and_no_more():
+    cells = torch.zeros(2, 6, 3, 3, dtype=torch.bool)
+    cells[0, 2, 1, 1] = True  # one actor cell at step 2 of the first sample
+    cells[1, 5, 0, 0] = True  # and at the last step of the second
+    assert torch.equal(sweep_cells(cells, 0), cells)
+    one = sweep_cells(cells, 1)
+    assert one[0, :, 1, 1].tolist() == [False, True, True, True, False, False]
+    assert one[1, :, 0, 0].tolist() == [False, False, False, False, True, True]
+    assert int(one.sum()) == 5  # nothing else is marked
+    assert sweep_cells(cells, 9)[0, :, 1, 1].all()  # beyond the horizon: every step
+    assert not cells[0, 1, 1, 1]  # the input is not changed
+    for bad in (-1, 1.5):
+        with pytest.raises(ValueError, match="actor_cost_sweep must be an integer >= 0"):
+            LossConfig(actor_cost_sweep=bad)
