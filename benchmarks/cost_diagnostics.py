@@ -21,7 +21,8 @@ null where a step has no such cells). ``--card PATH`` adds an agent from a card 
 are labelled with the path.
 ``--forecast W`` (repeatable) adds, for each agent and card, its variant with the model's own
 forecasts in the cost at weight W (``NAME+forecastW``, :mod:`pad_sim.agents.forecast_cost`),
-labelled ``LABEL+forecastW``. Every ``--out`` record carries ``provenance``: the commit, dirty
+labelled ``LABEL+forecastW``; ``WgG`` and ``WoO`` as the variant names spell them (boxes growing
+by G m/s; the occupancy header's probabilities at weight O). Every ``--out`` record carries ``provenance``: the commit, dirty
 flag and package versions of this process and the weights' sha256 and version
 (:mod:`pad_sim.provenance`, as benchmark records do; ``card``: the path of a ``--card``).
 """
@@ -59,6 +60,24 @@ def set_threads(args: argparse.Namespace) -> None:
     import torch
 
     torch.set_num_threads(max(1, args.threads))
+
+
+def _forecast_spec(text: str) -> str:
+    """``--forecast``'s value: ``W[gG][oO]`` (``10``, ``10g0.75``, ``0o10``), as the agent
+    variant ``NAME+forecastW[gG][oO]`` spells it (:func:`pad_sim.agents.versions.planner_variant`);
+    numbers written as ``%g`` (``10.0`` -> ``10``), so labels match the benchmark's names."""
+    import re
+
+    m = re.fullmatch(r"([0-9.]+)(?:g([0-9.]+))?(?:o([0-9.]+))?", text)
+    try:
+        parts = [None if v is None else float(v) for v in m.groups()] if m else None
+    except ValueError:
+        parts = None
+    if parts is None:
+        raise argparse.ArgumentTypeError(f"--forecast {text!r}: write W, WgG or WoO (e.g. 10, "
+                                         "10g0.75, 0o10)")
+    w, g, o = parts
+    return f"{w:g}" + (f"g{g:g}" if g is not None else "") + (f"o{o:g}" if o is not None else "")
 
 
 def log_frames(log, every: int) -> list[tuple]:
@@ -185,8 +204,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--agent", action="append", default=[])
     ap.add_argument("--card", action="append", default=[], type=Path,
                     help="an agent card (TOML) outside agents/, e.g. an export to --out-dir")
-    ap.add_argument("--forecast", action="append", default=[], type=float, metavar="W",
-                    help="also each agent and card with its forecasts in the cost at weight W")
+    ap.add_argument("--forecast", action="append", default=[], type=_forecast_spec,
+                    metavar="W[gG][oO]",
+                    help="also each agent and card with its forecasts in the cost at weight W "
+                         "(gG: boxes growing by G m/s; oO: the occupancy header's "
+                         "probabilities at weight O)")
     ap.add_argument("--every", type=int, default=8)
     ap.add_argument("--limit", type=int, default=0)
     ap.add_argument("--out", type=Path, default=None)
@@ -204,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     from pad_sim.agents.versions import split_spec
     from pad_sim.provenance import for_agent
 
-    suffixes = ["", *(f"+forecast{w:g}" for w in args.forecast)]
+    suffixes = ["", *(f"+forecast{w}" for w in args.forecast)]
 
     def variant(spec: str, suffix: str) -> str:  # dense@v3 + "+forecast10" -> dense+forecast10@v3
         name, version = split_spec(spec)

@@ -176,3 +176,16 @@ def test_median_ci_resamples_whole_logs():
     m, lo, hi = script.median_ci(v, [str(i // 2) for i in range(201)])
     assert lo < m < hi and hi - lo < 1.0
     assert all(np.isnan(x) for x in script.median_ci([float("nan")], ["a"]))
+
+
+def test_forecast_option_spells_the_variant_names():
+    import argparse
+
+    sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
+    from cost_diagnostics import _forecast_spec
+
+    assert [_forecast_spec(x) for x in ("10", "10.0", "10g0.75", "0o10", "10g1.5o3")] == [
+        "10", "10", "10g0.75", "0o10", "10g1.5o3"]
+    for bad in ("", "o10", "10x", "1.2.3", "10o"):
+        with pytest.raises(argparse.ArgumentTypeError, match="--forecast"):
+            _forecast_spec(bad)

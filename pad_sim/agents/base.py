@@ -77,7 +77,7 @@ class UnknownAgentError(ValueError):
 def resolve_agent(spec: str) -> tuple[str, dict[str, Any]]:
     """``(registered name, keyword arguments)`` an agent spec builds: ``"NAME@vK"`` is version K
     of a learned agent's weights (``version=K``; :mod:`pad_sim.agents.versions`), and
-    ``"NAME+forecast[W[gG]][+map[W[mM]]]"`` a learned agent with its forecasts and / or the
+    ``"NAME+forecast[W[gG][oO]][+map[W[mM]]]"`` a learned agent with its forecasts and / or the
     drivable area in its cost (:func:`pad_sim.agents.versions.planner_variant`). Unknown names
     fail with the valid choices (:class:`UnknownAgentError`); a known name with an impossible
     option fails with a plain ``ValueError`` saying why."""

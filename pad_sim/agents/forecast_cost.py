@@ -8,7 +8,7 @@ actors' future boxes near the median of the road (issue 14), while the same netw
 forecasts find them. :class:`ForecastCost` adds, to every slice ``t`` of the cost volume, a
 penalty where a detected actor will be at ``t``:
 
-    C'[t] = C[t] + weight * spread(C[t]) * occupancy[t]
+    C'[t] = C[t] + spread(C[t]) * (weight * occupancy[t] + occupancy_weight * p[t])
 
 ``occupancy[t]`` is, at each pixel, the highest detection score of the forecast boxes at ``t``
 that cover it, each box grown by ``margin_m`` on every side (the ego's half length: a pixel is
@@ -16,7 +16,11 @@ the ego's centre, so the ego's box overlaps the actor's where the centre is with
 its length of it) plus ``growth_mps * t`` (the forecasts' error grows with the horizon; 0: the
 same margin at every step). ``spread(C[t])`` is the spread of the slice's own costs (95th minus
 5th percentile, :func:`slice_spread`), so ``weight`` is in units of the learned cost's range and
-means the same for every model. With ``weight = 0`` the planner is the paper's.
+means the same for every model. ``p[t]`` is the model's own per-pixel probability that another
+vehicle will be there at ``t``, from its occupancy header (``ModelConfig.occupancy_head``,
+:class:`pad_sim.agents.sanmp.OccupancyHeader`; ``occupancy_weight`` > 0 needs one): where the
+boxes put each car at one place, the probabilities spread over where it may be. With both
+weights 0 the planner is the paper's.
 
 Frames: the raster grid of :mod:`pad_sim.grid` (ego frame, ISO, rows along -x); boxes
 ``[x, y, heading, length, width]``.
@@ -57,6 +61,8 @@ class ForecastCost:
     growth_mps: float = 0.0
     """... and by this times the step's time [m/s * s] more: the margin at plan time ``t`` is
     ``margin_m + growth_mps * t``, for forecasts whose error grows with the horizon."""
+    occupancy_weight: float = 0.0
+    """Penalty at a pixel the occupancy header is sure of, in the same units (0: off)."""
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.weight) and self.weight >= 0):
@@ -69,25 +75,44 @@ class ForecastCost:
         if not (np.isfinite(self.growth_mps) and self.growth_mps >= 0):
             raise ValueError("ForecastCost.growth_mps must be finite and >= 0, got "
                              f"{self.growth_mps}")
+        if not (np.isfinite(self.occupancy_weight) and self.occupancy_weight >= 0):
+            raise ValueError("ForecastCost.occupancy_weight must be finite and >= 0, got "
+                             f"{self.occupancy_weight}")
 
     @property
     def enabled(self) -> bool:
-        return self.weight > 0
+        return self.weight > 0 or self.occupancy_weight > 0
 
     def margins_m(self, steps: int) -> np.ndarray:
         """``(steps,)``: the margin [m] at each plan time (:data:`PLAN_TIMES_S`)."""
         return self.margin_m + self.growth_mps * PLAN_TIMES_S[:steps]
 
     def apply(self, cost_volume: np.ndarray, boxes: np.ndarray, scores: np.ndarray,
-              grid: GridSpec, spread: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+              grid: GridSpec, spread: np.ndarray | None = None,
+              probabilities: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``(C', occupancy)``, both ``(T, H, W)``: the cost volume with the forecasts added,
         from ``boxes (K, T, 5)`` at the cost volume's time steps (the plan times) and their
-        ``scores (K,)``. ``spread`` ``(T,)``: the cost spread to scale by (default: this cost
-        volume's own, :func:`slice_spread`)."""
+        ``scores (K,)``, and with ``occupancy_weight`` > 0 the occupancy header's
+        ``probabilities`` ``(T, H, W)``. ``occupancy`` is what was added over the spread
+        (``weight * box occupancy + occupancy_weight * probabilities``, over ``weight`` when it
+        is > 0, so a box's pixels read its score). ``spread`` ``(T,)``: the cost spread to scale
+        by (default: this cost volume's own, :func:`slice_spread`)."""
         cost = np.asarray(cost_volume, dtype=np.float64)
-        occ = render_occupancy(boxes, scores, grid, self.margins_m(len(cost)))
         s = slice_spread(cost) if spread is None else np.asarray(spread, dtype=np.float64)
-        out = cost + self.weight * s.reshape(-1, 1, 1) * occ
+        added = np.zeros_like(cost)
+        if self.weight > 0:
+            added += self.weight * render_occupancy(boxes, scores, grid,
+                                                    self.margins_m(len(cost)))
+        if self.occupancy_weight > 0:
+            if probabilities is None:
+                raise ValueError("ForecastCost: occupancy_weight > 0 needs the occupancy "
+                                 "header's probabilities")
+            p = np.asarray(probabilities, dtype=np.float64)
+            if p.shape != cost.shape:
+                raise ValueError(f"ForecastCost: probabilities {p.shape} must be {cost.shape}")
+            added += self.occupancy_weight * p
+        out = cost + s.reshape(-1, 1, 1) * added
+        occ = added / (self.weight if self.weight > 0 else 1.0)
         return out.astype(np.asarray(cost_volume).dtype), occ
 
 

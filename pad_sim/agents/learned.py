@@ -398,6 +398,10 @@ class LearnedAgent(Agent):
             self.model = self.model.to(memory_format=torch.channels_last)
         self.sampler = TrajectorySampler(sampler_config, sampler_seed)
         self.forecast_cost = forecast_cost if forecast_cost is not None else ForecastCost()
+        if self.forecast_cost.occupancy_weight > 0 and not config.occupancy_head:
+            raise ValueError(f"agent {name!r}: forecast_cost.occupancy_weight > 0 needs a model "
+                             "with an occupancy header (ModelConfig.occupancy_head); these "
+                             "weights have none")
         self.map_cost = map_cost if map_cost is not None else MapCost()
         self._drivable_channel = _drivable_channel(config, name) if self.map_cost.enabled else None
         self.last_off_road: np.ndarray | None = None
@@ -498,6 +502,7 @@ class LearnedAgent(Agent):
             "backbone_latency_ms": 1e3 * self.last_backbone_latency_s,
             "forecast_cost_weight": self.forecast_cost.weight,
             "forecast_growth_mps": self.forecast_cost.growth_mps,
+            "forecast_occupancy_weight": self.forecast_cost.occupancy_weight,
             "map_cost_weight": self.map_cost.weight,
         }
         return best
@@ -513,8 +518,11 @@ class LearnedAgent(Agent):
         boxes, scores = decode_detections(out["cls_logits"][0].float().numpy(),
                                           out["reg"][0].float().numpy(), self._anchors,
                                           self.forecast_cost.score_threshold)
+        probs = None
+        if self.forecast_cost.occupancy_weight > 0:
+            probs = torch.sigmoid(out["occupancy_logits"][0].float()).numpy()
         return self.forecast_cost.apply(cost_volume, boxes[:, 1:], scores, self.config.grid,
-                                        spread)
+                                        spread, probs)
 
     @property
     def mask_net_gflops(self) -> float:
@@ -537,6 +545,7 @@ class LearnedAgent(Agent):
                     "total_gflops": dense + self.mask_net_gflops, "sparsity": 0.0,
                     "forecast_cost_weight": self.forecast_cost.weight,
                     "forecast_growth_mps": self.forecast_cost.growth_mps,
+                    "forecast_occupancy_weight": self.forecast_cost.occupancy_weight,
                     "map_cost_weight": self.map_cost.weight}
         return dict(self._stats)
 

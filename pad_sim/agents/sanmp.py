@@ -144,6 +144,14 @@ class ModelConfig:
     speed: too slow on highways, too fast where the expert slows to merge. Needs
     ``plan_context``."""
 
+    occupancy_head: bool = False
+    """Also learn where the other vehicles will be: an :class:`OccupancyHeader` beside the
+    detection and planning headers, per-pixel logits ``(B, T, H, W)`` that a pixel lies inside
+    an actor's box at t = 1..T (``"occupancy_logits"``; trained by
+    :func:`pad_sim.train.losses.occupancy_loss`, planned on by
+    :class:`pad_sim.agents.occupancy_cost.OccupancyCost`). A deviation from the paper, whose
+    forecasts are boxes only; off in every stored config without the key."""
+
     plan_position_scale_m: float = 32.0
     """Planning header input scale: a cell's ego-frame (x, y) [m] is divided by this."""
     plan_speed_scale_mps: float = 20.0
@@ -214,7 +222,7 @@ class ModelConfig:
                 "ModelConfig.vehicle_dilation_px must be an int >= 0, "
                 f"got {self.vehicle_dilation_px}"
             )
-        for name in ("plan_context", "plan_ego"):
+        for name in ("plan_context", "plan_ego", "occupancy_head"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ModelConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if self.plan_scene_pool not in SCENE_POOLS:
@@ -458,17 +466,7 @@ class PlanningHeader(nn.Module):
             raise ValueError(f"PlanningHeader: scene_pool must be one of {SCENE_POOLS}, got "
                              f"{scene_pool!r}")
         self.scene_pool = scene_pool
-        w2, w4 = max(width // 2, 1), max(width // 4, 1)
-        self.net = nn.Sequential(
-            ConvBNReLU(in_channels=in_channels, out_channels=width),
-            nn.ConvTranspose2d(width, w2, 2, stride=2, bias=False),
-            nn.BatchNorm2d(w2),
-            nn.ReLU(inplace=True),
-            nn.ConvTranspose2d(w2, w4, 2, stride=2, bias=False),
-            nn.BatchNorm2d(w4),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(w4, horizon, 3, padding=1),
-        )
+        self.net = _upsampling_net(in_channels, width, horizon)
         self.position = self.scene = self.ego = None
         if ego_state and cell_xy is None:
             raise ValueError("PlanningHeader: ego_state needs cell_xy")
@@ -552,6 +550,37 @@ class PlanningHeader(nn.Module):
         ], 1)
 
 
+def _upsampling_net(in_channels: int, width: int, out_channels: int) -> nn.Sequential:
+    """1/4-res features ``(B, in, h, w)`` -> full-res maps ``(B, out, 4h, 4w)``: conv, two 2x
+    deconvs, conv (the planning and occupancy headers' trunk)."""
+    w2, w4 = max(width // 2, 1), max(width // 4, 1)
+    return nn.Sequential(
+        ConvBNReLU(in_channels=in_channels, out_channels=width),
+        nn.ConvTranspose2d(width, w2, 2, stride=2, bias=False),
+        nn.BatchNorm2d(w2),
+        nn.ReLU(inplace=True),
+        nn.ConvTranspose2d(w2, w4, 2, stride=2, bias=False),
+        nn.BatchNorm2d(w4),
+        nn.ReLU(inplace=True),
+        nn.Conv2d(w4, out_channels, 3, padding=1),
+    )
+
+
+class OccupancyHeader(nn.Module):
+    """Features ``(B, Fc, H/4, W/4)`` -> occupancy logits ``(B, T, H, W)``: per pixel and future
+    step t = 1..T, the logit that the pixel centre lies inside another vehicle's box
+    (``ModelConfig.occupancy_head``). The planning header's trunk without its context terms;
+    the output bias starts at the prior p = 0.01."""
+
+    def __init__(self, *, in_channels: int, width: int, horizon: int) -> None:
+        super().__init__()
+        self.net = _upsampling_net(in_channels, width, horizon)
+        nn.init.constant_(self.net[-1].bias, -math.log(99.0))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
 def _mlp(in_channels: int, width: int) -> nn.Sequential:
     """1x1 conv, ReLU, 1x1 conv whose weights and bias start at zero."""
     out = nn.Conv2d(width, width, 1)
@@ -603,6 +632,8 @@ class SANMP(nn.Module):
       - ``"cls_logits"`` ``(B, A, H/4, W/4)``: anchor classification logits.
       - ``"reg"`` ``(B, A, T+1, 6, H/4, W/4)``: deltas per step t = 0..T (see :func:`encode_boxes`).
       - ``"cost_volume"`` ``(B, T, H, W)``: planning cost of the ego being at each pixel at t=1..T.
+      - ``"occupancy_logits"`` ``(B, T, H, W)`` or None (``config.occupancy_head`` only): the
+        logit that each pixel lies inside another vehicle's box at t=1..T.
       - ``"attention_logits"`` ``(B, 1, H/2, W/2)`` or None (learned mask only).
       - ``"mask"`` ``(B, 1, H/2, W/2)`` in {0, 1}, or None when dense: the mask actually used.
 
@@ -658,6 +689,8 @@ class SANMP(nn.Module):
             offset_scale_m=c.plan_offset_scale_m,
             scene_pool=c.plan_scene_pool,
         )
+        self.occupancy = (OccupancyHeader(in_channels=c.feature_width, width=c.head_width,
+                                          horizon=c.horizon) if c.occupancy_head else None)
         self.generator: torch.Generator | None = None
         """Optional generator for the Gumbel noise (reproducible training); None = torch default."""
         self.attention_noise = 1.0
@@ -762,13 +795,14 @@ class SANMP(nn.Module):
         *,
         ego_state: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor | None]:
-        """Detection and planning headers over backbone features (the output dict of forward)."""
+        """Detection, planning (and occupancy) headers over backbone features (the output dict of forward)."""
         cls_logits, reg = self.detection(feats)
         ego = ego_state if self.config.plan_ego else None  # the header checks it is there
         return {
             "cls_logits": cls_logits,
             "reg": reg,
             "cost_volume": self.planning(feats, ego, mask),
+            "occupancy_logits": self.occupancy(feats) if self.occupancy is not None else None,
             "attention_logits": logits,
             "mask": mask,
         }

@@ -14,7 +14,8 @@ An agent spec names one: ``"sa-nmp"`` is the current version, ``"sa-nmp@v1"`` ve
 two versions of one agent are two agents in a report. ``"sa-nmp+forecast"`` (and
 ``"sa-nmp+forecast@v1"``) plans with the same weights, adding the model's own forecasts to its
 cost (:mod:`pad_sim.agents.forecast_cost`); ``"sa-nmp+forecast3"`` with weight 3 and
-``"sa-nmp+forecast10g1.5"`` with weight 10 and margins growing by 1.5 m per second of horizon.
+``"sa-nmp+forecast10g1.5"`` with weight 10 and margins growing by 1.5 m per second of horizon,
+``"sa-nmp+forecast10o5"`` adding the occupancy header's probabilities at weight 5.
 ``"sa-nmp+map"`` adds the drivable area instead (:mod:`pad_sim.agents.map_cost`;
 ``"sa-nmp+map3"``: weight 3, ``"sa-nmp+map3m0.5"``: weight 3 and a 0.5 m margin),
 ``"sa-nmp+forecast+map"`` both (:func:`planner_variant`).
@@ -37,7 +38,8 @@ MAP_SUFFIX = "+map"
 _SPEC = re.compile(r"(?P<name>[^@]+)@v(?P<version>[1-9][0-9]*)")
 _NUMBER = r"[0-9]+(?:\.[0-9]+)?"
 _VARIANT = re.compile(
-    rf"(?P<name>.+?)(?P<forecast>\+forecast(?:(?P<fw>{_NUMBER})(?:g(?P<fg>{_NUMBER}))?)?)?"
+    rf"(?P<name>.+?)(?P<forecast>\+forecast(?:(?P<fw>{_NUMBER})(?:g(?P<fg>{_NUMBER}))?"
+    rf"(?:o(?P<fo>{_NUMBER}))?)?)?"
     rf"(?P<map>\+map(?:(?P<mw>{_NUMBER})(?:m(?P<mm>{_NUMBER}))?)?)?")
 
 
@@ -45,8 +47,10 @@ def planner_variant(name: str) -> tuple[str, dict[str, dict[str, float]]] | None
     """The agent and the terms its planner adds that a variant name (without a version) spells:
     ``"dense+forecast3"`` -> ``("dense", {"forecast_cost": {"weight": 3.0, "growth_mps": 0.0}})``,
     ``"dense+forecast10g1.5+map2m0.5"`` -> ``("dense", {"forecast_cost": {"weight": 10.0,
-    "growth_mps": 1.5}, "map_cost": {"weight": 2.0, "margin_m": 0.5}})``; a suffix without a number
-    (``"dense+forecast+map"``) gives ``{}``: the default variant's fields
+    "growth_mps": 1.5}, "map_cost": {"weight": 2.0, "margin_m": 0.5}})``,
+    ``"dense+forecast10o5"``: boxes at weight 10 and the occupancy header's probabilities at 5
+    (``"occupancy_weight": 5.0``; ``"dense+forecast0o5"``: the probabilities alone); a suffix
+    without a number (``"dense+forecast+map"``) gives ``{}``: the default variant's fields
     (:data:`pad_sim.agents.registry.FORECAST_VARIANT`, ``MAP_VARIANT``). Keys are
     :class:`~pad_sim.agents.forecast_cost.ForecastCost` / :class:`~pad_sim.agents.map_cost.MapCost`
     fields. None for a name without a variant suffix (``+forecast`` comes before ``+map``)."""
@@ -57,6 +61,8 @@ def planner_variant(name: str) -> tuple[str, dict[str, dict[str, float]]] | None
     if m["forecast"]:
         terms["forecast_cost"] = ({} if m["fw"] is None else
                                   {"weight": float(m["fw"]), "growth_mps": float(m["fg"] or 0.0)})
+        if m["fo"] is not None:
+            terms["forecast_cost"]["occupancy_weight"] = float(m["fo"])
     if m["map"]:
         terms["map_cost"] = {} if m["mw"] is None else {"weight": float(m["mw"])}
         if m["mm"] is not None:

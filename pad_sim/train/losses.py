@@ -117,6 +117,13 @@ class LossConfig:
     """The actors' term marks, in each future slice, an actor's boxes of this many neighbouring
     steps on either side too (:func:`sweep_cells`: the box swept along its logged path; 0: the
     slice's own box)."""
+    lambda_occupancy: float = 0.0
+    """Weight of the occupancy term (:func:`occupancy_loss`: per-pixel binary cross-entropy of
+    the model's ``occupancy_logits`` against the actors' future boxes; needs
+    ``ModelConfig.occupancy_head``; a deviation from the paper, 0: off)."""
+    occupancy_pos_weight: float = 1.0
+    """The occupancy term's weight on a pixel inside an actor's box against one outside (the
+    actors fill a few % of the raster)."""
     weight_decay: float = 1e-4
     """For the optimizer (NOT added by :func:`total_loss`)."""
 
@@ -138,6 +145,8 @@ class LossConfig:
             "lambda_actor_cost",
             "actor_cost_margin",
             "lambda_offroad_cost",
+            "lambda_occupancy",
+            "occupancy_pos_weight",
         ):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and np.isfinite(v) and v >= 0):
@@ -598,6 +607,23 @@ def actor_cost_loss(cost_volume: torch.Tensor, actor_cells: torch.Tensor,
     return hinge.sum() / count.clamp(min=1)
 
 
+def occupancy_loss(occupancy_logits: torch.Tensor, actor_cells: torch.Tensor,
+                   pos_weight: float = 1.0) -> torch.Tensor:
+    """Mean over every pixel and step of the binary cross-entropy of ``occupancy_logits``
+    ``(B, T, H, W)`` against ``actor_cells`` (bool, the same shape: the pixel centre lies inside
+    an actor's box at that step, :func:`pad_sim.cost_diagnostics.box_cells`), the positive
+    pixels' term weighted by ``pos_weight``. A per-pixel
+    classifier of where the other vehicles will be: its probabilities rank the actors' cells
+    above the rest (the actors' percentile is a ranking), where a hinge stops pushing at its
+    margin."""
+    logits = occupancy_logits.float()
+    if tuple(actor_cells.shape) != tuple(logits.shape):
+        raise ValueError(f"occupancy_loss: actor cells {tuple(actor_cells.shape)} do not fit the "
+                         f"occupancy logits {tuple(logits.shape)}")
+    weight = torch.tensor(float(pos_weight), device=logits.device)
+    return F.binary_cross_entropy_with_logits(logits, actor_cells.float(), pos_weight=weight)
+
+
 def total_loss(
     outputs: Mapping[str, Any],
     batch: Mapping[str, torch.Tensor],
@@ -652,6 +678,17 @@ def total_loss(
             off = (~road)[:, None].expand(cv.shape).clone() & ~batch["actor_cells"].bool()
             l_offroad = actor_cost_loss(cv, off, road, config.actor_cost_margin)
             loss = loss + config.lambda_offroad_cost * l_offroad
+    l_occ = zero
+    if config.lambda_occupancy > 0:
+        if outputs.get("occupancy_logits") is None:
+            raise ValueError("total_loss: lambda_occupancy > 0 needs a model with "
+                             "occupancy_head=true (--model occupancy_head=true)")
+        if "actor_cells" not in batch:
+            raise ValueError("total_loss: lambda_occupancy > 0 needs the batch's actor_cells "
+                             "(the task's targets add them)")
+        l_occ = occupancy_loss(outputs["occupancy_logits"], batch["actor_cells"],
+                               config.occupancy_pos_weight)
+        loss = loss + config.lambda_occupancy * l_occ
     parts = {
         "plan": l_plan.detach(),
         "cls": l_cls.detach(),
@@ -663,4 +700,6 @@ def total_loss(
         parts["actor_cost"] = l_actor.detach()
     if config.lambda_offroad_cost > 0:
         parts["offroad_cost"] = l_offroad.detach()
+    if config.lambda_occupancy > 0:
+        parts["occupancy"] = l_occ.detach()
     return loss, parts

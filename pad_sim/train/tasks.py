@@ -145,6 +145,8 @@ def cost_diagnostics(cost_with: np.ndarray, cost_without: np.ndarray, frames: An
     off-road cells' percentile) and ``diag_actor_rise_sd`` (rise of the cost at the actors'
     boxes from the frame without them, in road-cost SDs). The actor values are over the frames
     that have such actor cells; a value with no frame to take it from is left out (not NaN).
+    :meth:`PlannerTask.diagnostics` also measures a model's occupancy probabilities this way
+    (``diag_occupancy_*``, ``ModelConfig.occupancy_head``).
 
     ``cost_with`` / ``cost_without`` ``(K, T, H, W)``: the cost volumes of ``frames`` (a
     :class:`~pad_sim.train.dataset.DiagnosticFrames`) and of the same frames without actors.
@@ -200,8 +202,8 @@ class Task:
     def targets(self) -> Any:
         """Picklable per-frame target function ``(labels, obs, info) -> {name: array}``."""
         lc = self.loss_config
-        return _DetTargets(self.model_config,
-                           lc.lambda_actor_cost > 0 or lc.lambda_offroad_cost > 0)
+        return _DetTargets(self.model_config, lc.lambda_actor_cost > 0
+                           or lc.lambda_offroad_cost > 0 or lc.lambda_occupancy > 0)
 
     def before_step(self, step: int, steps: int) -> dict[str, float]:
         """Called before optimisation step ``step`` (0-based) of ``steps``; returns values to log
@@ -266,12 +268,19 @@ class PlannerTask(Task):
         if frames is None or len(frames) == 0:
             return {}
         ego = torch.from_numpy(frames.ego_state)
-        volumes = []
+        volumes, occupancy = [], []
         for raster in (frames.raster, frames.raster_without_actors):
             batch = {"raster": torch.from_numpy(raster), "ego_state": ego}
             out = self.forward(model, batch, autocast=False, channels_last=False)
             volumes.append(out["cost_volume"].detach().double().cpu().numpy())
-        return cost_diagnostics(volumes[0], volumes[1], frames)
+            if out.get("occupancy_logits") is not None:
+                occupancy.append(torch.sigmoid(out["occupancy_logits"].detach().double())
+                                 .cpu().numpy())
+        diag = cost_diagnostics(volumes[0], volumes[1], frames)
+        if occupancy:  # the same measures over the occupancy header's probabilities
+            diag.update({k.replace("diag_", "diag_occupancy_"): v
+                         for k, v in cost_diagnostics(occupancy[0], occupancy[1], frames).items()})
+        return diag
 
 
 @dataclass
@@ -375,7 +384,7 @@ class _DetTargets:
         from pad_sim.train import losses
 
         out = losses.frame_detection_targets(labels, self.config)
-        if self.actor_cells:  # for lambda_actor_cost: the actors' future cells and the road
+        if self.actor_cells:  # for the cost / occupancy terms: the actors' future cells, road
             from pad_sim.cost_diagnostics import box_cells
 
             boxes = np.asarray(labels["actor_future_boxes"], dtype=np.float64)

@@ -173,3 +173,71 @@ def test_sweep_script_runs_the_variants_beside_the_agent(tmp_path):
     assert recs["dense"]["stats"]["forecast_cost_weight"] == 0.0
     sha = recs["dense"]["provenance"]["weights_sha256"]
     assert sha and recs["dense+forecast4"]["provenance"]["weights_sha256"] == sha
+
+
+def test_occupancy_probabilities_add_in_spread_units_with_or_without_boxes():
+    cost = np.zeros((2, *GRID.shape), np.float32)
+    cost[0] = np.linspace(0.0, 10.0, cost[0].size).reshape(GRID.shape)  # spread 9
+    cost[1] = 2.0 * cost[0]  # spread 18
+    probs = np.zeros(cost.shape)
+    probs[0, 3, 4], probs[1, 5, 6] = 0.5, 0.25
+    no_boxes = np.zeros((0, 2, 5))
+    out, occ = ForecastCost(occupancy_weight=4.0).apply(cost, no_boxes, np.zeros(0), GRID,
+                                                        probabilities=probs)
+    assert ForecastCost(occupancy_weight=4.0).enabled and not ForecastCost().enabled
+    np.testing.assert_allclose(out - cost, [4.0 * 9.0 * probs[0], 4.0 * 18.0 * probs[1]],
+                               rtol=1e-5)
+    assert out[0, 3, 4] - cost[0, 3, 4] == pytest.approx(18.0, rel=1e-5)  # 4 * 9 * 0.5
+    np.testing.assert_allclose(occ, 4.0 * probs)
+    # beside the boxes: the two add, and the returned occupancy reads a box's score
+    boxes = np.array([[[10.0, 2.0, 0.0, 4.0, 2.0], [10.0, 2.0, 0.0, 4.0, 2.0]]])
+    both, occ2 = ForecastCost(weight=2.0, margin_m=0.0, occupancy_weight=4.0).apply(
+        cost, boxes, np.array([0.5]), GRID, probabilities=probs)
+    box_only, box_occ = ForecastCost(weight=2.0, margin_m=0.0).apply(
+        cost, boxes, np.array([0.5]), GRID)
+    np.testing.assert_allclose(both - box_only, out - cost, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(occ2, box_occ + 2.0 * probs)
+    with pytest.raises(ValueError, match="probabilities"):
+        ForecastCost(occupancy_weight=1.0).apply(cost, no_boxes, np.zeros(0), GRID)
+    with pytest.raises(ValueError, match="must be"):
+        ForecastCost(occupancy_weight=1.0).apply(cost, no_boxes, np.zeros(0), GRID,
+                                                 probabilities=probs[:1])
+    with pytest.raises(ValueError, match="occupancy_weight"):
+        ForecastCost(occupancy_weight=float("nan"))
+
+
+def test_learned_agent_plans_on_its_occupancy_header():
+    torch.manual_seed(0)
+    model = SANMP(config=tiny_config(occupancy_head=True))
+    fc = ForecastCost(occupancy_weight=3.0)
+    agent = make_learned(name="sa-nmp", model=model, sampler_config=SMALL, forecast_cost=fc)
+    agent.act(_obs(), INFO)
+    from pad_sim.agents.forecast_cost import slice_spread
+    from pad_sim.sampler import ego_motion
+
+    with torch.no_grad():
+        out = model.eval()(torch.from_numpy(_obs()[None]).float(),
+                           ego_state=torch.tensor([ego_motion(INFO)], dtype=torch.float32))
+    probs = torch.sigmoid(out["occupancy_logits"][0]).numpy()
+    learned = agent.last_learned_cost_volume
+    want = learned + slice_spread(learned)[:, None, None] * 3.0 * probs
+    np.testing.assert_allclose(agent.last_cost_volume, want, rtol=1e-4, atol=1e-5)
+    assert agent.stats()["forecast_occupancy_weight"] == 3.0
+    # weights without the header cannot plan on it, and say so when the agent is built
+    with pytest.raises(ValueError, match="occupancy header"):
+        make_learned(name="sa-nmp", model=SANMP(config=tiny_config()), sampler_config=SMALL,
+                     forecast_cost=fc)
+
+
+def test_occupancy_variant_names_spell_the_probabilities_weight():
+    from pad_sim.agents.versions import planner_variant
+
+    assert planner_variant("dense+forecast10o5") == (
+        "dense", {"forecast_cost": {"weight": 10.0, "growth_mps": 0.0, "occupancy_weight": 5.0}})
+    assert planner_variant("dense+forecast0o5+map10m0.5") == (
+        "dense", {"forecast_cost": {"weight": 0.0, "growth_mps": 0.0, "occupancy_weight": 5.0},
+                  "map_cost": {"weight": 10.0, "margin_m": 0.5}})
+    assert planner_variant("dense+forecast10g0.75o2")[1]["forecast_cost"] == {
+        "weight": 10.0, "growth_mps": 0.75, "occupancy_weight": 2.0}
+    for other in ("dense+forecasto5", "dense+forecast10o", "dense+forecast10o5g1"):
+        assert planner_variant(other) is None, other

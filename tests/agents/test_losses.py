@@ -249,3 +249,45 @@ def test_config_and_input_validation() -> None:
             torch.zeros(1, 3, T),
             TINY_GRID,
         )
+
+
+def test_occupancy_loss_is_the_pixel_cross_entropy_and_needs_the_header() -> None:
+    from pad_sim.train.losses import occupancy_loss
+
+    cells = torch.zeros(2, T, 4, 4, dtype=torch.bool)
+    cells[0, 1, 2, 2] = cells[1, 5, 0, 3] = True
+    # logit 0 everywhere: log 2 per pixel, whatever the targets
+    assert occupancy_loss(torch.zeros(cells.shape), cells).item() == pytest.approx(math.log(2))
+    # sure and right: ~0; sure and wrong at the two actor pixels: 20 nats each, averaged
+    right = torch.where(cells, 20.0, -20.0)
+    assert occupancy_loss(right, cells).item() == pytest.approx(0.0, abs=1e-6)
+    wrong = torch.full(cells.shape, -20.0)
+    assert occupancy_loss(wrong, cells).item() == pytest.approx(2 * 20.0 / cells.numel(), rel=1e-4)
+    # the positive pixels weighted 3x: their term triples, the negatives' (~0 here) stays
+    assert occupancy_loss(wrong, cells, pos_weight=3.0).item() == pytest.approx(
+        3 * 2 * 20.0 / cells.numel(), rel=1e-4)
+    with pytest.raises(ValueError, match="do not fit"):
+        occupancy_loss(torch.zeros(2, T, 4, 5), cells)
+    # in total_loss: off by default; on, it needs the header's logits and the actors' cells
+    torch.manual_seed(0)
+    cfg = tiny_config(mask="none", occupancy_head=True)
+    model = SANMP(config=cfg).train()
+    out = model(torch.rand(2, 7, 32, 32))
+    assert out["occupancy_logits"].shape == (2, T, 32, 32)
+    batch = _batch(cfg)
+    batch["actor_cells"] = torch.zeros(2, T, 32, 32, dtype=torch.bool)
+    batch["actor_cells"][:, :, 10:14, 10:12] = True
+    _, parts = total_loss(out, batch, LossConfig(), grid=cfg.grid)
+    assert "occupancy" not in parts
+    loss, parts = total_loss(out, batch, LossConfig(lambda_occupancy=2.0), grid=cfg.grid)
+    want = occupancy_loss(out["occupancy_logits"], batch["actor_cells"])
+    assert parts["occupancy"].item() == pytest.approx(want.item())
+    base, _ = total_loss(out, batch, LossConfig(), grid=cfg.grid)
+    assert (loss - base).item() == pytest.approx(2.0 * want.item(), rel=1e-5)
+    plain = tiny_config(mask="none")
+    with pytest.raises(ValueError, match="occupancy_head"):
+        total_loss(SANMP(config=plain)(torch.rand(2, 7, 32, 32)), batch,
+                   LossConfig(lambda_occupancy=1.0), grid=plain.grid)
+    del batch["actor_cells"]
+    with pytest.raises(ValueError, match="actor_cells"):
+        total_loss(out, batch, LossConfig(lambda_occupancy=1.0), grid=cfg.grid)

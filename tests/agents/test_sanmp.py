@@ -416,3 +416,24 @@ def test_scene_pool_key_defaults_to_the_old_behaviour_for_stored_configs() -> No
     none = SANMP(config=tiny_config(plan_scene_pool="none"))
     assert none.planning.scene is None
     assert not any(k.startswith("planning.scene.") for k in none.state_dict())
+
+
+def test_the_occupancy_header_leaves_every_other_output_as_it_was() -> None:
+    """Weights trained without the header load into a model with it (the header newly
+    initialised, as a fine-tune's --init does) and give the same cost volume and detections:
+    the header only reads the features. Its logits start at the prior p = 0.01 on average."""
+    torch.manual_seed(0)
+    plain = SANMP(config=tiny_config(mask="none")).eval()
+    with_occ = SANMP(config=tiny_config(mask="none", occupancy_head=True)).eval()
+    missing = set(with_occ.state_dict()) - set(plain.state_dict())
+    assert missing and all(k.startswith("occupancy.") for k in missing)
+    with_occ.load_state_dict(plain.state_dict(), strict=False)
+    x = torch.rand(2, 7, 32, 32, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        a, b = plain(x), with_occ(x)
+    for key in ("cost_volume", "cls_logits", "reg"):
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+    assert a["occupancy_logits"] is None and b["occupancy_logits"].shape == (2, 6, 32, 32)
+    assert torch.sigmoid(b["occupancy_logits"]).mean().item() == pytest.approx(0.01, abs=0.01)
+    with pytest.raises(ValueError, match="occupancy_head"):
+        tiny_config(occupancy_head=1)

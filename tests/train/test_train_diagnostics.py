@@ -34,9 +34,11 @@ def _train(cmd_prefix: list[str], tiny_logs: Path, out: Path, *extra: str):
         capture_output=True, text=True, cwd=REPO_ROOT, timeout=300)
 
 
-def _direct(ckpt_path: Path, frames: list[dict]) -> dict[str, float]:
+def _direct(ckpt_path: Path, frames: list[dict], output: str = "cost_volume"
+            ) -> dict[str, float]:
     """The diagnostics of the checkpoint's model on the listed frames, computed here from the
-    logs: observe, the same frame with every other vehicle deleted, pad_sim.cost_diagnostics."""
+    logs: observe, the same frame with every other vehicle deleted, pad_sim.cost_diagnostics;
+    over the cost volume, or (``output="occupancy_logits"``) the occupancy probabilities."""
     from pad_sim.envs import frames as F
     from pad_sim.episode_log import load
     from pad_sim.train.dataset import env_config_of
@@ -58,8 +60,10 @@ def _direct(ckpt_path: Path, frames: list[dict]) -> dict[str, float]:
                            dtype=torch.float32)
         with torch.no_grad():
             cost, cost0 = (model(torch.from_numpy(np.asarray(o, np.float32))[None],
-                                 ego_state=ego)["cost_volume"][0].double().numpy()
-                           for o in (obs, obs0))
+                                 ego_state=ego)[output][0].double() for o in (obs, obs0))
+        if output == "occupancy_logits":
+            cost, cost0 = torch.sigmoid(cost), torch.sigmoid(cost0)
+        cost, cost0 = cost.numpy(), cost0.numpy()
         road = obs[list(info["channel_names"]).index("drivable")] > 0.5
         lab = info["labels"]
         boxes = np.where(np.asarray(lab["actor_future_valid"])[..., None],
@@ -117,3 +121,23 @@ def test_training_runs_without_tensorboard_with_a_one_line_warning(tiny_logs, tm
     assert not (out / "tb").exists() and (out / "last.pt").exists()
     last = json.loads((out / "train.jsonl").read_text().splitlines()[-1])
     assert "val_loss" in last and not any(k.startswith("val_diag") for k in last)
+
+
+def test_a_model_with_an_occupancy_header_logs_its_probabilities_diagnostics(tiny_logs, tmp_path):
+    """``--model occupancy_head=true --loss lambda_occupancy=1``: the entry point trains the
+    header (train_occupancy logged) and validation adds the same diagnostics over its
+    probabilities (val_diag_occupancy_*), equal to those computed directly."""
+    out = tmp_path / "run"
+    r = _train([sys.executable, "-m", "pad_sim.train"], tiny_logs, out, "--model",
+               "occupancy_head=true", "--loss", "lambda_occupancy=1.0")
+    assert r.returncode == 0, r.stderr[-3000:]
+    frames = json.loads((out / "diagnostic_frames.json").read_text())
+    last = json.loads((out / "train.jsonl").read_text().splitlines()[-1])
+    assert last["train_occupancy"] > 0 and last["val_occupancy"] > 0
+    direct = _direct(out / "last.pt", frames, "occupancy_logits")
+    for tag in TAGS:
+        key = tag.replace("/", "_", 1).replace("diag_", "diag_occupancy_")
+        assert last[key] == pytest.approx(direct[tag], rel=1e-4, abs=1e-4), key
+    cost = _direct(out / "last.pt", frames)  # the cost volume's, as without the header
+    assert last["val_diag_actor_pct"] == pytest.approx(cost["val/diag_actor_pct"], rel=1e-4,
+                                                       abs=1e-4)
