@@ -189,3 +189,43 @@ def test_forecast_option_spells_the_variant_names():
     for bad in ("", "o10", "10x", "1.2.3", "10o"):
         with pytest.raises(argparse.ArgumentTypeError, match="--forecast"):
             _forecast_spec(bad)
+
+
+def test_forecast_coverage_script_on_a_recorded_log(tmp_path):
+    """benchmarks/forecast_coverage.py in a subprocess on the golden roundabout log: the grown
+    boxes cover at least what the core boxes cover, the frame's forecast percentile is the
+    cost_diagnostics script's ``+forecast10`` one (the same renderer and weight), and the tables
+    print again from the records."""
+    import json
+    import shutil
+    import subprocess
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    shutil.copy(REPO_ROOT / "tests" / "data" / "golden" / "frame_log.npz", logs / "frame_log.npz")
+    out, diag = tmp_path / "cov.jsonl", tmp_path / "diag.jsonl"
+    script = str(REPO_ROOT / "benchmarks" / "forecast_coverage.py")
+    p = subprocess.run([sys.executable, script, "--logs", str(logs), "--agent", "dense",
+                        "--every", "50", "--out", str(out)], capture_output=True, text=True,
+                       timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    rows = [json.loads(x) for x in out.read_text().splitlines()]
+    frames = [r for r in rows if r["kind"] == "frame"]
+    actors = [r for r in rows if r["kind"] == "actor"]
+    assert frames and actors
+    for r in frames:
+        assert 0 <= r["covered_core"] <= r["covered_grown"] <= 1 and 0 <= r["road_in_grown"] <= 1
+        assert r["provenance"]["weights_sha256"]
+    assert all(0 <= c <= 1 for r in actors for c in r["cover_t"] if c is not None)
+    q = subprocess.run([sys.executable, str(REPO_ROOT / "benchmarks" / "cost_diagnostics.py"),
+                        "--logs", str(logs), "--agent", "dense", "--every", "50", "--forecast",
+                        "10", "--out", str(diag)], capture_output=True, text=True, timeout=600)
+    assert q.returncode == 0, q.stderr[-2000:]
+    with_boxes = [json.loads(x) for x in diag.read_text().splitlines()
+                  if json.loads(x)["agent"] == "dense+forecast10" and json.loads(x)["actor_cells"]]
+    assert [r["step"] for r in with_boxes] == [r["step"] for r in frames]
+    for a, b in zip(with_boxes, frames, strict=True):
+        assert a["actor_pct"] == pytest.approx(b["forecast_pct"], abs=1e-6)
+    again = subprocess.run([sys.executable, script, "--records", str(out)], capture_output=True,
+                           text=True, timeout=600)
+    assert again.returncode == 0 and again.stdout == p.stdout
