@@ -22,9 +22,10 @@ are labelled with the path.
 ``--forecast W`` (repeatable) adds, for each agent and card, its variant with the model's own
 forecasts in the cost at weight W (``NAME+forecastW``, :mod:`pad_sim.agents.forecast_cost`),
 labelled ``LABEL+forecastW``; ``WgG`` and ``WoO`` as the variant names spell them (boxes growing
-by G m/s; the occupancy header's probabilities at weight O). Every ``--out`` record carries ``provenance``: the commit, dirty
-flag and package versions of this process and the weights' sha256 and version
-(:mod:`pad_sim.provenance`, as benchmark records do; ``card``: the path of a ``--card``).
+by G m/s; the occupancy header's probabilities at weight O). Every ``--out`` record carries
+``provenance``: the commit, dirty flag and package versions of this process and the weights'
+sha256 and version (:mod:`pad_sim.provenance`, as benchmark records do; ``card``: the path of
+a ``--card``).
 """
 
 from __future__ import annotations

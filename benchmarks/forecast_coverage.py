@@ -5,9 +5,10 @@
 
 For every ``--every``-th scored planning frame of each log (judge on **dev** logs:
 ``pad_sim.splits``), each agent's network runs as in the benchmark's open loop and its detection
-header's boxes at t = 1..T (score >= 0.3, :func:`pad_sim.agents.forecast_cost.decode_detections`)
-are rendered as the forecast cost renders them (:func:`~pad_sim.agents.forecast_cost.render_occupancy`),
-with no margin (*core*) and grown by ``--margin`` m (*grown*, the planner's 2.5 m). Per frame:
+header's boxes at t = 1..T (score >= 0.3,
+:func:`pad_sim.agents.forecast_cost.decode_detections`) are rendered as the forecast cost
+renders them (:func:`~pad_sim.agents.forecast_cost.render_occupancy`), with no margin (*core*)
+and grown by ``--margin`` m (*grown*, the planner's 2.5 m). Per frame:
 
 - ``covered_core`` / ``covered_grown``: the share of the cells of the actors' true future boxes
   that the boxes cover;

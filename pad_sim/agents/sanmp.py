@@ -795,7 +795,8 @@ class SANMP(nn.Module):
         *,
         ego_state: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor | None]:
-        """Detection, planning (and occupancy) headers over backbone features (the output dict of forward)."""
+        """Detection, planning (and occupancy) headers over backbone features (the output dict
+        of forward)."""
         cls_logits, reg = self.detection(feats)
         ego = ego_state if self.config.plan_ego else None  # the header checks it is there
         return {
