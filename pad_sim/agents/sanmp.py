@@ -31,7 +31,7 @@ w.r.t. its anchor (x_a, y_a, w_a, h_a, theta_a), per step t = 0 (now) .. T (3 s)
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -691,6 +691,8 @@ class SANMP(nn.Module):
         )
         self.occupancy = (OccupancyHeader(in_channels=c.feature_width, width=c.head_width,
                                           horizon=c.horizon) if c.occupancy_head else None)
+        self.trainable: frozenset[str] | None = None
+        """Top-level submodules that train (:meth:`freeze_except`); None: all of them."""
         self.generator: torch.Generator | None = None
         """Optional generator for the Gumbel noise (reproducible training); None = torch default."""
         self.attention_noise = 1.0
@@ -701,7 +703,27 @@ class SANMP(nn.Module):
         super().train(mode)
         if self.vehicle_net is not None:
             self.vehicle_net.eval()  # frozen: BN statistics never update
+        if self.trainable is not None:  # freeze_except: the rest computes as at inference
+            for name, child in self.named_children():
+                if name not in self.trainable:
+                    child.eval()
         return self
+
+    def freeze_except(self, names: Sequence[str]) -> None:
+        """Train only the top-level submodules ``names`` (e.g. ``("occupancy",)``): every other
+        parameter stops requiring a gradient, and every other submodule stays in eval mode in
+        ``train()`` (batch norms keep their statistics, the learned mask is thresholded without
+        noise), so the frozen part computes exactly what it computes at inference."""
+        children = dict(self.named_children())
+        choices = sorted(n for n, m in children.items() if next(m.parameters(), None) is not None)
+        unknown = sorted(set(names) - set(choices))
+        if not names or unknown:
+            raise ValueError(f"freeze_except: {unknown or 'nothing'} is not a submodule with "
+                             f"parameters; choose from {choices}")
+        self.trainable = frozenset(names)
+        for name, child in children.items():
+            child.requires_grad_(name in self.trainable and name != "vehicle_net")
+        self.train(self.training)
 
     def static_mask(self, raster: torch.Tensor) -> torch.Tensor:
         """The configured static mask ``(B, 1, H/2, W/2)`` computed from the raster."""
@@ -761,7 +783,7 @@ class SANMP(nn.Module):
             logits = self.attention(x)
             mask = gumbel_sigmoid(
                 logits, temperature=c.temperature, generator=self.generator,
-                training=self.training, noise_scale=self.attention_noise,
+                training=self.attention.training, noise_scale=self.attention_noise,
             ).to(x.dtype)
         elif c.mask == "none":
             mask = None

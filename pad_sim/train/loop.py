@@ -110,6 +110,10 @@ class TrainArgs:
     """sa-nmp only: scale of the Gumbel noise at the end of training. It falls linearly from 1.0
     at step 0 to this value at 3/4 of the steps and stays there (0 = the last quarter trains on
     exactly the thresholded mask used at inference; 1.0 = no annealing)."""
+    train_only: tuple[str, ...] = ()
+    """Train only these top-level submodules of the network (e.g. --train-only occupancy, with
+    an --init whose other weights stay as they are: SANMP.freeze_except); the rest is frozen in
+    eval mode and computes exactly what it computes at inference. Empty: everything trains."""
     seg_checkpoint: str | None = None
     """vehicle-mask only: the trained vehicle-seg checkpoint whose output is the static mask
     (not needed when ``--init`` is a vehicle-mask card: its segmentation net is in the card)."""
@@ -374,6 +378,8 @@ def train(args: TrainArgs) -> dict[str, Any]:
     torch.set_num_threads(args.threads or max(1, (os.cpu_count() or 1) // d.world))
     run = _setup(args, d)
     _load_start_weights(run)
+    if args.train_only:
+        run.model.freeze_except(args.train_only)
     params = [p for p in run.model.parameters() if p.requires_grad]
     optimizer, scheduler, data_gen = _optimizer(run, params)
     train_ds, train_loader, val_ds, val_loader = _loaders(run, data_gen)

@@ -437,3 +437,36 @@ def test_the_occupancy_header_leaves_every_other_output_as_it_was() -> None:
     assert torch.sigmoid(b["occupancy_logits"]).mean().item() == pytest.approx(0.01, abs=0.01)
     with pytest.raises(ValueError, match="occupancy_head"):
         tiny_config(occupancy_head=1)
+
+
+@pytest.mark.parametrize("mask", ["learned", "none"])
+def test_freeze_except_trains_only_the_named_header_and_keeps_the_rest_at_inference(mask) -> None:
+    """``freeze_except(("occupancy",))``: only the occupancy header requires a gradient and is
+    in train mode; an Adam step on a training loss moves only it, and in train() the frozen part
+    gives bit-for-bit the outputs of eval() (no Gumbel noise, batch norms at their statistics)."""
+    torch.manual_seed(0)
+    model = SANMP(config=tiny_config(mask=mask, occupancy_head=True))
+    x = torch.rand(2, 7, 32, 32, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        want = model.eval()(x)
+    model.freeze_except(["occupancy"])
+    model.train()
+    assert model.occupancy.training and not model.backbone.training
+    assert not model.planning.training and not model.detection.training
+    trainable = {n for n, p in model.named_parameters() if p.requires_grad}
+    assert trainable and all(n.startswith("occupancy.") for n in trainable)
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    out = model(x)
+    for key in ("cost_volume", "cls_logits", "reg", "mask"):
+        if want[key] is not None:
+            torch.testing.assert_close(out[key], want[key], rtol=0, atol=0)
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-2)
+    (out["occupancy_logits"].mean() + out["cost_volume"].mean()).backward()
+    opt.step()
+    after = model.state_dict()
+    moved = {k for k in before if not torch.equal(before[k], after[k])}
+    assert moved and all(k.startswith("occupancy.") for k in moved)
+    with pytest.raises(ValueError, match="choose from"):
+        model.freeze_except(["occupancy", "backbon"])
+    with pytest.raises(ValueError, match="nothing"):
+        model.freeze_except([])

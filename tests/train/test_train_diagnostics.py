@@ -141,3 +141,25 @@ def test_a_model_with_an_occupancy_header_logs_its_probabilities_diagnostics(tin
     cost = _direct(out / "last.pt", frames)  # the cost volume's, as without the header
     assert last["val_diag_actor_pct"] == pytest.approx(cost["val/diag_actor_pct"], rel=1e-4,
                                                        abs=1e-4)
+
+
+def test_train_only_the_occupancy_header_leaves_every_other_weight_as_initialised(tiny_logs,
+                                                                                   tmp_path):
+    """``--train-only occupancy`` from an ``--init`` without the header: the header trains,
+    and every other tensor of the state dict (weights, batch-norm statistics, SA-NMP's
+    attention net) is bit-for-bit the init's, so the cost volume and the detections are too."""
+    base, occ = tmp_path / "base", tmp_path / "occ"
+    r = _train([sys.executable, "-m", "pad_sim.train"], tiny_logs, base, "--diag-frames", "0")
+    assert r.returncode == 0, r.stderr[-3000:]
+    r = _train([sys.executable, "-m", "pad_sim.train"], tiny_logs, occ, "--init",
+               str(base / "last.pt"), "--model", "occupancy_head=true", "--loss",
+               "lambda_occupancy=1.0", "--train-only", "occupancy")
+    assert r.returncode == 0, r.stderr[-3000:]
+    start = load_checkpoint(base / "last.pt")["model"]
+    end = load_checkpoint(occ / "last.pt")["model"]
+    new = set(end) - set(start)
+    assert new and all(k.startswith("occupancy.") for k in new)
+    for key, value in start.items():
+        assert torch.equal(value, end[key]), key
+    last = json.loads((occ / "train.jsonl").read_text().splitlines()[-1])
+    assert last["train_occupancy"] > 0 and "val_diag_occupancy_actor_pct" in last
