@@ -335,6 +335,23 @@ def test_v5_fine_tunes_each_v4_agent_from_its_card_with_the_occupancy_header():
         assert head == card["training"]["train_command"] and last == " ".join(new), agent
 
 
+def test_v6_trains_only_the_occupancy_header_over_each_v4_card():
+    """Each v6 stage is its agent's v5 stage with ``--train-only occupancy`` (everything but the
+    header frozen at the v4 card's weights); its chain is the v4 card's chain followed by it."""
+    v5, v6 = load_recipe(V5), load_recipe(REPO_ROOT / "pad_sim" / "train" / "recipes_v6.toml")
+    assert int(v6.vars["card_version"]) == 6
+    for agent in SHIPPED_LEARNED:
+        card = tomllib.loads((REPO_ROOT / "agents" / agent / "v4.toml").read_text())
+        five = v5.resolve(v5.stages[v5.targets["train"][agent]])
+        stage = v6.stages[v6.targets["train"][agent]]
+        six = v6.resolve(stage)
+        assert six[-2:] == ["--train-only", "occupancy"], agent
+        out = six.index("--out")
+        assert six[:out] + six[out + 2:-2] == five[:out] + five[out + 2:], agent
+        head, _, last = v6.chain(stage.name).rpartition(" && ")
+        assert head == card["training"]["train_command"] and last == " ".join(six), agent
+
+
 RECIPES = [Path("pad_sim/train/recipes.toml"), Path("pad_sim/train/recipes_v3.toml"),
            Path("pad_sim/train/recipes_v2.toml")]
 
