@@ -35,6 +35,12 @@ FORECAST_SUFFIX = "+forecast"
 """Agent-name suffix of a learned agent planning with its forecasts in its cost."""
 MAP_SUFFIX = "+map"
 """Agent-name suffix of a learned agent planning with the drivable area in its cost."""
+NOT_KEPT: dict[int, str] = {
+    5: "docs/results/v5-chain.md: the occupancy header fine-tuned with the v4 network failed "
+       "its dev rule; v6 is the header alone over the frozen v4 network",
+}
+"""Versions that were trained, measured on dev and never shipped, and where that is written: the
+version numbers of the shipped cards skip them."""
 _SPEC = re.compile(r"(?P<name>[^@]+)@v(?P<version>[1-9][0-9]*)")
 _NUMBER = r"[0-9]+(?:\.[0-9]+)?"
 _VARIANT = re.compile(
@@ -97,7 +103,9 @@ def card_path(name: str, version: int | None = None,
     path = agents_dir / name / f"v{int(version)}.toml"
     if not path.is_file():
         have = versions(name, agents_dir)
-        raise ValueError(f"agent {name!r} has no version {version} in {agents_dir / name}; "
+        why = f" (v{int(version)} was not kept: {NOT_KEPT[int(version)]})" \
+            if int(version) in NOT_KEPT else ""
+        raise ValueError(f"agent {name!r} has no version {version} in {agents_dir / name}{why}; "
                          f"versions: {have or 'none'}")
     return path
 

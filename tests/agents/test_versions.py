@@ -11,7 +11,14 @@ import pytest
 
 from pad_sim.agents import make_agent
 from pad_sim.agents.learned import EXPECTED, load_card, load_weights
-from pad_sim.agents.versions import AGENTS_DIR, card_info, card_path, split_spec, versions
+from pad_sim.agents.versions import (
+    AGENTS_DIR,
+    NOT_KEPT,
+    card_info,
+    card_path,
+    split_spec,
+    versions,
+)
 
 SHIPPED = sorted(EXPECTED)
 
@@ -27,7 +34,12 @@ def test_split_spec():
 @pytest.mark.parametrize("name", SHIPPED)
 def test_every_version_has_a_card_with_its_commit_and_loads(name):
     have = versions(name)
-    assert have == list(range(1, len(have) + 1)) and len(have) >= 2, have
+    # every version from 1 on, but those measured and not kept (NOT_KEPT), which say why
+    assert sorted(set(have) | set(NOT_KEPT)) == list(range(1, max(have) + 1)), have
+    assert not set(have) & set(NOT_KEPT) and len(have) >= 2, have
+    for k in NOT_KEPT:
+        with pytest.raises(ValueError, match=f"v{k} was not kept"):
+            card_path(name, k)
     for k in have:
         path = card_path(name, k)
         card = load_card(path)

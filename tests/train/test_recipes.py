@@ -19,6 +19,8 @@ from pad_sim.train.recipes import RecipeError, StageFailed, load_recipe, main, r
 
 V3 = REPO_ROOT / "pad_sim" / "train" / "recipes_v3.toml"
 """The frozen chain of the v3 cards, with the ablations measured on them."""
+V4 = REPO_ROOT / "pad_sim" / "train" / "recipes_v4.toml"
+"""The frozen chain of the v4 cards, with the ablations measured on them."""
 V5 = REPO_ROOT / "pad_sim" / "train" / "recipes_v5.toml"
 """The measured v5 chain (the occupancy header), whose cards the dev rule did not keep."""
 
@@ -297,7 +299,7 @@ def test_v4_fine_tunes_each_v3_agent_from_its_card_with_the_cost_terms():
     """Each v4 stage is its agent's last v3 stage (same model, loss and noise settings; the
     proximity radius as the v3 card has it) started from the v3 card, for 1,500 steps, plus the
     two hinge terms; its chain is the v3 card's chain followed by it."""
-    v3, v4 = load_recipe(V3), load_recipe()
+    v3, v4 = load_recipe(V3), load_recipe(V4)
     terms = {("--loss", "lambda_actor_cost=1.0"), ("--loss", "lambda_offroad_cost=3.0")}
     for agent in SHIPPED_LEARNED:
         card_path = REPO_ROOT / "agents" / agent / "v3.toml"
@@ -319,7 +321,7 @@ def test_v5_fine_tunes_each_v4_agent_from_its_card_with_the_occupancy_header():
     """Each v5 stage is its agent's v4 stage (same model, loss and noise settings) started from
     the v4 card, for 1,500 steps, plus the occupancy header and its term; its chain is the v4
     card's chain followed by it."""
-    v4, v5 = load_recipe(), load_recipe(V5)
+    v4, v5 = load_recipe(V4), load_recipe(V5)
     occ = {("--model", "occupancy_head=true"), ("--loss", "lambda_occupancy=1.0"),
            ("--loss", "occupancy_pos_weight=10")}
     for agent in SHIPPED_LEARNED:
@@ -338,7 +340,7 @@ def test_v5_fine_tunes_each_v4_agent_from_its_card_with_the_occupancy_header():
 def test_v6_trains_only_the_occupancy_header_over_each_v4_card():
     """Each v6 stage is its agent's v5 stage with ``--train-only occupancy`` (everything but the
     header frozen at the v4 card's weights); its chain is the v4 card's chain followed by it."""
-    v5, v6 = load_recipe(V5), load_recipe(REPO_ROOT / "pad_sim" / "train" / "recipes_v6.toml")
+    v5, v6 = load_recipe(V5), load_recipe()
     assert int(v6.vars["card_version"]) == 6
     for agent in SHIPPED_LEARNED:
         card = tomllib.loads((REPO_ROOT / "agents" / agent / "v4.toml").read_text())
@@ -352,8 +354,8 @@ def test_v6_trains_only_the_occupancy_header_over_each_v4_card():
         assert head == card["training"]["train_command"] and last == " ".join(six), agent
 
 
-RECIPES = [Path("pad_sim/train/recipes.toml"), Path("pad_sim/train/recipes_v3.toml"),
-           Path("pad_sim/train/recipes_v2.toml")]
+RECIPES = [Path("pad_sim/train/recipes.toml"), Path("pad_sim/train/recipes_v4.toml"),
+           Path("pad_sim/train/recipes_v3.toml"), Path("pad_sim/train/recipes_v2.toml")]
 
 
 @pytest.mark.parametrize("recipe_path", RECIPES, ids=lambda p: p.name)
