@@ -148,9 +148,9 @@ class ModelConfig:
     """Also learn where the other vehicles will be: an :class:`OccupancyHeader` beside the
     detection and planning headers, per-pixel logits ``(B, T, H, W)`` that a pixel lies inside
     an actor's box at t = 1..T (``"occupancy_logits"``; trained by
-    :func:`pad_sim.train.losses.occupancy_loss`, planned on by
-    :class:`pad_sim.agents.occupancy_cost.OccupancyCost`). A deviation from the paper, whose
-    forecasts are boxes only; off in every stored config without the key."""
+    :func:`pad_sim.train.losses.occupancy_loss`; the planner adds its probabilities with
+    ``ForecastCost.occupancy_weight``, :mod:`pad_sim.agents.forecast_cost`). A deviation from the
+    paper, whose forecasts are boxes only; off in every stored config without the key."""
 
     plan_position_scale_m: float = 32.0
     """Planning header input scale: a cell's ego-frame (x, y) [m] is divided by this."""
