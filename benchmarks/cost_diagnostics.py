@@ -64,31 +64,33 @@ def set_threads(args: argparse.Namespace) -> None:
 
 
 def _forecast_spec(text: str) -> str:
-    """``--forecast``'s value: ``W[gG][oO]`` (``10``, ``10g0.75``, ``0o10``), as the agent
-    variant ``NAME+forecastW[gG][oO]`` spells it (:func:`pad_sim.agents.versions.planner_variant`);
-    numbers written as ``%g`` (``10.0`` -> ``10``), so labels match the benchmark's names."""
-    import re
+    """``--forecast``'s value: ``W[gG][oO]`` (``10``, ``10g0.75``, ``0o10``), read by the agent
+    variant grammar itself (:func:`pad_sim.agents.versions.planner_variant`) and written back
+    with numbers as ``%g`` (``10.0`` -> ``10``), so labels match the benchmark's names."""
+    from pad_sim.agents.versions import planner_variant
 
-    m = re.fullmatch(r"([0-9.]+)(?:g([0-9.]+))?(?:o([0-9.]+))?", text)
-    try:
-        parts = [None if v is None else float(v) for v in m.groups()] if m else None
-    except ValueError:
-        parts = None
-    if parts is None:
+    parsed = planner_variant("agent+forecast" + text)
+    terms = parsed[1] if parsed is not None else {}
+    f = terms.get("forecast_cost")
+    if not f or set(terms) != {"forecast_cost"}:
         raise argparse.ArgumentTypeError(f"--forecast {text!r}: write W, WgG or WoO (e.g. 10, "
                                          "10g0.75, 0o10)")
-    w, g, o = parts
-    return f"{w:g}" + (f"g{g:g}" if g is not None else "") + (f"o{o:g}" if o is not None else "")
+    return (f"{f['weight']:g}" + (f"g{f['growth_mps']:g}" if f["growth_mps"] else "")
+            + (f"o{f['occupancy_weight']:g}" if "occupancy_weight" in f else ""))
 
 
-def log_frames(log, every: int) -> list[tuple]:
+def log_frames(log, every: int, *, empty: bool = True) -> list[tuple]:
     """``(step, obs, info, obs0, info0)`` of every ``every``-th scored planning frame of ``log``,
-    observed as it is and with every other vehicle deleted (computed once, shared by agents)."""
+    observed as it is and with every other vehicle deleted (computed once, shared by agents;
+    ``empty=False``: ``(step, obs, info)`` only, for callers that do not delete the cars)."""
     cfg = env_config(str(log.meta.get("scenario")), {})
-    empty, caches = without_actors(log), (FrameCache(), FrameCache())
-    return [(int(step), *observe(log, int(step), cfg, caches[0]),
-             *observe(empty, int(step), cfg, caches[1]))
-            for step in M.open_loop_steps(log)[::every]]
+    steps = M.open_loop_steps(log)[::every]
+    cache = FrameCache()
+    if not empty:
+        return [(int(step), *observe(log, int(step), cfg, cache)) for step in steps]
+    blank, cache0 = without_actors(log), FrameCache()
+    return [(int(step), *observe(log, int(step), cfg, cache),
+             *observe(blank, int(step), cfg, cache0)) for step in steps]
 
 
 def frame_diagnostics(agent, obs, info, obs0, info0, cfg) -> dict[str, float]:

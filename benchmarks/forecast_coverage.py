@@ -45,20 +45,18 @@ SCORE_THRESHOLD = 0.3
 """Boxes scoring below this are not rendered (the forecast cost's default)."""
 
 
-def frame_coverage(agent, obs, info, grid, margin_m: float):
-    """``(frame record, actor records)`` of one frame (module docstring); None without actor
-    cells."""
+def frame_coverage(agent, anchors, obs, info, grid, margin_m: float):
+    """``(frame record, actor records)`` of one frame (module docstring), ``anchors`` the
+    agent's :func:`pad_sim.agents.sanmp.anchor_boxes`; None without actor cells."""
     from pad_sim import cost_diagnostics as cd
     from pad_sim.agents.forecast_cost import decode_detections, render_occupancy, slice_spread
-    from pad_sim.agents.sanmp import anchor_boxes
     from pad_sim.sampler import ego_motion
 
     out = agent.forward(obs, ego_motion(info))
     cost = out["cost_volume"][0].float().numpy().astype(np.float64)
     steps = cost.shape[0]
     boxes, scores = decode_detections(out["cls_logits"][0].float().numpy(),
-                                      out["reg"][0].float().numpy(), anchor_boxes(agent.config),
-                                      SCORE_THRESHOLD)
+                                      out["reg"][0].float().numpy(), anchors, SCORE_THRESHOLD)
     labels = info["labels"]
     truth = np.asarray(labels["actor_future_boxes"], np.float64).reshape(-1, steps, 5)
     actors = cd.box_cells(truth, grid)
@@ -145,6 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     import tomllib
 
     from pad_sim.agents import make_agent
+    from pad_sim.agents.sanmp import anchor_boxes
     from pad_sim.bench.runner import env_config
     from pad_sim.episode_log import load
     from pad_sim.provenance import for_agent
@@ -153,6 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     for card in args.card:
         name = tomllib.loads(card.read_text())["name"]
         agents.append((str(card), make_agent(name, card=card), for_agent(name, card=card)))
+    anchors = [anchor_boxes(agent.config) for _, agent, _ in agents]
     rows: list[dict] = []
     paths = sorted(args.logs.glob("*.npz"))[: args.limit or None]
     for i, path in enumerate(paths):
@@ -160,9 +160,9 @@ def main(argv: list[str] | None = None) -> int:
         log = load(path)
         family = str(log.meta.get("scenario"))
         grid = env_config(family, {}).grid
-        for step, obs, info, _obs0, _info0 in log_frames(log, args.every):
-            for label, agent, prov in agents:
-                got = frame_coverage(agent, obs, info, grid, args.margin)
+        for step, obs, info in log_frames(log, args.every, empty=False):
+            for (label, agent, prov), anchor in zip(agents, anchors, strict=True):
+                got = frame_coverage(agent, anchor, obs, info, grid, args.margin)
                 if got is None:
                     continue
                 base = {"agent": label, "log": path.name, "family": family, "step": step}
