@@ -52,6 +52,7 @@ def test_wheel_holds_presets_suites_cards_and_weights(wheel):
     assert "pad_sim/train/recipes.toml" in names  # the training chain, as data
     assert "pad_sim/train/recipes_v5.toml" in names  # the measured v5 chain, not shipped
     assert "pad_sim/train/recipes_v4.toml" in names  # the chain of the v4 weights
+    assert "pad_sim/train/recipes_v6.toml" in names  # the chain of the v6 weights
     assert "pad_sim/train/recipes_v3.toml" in names  # the chain of the v3 weights
     assert "pad_sim/train/recipes_v2.toml" in names  # the chain of the v2 weights
     assert not any("results/" in n or n.endswith("_speed.py") for n in names)

@@ -152,6 +152,15 @@ class ModelConfig:
     ``ForecastCost.occupancy_weight``, :mod:`pad_sim.agents.forecast_cost`). A deviation from the
     paper, whose forecasts are boxes only; off in every stored config without the key."""
 
+    occupancy_context: int = 0
+    """Dilated residual 3x3 convs at 1/4 resolution before the occupancy header's upsampling,
+    layer ``i`` with dilation ``2**i`` (4 layers: +-15 cells of context, +-30 m at the default
+    grid, so a car's evidence reaches where it may be 3 s later; 0: none, the header of the
+    stored configs without the key). Needs ``occupancy_head``."""
+    occupancy_width: int = 0
+    """Channels of the occupancy header's trunk (0: ``head_width``, as in the stored configs
+    without the key)."""
+
     plan_position_scale_m: float = 32.0
     """Planning header input scale: a cell's ego-frame (x, y) [m] is divided by this."""
     plan_speed_scale_mps: float = 20.0
@@ -225,6 +234,12 @@ class ModelConfig:
         for name in ("plan_context", "plan_ego", "occupancy_head"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ModelConfig.{name} must be a bool, got {getattr(self, name)!r}")
+        for name in ("occupancy_context", "occupancy_width"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise ValueError(f"ModelConfig.{name} must be an int >= 0, got {v!r}")
+            if v and not self.occupancy_head:
+                raise ValueError(f"ModelConfig.{name} = {v} needs occupancy_head=True")
         if self.plan_scene_pool not in SCENE_POOLS:
             raise ValueError(f"ModelConfig.plan_scene_pool must be one of {SCENE_POOLS}, got "
                              f"{self.plan_scene_pool!r}")
@@ -566,19 +581,35 @@ def _upsampling_net(in_channels: int, width: int, out_channels: int) -> nn.Seque
     )
 
 
+class DilatedResidual(nn.Module):
+    """``relu(x + BN(conv3x3_d(x)))``: one residual 3x3 conv with dilation ``d``, shape kept."""
+
+    def __init__(self, *, channels: int, dilation: int) -> None:
+        super().__init__()
+        self.conv = nn.Conv2d(channels, channels, 3, padding=dilation, dilation=dilation,
+                              bias=False)
+        self.bn = nn.BatchNorm2d(channels)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.relu(x + self.bn(self.conv(x)))
+
+
 class OccupancyHeader(nn.Module):
     """Features ``(B, Fc, H/4, W/4)`` -> occupancy logits ``(B, T, H, W)``: per pixel and future
     step t = 1..T, the logit that the pixel centre lies inside another vehicle's box
-    (``ModelConfig.occupancy_head``). The planning header's trunk without its context terms;
-    the output bias starts at the prior p = 0.01."""
+    (``ModelConfig.occupancy_head``). ``context`` dilated residual convs at 1/4 resolution
+    (dilations 1, 2, 4, ...; ``ModelConfig.occupancy_context``), then the planning header's
+    trunk without its context terms; the output bias starts at the prior p = 0.01."""
 
-    def __init__(self, *, in_channels: int, width: int, horizon: int) -> None:
+    def __init__(self, *, in_channels: int, width: int, horizon: int, context: int = 0) -> None:
         super().__init__()
+        self.context = nn.Sequential(*(DilatedResidual(channels=in_channels, dilation=2**i)
+                                       for i in range(context)))
         self.net = _upsampling_net(in_channels, width, horizon)
         nn.init.constant_(self.net[-1].bias, -math.log(99.0))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x)
+        return self.net(self.context(x))
 
 
 def _mlp(in_channels: int, width: int) -> nn.Sequential:
@@ -689,8 +720,10 @@ class SANMP(nn.Module):
             offset_scale_m=c.plan_offset_scale_m,
             scene_pool=c.plan_scene_pool,
         )
-        self.occupancy = (OccupancyHeader(in_channels=c.feature_width, width=c.head_width,
-                                          horizon=c.horizon) if c.occupancy_head else None)
+        self.occupancy = (OccupancyHeader(in_channels=c.feature_width,
+                                          width=c.occupancy_width or c.head_width,
+                                          horizon=c.horizon, context=c.occupancy_context)
+                          if c.occupancy_head else None)
         self.trainable: frozenset[str] | None = None
         """Top-level submodules that train (:meth:`freeze_except`); None: all of them."""
         self.generator: torch.Generator | None = None

@@ -1,9 +1,10 @@
 """Training recipes as data: a graph of stages run in dependency order, resumable.
 
 ``python -m pad_sim.train.recipes record | train | export | ablation [NAME ...]`` runs the stages
-of one group of a recipe (default: ``pad_sim/train/recipes.toml``, the chain that made the shipped
-v6 weights; ``recipes_v4.toml``, ``recipes_v3.toml`` and ``recipes_v2.toml`` are the frozen chains
-of the v4, v3 and v2 cards, ``recipes_v5.toml`` a measured chain whose cards were not kept;
+of one group of a recipe (default: ``pad_sim/train/recipes.toml``, the chain of the v7 weights;
+``recipes_v6.toml``, ``recipes_v4.toml``, ``recipes_v3.toml`` and ``recipes_v2.toml`` are the
+frozen chains of the v6, v4, v3 and v2 cards, ``recipes_v5.toml`` a measured chain whose cards
+were not kept;
 ``ablation`` holds the measured alternatives a chain did not keep); ``list`` prints
 them; ``radius`` is the proximity-disc helper stage. Named targets run only what they need:
 ``train sa-nmp`` runs every missing stage up to the recipe's sa-nmp target.

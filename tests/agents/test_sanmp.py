@@ -13,6 +13,7 @@ from pad_sim.agents.sanmp import (
     MASKS,
     SANMP,
     ModelConfig,
+    OccupancyHeader,
     PlanningHeader,
     VehicleSegNet,
     anchor_boxes,
@@ -437,6 +438,41 @@ def test_the_occupancy_header_leaves_every_other_output_as_it_was() -> None:
     assert torch.sigmoid(b["occupancy_logits"]).mean().item() == pytest.approx(0.01, abs=0.01)
     with pytest.raises(ValueError, match="occupancy_head"):
         tiny_config(occupancy_head=1)
+
+
+@pytest.mark.parametrize("context", [0, 1, 2])
+def test_occupancy_context_widens_the_headers_reach_by_its_dilations(context) -> None:
+    """A change of the 1/4-res features at one cell moves the logits exactly as far as the
+    header reads: the trunk's 3x3 conv (1 cell), the dilated convs (1 + 2 + ... cells) and the
+    last 3x3 conv at full resolution (1 pixel past the cell's 4 x 4 pixels)."""
+    torch.manual_seed(0)
+    head = OccupancyHeader(in_channels=4, width=8, horizon=2, context=context).eval()
+    assert len(head.context) == context
+    x = torch.rand(1, 4, 24, 24, generator=torch.Generator().manual_seed(1))
+    y = x.clone()
+    y[..., 12, 12] += 5.0
+    with torch.no_grad():
+        moved = ((head(x) - head(y)).abs().amax(dim=(0, 1)) > 0).nonzero()
+    reach = 1 + (2**context - 1)  # cells
+    for axis in (0, 1):
+        assert moved[:, axis].min().item() == 4 * (12 - reach) - 1
+        assert moved[:, axis].max().item() == 4 * (12 + reach) + 3 + 1
+
+
+def test_occupancy_context_and_width_are_checked_and_default_to_the_stored_header() -> None:
+    """Stored configs without the keys build the header they were trained with (no context,
+    ``head_width`` channels); bad values name the key."""
+    plain = SANMP(config=tiny_config(occupancy_head=True))
+    wide = SANMP(config=tiny_config(occupancy_head=True, occupancy_context=2, occupancy_width=8))
+    assert len(plain.occupancy.context) == 0 and len(wide.occupancy.context) == 2
+    assert plain.occupancy.net[0].conv.out_channels == tiny_config().head_width
+    assert wide.occupancy.net[0].conv.out_channels == 8
+    assert not any(k.startswith("occupancy.context.") for k in plain.state_dict())
+    for bad in ({"occupancy_context": -1}, {"occupancy_context": True}, {"occupancy_width": 1.5}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            tiny_config(occupancy_head=True, **bad)
+    with pytest.raises(ValueError, match="occupancy_context = 2 needs occupancy_head"):
+        tiny_config(occupancy_context=2)
 
 
 @pytest.mark.parametrize("mask", ["learned", "none"])

@@ -23,6 +23,8 @@ V4 = REPO_ROOT / "pad_sim" / "train" / "recipes_v4.toml"
 """The frozen chain of the v4 cards, with the ablations measured on them."""
 V5 = REPO_ROOT / "pad_sim" / "train" / "recipes_v5.toml"
 """The measured v5 chain (the occupancy header), whose cards the dev rule did not keep."""
+V6 = REPO_ROOT / "pad_sim" / "train" / "recipes_v6.toml"
+"""The frozen chain of the v6 cards (the occupancy header alone over each v4 card)."""
 
 PY = "python"
 
@@ -340,7 +342,7 @@ def test_v5_fine_tunes_each_v4_agent_from_its_card_with_the_occupancy_header():
 def test_v6_trains_only_the_occupancy_header_over_each_v4_card():
     """Each v6 stage is its agent's v5 stage with ``--train-only occupancy`` (everything but the
     header frozen at the v4 card's weights); its chain is the v4 card's chain followed by it."""
-    v5, v6 = load_recipe(V5), load_recipe()
+    v5, v6 = load_recipe(V5), load_recipe(V6)
     assert int(v6.vars["card_version"]) == 6
     for agent in SHIPPED_LEARNED:
         card = tomllib.loads((REPO_ROOT / "agents" / agent / "v4.toml").read_text())
@@ -354,8 +356,32 @@ def test_v6_trains_only_the_occupancy_header_over_each_v4_card():
         assert head == card["training"]["train_command"] and last == " ".join(six), agent
 
 
-RECIPES = [Path("pad_sim/train/recipes.toml"), Path("pad_sim/train/recipes_v4.toml"),
-           Path("pad_sim/train/recipes_v3.toml"), Path("pad_sim/train/recipes_v2.toml")]
+def test_v7_widens_v6s_header_and_trains_it_twice_as_long_over_each_v4_card():
+    """Each v7 stage is its agent's v6 stage with the wider header (``occupancy_context=4``,
+    ``occupancy_width=64``) and 3,000 steps instead of 1,500, still ``--train-only occupancy``
+    over the v4 card; its chain is the v4 card's chain followed by it."""
+    v6, v7 = load_recipe(V6), load_recipe()
+    assert int(v7.vars["card_version"]) == 7
+    wide = ["--model", "occupancy_context=4", "--model", "occupancy_width=64"]
+    for agent in SHIPPED_LEARNED:
+        card = tomllib.loads((REPO_ROOT / "agents" / agent / "v4.toml").read_text())
+        six = v6.resolve(v6.stages[v6.targets["train"][agent]])
+        stage = v7.stages[v7.targets["train"][agent]]
+        seven = v7.resolve(stage)
+        assert seven[-2 - len(wide):] == [*wide, "--train-only", "occupancy"], agent
+        assert seven[seven.index("--init") + 1] == f"agents/{agent}/v4.toml", agent
+        assert seven[seven.index("--steps") + 1] == "3000", agent
+        out, steps = seven.index("--out"), seven.index("--steps")
+        base = seven[:out] + seven[out + 2:steps] + seven[steps + 2:-2 - len(wide)]
+        out6, steps6 = six.index("--out"), six.index("--steps")
+        assert base == six[:out6] + six[out6 + 2:steps6] + six[steps6 + 2:-2], agent
+        head, _, last = v7.chain(stage.name).rpartition(" && ")
+        assert head == card["training"]["train_command"] and last == " ".join(seven), agent
+
+
+RECIPES = [Path("pad_sim/train/recipes.toml"), Path("pad_sim/train/recipes_v6.toml"),
+           Path("pad_sim/train/recipes_v4.toml"), Path("pad_sim/train/recipes_v3.toml"),
+           Path("pad_sim/train/recipes_v2.toml")]
 
 
 @pytest.mark.parametrize("recipe_path", RECIPES, ids=lambda p: p.name)
