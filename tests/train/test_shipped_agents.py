@@ -27,5 +27,11 @@ def test_shipped_card_verifies_and_loads(name):
 
 
 def test_all_weights_together_are_small():
-    total = sum(p.stat().st_size for p in AGENTS_DIR.rglob("*.pt"))
-    assert 0 < total < 50e6
+    """Each version's weights (``agents/<name>/v<k>.pt`` of every agent) stay under 16 MB and all
+    of them together under 64 MB: the repository ships every version (v7: 12.4 MB, its wider
+    occupancy header; v1 - v4: 7.6 MB each)."""
+    per_version: dict[str, int] = {}
+    for p in AGENTS_DIR.rglob("*.pt"):
+        per_version[p.stem] = per_version.get(p.stem, 0) + p.stat().st_size
+    assert per_version and all(0 < size < 16e6 for size in per_version.values()), per_version
+    assert sum(per_version.values()) < 64e6
