@@ -421,10 +421,11 @@ class LearnedAgent(Agent):
         self._mask_net_gflops: float | None = None
 
     @torch.inference_mode()
-    def forward(self, obs: np.ndarray, ego_state: tuple[float, float]
-                ) -> dict[str, torch.Tensor | None]:
+    def forward(self, obs: np.ndarray, ego_state: tuple[float, float], *,
+                occupancy: bool = True) -> dict[str, torch.Tensor | None]:
         """Model outputs for one observation ``(C, H, W)`` (batch of 1) and the ego's
-        ``(speed [m/s], curvature [1/m])`` (used by models with ``plan_ego``)."""
+        ``(speed [m/s], curvature [1/m])`` (used by models with ``plan_ego``);
+        ``occupancy=False`` skips the occupancy header (:meth:`SANMP.heads`)."""
         obs = np.asarray(obs, dtype=np.float32)
         want = (self.config.in_channels, *self.config.grid.shape)
         if obs.shape != want:
@@ -437,7 +438,7 @@ class LearnedAgent(Agent):
         feats, mask, logits = self.model.features(x, blocks_runner=self.blocks_runner)
         self.last_backbone_latency_s = time.perf_counter() - t0
         ego = torch.tensor([ego_state], dtype=torch.float32)
-        return self.model.heads(feats, mask, logits, ego_state=ego)
+        return self.model.heads(feats, mask, logits, ego_state=ego, occupancy=occupancy)
 
     def check_observation(self, obs_shape: tuple[int, ...], *, grid: Any = None,
                           channel_names: tuple[str, ...] | None = None) -> None:
@@ -477,7 +478,8 @@ class LearnedAgent(Agent):
                                    channel_names=info.get("channel_names"))
             self._checked = True
         ego = ego_motion(info)
-        out = self.forward(obs, ego)
+        # the occupancy header only where the cost adds its probabilities (v7's: ~3 ms a plan)
+        out = self.forward(obs, ego, occupancy=self.forecast_cost.occupancy_weight > 0)
         cv = out["cost_volume"][0].float().numpy()  # (T, H, W)
         self.last_learned_cost_volume = cv
         self.last_occupancy = self.last_off_road = None

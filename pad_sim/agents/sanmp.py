@@ -849,16 +849,19 @@ class SANMP(nn.Module):
         logits: torch.Tensor | None,
         *,
         ego_state: torch.Tensor | None = None,
+        occupancy: bool = True,
     ) -> dict[str, torch.Tensor | None]:
         """Detection, planning (and occupancy) headers over backbone features (the output dict
-        of forward)."""
+        of forward). ``occupancy=False`` skips the occupancy header (``"occupancy_logits"`` is
+        then None): a planner that does not add its probabilities need not compute them."""
         cls_logits, reg = self.detection(feats)
         ego = ego_state if self.config.plan_ego else None  # the header checks it is there
+        run_occupancy = occupancy and self.occupancy is not None
         return {
             "cls_logits": cls_logits,
             "reg": reg,
             "cost_volume": self.planning(feats, ego, mask),
-            "occupancy_logits": self.occupancy(feats) if self.occupancy is not None else None,
+            "occupancy_logits": self.occupancy(feats) if run_occupancy else None,
             "attention_logits": logits,
             "mask": mask,
         }

@@ -229,6 +229,31 @@ def test_learned_agent_plans_on_its_occupancy_header():
                      forecast_cost=fc)
 
 
+def test_the_occupancy_header_runs_only_where_the_cost_adds_its_probabilities():
+    """An agent on its own cost or the boxes alone skips the header (same plan and cost as with
+    it computed); one with ``occupancy_weight`` > 0 runs it once a plan. ``forward`` alone
+    still returns the logits."""
+    torch.manual_seed(0)
+    model = SANMP(config=tiny_config(occupancy_head=True))
+    calls = []
+    model.occupancy.register_forward_hook(lambda *_: calls.append(1))
+    plans = {}
+    for name, fc in (("own", ForecastCost()), ("boxes", ForecastCost(weight=10.0)),
+                     ("probabilities", ForecastCost(occupancy_weight=3.0))):
+        calls.clear()
+        agent = make_learned(name="sa-nmp", model=model, sampler_config=SMALL, forecast_cost=fc)
+        plans[name] = (agent.plan(_obs(), INFO), agent.last_cost_volume)
+        assert len(calls) == (1 if name == "probabilities" else 0), name
+    from pad_sim.sampler import ego_motion
+
+    with torch.no_grad():  # the learned cost is the same whether the header ran or not
+        out = model.eval()(torch.from_numpy(_obs()[None]).float(),
+                           ego_state=torch.tensor([ego_motion(INFO)], dtype=torch.float32))
+    np.testing.assert_array_equal(plans["own"][1], out["cost_volume"][0].numpy())
+    calls.clear()
+    assert agent.forward(_obs(), ego_motion(INFO))["occupancy_logits"] is not None and calls
+
+
 def test_occupancy_variant_names_spell_the_probabilities_weight():
     from pad_sim.agents.versions import planner_variant
 
@@ -241,3 +266,22 @@ def test_occupancy_variant_names_spell_the_probabilities_weight():
         "weight": 10.0, "growth_mps": 0.75, "occupancy_weight": 2.0}
     for other in ("dense+forecasto5", "dense+forecast10o", "dense+forecast10o5g1"):
         assert planner_variant(other) is None, other
+
+
+def test_plan_time_benchmark_smoke():
+    """benchmarks/plan_time.py in a subprocess, two rounds: a row per agent, the first at 1.00."""
+    import subprocess
+    import sys
+
+    from pad_sim.config import REPO_ROOT
+
+    cmd = [sys.executable, str(REPO_ROOT / "benchmarks" / "plan_time.py"), "--agent", "dense",
+           "--agent", "dense+forecast10o10", "--rounds", "2"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
+    assert res.returncode == 0, res.stderr[-2000:]
+    rows = [r for r in res.stdout.splitlines() if r.startswith("| `")]
+    assert [r.split("`")[1] for r in rows] == ["dense", "dense+forecast10o10"]
+    assert rows[0].endswith("| 1.00 |") and float(rows[1].split("|")[2]) > 0
+    bad = subprocess.run([*cmd[:2], "--agent", "dense", "--rounds", "0"], capture_output=True,
+                         text=True, timeout=300, check=False)
+    assert bad.returncode == 2 and "--rounds must be >= 1" in bad.stderr
