@@ -80,8 +80,14 @@ class ForecastCost:
                              f"{self.occupancy_weight}")
 
     @property
+    def uses_probabilities(self) -> bool:
+        """Whether the occupancy header's probabilities are added (the planner runs the header
+        only then)."""
+        return self.occupancy_weight > 0
+
+    @property
     def enabled(self) -> bool:
-        return self.weight > 0 or self.occupancy_weight > 0
+        return self.weight > 0 or self.uses_probabilities
 
     def margins_m(self, steps: int) -> np.ndarray:
         """``(steps,)``: the margin [m] at each plan time (:data:`PLAN_TIMES_S`)."""
@@ -103,7 +109,7 @@ class ForecastCost:
         if self.weight > 0:
             added += self.weight * render_occupancy(boxes, scores, grid,
                                                     self.margins_m(len(cost)))
-        if self.occupancy_weight > 0:
+        if self.uses_probabilities:
             if probabilities is None:
                 raise ValueError("ForecastCost: occupancy_weight > 0 needs the occupancy "
                                  "header's probabilities")

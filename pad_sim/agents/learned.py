@@ -398,7 +398,7 @@ class LearnedAgent(Agent):
             self.model = self.model.to(memory_format=torch.channels_last)
         self.sampler = TrajectorySampler(sampler_config, sampler_seed)
         self.forecast_cost = forecast_cost if forecast_cost is not None else ForecastCost()
-        if self.forecast_cost.occupancy_weight > 0 and not config.occupancy_head:
+        if self.forecast_cost.uses_probabilities and not config.occupancy_head:
             raise ValueError(f"agent {name!r}: forecast_cost.occupancy_weight > 0 needs a model "
                              "with an occupancy header (ModelConfig.occupancy_head); these "
                              "weights have none")
@@ -479,7 +479,7 @@ class LearnedAgent(Agent):
             self._checked = True
         ego = ego_motion(info)
         # the occupancy header only where the cost adds its probabilities (v7's: ~3 ms a plan)
-        out = self.forward(obs, ego, occupancy=self.forecast_cost.occupancy_weight > 0)
+        out = self.forward(obs, ego, occupancy=self.forecast_cost.uses_probabilities)
         cv = out["cost_volume"][0].float().numpy()  # (T, H, W)
         self.last_learned_cost_volume = cv
         self.last_occupancy = self.last_off_road = None
@@ -521,7 +521,7 @@ class LearnedAgent(Agent):
                                           out["reg"][0].float().numpy(), self._anchors,
                                           self.forecast_cost.score_threshold)
         probs = None
-        if self.forecast_cost.occupancy_weight > 0:
+        if self.forecast_cost.uses_probabilities:
             probs = torch.sigmoid(out["occupancy_logits"][0].float()).numpy()
         return self.forecast_cost.apply(cost_volume, boxes[:, 1:], scores, self.config.grid,
                                         spread, probs)
