@@ -7,6 +7,9 @@ read back, a torn (unparsable or unterminated) last line is truncated away, and 
 none is duplicated. ``--retry-failed`` also reruns the ``failed`` ones (the old lines move to
 ``records.failed.jsonl``: see :func:`set_aside_failed`).
 
+A committed (kept) records file is gzipped, ``records.jsonl.gz``: :func:`read_records` reads it
+when given its path, or when given ``records.jsonl`` and only the ``.gz`` exists.
+
 Record schema (keys sorted when written)::
 
     key       "agent|mode|scenario|seed"
@@ -27,6 +30,7 @@ completion order (which differs between backends); compare them as a set, or sor
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
 import os
@@ -35,6 +39,9 @@ from pathlib import Path
 from typing import Any
 
 RECORDS_FILE = "records.jsonl"
+GZ_SUFFIX = ".gz"
+"""A kept (committed) records file is gzipped: ``records.jsonl.gz`` beside where
+``records.jsonl`` would be. Readers take either; writers only write the plain file."""
 MODES = ("open", "closed-nonreactive", "closed-reactive")
 """Evaluation modes; ``all`` on the command line means every one of these."""
 
@@ -62,13 +69,29 @@ def dumps(record: dict[str, Any]) -> str:
     return json.dumps(clean(record), sort_keys=True, allow_nan=False, separators=(",", ":"))
 
 
+def resolve_records_path(path: str | Path) -> Path:
+    """The file to read for a records path: ``path`` itself if it exists, else ``path + ".gz"``
+    if that exists (a kept, gzipped records file), else ``path`` (which does not exist)."""
+    path = Path(path)
+    if not path.exists() and path.suffix != GZ_SUFFIX:
+        gz = path.with_name(path.name + GZ_SUFFIX)
+        if gz.exists():
+            return gz
+    return path
+
+
 def read_records(path: str | Path, *, repair: bool = False) -> list[dict[str, Any]]:
     """Read a records file. A torn last line (no newline or not JSON) is ignored, and with
-    ``repair=True`` truncated from the file. A corrupt line elsewhere is an error."""
-    path = Path(path)
+    ``repair=True`` truncated from the file. A corrupt line elsewhere is an error.
+
+    ``path`` may name a gzipped file (``records.jsonl.gz``), and a plain path that does not exist
+    is read from ``path + ".gz"`` when that exists (:func:`resolve_records_path`). A gzipped file
+    is read-only: ``repair`` never rewrites it. A missing file reads as no records."""
+    path = resolve_records_path(path)
     if not path.exists():
         return []
-    raw = path.read_bytes()
+    gzipped = path.suffix == GZ_SUFFIX
+    raw = gzip.decompress(path.read_bytes()) if gzipped else path.read_bytes()
     *complete, _torn = raw.split(b"\n")  # _torn: bytes after the last newline (writer died)
     records: list[dict[str, Any]] = []
     good_end = 0
@@ -84,7 +107,7 @@ def read_records(path: str | Path, *, repair: bool = False) -> list[dict[str, An
         if rec is not None:
             records.append(rec)
         good_end += len(line) + 1
-    if repair and good_end < len(raw):
+    if repair and not gzipped and good_end < len(raw):
         with path.open("r+b") as f:
             f.truncate(good_end)
             f.flush()

@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
+from pathlib import Path
 
 import pytest
 
 from pad_sim.bench import report
-from pad_sim.bench.records import RecordWriter, dumps, read_records, record_key
+from pad_sim.bench.records import (
+    RecordWriter,
+    dumps,
+    read_records,
+    record_key,
+    resolve_records_path,
+)
 from pad_sim.bench.suite import load_suite, parse_suite, suite_names
 
 
@@ -36,6 +44,42 @@ def test_writer_and_torn_last_line(tmp_path):
     path.write_bytes(b"not json\n" + good)
     with pytest.raises(ValueError, match="corrupt record on line 1"):
         read_records(path)
+
+
+def test_gzipped_records_read_transparently(tmp_path):
+    plain = tmp_path / "records.jsonl"
+    with RecordWriter(plain) as w:
+        w.write(rec("a", "open", "highway", 0, collision=0.0))
+        w.write(rec("a", "open", "highway", 1, collision=1.0))
+    expected = read_records(plain)
+    gz = tmp_path / "records.jsonl.gz"
+    gz.write_bytes(gzip.compress(plain.read_bytes() + b'{"key": "torn'))  # torn last line too
+    assert read_records(gz) == expected  # the .gz named directly
+    plain.write_bytes(dumps(rec("b", "open", "highway", 5)).encode() + b"\n")
+    assert [r["agent"] for r in read_records(plain)] == ["b"]  # the plain file wins when present
+    plain.unlink()
+    assert resolve_records_path(plain) == gz
+    before = gz.read_bytes()
+    assert read_records(plain, repair=True) == expected  # falls back to records.jsonl.gz
+    assert gz.read_bytes() == before  # a gzipped file is never rewritten by repair
+    assert read_records(tmp_path / "none" / "records.jsonl") == []
+
+
+def test_kept_gzipped_record_file_reads_its_known_records():
+    """benchmarks/results/oracle-crash-main holds only records.jsonl.gz: the oracle on `main`,
+    reactive, at 7f4efad: 40 episodes, two collisions (roundabouts 104 and 106), none at fault
+    (the numbers docs/planning-layer.md cites)."""
+    folder = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "oracle-crash-main"
+    assert not (folder / "records.jsonl").exists() and (folder / "records.jsonl.gz").exists()
+    recs = {r["key"]: r for r in read_records(folder / "records.jsonl")}
+    assert len(recs) == 40
+    first = recs["privileged-cost|closed-reactive|highway|100"]
+    assert first["status"] == "ok" and first["metrics"]["duration_s"] == 30.0
+    assert first["provenance"]["commit"].startswith("7f4efad")
+    collided = sorted(k for k, r in recs.items() if r["metrics"]["collision"])
+    assert collided == ["privileged-cost|closed-reactive|roundabout|104",
+                        "privileged-cost|closed-reactive|roundabout|106"]
+    assert all(r["metrics"]["collision_at_fault"] == 0.0 for r in recs.values())
 
 
 def test_dumps_is_canonical():
