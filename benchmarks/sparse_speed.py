@@ -98,7 +98,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
 def sanmp_defaults() -> tuple[int, int, int, int, int]:
     """(H/2, W/2, width, branch_width, depth) of SA-NMP's default ModelConfig."""
     try:
-        from pad_sim.agents.sanmp import ModelConfig
+        from pad_sim.agents.model_config import ModelConfig
 
         c = ModelConfig(in_channels=16)  # in_channels does not shape the blocks
         h, w = c.half_shape

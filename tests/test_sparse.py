@@ -293,7 +293,8 @@ def test_trained_sa_nmp_masks_if_available():
 
 def test_sa_nmp_backbone_blocks_integration():
     """SA-NMP's own gated stack (random weights): sparse blocks + its down conv == gated()."""
-    from pad_sim.agents.sanmp import SANMP, ModelConfig
+    from pad_sim.agents.model_config import ModelConfig
+    from pad_sim.agents.sanmp import SANMP
 
     cfg = ModelConfig(in_channels=15)
     model = SANMP(config=cfg)

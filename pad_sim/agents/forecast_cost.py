@@ -137,7 +137,7 @@ def decode_detections(cls_logits: np.ndarray, reg: np.ndarray, anchors: np.ndarr
     """
     import torch
 
-    from pad_sim.agents.sanmp import decode_boxes
+    from pad_sim.agents.boxes import decode_boxes
 
     logits = np.asarray(cls_logits, dtype=np.float64)
     scores = 1.0 / (1.0 + np.exp(-logits))

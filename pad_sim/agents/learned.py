@@ -98,8 +98,9 @@ from pad_sim.agents.base import Agent
 from pad_sim.agents.flops import backbone_flops, mask_net_flops, sparsity
 from pad_sim.agents.forecast_cost import ForecastCost, decode_detections, slice_spread
 from pad_sim.agents.map_cost import MapCost
+from pad_sim.agents.model_config import ModelConfig
 from pad_sim.agents.registry import LEARNED, SHIPPED_LEARNED
-from pad_sim.agents.sanmp import SANMP, ModelConfig
+from pad_sim.agents.sanmp import SANMP
 from pad_sim.config import from_mapping, load_toml
 
 AGENTS_DIR = versions.AGENTS_DIR  # cards and weights (pad_sim.config.data_dir)
@@ -513,7 +514,7 @@ class LearnedAgent(Agent):
                       spread: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``(cost volume with the forecasts, occupancy)`` (:class:`ForecastCost`): the
         detection header's boxes at the plan times (t = 1 .. T) rendered into ``cost_volume``."""
-        from pad_sim.agents.sanmp import anchor_boxes
+        from pad_sim.agents.boxes import anchor_boxes
 
         if self._anchors is None:
             self._anchors = anchor_boxes(self.config)

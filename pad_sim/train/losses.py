@@ -47,13 +47,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from pad_sim.agents.sanmp import (
-    ModelConfig,
-    anchor_boxes,
-    anchor_headings,
-    encode_boxes,
-    head_cell_centres,
-)
+from pad_sim.agents.boxes import anchor_boxes, anchor_headings, encode_boxes, head_cell_centres
+from pad_sim.agents.model_config import ModelConfig
 from pad_sim.geometry import box_corners, boxes_overlap
 from pad_sim.grid import GridSpec
 from pad_sim.map_checks import MapChecks, box_violations

@@ -78,8 +78,8 @@ def model_config_for(args: Any, spec: Any) -> Any:
     keys the agent's registry entry does not fix). A new model starts from
     :data:`pad_sim.agents.sanmp.NEW_MODEL_DEFAULTS` (e.g. ``plan_scene_pool="mask"``; the
     dataclass default stays what a stored config without the key was trained with)."""
+    from pad_sim.agents.model_config import NEW_MODEL_DEFAULTS, ModelConfig
     from pad_sim.agents.registry import LEARNED
-    from pad_sim.agents.sanmp import NEW_MODEL_DEFAULTS, ModelConfig
 
     fixed = LEARNED[args.agent].model_keys
     base = {"in_channels": len(spec.channel_names), "channel_names": list(spec.channel_names),

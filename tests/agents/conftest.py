@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from pad_sim.agents.sanmp import ModelConfig
+from pad_sim.agents.model_config import ModelConfig
 from pad_sim.grid import GridSpec
 
 TINY_GRID = GridSpec(x_min_m=-4.0, x_max_m=12.0, y_half_m=8.0, resolution_m=0.5)  # 32 x 32

@@ -13,7 +13,8 @@ from pad_sim.agents.flops import (
     mask_net_flops,
     sparsity,
 )
-from pad_sim.agents.sanmp import SANMP, ModelConfig
+from pad_sim.agents.model_config import ModelConfig
+from pad_sim.agents.sanmp import SANMP
 from tests.agents.conftest import tiny_config
 
 

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import torch
 
+from pad_sim.agents.boxes import anchor_boxes, encode_boxes
 from pad_sim.agents.forecast_cost import ForecastCost, decode_detections, render_occupancy
 from pad_sim.agents.learned import CardError, load_card, make_learned
-from pad_sim.agents.sanmp import SANMP, anchor_boxes, encode_boxes
+from pad_sim.agents.sanmp import SANMP
 from pad_sim.grid import GridSpec
 from tests.agents.conftest import tiny_config
 from tests.agents.test_learned import INFO, SMALL, _card, _obs

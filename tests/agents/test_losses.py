@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from pad_sim.agents.sanmp import SANMP, anchor_boxes, decode_boxes
+from pad_sim.agents.boxes import anchor_boxes, decode_boxes
+from pad_sim.agents.sanmp import SANMP
 from pad_sim.cost_volume import waypoint_costs
 from pad_sim.train.losses import (
     LossConfig,

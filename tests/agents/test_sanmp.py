@@ -9,20 +9,11 @@ import pytest
 import torch
 
 from pad_sim.agents.blocks import CrossScaleBlock
-from pad_sim.agents.sanmp import (
-    MASKS,
-    SANMP,
-    ModelConfig,
-    OccupancyHeader,
-    PlanningHeader,
-    VehicleSegNet,
-    anchor_boxes,
-    decode_boxes,
-    encode_boxes,
-    head_cell_centres,
-    proximity_disc,
-    road_mask,
-)
+from pad_sim.agents.boxes import anchor_boxes, decode_boxes, encode_boxes, head_cell_centres
+from pad_sim.agents.headers import OccupancyHeader, PlanningHeader
+from pad_sim.agents.model_config import MASKS, ModelConfig
+from pad_sim.agents.sanmp import SANMP, VehicleSegNet
+from pad_sim.agents.static_masks import proximity_disc, road_mask
 from pad_sim.config import from_mapping, to_dict
 from tests.agents.conftest import TINY_GRID, tiny_config
 
@@ -401,7 +392,7 @@ def test_a_dense_model_is_the_same_under_every_scene_pool_but_none() -> None:
 
 def test_scene_pool_key_defaults_to_the_old_behaviour_for_stored_configs() -> None:
     from pad_sim.agents.learned import AGENTS_DIR, load_card
-    from pad_sim.agents.sanmp import NEW_MODEL_DEFAULTS, SCENE_POOLS
+    from pad_sim.agents.model_config import NEW_MODEL_DEFAULTS, SCENE_POOLS
 
     stored = to_dict(tiny_config())
     del stored["plan_scene_pool"]  # a card or checkpoint from before the key

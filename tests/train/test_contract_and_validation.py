@@ -98,7 +98,7 @@ def test_the_validation_metric_plans_like_inference_and_never_sees_the_expert(mo
     """With a cost volume whose cheapest trajectory is the expert's own, a metric that puts the
     expert among the candidates scores 0 m (the bug of issue 14). The validation metric must
     score what the agent would drive: the sampler's argmin, as LearnedAgent plans."""
-    from pad_sim.agents.sanmp import ModelConfig
+    from pad_sim.agents.model_config import ModelConfig
     from pad_sim.train import losses, tasks
 
     grid = GridSpec(**TINY_GRID)

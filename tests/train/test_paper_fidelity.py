@@ -11,7 +11,8 @@ import torch
 import torch.nn.functional as F
 
 from pad_sim.agents.attention import gumbel_sigmoid
-from pad_sim.agents.sanmp import SANMP, ModelConfig
+from pad_sim.agents.model_config import ModelConfig
+from pad_sim.agents.sanmp import SANMP
 from pad_sim.config import from_mapping
 from pad_sim.grid import GridSpec
 from pad_sim.train.dataset import frame_negatives, sample_negatives

@@ -16,7 +16,8 @@ import torch
 from train_fixtures import TINY_LOSS, TINY_MODEL
 
 from pad_sim import cost_diagnostics as cd
-from pad_sim.agents.sanmp import SANMP, ModelConfig
+from pad_sim.agents.model_config import ModelConfig
+from pad_sim.agents.sanmp import SANMP
 from pad_sim.config import REPO_ROOT, from_mapping
 from pad_sim.train.checkpoint import load_checkpoint
 
