@@ -1,40 +1,46 @@
-"""Training recipes as data: a graph of stages run in dependency order, resumable.
+"""The training recipe runner: a recipe is a TOML file of stages, run in dependency order.
 
-``python -m pad_sim.train.recipes record | train | export | ablation [NAME ...]`` runs the stages
-of one group of a recipe (default: ``pad_sim/train/recipes.toml``, the chain of the v7 weights;
-``recipes_v6.toml``, ``recipes_v4.toml``, ``recipes_v3.toml`` and ``recipes_v2.toml`` are the
-frozen chains of the v6, v4, v3 and v2 cards, ``recipes_v5.toml`` a measured chain whose cards
-were not kept;
-``ablation`` holds the measured alternatives a chain did not keep); ``list`` prints
-them; ``radius`` is the proximity-disc helper stage. Named targets run only what they need:
-``train sa-nmp`` runs every missing stage up to the recipe's sa-nmp target.
+``python -m pad_sim.train.recipes GROUP [NAME ...] [--recipe FILE]`` runs the stages of one group
+of a recipe (default :data:`DEFAULT_RECIPE`, the chain of the shipped agents, whose groups are
+``record``, ``train`` and ``export``). A ``NAME`` is a target of ``[targets.GROUP]`` (an agent
+name mapped to its stage) or a stage name; then only what it needs of the group runs. ``list``
+prints every stage and whether it is done; ``restore`` is the helper a stage calls to copy files
+out of git history (:func:`restore`).
 
-A stage (``[[stage]]`` in the TOML) has a ``name``, a ``group``, a ``command`` (argument list),
-an ``output`` (the path it creates), ``inputs`` (paths that must exist before it starts) and
-``depends_on`` (stage names). The rules:
+A recipe holds ``[vars]``, ``[targets.<group>]`` and ``[[stage]]`` tables. A stage has a
+``name``, a ``group``, a ``command`` (an argument list; a leading ``python`` is this interpreter),
+an ``output`` (the path it creates), and optionally ``inputs`` (paths that must exist before it
+starts), ``depends_on`` (stage names) and ``log`` (the file its stdout and stderr go to; for a
+training stage, one whose command starts with :data:`TRAIN_PREFIX`, ``train.log`` beside its
+output). Relative paths are relative to :attr:`Recipe.root`, where the commands run. The contract:
 
 - a stage is *done* when its output exists and is not older than its inputs and its
-  dependencies' outputs; done stages are skipped, so an interrupted chain resumes where it
-  stopped (a train stage's output is its ``summary.json``, which the trainer writes last and
-  atomically; a half-finished run that left a checkpoint continues from it with ``--resume``,
-  one without is moved aside to ``<folder>.interrupted-<k>`` before the stage runs again; a
-  stale finished run, to ``<folder>.stale-<k>``: it starts over, never resumed);
-- a stage starts when its dependencies are done and its inputs exist; a dependency of another
-  group that is not done is an error naming it (``train`` does not record logs, ``export`` does
-  not train);
-- up to ``--jobs`` stages run at once (subprocesses, each in its own process group); when one
-  fails, the others are stopped and :class:`StageFailed` names the stage and its exit status
-  (the CLI prints it and exits 1).
+  dependencies' outputs. Done stages are skipped, so running the same command again after an
+  interruption resumes; a stage that runs again makes every selected stage after it run again.
+- A training stage's output is its run's ``summary.json`` (the trainer writes it last,
+  atomically). A run folder without it whose ``last.pt`` loads for the stage's agent and is newer
+  than the stage's inputs continues from that checkpoint (``--resume``); any other unfinished
+  folder is moved to ``<folder>.interrupted-<k>``, a finished one that is stale to
+  ``<folder>.stale-<k>``, and the stage starts over.
+- A stage starts when its dependencies are done and its inputs exist. A needed stage of another
+  group that is not done is a :class:`RecipeError` naming it (``train`` never records, ``export``
+  never trains).
+- Up to ``--jobs`` stages run at once, each a subprocess in its own process group. When one exits
+  non-zero the others are stopped and :class:`StageFailed` names it and its status (the CLI
+  prints it and exits 1; a :class:`RecipeError` exits 2). ``<runs>/timing.txt`` (when the recipe
+  has a ``runs`` variable) gets a timestamped ``START`` / ``END`` / ``RESUME`` / ``FAILED`` line
+  per event.
 
-Substitution in a stage's strings (see the TOML's header): ``{var}``, list splicing,
-``{read:STAGE}``, ``{chain:STAGE}``, ``{description:AGENT}`` (the registry's one line).
+Substitution, in every string of a stage: ``{var}`` is ``[vars].var`` (values may use other
+variables; ``--set var=value`` replaces one); a list item that is exactly ``{var}`` of a list
+variable is replaced by that list's items; ``{chain:STAGE}`` is :meth:`Recipe.chain`, filled in
+when the stage runs; ``{description:AGENT}`` is the registry's description of a learned agent.
+Any other ``{word}`` or ``{word:arg}`` is an error naming it.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import os
 import re
 import signal
@@ -43,15 +49,17 @@ import sys
 import time
 import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from pad_sim.agents.registry import LEARNED
 from pad_sim.config import REPO_ROOT
 
 DEFAULT_RECIPE = Path(__file__).with_name("recipes.toml")
 TRAIN_PREFIX = ("python", "-m", "pad_sim.train")
-"""A stage whose command starts with this is a training run: part of the cards' command chain."""
+"""A stage whose command starts with these three items is a training run: part of the cards'
+command chain (``python -m pad_sim.train.export`` is not)."""
 _TOKEN = re.compile(r"\{([a-z_]+)(?::([A-Za-z0-9_.-]+))?\}")
 _STAGE_KEYS = {"name", "group", "command", "output", "inputs", "depends_on", "log"}
 
@@ -72,7 +80,7 @@ class StageFailed(RuntimeError):
 
 @dataclass(frozen=True)
 class Stage:
-    """One stage with its variables expanded (``{read:..}`` / ``{chain:..}`` stay until run)."""
+    """One stage with its variables expanded (``{chain:..}`` stays until it runs)."""
 
     name: str
     group: str
@@ -97,44 +105,32 @@ class Recipe:
     root: Path = REPO_ROOT
     """Relative paths in the recipe are relative to this folder (commands run in it)."""
 
-    # --- paths and late substitution ---------------------------------------------------------
+    @property
+    def groups(self) -> list[str]:
+        """The stages' groups, in the order they first appear."""
+        return list(dict.fromkeys(st.group for st in self.stages.values()))
+
     def path(self, p: str) -> Path:
         q = Path(p)
         return q if q.is_absolute() else self.root / q
 
-    def resolve(self, stage: Stage, reads: Mapping[str, str] | None = None) -> list[str]:
-        """The stage's command with ``{read:..}``, ``{chain:..}`` filled in (``reads`` overrides
-        the text of a read stage's output, e.g. for a dry run)."""
-        return [self._late(stage, a, reads) for a in stage.command]
-
-    def _late(self, stage: Stage, text: str, reads: Mapping[str, str] | None) -> str:
+    def resolve(self, stage: Stage) -> list[str]:
+        """The stage's command with every ``{chain:STAGE}`` filled in."""
         def sub(m: re.Match) -> str:
-            kind, arg = m.group(1), m.group(2)
-            if kind not in ("read", "chain"):
+            if m.group(1) != "chain":
                 return m.group(0)
-            if arg not in self.stages:
-                raise RecipeError(f"stage {stage.name!r}: {{{kind}:{arg}}} names no stage")
-            if kind == "chain":
-                return self.chain(arg, reads)
-            if arg not in stage.depends_on:
-                raise RecipeError(f"stage {stage.name!r} reads {arg!r}, which is not in its "
-                                  "depends_on")
-            if reads is not None and arg in reads:
-                return reads[arg]
-            out = self.path(self.stages[arg].output)
-            if not out.is_file():
-                raise RecipeError(f"stage {stage.name!r} reads {out}, the output of {arg!r}, "
-                                  "which does not exist yet")
-            return out.read_text().strip()
+            if m.group(2) not in self.stages:
+                raise RecipeError(f"stage {stage.name!r}: {m.group(0)} names no stage")
+            return self.chain(m.group(2))
 
-        return _TOKEN.sub(sub, text)
+        return [_TOKEN.sub(sub, a) for a in stage.command]
 
-    def chain(self, name: str, reads: Mapping[str, str] | None = None) -> str:
-        """The training commands that led to stage ``name`` in the order a card records them
-        (depth first over training dependencies, in ``depends_on`` order: ``--init`` before
-        ``--seg-checkpoint``), joined by `` && ``. A stage that starts from a shipped card
-        (``--init agents/<name>/vK.toml``) is preceded by the chain that card records, as
-        :func:`pad_sim.train.export.command_chain` composes it from checkpoints."""
+    def chain(self, name: str) -> str:
+        """The training commands that led to stage ``name``, as a card records them: depth first
+        over its training dependencies in ``depends_on`` order, each once, joined by `` && ``.
+        A training command that starts from a card (``--init <path>.toml``) is preceded by the
+        ``[training] train_command`` that card records (a :class:`RecipeError` when the card is
+        missing or records none)."""
         order: list[str] = []
 
         def visit(n: str) -> None:
@@ -148,7 +144,7 @@ class Recipe:
         visit(name)
         commands: list[str] = []
         for n in order:
-            cmd = self.resolve(self.stages[n], reads)
+            cmd = self.resolve(self.stages[n])
             init = cmd[cmd.index("--init") + 1] if "--init" in cmd[:-1] else ""
             if init.endswith(".toml"):
                 card = self.path(init)
@@ -164,7 +160,6 @@ class Recipe:
             commands.append(" ".join(cmd))
         return " && ".join(commands)
 
-    # --- state ---------------------------------------------------------------------------------
     def is_done(self, stage: Stage) -> bool:
         out = self.path(stage.output)
         if not out.exists():
@@ -176,8 +171,10 @@ class Recipe:
 
     def select(self, group: str, names: Sequence[str] = ()) -> list[str]:
         """Stage names to run for ``group`` (all of it, or the named targets and what they need
-        of the same group), in file order. Raises :class:`RecipeError` for an unknown name or a
-        needed stage of another group that is not done."""
+        of the same group), in file order. Raises :class:`RecipeError` for an unknown group or
+        name, or a needed stage of another group that is not done."""
+        if group not in self.groups:
+            raise RecipeError(f"no stage of group {group!r}; the recipe's groups: {self.groups}")
         aliases = self.targets.get(group, {})
         in_group = [n for n, s in self.stages.items() if s.group == group]
         wanted: list[str] = []
@@ -211,9 +208,9 @@ class Recipe:
 # --- loading -----------------------------------------------------------------------------------
 def load_recipe(path: str | Path = DEFAULT_RECIPE, overrides: Mapping[str, str] | None = None,
                 root: str | Path = REPO_ROOT) -> Recipe:
-    """Parse and validate a recipe TOML (unknown keys, unknown / cyclic dependencies, duplicate
-    names are errors that name them). ``overrides`` replace ``[vars]`` values (``logs``,
-    ``runs``...)."""
+    """Parse and validate a recipe TOML: unknown keys, unknown substitutions, unknown or cyclic
+    dependencies and duplicate names are :class:`RecipeError` s that name them. ``overrides``
+    replace ``[vars]`` values (``logs``, ``runs``...); an unknown one is an error."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -244,8 +241,8 @@ def load_recipe(path: str | Path = DEFAULT_RECIPE, overrides: Mapping[str, str] 
             depends_on=tuple(_expand_list(raw.get("depends_on", []), variables, where)),
             log=_expand(raw["log"], variables, where) if "log" in raw else None,
         )
-        if st.log is None and st.is_training:  # a run's output goes next to it, as before
-            st = Stage(**{**st.__dict__, "log": str(Path(st.output).parent / "train.log")})
+        if st.log is None and st.is_training:
+            st = replace(st, log=str(Path(st.output).parent / "train.log"))
         if st.name in stages:
             raise RecipeError(f"{where}: duplicate stage name")
         stages[st.name] = st
@@ -263,22 +260,23 @@ def _expand(text: Any, variables: Mapping[str, Any], where: str, depth: int = 0)
 
     def sub(m: re.Match) -> str:
         kind, arg = m.group(1), m.group(2)
-        if arg is not None:
-            if kind == "description":
-                from pad_sim.agents.registry import LEARNED
-
-                if arg not in LEARNED:
-                    raise RecipeError(f"{where}: {{description:{arg}}}: not a learned agent")
-                return LEARNED[arg].description
-            if kind in ("read", "chain"):
-                return m.group(0)  # filled in when the stage runs
-            raise RecipeError(f"{where}: unknown substitution {m.group(0)!r}")
-        if kind not in variables:
-            raise RecipeError(f"{where}: unknown variable {{{kind}}}")
-        value = variables[kind]
-        if isinstance(value, list):
-            raise RecipeError(f"{where}: list variable {{{kind}}} must stand alone as a list item")
-        return _expand(value, variables, where, depth + 1)
+        if arg is None:
+            if kind not in variables:
+                raise RecipeError(f"{where}: unknown variable {{{kind}}}")
+            value = variables[kind]
+            if isinstance(value, list):
+                raise RecipeError(f"{where}: list variable {{{kind}}} must stand alone as a "
+                                  "list item")
+            return _expand(value, variables, where, depth + 1)
+        if kind == "chain":
+            return m.group(0)  # filled in when the stage runs
+        if kind == "description":
+            if arg not in LEARNED:
+                raise RecipeError(f"{where}: {m.group(0)}: not a learned agent")
+            return LEARNED[arg].description
+        raise RecipeError(f"{where}: unknown substitution {m.group(0)!r}; this runner knows "
+                          "{var}, {chain:STAGE} and {description:AGENT} (a recipe written for "
+                          "another runner runs at its own commit: docs/training.md)")
 
     return _TOKEN.sub(sub, text)
 
@@ -328,9 +326,10 @@ def _check_graph(recipe: Recipe, path: Path) -> None:
 def run(recipe: Recipe, group: str, names: Sequence[str] = (), *, jobs: int = 2,
         dry_run: bool = False, echo=print) -> list[str]:
     """Run the selected stages (:meth:`Recipe.select`) that are not done, ``jobs`` at a time, in
-    dependency order; returns the names run. Raises :class:`StageFailed` (after stopping the
-    other running stages) when a stage exits non-zero, :class:`RecipeError` when one cannot
-    start."""
+    dependency order; returns the names run (with ``dry_run``: the names that would run, each
+    echoed with its command, ``{chain:..}`` unfilled). Raises :class:`StageFailed` (after
+    stopping the other running stages) when a stage exits non-zero, :class:`RecipeError` when
+    one cannot start or exits 0 without writing its output."""
     if jobs < 1:
         raise RecipeError(f"jobs must be >= 1, got {jobs}")
     selected = recipe.select(group, names)
@@ -401,7 +400,7 @@ def _start(recipe: Recipe, st: Stage, echo) -> tuple[subprocess.Popen, Any]:
         raise RecipeError(f"stage {st.name!r} cannot start: input(s) {missing} do not exist")
     cmd = recipe.resolve(st)
     step = _resumable_step(recipe, st, cmd)
-    if step is not None:  # an interrupted run with a checkpoint: continue it
+    if step is not None:
         cmd = [*cmd, "--resume"]
         _note(recipe, f"RESUME {st.name} from step {step}")
         echo(f"[recipes] {st.name}: resuming the interrupted run from its step-{step} checkpoint")
@@ -423,13 +422,12 @@ def _start(recipe: Recipe, st: Stage, echo) -> tuple[subprocess.Popen, Any]:
 
 
 def _resumable_step(recipe: Recipe, st: Stage, cmd: Sequence[str]) -> int | None:
-    """The step of the checkpoint an interrupted training run left (``last.pt`` that loads, for
-    the stage's agent, in a run folder without its summary, newer than the stage's inputs and
-    its dependencies' outputs), or None. Such a stage runs again with ``--resume``: the trainer
-    continues from that checkpoint (weights, optimiser, schedule, data generator) up to the
-    stage's ``--steps``, appending to its ``train.jsonl``, so an interruption costs at most
-    ``--checkpoint-every`` steps, not the whole stage. A finished run (its summary written)
-    that runs again is stale, never resumed: it starts over."""
+    """The step of the checkpoint an interrupted training run left (``last.pt`` that loads for
+    the stage's agent, in a run folder without its summary, newer than the stage's inputs and its
+    dependencies' outputs), or None. Such a stage runs again with ``--resume``: the trainer
+    continues from that checkpoint up to the stage's ``--steps``, appending to its
+    ``train.jsonl``. A finished run (its summary written) that runs again is stale, never
+    resumed."""
     if not st.is_training or "--resume" in cmd or recipe.path(st.output).exists():
         return None
     ckpt = recipe.path(st.output).parent / "last.pt"
@@ -440,7 +438,7 @@ def _resumable_step(recipe: Recipe, st: Stage, cmd: Sequence[str]) -> int | None
     before += [recipe.path(recipe.stages[d].output) for d in st.depends_on]
     if any(p.exists() and p.stat().st_mtime > written for p in before):
         return None  # an input or a dependency changed since (re-run upstream): start over
-    from pad_sim.train.checkpoint import CheckpointError, load_checkpoint
+    from pad_sim.train.checkpoint import CheckpointError, load_checkpoint  # lazy: torch
 
     agent = cmd[cmd.index("--agent") + 1] if "--agent" in cmd else None
     try:
@@ -450,10 +448,9 @@ def _resumable_step(recipe: Recipe, st: Stage, cmd: Sequence[str]) -> int | None
 
 
 def _move_aside_interrupted(recipe: Recipe, st: Stage, echo) -> None:
-    """A training run folder that will not be resumed is kept, but out of the way (the trainer
-    would append to its train.jsonl): ``<folder>.interrupted-<k>`` when it has no summary (an
-    interrupted run without a usable checkpoint), ``<folder>.stale-<k>`` when it has one (a
-    finished run whose inputs or dependencies changed since)."""
+    """Move a training run folder that will not be resumed out of the way (the trainer would
+    append to its train.jsonl): to ``<folder>.interrupted-<k>`` when it has no summary, to
+    ``<folder>.stale-<k>`` when it has one."""
     if not st.is_training:
         return
     folder = recipe.path(st.output).parent
@@ -493,46 +490,61 @@ def _note(recipe: Recipe, what: str) -> None:
         f.write(f"{what} {time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}\n")
 
 
-# --- the proximity radius helper stage ---------------------------------------------------------
-def proximity_radius_m(sparsity: float, grid: Any = None) -> float:
-    """Radius [m] of a disc around the ego covering SA-NMP's active share ``1 - sparsity`` of
-    the grid's area (at least 1%), rounded to 0.1 m."""
-    from pad_sim.grid import GridSpec
+# --- the restore helper ------------------------------------------------------------------------
+def restore(commit: str, paths: Sequence[str], out: str | Path,
+            root: str | Path = REPO_ROOT) -> list[Path]:
+    """Copy each repository path as it is at ``commit`` to ``out/<path>``, bytes unchanged, in
+    the order given, each written atomically (so the last path is written last). Returns the
+    files written. Raises :class:`RecipeError` when ``root`` is not a git checkout holding
+    ``commit`` (a shallow clone, a copy without ``.git``) or a path is not in it."""
+    def git(*args: str) -> subprocess.CompletedProcess:
+        try:
+            return subprocess.run(["git", *args], cwd=root, capture_output=True)
+        except OSError as e:
+            raise RecipeError(f"restore: cannot run git: {e}") from None
 
-    g = grid or GridSpec()
-    area = (g.x_max_m - g.x_min_m) * 2 * g.y_half_m
-    return round(math.sqrt(max(1 - sparsity, 0.01) * area / math.pi), 1)
-
-
-def _radius_main(summary: str, out: str) -> None:
-    sparsity = json.loads(Path(summary).read_text())["metrics"]["val_sparsity"]
-    radius = proximity_radius_m(sparsity)
-    tmp = Path(out).with_name(Path(out).name + ".tmp")
-    tmp.write_text(f"{radius}\n")
-    os.replace(tmp, out)
-    print(f"proximity radius {radius} m from {summary}: sparsity {sparsity:.3f}")
+    if git("cat-file", "-e", f"{commit}^{{commit}}").returncode != 0:
+        raise RecipeError(f"restore: commit {commit} is not in the git history at {root} (a "
+                          "shallow clone or a copy without .git): fetch it, e.g. `git fetch "
+                          f"--unshallow`, or check out a full clone")
+    written = []
+    for p in paths:
+        shown = git("show", f"{commit}:{p}")
+        if shown.returncode != 0:
+            raise RecipeError(f"restore: {commit}:{p}: {shown.stderr.decode().strip()}")
+        dest = Path(out) / p
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        tmp = dest.with_name(dest.name + ".tmp")
+        tmp.write_bytes(shown.stdout)
+        os.replace(tmp, dest)
+        written.append(dest)
+    return written
 
 
 # --- CLI ---------------------------------------------------------------------------------------
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m pad_sim.train.recipes",
-        description="Run a training recipe (record | train | export | ablation [NAME ...]), "
-                    "list its stages, or compute the proximity radius (radius SUMMARY --out FILE).")
-    p.add_argument("command", choices=("record", "train", "export", "ablation", "list", "radius"))
-    p.add_argument("names", nargs="*", help="targets (agent or stage names); none = the group")
+        description="Run one group of a training recipe (GROUP [NAME ...]: record, train, "
+                    "export in the default recipe), list its stages, or restore files from git "
+                    "history (restore --commit C --out DIR PATH ...).")
+    p.add_argument("command", help="a group of the recipe, list, or restore")
+    p.add_argument("names", nargs="*", help="targets (agent or stage names; none = the group), "
+                                            "or restore's repository paths")
     p.add_argument("--recipe", default=str(DEFAULT_RECIPE), help="recipe TOML")
     p.add_argument("--set", action="append", default=[], metavar="VAR=VALUE",
                    help="override a [vars] value, e.g. --set runs=runs/try2")
     p.add_argument("--jobs", type=int, default=2, help="stages run at once")
     p.add_argument("--dry-run", action="store_true", help="say what would run, run nothing")
-    p.add_argument("--out", help="radius: the file to write")
+    p.add_argument("--commit", help="restore: the commit to read the paths at")
+    p.add_argument("--out", help="restore: the folder to write them under")
     a = p.parse_intermixed_args(argv)
     try:
-        if a.command == "radius":
-            if len(a.names) != 1 or not a.out:
-                raise RecipeError("usage: radius SUMMARY.json --out FILE")
-            _radius_main(a.names[0], a.out)
+        if a.command == "restore":
+            if not (a.commit and a.out and a.names):
+                raise RecipeError("usage: restore --commit COMMIT --out DIR PATH ...")
+            for path in restore(a.commit, a.names, a.out):
+                print(f"restored {path}")
             return 0
         overrides = dict(kv.split("=", 1) for kv in a.set if "=" in kv)
         if len(overrides) != len(a.set):
@@ -544,6 +556,9 @@ def main(argv: list[str] | None = None) -> int:
                 deps = ", ".join(st.depends_on) or "-"
                 print(f"{st.group:8s} {st.name:22s} {state}  after: {deps}")
             return 0
+        if a.command not in recipe.groups:
+            raise RecipeError(f"unknown command {a.command!r}; choose a group of the recipe "
+                              f"{recipe.groups}, list or restore")
         run(recipe, a.command, a.names, jobs=a.jobs, dry_run=a.dry_run)
     except RecipeError as e:
         print(f"pad_sim.train.recipes: error: {e}", file=sys.stderr)

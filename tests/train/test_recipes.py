@@ -1,8 +1,14 @@
-"""The recipe runner (pad_sim.train.recipes): a failing stage stops the chain by name, done stages
-are skipped on resume, parallel lanes stop together, and the shipped recipe is today's chain."""
+"""The recipe runner (pad_sim.train.recipes) and the shipped recipe: a failing stage stops the
+chain by name, done stages are skipped on resume, an interrupted training run resumes from its
+checkpoint, parallel lanes stop together; the shipped recipe expands to known stages, commands and
+dependencies, and is the chain that the shipped (v7) cards record.
+
+Tests that read git history (the v4 cards the recipe restores, the frozen v6 recipe) read it at
+the commit hash ARCHIVE (never a tag) and skip when the checkout does not hold it."""
 
 from __future__ import annotations
 
+import hashlib
 import os
 import re
 import subprocess
@@ -15,16 +21,20 @@ import pytest
 
 from pad_sim.agents.registry import SHIPPED_LEARNED
 from pad_sim.config import REPO_ROOT
-from pad_sim.train.recipes import RecipeError, StageFailed, load_recipe, main, run
+from pad_sim.train.recipes import (
+    RecipeError,
+    StageFailed,
+    load_recipe,
+    main,
+    restore,
+    run,
+)
 
-V3 = REPO_ROOT / "pad_sim" / "train" / "recipes_v3.toml"
-"""The frozen chain of the v3 cards, with the ablations measured on them."""
-V4 = REPO_ROOT / "pad_sim" / "train" / "recipes_v4.toml"
-"""The frozen chain of the v4 cards, with the ablations measured on them."""
-V5 = REPO_ROOT / "pad_sim" / "train" / "recipes_v5.toml"
-"""The measured v5 chain (the occupancy header), whose cards the dev rule did not keep."""
-V6 = REPO_ROOT / "pad_sim" / "train" / "recipes_v6.toml"
-"""The frozen chain of the v6 cards (the occupancy header alone over each v4 card)."""
+ARCHIVE = "79a8ef47e9d850dc668d453791edcf6a3a981da0"
+"""The commit that holds every earlier recipe and card (recipes_v2..v6.toml, agents/<name>/v4.*)."""
+AGENTS = ("dense", "sa-nmp", "nmp", "road-mask", "vehicle-mask", "proximity-mask")
+RECORDS = [f"record-{family}-{part}" for part in "ab"
+           for family in ("highway", "merge", "roundabout", "intersection")]
 
 PY = "python"
 
@@ -210,66 +220,6 @@ def test_named_targets_need_their_group_and_unknown_names_are_refused(tmp_path):
         load_recipe(bad)
 
 
-def test_no_shipped_agent_needs_an_ablation_stage():
-    """The `ablation` group (the measured runs the chain did not keep) is outside every export's
-    dependencies, so `train` and `export` never run it; v3 sa-nmp is the detached run."""
-    recipe = load_recipe(V3)
-    ablation = {n for n, st in recipe.stages.items() if st.group == "ablation"}
-    assert {"sa-nmp-l40", "sa-nmp-l20", "sa-nmp-l10", "sa-nmp-detach-l20"} <= ablation
-    for agent, export in recipe.targets["export"].items():
-        seen, todo = set(), [export]
-        while todo:
-            name = todo.pop()
-            if name not in seen:
-                seen.add(name)
-                todo.extend(recipe.stages[name].depends_on)
-        assert not seen & ablation, (agent, sorted(seen & ablation))
-    assert recipe.targets["train"]["sa-nmp"] == "sa-nmp-detach"
-    assert "detach_reweight=true" in recipe.resolve(recipe.stages["sa-nmp-detach"])
-
-
-def test_the_reruns_are_the_candidates_from_the_dense_card():
-    """The ablation reruns of the two detached candidates are their stages' runs but for the
-    folder, the --init (the shipped dense v3 card, dense-12k's weights) and the seed, and their
-    chains begin with the chain that card records; the dense fine-tunes are dense-12k's stage
-    from the same card."""
-    recipe = load_recipe(V3)
-    dense = tomllib.loads((REPO_ROOT / "agents" / "dense" / "v3.toml").read_text())
-    for original, runs in (("sa-nmp-detach", ("sa-nmp-detach-rerun", "sa-nmp-detach-seed1")),
-                           ("sa-nmp-detach-l20", ("sa-nmp-detach-l20-rerun",
-                                                  "sa-nmp-detach-l20-seed1"))):
-        base = recipe.resolve(recipe.stages[original])
-        for name, seed in zip(runs, ([], ["--seed", "1"]), strict=True):
-            stage = recipe.stages[name]
-            assert stage.group == "ablation"
-            cmd = recipe.resolve(stage)
-            expect = list(base)
-            expect[expect.index("--out") + 1] = f"runs/agents-v3/{name}"
-            expect[expect.index("--init") + 1] = "agents/dense/v3.toml"
-            assert cmd == expect + seed, name
-            head, _, last = recipe.chain(name).rpartition(" && ")
-            assert head == dense["training"]["train_command"] and last == " ".join(cmd)
-    # the box-regression fine-tunes: dense-12k's stage from the card, 1,500 steps, one weight
-    base = recipe.resolve(recipe.stages["dense-12k"])
-    for name, extra in (("dense-ft-reg05", []), ("dense-ft-reg20", ["--loss", "lambda_reg=2.0"]),
-                        ("dense-ft-ac03", ["--loss", "lambda_actor_cost=0.3"]),
-                        ("dense-ft-ac10", ["--loss", "lambda_actor_cost=1.0"]),
-                        ("dense-ft-ac10-off03", ["--loss", "lambda_actor_cost=1.0", "--loss",
-                                                 "lambda_offroad_cost=0.3"]),
-                        ("dense-ft-ac10-off10", ["--loss", "lambda_actor_cost=1.0", "--loss",
-                                                 "lambda_offroad_cost=1.0"]),
-                        ("dense-ft-ac10-off30", ["--loss", "lambda_actor_cost=1.0", "--loss",
-                                                 "lambda_offroad_cost=3.0"]),
-                        ("dense-ft-ac10-off100", ["--loss", "lambda_actor_cost=1.0", "--loss",
-                                                  "lambda_offroad_cost=10.0"])):
-        expect = list(base)
-        expect[expect.index("--out") + 1] = f"runs/agents-v3/{name}"
-        expect[expect.index("--init") + 1] = "agents/dense/v3.toml"
-        expect[expect.index("--steps") + 1] = "1500"
-        assert recipe.resolve(recipe.stages[name]) == expect + extra, name
-        assert recipe.stages[name].group == "ablation"
-
-
 def test_chain_puts_an_init_cards_recorded_chain_first(tmp_path):
     card = tmp_path / "card.toml"
     card.write_text('[training]\ntrain_command = "python -m pad_sim.train --out runs/a"\n')
@@ -291,158 +241,147 @@ def test_chain_puts_an_init_cards_recorded_chain_first(tmp_path):
         recipe.chain("b")
 
 
-def _overrides(cmd: list[str]) -> set[tuple[str, str]]:
-    """The (flag, value) pairs of a training command that set the model, loss and noise."""
-    return {(f, v) for f, v in zip(cmd, cmd[1:], strict=False)
-            if f in ("--model", "--loss", "--attention-noise-end")}
 
 
-def test_v4_fine_tunes_each_v3_agent_from_its_card_with_the_cost_terms():
-    """Each v4 stage is its agent's last v3 stage (same model, loss and noise settings; the
-    proximity radius as the v3 card has it) started from the v3 card, for 1,500 steps, plus the
-    two hinge terms; its chain is the v3 card's chain followed by it."""
-    v3, v4 = load_recipe(V3), load_recipe(V4)
-    terms = {("--loss", "lambda_actor_cost=1.0"), ("--loss", "lambda_offroad_cost=3.0")}
-    for agent in SHIPPED_LEARNED:
-        card_path = REPO_ROOT / "agents" / agent / "v3.toml"
-        card = tomllib.loads(card_path.read_text())
-        reads = {"proximity-radius": repr(card["model"]["proximity_radius_m"])}
-        old = v3.resolve(v3.stages[v3.targets["train"][agent]], reads=reads)
-        stage = v4.stages[v4.targets["train"][agent]]
-        new = v4.resolve(stage)
-        assert new[new.index("--agent") + 1] == agent
-        assert new[new.index("--init") + 1] == f"agents/{agent}/v3.toml"
-        assert new[new.index("--steps") + 1] == "1500"
-        assert _overrides(new) == _overrides(old) | terms, agent
-        assert "--seg-checkpoint" not in new  # vehicle-mask: the card holds its segmentation net
-        head, _, last = v4.chain(stage.name).rpartition(" && ")
-        assert head == card["training"]["train_command"] and last == " ".join(new), agent
+# --- the shipped recipe: known stages, commands and dependencies -------------------------------
+HEADER_RUN = [
+    "--steps", "3000", "--loss", "num_negatives=256", "--logs", "data/logs-v4",
+    "--val-every-nth-seed", "20", "--batch-size", "4", "--workers", "0", "--threads", "1",
+    "--checkpoint-every", "200", "--val-batches", "40", "--log-every", "50", "--no-progress",
+    "--lr", "1e-3", "--loss", "lambda_plan=0.05",
+    "--loss", "lambda_actor_cost=1.0", "--loss", "lambda_offroad_cost=3.0",
+    "--model", "occupancy_head=true", "--loss", "lambda_occupancy=1.0",
+    "--loss", "occupancy_pos_weight=10",
+    "--model", "occupancy_context=4", "--model", "occupancy_width=64",
+    "--train-only", "occupancy"]
+"""The v7 header's run, after each agent's own flags (as the v7 cards record it)."""
+OWN_FLAGS = {
+    "sa-nmp": ["--model", "attention_init_logit=0.0", "--attention-noise-end", "0.0",
+               "--loss", "lambda_attention=4.0", "--loss", "detach_reweight=true"],
+    "vehicle-mask": ["--model", "vehicle_dilation_px=3"],
+    "proximity-mask": ["--model", "proximity_radius_m=3.8"],
+}
+"""Each agent's v4 settings that its header run keeps."""
 
 
-def test_v5_fine_tunes_each_v4_agent_from_its_card_with_the_occupancy_header():
-    """Each v5 stage is its agent's v4 stage (same model, loss and noise settings) started from
-    the v4 card, for 1,500 steps, plus the occupancy header and its term; its chain is the v4
-    card's chain followed by it."""
-    v4, v5 = load_recipe(V4), load_recipe(V5)
-    occ = {("--model", "occupancy_head=true"), ("--loss", "lambda_occupancy=1.0"),
-           ("--loss", "occupancy_pos_weight=10")}
-    for agent in SHIPPED_LEARNED:
-        card = tomllib.loads((REPO_ROOT / "agents" / agent / "v4.toml").read_text())
-        old = v4.resolve(v4.stages[v4.targets["train"][agent]])
-        stage = v5.stages[v5.targets["train"][agent]]
-        new = v5.resolve(stage)
-        assert new[new.index("--agent") + 1] == agent
-        assert new[new.index("--init") + 1] == f"agents/{agent}/v4.toml"
-        assert new[new.index("--steps") + 1] == "1500"
-        assert _overrides(new) == _overrides(old) | occ, agent
-        head, _, last = v5.chain(stage.name).rpartition(" && ")
-        assert head == card["training"]["train_command"] and last == " ".join(new), agent
+def test_the_shipped_recipe_expands_to_its_stages_commands_and_graph():
+    """record (8 stages: 4 families x 2 seed ranges), train (restore the v4 cards, then one header
+    run per agent over its card, after every record stage), export (one per agent, after its run),
+    each with its exact command."""
+    recipe = load_recipe()
+    assert recipe.vars["archive"] == ARCHIVE and int(recipe.vars["card_version"]) == 7
+    assert set(SHIPPED_LEARNED) == set(AGENTS)
+    runs = [f"{a}-ft" for a in AGENTS]
+    exports = [f"export-{a}" for a in AGENTS]
+    assert recipe.groups == ["record", "train", "export"]
+    assert list(recipe.stages) == [*RECORDS, "restore-v4", *runs, *exports]
+    assert recipe.targets == {"train": dict(zip(AGENTS, runs, strict=True)),
+                              "export": dict(zip(AGENTS, exports, strict=True))}
+    rec = recipe.stages["record-intersection-b"]
+    assert list(rec.command) == [
+        "python", "-m", "pad_sim.envs.record", "--scenario", "intersection", "--seeds",
+        "1290:1390", "--out", "data/logs-v4/b", "--set", "duration_s=20", "--perturb-share", "0.5",
+        "--workers", "2", "--vary", "drivers.aggressive=0:0.6", "--vary",
+        "drivers.defensive=0:0.6", "--vary", "vehicles_count=6:16", "--vary",
+        "spawn_probability=0.15:0.5"]
+    assert rec.output == "data/logs-v4/b/record_intersection.json" and not rec.depends_on
+    paths = [f"agents/{a}/v4.{ext}" for a in AGENTS for ext in ("pt", "toml")]
+    restore_stage = recipe.stages["restore-v4"]
+    assert list(restore_stage.command) == [
+        "python", "-m", "pad_sim.train.recipes", "restore", "--commit", ARCHIVE, "--out",
+        "data/archive", *paths]
+    assert restore_stage.output == f"data/archive/{paths[-1]}"  # the last one written
+    for agent in AGENTS:
+        st = recipe.stages[f"{agent}-ft"]
+        card = f"data/archive/agents/{agent}/v4.toml"
+        assert list(st.command) == [
+            "python", "-m", "pad_sim.train", "--agent", agent, "--out",
+            f"runs/agents-v7/{agent}-ft", "--init", card, *OWN_FLAGS.get(agent, []), *HEADER_RUN]
+        assert st.is_training and st.log == f"runs/agents-v7/{agent}-ft/train.log"
+        assert st.output == f"runs/agents-v7/{agent}-ft/summary.json"
+        assert st.inputs == (card, card.replace(".toml", ".pt"))
+        assert st.depends_on == ("restore-v4", *RECORDS)
+        ex = recipe.stages[f"export-{agent}"]
+        assert ex.command[:7] == ("python", "-m", "pad_sim.train.export", "--checkpoint",
+                                  f"runs/agents-v7/{agent}-ft/last.pt", "--name", agent)
+        assert ex.command[7:9] == ("--train-command", f"{{chain:{agent}-ft}}")
+        assert ex.command[9:12] == ("--evaluate", "--evaluate-frames", "800")
+        assert ex.command[-2] == "--description" and ex.command[-1]  # the registry's line
+        assert not ex.is_training and ex.depends_on == (f"{agent}-ft",)
+        assert ex.output == f"agents/{agent}/v7.pt"
 
 
-def test_v6_trains_only_the_occupancy_header_over_each_v4_card():
-    """Each v6 stage is its agent's v5 stage with ``--train-only occupancy`` (everything but the
-    header frozen at the v4 card's weights); its chain is the v4 card's chain followed by it."""
-    v5, v6 = load_recipe(V5), load_recipe(V6)
-    assert int(v6.vars["card_version"]) == 6
-    for agent in SHIPPED_LEARNED:
-        card = tomllib.loads((REPO_ROOT / "agents" / agent / "v4.toml").read_text())
-        five = v5.resolve(v5.stages[v5.targets["train"][agent]])
-        stage = v6.stages[v6.targets["train"][agent]]
-        six = v6.resolve(stage)
-        assert six[-2:] == ["--train-only", "occupancy"], agent
-        out = six.index("--out")
-        assert six[:out] + six[out + 2:-2] == five[:out] + five[out + 2:], agent
-        head, _, last = v6.chain(stage.name).rpartition(" && ")
-        assert head == card["training"]["train_command"] and last == " ".join(six), agent
+def test_the_dry_run_says_what_would_run_and_runs_nothing(tmp_path, capsys):
+    """Each group's dry run lists the stages to run in order with their commands; a group whose
+    dependencies of another group are not done is refused by name; nothing is written."""
+    sets = ["--set", f"logs={tmp_path}/logs", "--set", f"runs={tmp_path}/runs",
+            "--set", f"archive_dir={tmp_path}/archive"]
+
+    def dry(*args: str) -> tuple[int, list[str]]:
+        rc = main([*args, "--dry-run", *sets])
+        out = capsys.readouterr()
+        return rc, (out.out + out.err).splitlines()
+
+    rc, said = dry("record")
+    assert rc == 0 and [line.split()[3].rstrip(":") for line in said] == RECORDS
+    assert said[0].endswith(f"--scenario highway --seeds 1040:1290 --out {tmp_path}/logs/a --set "
+                            "duration_s=20 --perturb-share 0.5 --workers 2 --vary "
+                            "drivers.aggressive=0:0.6 --vary drivers.defensive=0:0.6 --vary "
+                            "vehicles_count=20:45 --vary density=0.7:1.6")
+    rc, said = dry("train")
+    assert rc == 2 and "'record-highway-a' (record) is needed but not done" in said[-1]
+    recipe = load_recipe(overrides=dict(a.split("=", 1) for a in sets[1::2]))
+    for name in RECORDS:  # as if recorded
+        out = recipe.path(recipe.stages[name].output)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text("{}")
+    rc, said = dry("train", "sa-nmp")
+    assert rc == 0 and [line.split()[3].rstrip(":") for line in said] == [
+        "restore-v4", "sa-nmp-ft"]  # the record stages are another group's: only checked
+    assert said[-2].startswith("[recipes] would run restore-v4: python -m pad_sim.train.recipes "
+                               f"restore --commit {ARCHIVE} --out {tmp_path}/archive")
+    assert said[-1] == ("[recipes] would run sa-nmp-ft: " + " ".join(
+        recipe.stages["sa-nmp-ft"].command))
+    assert f"--init {tmp_path}/archive/agents/sa-nmp/v4.toml" in said[-1]
+    rc, said = dry("train")
+    assert rc == 0 and [line.split()[3].rstrip(":") for line in said] == [
+        "restore-v4", *(f"{a}-ft" for a in AGENTS)]
+    rc, said = dry("export", "nmp")
+    assert rc == 2 and "'nmp-ft' (train) is needed but not done" in said[-1]
+    for agent in AGENTS:  # as if trained
+        folder = tmp_path / "runs" / f"{agent}-ft"
+        folder.mkdir(parents=True)
+        (folder / "last.pt").write_text("")
+        (folder / "summary.json").write_text("{}")
+    rc, said = dry("export")
+    assert rc == 0 and [line.split()[3].rstrip(":") for line in said] == [
+        f"export-{a}" for a in AGENTS]
+    assert "--train-command {chain:dense-ft} --evaluate" in said[0]  # filled in when it runs
+    rc, said = dry("bogus")
+    assert rc == 2 and "unknown command 'bogus'" in said[-1]
+    assert not (tmp_path / "archive").exists() and not (tmp_path / "runs" / "timing.txt").exists()
 
 
-def test_v7_widens_v6s_header_and_trains_it_twice_as_long_over_each_v4_card():
-    """Each v7 stage is its agent's v6 stage with the wider header (``occupancy_context=4``,
-    ``occupancy_width=64``) and 3,000 steps instead of 1,500, still ``--train-only occupancy``
-    over the v4 card; its chain is the v4 card's chain followed by it."""
-    v6, v7 = load_recipe(V6), load_recipe()
-    assert int(v7.vars["card_version"]) == 7
-    wide = ["--model", "occupancy_context=4", "--model", "occupancy_width=64"]
-    for agent in SHIPPED_LEARNED:
-        card = tomllib.loads((REPO_ROOT / "agents" / agent / "v4.toml").read_text())
-        six = v6.resolve(v6.stages[v6.targets["train"][agent]])
-        stage = v7.stages[v7.targets["train"][agent]]
-        seven = v7.resolve(stage)
-        assert seven[-2 - len(wide):] == [*wide, "--train-only", "occupancy"], agent
-        assert seven[seven.index("--init") + 1] == f"agents/{agent}/v4.toml", agent
-        assert seven[seven.index("--steps") + 1] == "3000", agent
-        out, steps = seven.index("--out"), seven.index("--steps")
-        base = seven[:out] + seven[out + 2:steps] + seven[steps + 2:-2 - len(wide)]
-        out6, steps6 = six.index("--out"), six.index("--steps")
-        assert base == six[:out6] + six[out6 + 2:steps6] + six[steps6 + 2:-2], agent
-        head, _, last = v7.chain(stage.name).rpartition(" && ")
-        assert head == card["training"]["train_command"] and last == " ".join(seven), agent
-
-
-RECIPES = [Path("pad_sim/train/recipes.toml"), Path("pad_sim/train/recipes_v6.toml"),
-           Path("pad_sim/train/recipes_v4.toml"), Path("pad_sim/train/recipes_v3.toml"),
-           Path("pad_sim/train/recipes_v2.toml")]
-
-
-@pytest.mark.parametrize("recipe_path", RECIPES, ids=lambda p: p.name)
-def test_each_recipe_is_the_chain_of_the_cards_it_made(recipe_path):
-    """Each card ``agents/<name>/v<card_version>.toml`` of a recipe: its train_command is the
-    recipe's chain up to the stage its export reads, its data command and seeds are the recipe's,
-    and its proximity radius is the helper's. Every current card is one of them."""
-    from pad_sim.train.recipes import proximity_radius_m
-
-    recipe = load_recipe(REPO_ROOT / recipe_path)
-    version = int(recipe.vars["card_version"])
-    radius = {2: "8.6"}  # sa-nmp-l40's validation sparsity -> the shipped proximity radius
-    cards = 0
-    for name in SHIPPED_LEARNED:
-        path = REPO_ROOT / "agents" / name / f"v{version}.toml"
-        if not path.exists():
-            continue
-        cards += 1
-        card = tomllib.loads(path.read_text())["training"]
-        reads = {"proximity-radius": radius.get(version, "")}
-        if name == "proximity-mask" and version not in radius:
-            model = tomllib.loads(path.read_text())["model"]
-            reads["proximity-radius"] = repr(model["proximity_radius_m"])
-        export = recipe.stages[recipe.targets["export"][name]]
-        checkpoint = export.command[export.command.index("--checkpoint") + 1]
-        last = Path(checkpoint).parent.name
-        assert recipe.chain(last, reads=reads) == card["train_command"], name
-        cmd = recipe.resolve(export, reads=reads)
-        assert cmd[cmd.index("--data-command") + 1] == card["data_command"]
-        assert cmd[cmd.index("--data-seeds") + 1] == card["data_seeds"]
-        train = recipe.resolve(recipe.stages[last], reads=reads)
-        if "--init" in train:  # the checkpoint the last stage started from
-            assert card["init"] == train[train.index("--init") + 1], name
-        else:  # trained from scratch (v3 nmp)
-            assert "init" not in card, name
-    assert cards or version == max(int(load_recipe(REPO_ROOT / p).vars["card_version"])
-                                   for p in RECIPES), f"{recipe_path}: no card v{version}"
-    assert proximity_radius_m(0.939) == 8.6  # sa-nmp-l40's 93.9% gave the shipped 8.6 m
-
-
-def test_every_current_card_is_a_recipes_card():
-    versions = {int(load_recipe(REPO_ROOT / p).vars["card_version"]) for p in RECIPES}
+def test_every_shipped_card_is_the_recipes_version():
+    version = int(load_recipe().vars["card_version"])
     for name in SHIPPED_LEARNED:
         current = tomllib.loads((REPO_ROOT / "agents" / f"{name}.toml").read_text())
-        assert current["version"] in versions, (name, current["version"])
+        assert current["version"] == version, name
 
 
-@pytest.mark.parametrize("recipe_path", RECIPES, ids=lambda p: p.name)
-def test_training_seeds_are_disjoint_from_every_suite(recipe_path):
-    """The expert logs a recipe records (its seed range, data, not a parsed shell command) cover
-    its seed_start:seed_stop and never share a seed with a benchmark episode."""
+def test_training_seeds_are_disjoint_from_every_suite():
+    """The expert logs the recipe records cover seed_start:seed_stop of each family once and never
+    share a seed with a benchmark episode."""
     from pad_sim.bench.suite import load_suite, suite_names
-    from pad_sim.envs.record import parse_seeds
 
-    recipe = load_recipe(REPO_ROOT / recipe_path)
+    recipe = load_recipe()
     train_seeds = set(range(int(recipe.vars["seed_start"]), int(recipe.vars["seed_stop"])))
+    assert (min(train_seeds), max(train_seeds)) == (1040, 1389)
     record = [s for s in recipe.stages.values() if s.group == "record"]
-    assert record
     for family in ("highway", "merge", "roundabout", "intersection"):
         mine = [s for s in record if s.command[s.command.index("--scenario") + 1] == family]
-        seeds = [x for s in mine for x in parse_seeds(s.command[s.command.index("--seeds") + 1])]
+        seeds = [x for s in mine
+                 for x in range(*map(int, s.command[s.command.index("--seeds") + 1].split(":")))]
         assert sorted(seeds) == sorted(train_seeds), (family, len(seeds))  # each seed once
     for suite_name in suite_names():
         suite = load_suite(suite_name)
@@ -450,24 +389,142 @@ def test_training_seeds_are_disjoint_from_every_suite(recipe_path):
         assert not train_seeds & bench, (suite_name, sorted(train_seeds & bench)[:5])
 
 
+def test_restore_refuses_a_commit_the_checkout_does_not_hold(tmp_path):
+    with pytest.raises(RecipeError, match=r"commit 0{40} is not in the git history"):
+        restore("0" * 40, ["agents/dense.toml"], tmp_path / "out")
+    with pytest.raises(RecipeError, match="is not in the git history"):
+        restore(ARCHIVE, ["agents/dense.toml"], tmp_path / "out", root=tmp_path)  # no .git
+    assert main(["restore", "--commit", "0" * 40, "--out", str(tmp_path), "x"]) == 2
+    assert main(["restore", "--out", str(tmp_path), "x"]) == 2  # no --commit: usage
+    assert not (tmp_path / "out").exists()
+
+
+# --- against git history (skipped where the checkout does not hold ARCHIVE) --------------------
+def _archive_or_skip() -> None:
+    try:
+        found = subprocess.run(["git", "cat-file", "-e", f"{ARCHIVE}^{{commit}}"],
+                               cwd=REPO_ROOT, capture_output=True).returncode == 0
+    except OSError:
+        found = False
+    if not found:
+        pytest.skip(f"commit {ARCHIVE} is not in this checkout's history (shallow clone or no "
+                    "git): the archived recipes and cards cannot be read")
+
+
+def _archived(path: str, tmp_path: Path) -> Path:
+    """``path`` as it is at ARCHIVE, copied under ``tmp_path``."""
+    _archive_or_skip()
+    return restore(ARCHIVE, [path], tmp_path)[0]
+
+
+@pytest.fixture(scope="module")
+def v4_cards(tmp_path_factory) -> Path:
+    """The folder the recipe's own restore stage wrote the six v4 cards and weights to."""
+    _archive_or_skip()
+    folder = tmp_path_factory.mktemp("archive")
+    recipe = load_recipe(overrides={"archive_dir": str(folder)})
+    assert run(recipe, "train", ["restore-v4"], echo=lambda *_: None) == ["restore-v4"]
+    assert run(recipe, "train", ["restore-v4"], echo=lambda *_: None) == []  # done
+    return folder
+
+
+def test_the_restore_stage_writes_the_v4_cards_byte_for_byte(v4_cards):
+    for agent in AGENTS:
+        card = tomllib.loads((v4_cards / "agents" / agent / "v4.toml").read_text())
+        assert card["name"] == agent and card["version"] == 4 and card["weights"] == "v4.pt"
+        weights = (v4_cards / "agents" / agent / "v4.pt").read_bytes()
+        assert hashlib.sha256(weights).hexdigest() == card["sha256"], agent
+    assert not list(v4_cards.rglob("*.tmp"))
+
+
+def test_the_shipped_cards_are_the_recipes_chain(v4_cards):
+    """Each shipped card's [training]: its train_command is the recipe's chain to the agent's run
+    (the v4 card's recorded chain, then the header's run), but for where the v4 card was read
+    from (agents/ when the cards were made, the restore folder now); its data command, seeds,
+    description and init are the export command's."""
+    recipe = load_recipe(overrides={"archive_dir": str(v4_cards)})
+    for agent in AGENTS:
+        card = tomllib.loads((REPO_ROOT / "agents" / f"{agent}.toml").read_text())
+        training = card["training"]
+        v4 = tomllib.loads((v4_cards / "agents" / agent / "v4.toml").read_text())["training"]
+        then, now = f"--init agents/{agent}/v4.toml", f"--init {v4_cards}/agents/{agent}/v4.toml"
+        head, _, last = training["train_command"].rpartition(" && ")
+        assert head == v4["train_command"] and last.count(then) == 1, agent
+        chain = recipe.chain(f"{agent}-ft")
+        assert chain == f"{head} && {last.replace(then, now)}", agent
+        assert training["init"] == f"agents/{agent}/v4.toml"
+        cmd = recipe.resolve(recipe.stages[f"export-{agent}"])
+        assert cmd[cmd.index("--train-command") + 1] == chain
+        assert cmd[cmd.index("--data-command") + 1] == training["data_command"]
+        assert cmd[cmd.index("--data-seeds") + 1] == training["data_seeds"]
+        assert cmd[cmd.index("--description") + 1] == card["description"]
+
+
+def test_v7_widens_v6s_header_and_trains_it_twice_as_long_over_each_v4_card(tmp_path):
+    """Each v7 run is its agent's v6 run (the frozen recipe_v6.toml, read at ARCHIVE) with the
+    wider header (occupancy_context=4, occupancy_width=64) and 3,000 steps instead of 1,500,
+    still --train-only occupancy over the same v4 card."""
+    v6 = load_recipe(_archived("pad_sim/train/recipes_v6.toml", tmp_path))
+    v7 = load_recipe()
+    assert int(v6.vars["card_version"]) == 6
+    wide = ["--model", "occupancy_context=4", "--model", "occupancy_width=64"]
+
+    def flags(cmd: list[str]) -> list[str]:  # without --out, --init and --steps
+        for flag in ("--out", "--init", "--steps"):
+            i = cmd.index(flag)
+            cmd = cmd[:i] + cmd[i + 2:]
+        return cmd
+
+    for agent in AGENTS:
+        six = v6.resolve(v6.stages[v6.targets["train"][agent]])
+        seven = v7.resolve(v7.stages[v7.targets["train"][agent]])
+        assert six[six.index("--init") + 1] == f"agents/{agent}/v4.toml"
+        assert seven[seven.index("--init") + 1] == f"data/archive/agents/{agent}/v4.toml"
+        assert (six[six.index("--steps") + 1], seven[seven.index("--steps") + 1]) == (
+            "1500", "3000")
+        assert six[-2:] == seven[-2:] == ["--train-only", "occupancy"]
+        assert flags(seven) == [*flags(six)[:-2], *wide, "--train-only", "occupancy"], agent
+
+
+@pytest.mark.parametrize("version", [2, 3, 4, 5, 6])
+def test_the_archived_recipes_load_or_say_where_to_run_them(version, tmp_path, capsys):
+    """docs/training.md: this runner lists and dry-runs the v4 - v6 recipes read from ARCHIVE;
+    v2's and v3's use a substitution it no longer has, and the error says so."""
+    path = _archived(f"pad_sim/train/recipes_v{version}.toml", tmp_path)
+    if version <= 3:
+        with pytest.raises(RecipeError, match=r"unknown substitution '\{read:proximity-radius\}'"
+                                              r".*runs at its own commit"):
+            load_recipe(path)
+        return
+    recipe = load_recipe(path)
+    assert int(recipe.vars["card_version"]) == version
+    assert main(["list", "--recipe", str(path)]) == 0
+    listed = capsys.readouterr().out.splitlines()
+    assert len(listed) == len(recipe.stages) and re.search(r"^train\s+dense-ft\s", listed[8])
+    sets = ["--set", f"runs={tmp_path}/runs", "--set", f"logs={tmp_path}/logs"]
+    assert main(["record", "--dry-run", "--recipe", str(path), *sets]) == 0
+    assert capsys.readouterr().out.count("would run record-") == 8
+
+
 def test_train_agents_script_is_a_thin_wrapper(tmp_path):
     script = REPO_ROOT / "scripts" / "train_agents.sh"
     env = dict(os.environ, RUNS=str(tmp_path / "runs"), LOGS=str(tmp_path / "logs"),
                PATH=f"{Path(sys.executable).parent}:{os.environ['PATH']}")
-    for args, says in ((["bogus"], "usage"), (["train", "sa-nmpp"], "unknown train target"),
+
+    def sh(*args: str, **extra: str) -> subprocess.CompletedProcess:
+        return subprocess.run(["bash", str(script), *args], capture_output=True, text=True,
+                              env=dict(env, **extra), timeout=60)
+
+    for args, says in ((["bogus"], "unknown command 'bogus'"),
+                       (["train", "sa-nmpp"], "unknown train target"),
                        (["export", "densee"], "unknown export target")):
-        p = subprocess.run(["bash", str(script), *args], capture_output=True, text=True,
-                           env=env, timeout=60)
+        p = sh(*args)
         assert p.returncode == 2 and says in p.stderr, (args, p.returncode, p.stderr)
-    p = subprocess.run(["bash", str(script), "list"], capture_output=True, text=True, env=env,
-                       timeout=60)
+    p = sh("list")
     assert p.returncode == 0 and re.search(r"train\s+sa-nmp-ft\s+todo", p.stdout), p.stdout
-    v3 = subprocess.run(["bash", str(script), "list"], capture_output=True, text=True, timeout=60,
-                        env=dict(env, RECIPE=str(V3)))
-    assert v3.returncode == 0 and re.search(r"train\s+sa-nmp-detach\s+todo", v3.stdout)
-    assert re.search(r"ablation\s+sa-nmp-l40\s+todo", v3.stdout), v3.stdout
-    v2 = subprocess.run(["bash", str(script), "list"], capture_output=True, text=True, timeout=60,
-                        env=dict(env, RECIPE=str(REPO_ROOT / "pad_sim/train/recipes_v2.toml")))
-    assert v2.returncode == 0 and re.search(r"train\s+ego-sa-nmp\s+todo", v2.stdout), v2.stdout
-    assert "ego-sa-nmp" not in p.stdout  # RECIPE chose the v2 chain, and only there
-    assert not (tmp_path / "runs" / "sa-nmpp").exists()
+    p = sh("record", "--dry-run")
+    assert p.returncode == 0 and f"--out {tmp_path}/logs/a" in p.stdout, p.stdout  # LOGS
+    other = _recipe(tmp_path, [{"name": "only", "group": "g", "command": ["x"], "output": "o"}])
+    p = sh("list", RECIPE=str(other), LOGS="")  # its only variable is runs
+    assert p.returncode == 0 and re.search(r"^g\s+only\s+todo", p.stdout), p.stdout
+    assert not (tmp_path / "runs").exists()
