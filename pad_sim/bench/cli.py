@@ -21,9 +21,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from pad_sim.bench.backends import BACKENDS
 from pad_sim.bench.records import MODES
 from pad_sim.cli_args import build_parser as build_dataclass_parser
+from pad_sim.parallel import BACKENDS
 
 MODE_CHOICES = (*MODES, "all")
 

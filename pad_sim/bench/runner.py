@@ -177,7 +177,7 @@ def make_env(family: str, *, traffic: str, log: str | EpisodeLog | None, privile
 def record_expert_log(family: str, seed: int, overrides: dict[str, Any]) -> EpisodeLog:
     """The environment's recorder (pad_sim.envs.record): the privileged expert drives one
     reactive episode."""
-    from pad_sim.envs.record import record_episode
+    from pad_sim.envs.recorder import record_episode
 
     return record_episode(family, seed, **overrides)
 

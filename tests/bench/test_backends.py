@@ -1,4 +1,6 @@
-"""Backends: every task reported once, same results everywhere, timeouts and crashes recorded."""
+"""The parallel task runner (pad_sim.parallel) and the benchmark's use of it
+(pad_sim.bench.backends): every task reported once, same results everywhere, timeouts
+and crashes recorded."""
 
 from __future__ import annotations
 
@@ -7,7 +9,8 @@ import time
 
 import pytest
 
-from pad_sim.bench.backends import run_tasks
+from pad_sim.bench import backends
+from pad_sim.parallel import run_tasks
 
 
 def square_task(x: int) -> dict:
@@ -61,3 +64,13 @@ def test_bad_backend_arguments():
         run_tasks(square_task, [1], backend="threads", on_result=lambda *a: None)
     with pytest.raises(ValueError, match="workers"):
         run_tasks(square_task, [1], backend="process", workers=0, on_result=lambda *a: None)
+
+
+@pytest.mark.parametrize("module,noun", [(backends, "episode"), (None, "task")])
+def test_timeout_messages_name_what_timed_out(module, noun):
+    """The benchmark's failure records say an episode timed out; the core runner says a task."""
+    run = module.run_tasks if module is not None else run_tasks
+    out = {}
+    run(misbehaving_task, ["hang"], backend="inline", timeout_s=0.5,
+        on_result=lambda i, result, error: out.setdefault(i, (result, error)))
+    assert out == {0: (None, f"timeout: {noun} ran past 0.5 s")}

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import shapely
 
-from pad_sim.envs import bridge, record, scenarios
+from pad_sim.envs import bridge, scenarios
+from pad_sim.envs import recorder as record
 from pad_sim.envs.config import make_config
 from pad_sim.map_checks import SEAM_CLOSING_M
 

@@ -16,13 +16,13 @@ from replay_helpers import replay_plans
 
 import pad_sim  # noqa: F401
 from pad_sim.conventions import State
-from pad_sim.envs import record
+from pad_sim.envs import record, recorder
 from pad_sim.envs.config import EgoPerturbation, make_config
 from pad_sim.envs.pad_env import PadEnv
 from pad_sim.episode_log import load
 
 ARRAYS = ("states", "valid", "plans", "plan_steps", "events", "collided_with")
-PERTURB = dict(record.PERTURBATION)
+PERTURB = dict(recorder.PERTURBATION)
 RECOVERY_SEED = 1098
 """A highway seed with a hard perturbed start: 1.13 m left of the lane centre, 0.14 rad off the
 lane's heading (counter-clockwise), 0.55 x the start speed (picked among 1040-1099 for large
@@ -81,7 +81,7 @@ def test_a_start_that_would_cross_the_road_edge_is_pulled_back(small):
 
 
 def test_expert_recovers_from_a_perturbed_start(tmp_path, small):
-    s = record.record("highway", [RECOVERY_SEED], tmp_path, perturb_share=1.0, duration_s=4.0,
+    s = recorder.record("highway", [RECOVERY_SEED], tmp_path, perturb_share=1.0, duration_s=4.0,
                       **small())
     assert s["written"] == 1 and s["perturbed_episodes"] == 1
     log = load(tmp_path / f"highway_{RECOVERY_SEED:05d}.npz")
@@ -98,7 +98,7 @@ def test_expert_recovers_from_a_perturbed_start(tmp_path, small):
 
 
 def test_perturbed_log_replays_exactly(tmp_path, small):
-    record.record("merge", [3], tmp_path, perturb_share=1.0, duration_s=2.0, **small())
+    recorder.record("merge", [3], tmp_path, perturb_share=1.0, duration_s=2.0, **small())
     log = load(tmp_path / "merge_00003.npz")
     assert "perturbation" in log.meta
     _, rep = replay_plans(log, "merge", **small())
@@ -107,10 +107,10 @@ def test_perturbed_log_replays_exactly(tmp_path, small):
 
 def test_unperturbed_seeds_are_recorded_as_without_the_option(tmp_path, small):
     seeds = [1042, 1043]
-    picked = [s for s in seeds if record.perturbed(s, 0.5, "highway")]
+    picked = [s for s in seeds if recorder.perturbed(s, 0.5, "highway")]
     assert picked == [1043]  # one of each kind
-    record.record("highway", seeds, tmp_path / "plain", duration_s=1.0, **small())
-    record.record("highway", seeds, tmp_path / "mixed", perturb_share=0.5, duration_s=1.0,
+    recorder.record("highway", seeds, tmp_path / "plain", duration_s=1.0, **small())
+    recorder.record("highway", seeds, tmp_path / "mixed", perturb_share=0.5, duration_s=1.0,
                   **small())
     for s in seeds:
         a = load(tmp_path / "plain" / f"highway_{s:05d}.npz")
@@ -122,26 +122,26 @@ def test_unperturbed_seeds_are_recorded_as_without_the_option(tmp_path, small):
         else:
             assert same_log(a, b)
     # an explicit all-default perturbation is no perturbation
-    c = record.record_episode("highway", 1042, duration_s=1.0, ego_perturbation={}, **small())
+    c = recorder.record_episode("highway", 1042, duration_s=1.0, ego_perturbation={}, **small())
     c = load(c.save(tmp_path / "c.npz"))
     assert same_log(c, load(tmp_path / "plain" / "highway_01042.npz"))
 
 
 def test_resume_skips_existing_logs_and_rerecords_a_corrupt_one(tmp_path, small):
     kw = dict(duration_s=1.0, **small())
-    first = record.record("highway", [1, 2], tmp_path, **kw)
+    first = recorder.record("highway", [1, 2], tmp_path, **kw)
     assert first["recorded_now"] == 2
     p1, p2 = tmp_path / "highway_00001.npz", tmp_path / "highway_00002.npz"
     bytes1, mtime1 = p1.read_bytes(), p1.stat().st_mtime_ns
     p2.write_bytes(p2.read_bytes()[:500])  # a truncated file
     (tmp_path / ".highway_00002.npz.123.part").write_bytes(b"x")  # a killed run's temp file
     # a marker: seed 3's expert collided in an earlier run (same settings): not redone
-    marker = record.marker_path(tmp_path, "highway", 3)
-    task = record.SeedTask("highway", 3, dict(kw), str(tmp_path))
+    marker = recorder.marker_path(tmp_path, "highway", 3)
+    task = recorder.SeedTask("highway", 3, dict(kw), str(tmp_path))
     outcome = {"collision": True, "off_road": False, "lane_violation": False,
                "route_complete": False, "steps": 4, "frames": 0, "perturbed": False}
-    marker.write_text(json.dumps({"config": record.expected_config(task), "outcome": outcome}))
-    again = record.record("highway", [1, 2, 3], tmp_path, **kw)
+    marker.write_text(json.dumps({"config": recorder.expected_config(task), "outcome": outcome}))
+    again = recorder.record("highway", [1, 2, 3], tmp_path, **kw)
     assert p1.read_bytes() == bytes1 and p1.stat().st_mtime_ns == mtime1  # skipped
     assert load(p2).meta["seed"] == 2  # re-recorded
     assert again["recorded_now"] == 1 and again["skipped_existing"] == 2
@@ -152,13 +152,13 @@ def test_resume_skips_existing_logs_and_rerecords_a_corrupt_one(tmp_path, small)
 
 
 def test_a_folder_recorded_with_other_settings_is_refused(tmp_path, small):
-    record.record("highway", [1], tmp_path, duration_s=1.0, **small())
+    recorder.record("highway", [1], tmp_path, duration_s=1.0, **small())
     with pytest.raises(ValueError, match=r"other settings \(duration_s: 1.0 in the file, 1.5"):
-        record.record("highway", [1], tmp_path, duration_s=1.5, **small())
+        recorder.record("highway", [1], tmp_path, duration_s=1.5, **small())
 
 
 def test_two_workers_write_the_same_files_as_one(tmp_path, small):
-    assert [record.perturbed(s, 0.5, "merge") for s in (7, 8)] == [True, False]
+    assert [recorder.perturbed(s, 0.5, "merge") for s in (7, 8)] == [True, False]
     args = ["--scenario", "merge", "--seeds", "7,8", "--set", "duration_s=2",
             "--set", "grid=" + json.dumps(small()["grid"]),
             "--set", "lidar=" + json.dumps(small()["lidar"]), "--perturb-share", "0.5",
@@ -190,17 +190,17 @@ def test_killed_recorder_loses_at_most_the_episode_in_flight(tmp_path, small):
     assert kept and len(kept) < 4
     for name in kept:
         load(tmp_path / name)  # every file left behind is whole
-    s = record.record("highway", list(range(1, 5)), tmp_path, duration_s=1.5, **small())
+    s = recorder.record("highway", list(range(1, 5)), tmp_path, duration_s=1.5, **small())
     assert s["written"] == 4 and s["skipped_existing"] == len(kept)
     assert all((tmp_path / n).read_bytes() == b for n, b in kept.items())
 
 
 def test_vary_draws_per_seed_deterministically():
-    plan = record.Plan("highway", {"duration_s": 20},
-                       (record.Vary.parse("vehicles_count=10:12"),
-                        record.Vary.parse("density=0.7:1.6"),
-                        record.Vary.parse("drivers.aggressive=0:0.6"),
-                        record.Vary.parse("lanes_count=3,4")))
+    plan = recorder.Plan("highway", {"duration_s": 20},
+                       (recorder.Vary.parse("vehicles_count=10:12"),
+                        recorder.Vary.parse("density=0.7:1.6"),
+                        recorder.Vary.parse("drivers.aggressive=0:0.6"),
+                        recorder.Vary.parse("lanes_count=3,4")))
     draws = [plan.seed_overrides(s) for s in range(1040, 1100)]
     assert draws == [plan.seed_overrides(s) for s in range(1040, 1100)]
     assert {d["vehicles_count"] for d in draws} == {10, 11, 12}  # integer ends included
@@ -210,10 +210,10 @@ def test_vary_draws_per_seed_deterministically():
     assert cfg.drivers.aggressive == draws[0]["drivers"]["aggressive"]
     assert cfg.drivers.idm == 0.6  # the preset's other weights stay
     # a seed's draws differ between families
-    other = record.Plan("merge", {"duration_s": 20}, plan.vary[:3])
+    other = recorder.Plan("merge", {"duration_s": 20}, plan.vary[:3])
     assert other.seed_overrides(1040)["density"] != draws[0]["density"]
     # one key's draws do not depend on which other keys vary
-    alone = record.Plan("highway", {}, (record.Vary.parse("density=0.7:1.6"),))
+    alone = recorder.Plan("highway", {}, (recorder.Vary.parse("density=0.7:1.6"),))
     assert [alone.seed_overrides(s)["density"] for s in range(1040, 1100)] == \
         [d["density"] for d in draws]
 
@@ -250,7 +250,7 @@ def test_frame_count_is_the_datasets(tmp_path, small):
     pytest.importorskip("torch")
     from pad_sim.train.dataset import frame_steps
 
-    record.record("roundabout", [1], tmp_path, duration_s=4.5, **small())
+    recorder.record("roundabout", [1], tmp_path, duration_s=4.5, **small())
     log = load(tmp_path / "roundabout_00001.npz")
-    assert record.frame_count(log) == len(frame_steps(log)) == 4  # steps 0, 5, 10, 15
+    assert recorder.frame_count(log) == len(frame_steps(log)) == 4  # steps 0, 5, 10, 15
     assert EgoPerturbation().enabled is False

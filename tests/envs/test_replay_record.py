@@ -11,7 +11,8 @@ from replay_helpers import replay_plans
 
 import pad_sim  # noqa: F401
 from pad_sim.conventions import PLAN_STEPS
-from pad_sim.envs import record
+from pad_sim.envs import record as record_cli
+from pad_sim.envs import recorder as record
 from pad_sim.episode_log import load
 
 
@@ -55,7 +56,7 @@ def test_logged_vehicles_keep_their_paths_when_the_ego_brakes(merge_log):
 
 
 def test_record_cli_writes_logs_and_reports(tmp_path, capsys):
-    record.main(["--scenario", "highway", "--seeds", "0:2", "--out", str(tmp_path),
+    record_cli.main(["--scenario", "highway", "--seeds", "0:2", "--out", str(tmp_path),
                  "--set", "duration_s=1.0", "--set", "vehicles_count=4"])
     printed = capsys.readouterr().out
     assert "highway: 2/2 logs written" in printed and "collision rate 0.000" in printed

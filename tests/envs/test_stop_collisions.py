@@ -10,7 +10,7 @@ import pytest
 
 import pad_sim  # noqa: F401
 from pad_sim.conventions import PLAN_STEPS
-from pad_sim.envs import record
+from pad_sim.envs import recorder as record
 from pad_sim.geometry import world_to_ego
 
 SCENARIO = dict(scenario="intersection", vehicles_count=8, duration_s=8.0)
