@@ -13,7 +13,7 @@ from setuptools.command.build_py import build_py
 
 ROOT = Path(__file__).resolve().parent
 DATA = {"envs": ("*.toml",), "benchmarks": ("*.toml",),
-        "agents": ("*.toml", "*/v*.toml", "*/v*.pt")}
+        "agents": ("*.toml", "*/v*.pt")}
 """Data folder -> the files of it that the package ships (glob patterns)."""
 
 

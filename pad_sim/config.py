@@ -6,6 +6,7 @@ highway-env silently ignores typos in its config dicts; PAD refuses them by name
 from __future__ import annotations
 
 import dataclasses
+import os
 import tomllib
 import typing
 from collections.abc import Mapping
@@ -101,3 +102,18 @@ def data_dir(name: str) -> Path:
     if (REPO_ROOT / "pyproject.toml").is_file() and (REPO_ROOT / name).is_dir():
         return REPO_ROOT / name
     return PACKAGE_DATA / name
+
+
+CACHE_ENV = "PAD_CACHE"
+"""Environment variable naming the cache folder (``--cache-dir`` wins over it)."""
+
+
+def cache_dir(override: str | Path | None = None) -> Path:
+    """The shared cache folder (expert logs, archived weights): ``override`` (``--cache-dir``),
+    else ``$PAD_CACHE``, else ``$XDG_CACHE_HOME/pad-sim``, else ``~/.cache/pad-sim``."""
+    if override:
+        return Path(override).expanduser()
+    if os.environ.get(CACHE_ENV):
+        return Path(os.environ[CACHE_ENV]).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base).expanduser() / "pad-sim"

@@ -9,9 +9,9 @@
      "versions": {"pad-sim": ..., "torch": ..., "highway-env": ..., "gymnasium": ...,
                   "numpy": ...}}    # importlib.metadata; None where not installed
 
-``for_agent(spec)`` adds, for a learned agent (``"sa-nmp"`` or ``"sa-nmp@v1"``), the card's
-``weights_sha256`` (verified against the file at every load) and ``weights_version``; for other
-agents both are None. Every benchmark record carries ``for_agent(record["agent"])`` under the
+``with_weights(weights)`` adds an agent's ``weights_sha256`` (verified against the file at every
+load) and ``weights_version`` (both None for agents without weights; the agents layer finds them:
+:func:`pad_sim.agents.factory.agent_provenance`). Every benchmark record carries that under the
 key ``provenance``; records written before provenance existed have none and count as
 ``unknown``.
 
@@ -27,7 +27,7 @@ from __future__ import annotations
 import functools
 import subprocess
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -84,31 +84,16 @@ def run_provenance() -> dict[str, Any]:
     return {**code_state(), "versions": package_versions()}
 
 
-@functools.cache
-def weights_of(spec: str) -> dict[str, Any]:
-    """``{"weights_sha256", "weights_version"}`` of a learned agent spec from its card (read
-    without torch); None for both when the agent has no card (reference agents)."""
-    from pad_sim.agents.versions import card_info
-
-    info = card_info(spec)
-    if info is None:
-        return {"weights_sha256": None, "weights_version": None}
-    return {"weights_sha256": info["sha256"], "weights_version": info["version"]}
+NO_WEIGHTS = {"weights_sha256": None, "weights_version": None}
+"""The weights part of the provenance of an agent without weights."""
 
 
-def for_agent(spec: str, card: str | Path | None = None) -> dict[str, Any]:
-    """The provenance stored in a record of agent ``spec``: :func:`run_provenance` plus
-    :func:`weights_of`; with ``card`` (a card's path, e.g. an export outside ``agents/``) the
-    weights are that card's, and ``card`` names its path."""
+def with_weights(weights: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The provenance stored in a record: :func:`run_provenance` plus the agent's ``weights``
+    (``weights_sha256``, ``weights_version`` and, for a card outside ``agents/``, ``card``;
+    None: :data:`NO_WEIGHTS`)."""
     prov = run_provenance()
-    prov = {**prov, "versions": dict(prov["versions"])}
-    if card is None:
-        return {**prov, **weights_of(spec)}
-    import tomllib
-
-    data = tomllib.loads(Path(card).read_text())
-    return {**prov, "card": str(card), "weights_sha256": data.get("sha256"),
-            "weights_version": data.get("version")}
+    return {**prov, "versions": dict(prov["versions"]), **(weights or NO_WEIGHTS)}
 
 
 # --- reading records back -------------------------------------------------------------------
@@ -160,12 +145,13 @@ def summary_of(records: Iterable[dict[str, Any]]) -> dict[str, Any]:
     return {"states": dict(sorted(by_state.items())), "mixed": is_mixed(records)}
 
 
-def resume_conflicts(existing: Iterable[dict[str, Any]], agents: Iterable[str]) -> list[str]:
-    """Why records already in a run do not match what this process would write: one line per
-    differing state (records without provenance are ``unknown``); empty when they match. A
-    dirty tree at the same commit matches (its edits cannot be told apart)."""
+def resume_conflicts(existing: Iterable[dict[str, Any]],
+                     mine: Mapping[str, dict[str, Any]]) -> list[str]:
+    """Why records already in a run do not match what this process would write (``mine``: agent
+    name -> the provenance its records would carry): one line per differing state (records
+    without provenance are ``unknown``); empty when they match. A dirty tree at the same commit
+    matches (its edits cannot be told apart)."""
     existing = list(existing)
-    mine = {a: for_agent(a) for a in agents}
     now = _code_key(run_provenance())
     out: list[str] = []
     for state, n in sorted(states(existing).items()):

@@ -1,20 +1,54 @@
-"""The planner interface and the agent registry.
+"""The planner interface: :class:`Agent` and the :class:`Plan` it returns.
 
-An agent maps ``(obs, info)`` from PAD-v0 to a plan: a ``(T, 3)`` float array of
-(x, y, heading) waypoints in the ego frame at planning time, at ``PLAN_TIMES_S``.
-``act`` (public) validates and times ``plan`` (the agent's own method).
+An agent maps ``(obs, info)`` from PAD-v0 to a :class:`Plan`, whose ``trajectory`` is a
+``(T, 3)`` float array of (x, y, heading) waypoints in the ego frame at planning time, at
+``PLAN_TIMES_S``: the env's action. ``act`` (public) calls ``plan`` (the agent's own method),
+validates the trajectory against the action space and times the call.
 """
 
 from __future__ import annotations
 
-import importlib
+import dataclasses
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from pad_sim.conventions import PLAN_STEPS
+from pad_sim.conventions import ACTION_HIGH, ACTION_LOW, PLAN_STEPS
+
+__all__ = ["Agent", "Plan"]
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """One planning step's result. Only ``trajectory`` is required; the rest is what the agent
+    computed on the way (None where it has no such thing)."""
+
+    trajectory: np.ndarray
+    """``(T, 3)`` (x, y, heading) in the ego frame at ``PLAN_TIMES_S``: the env's action."""
+    cost_volume: np.ndarray | None = None
+    """``(T, H, W)``: the cost volume the trajectory is the argmin of (cost-volume planners)."""
+    learned_cost_volume: np.ndarray | None = None
+    """``(T, H, W)``: the network's own cost volume, before any term a planner spec adds."""
+    attention: np.ndarray | None = None
+    """``(H', W')`` float32 0/1: the attention mask that gated the backbone (masked agents)."""
+    occupancy: np.ndarray | None = None
+    """``(T, H, W)``: the forecast occupancy the planner added to its cost (planner specs)."""
+    off_road: np.ndarray | None = None
+    """``(H, W)``: the off-road map the planner added to its cost (planner specs)."""
+    candidates: np.ndarray | None = None
+    """``(N, T, 3)``: the sampled candidates the trajectory was chosen among."""
+    candidate_costs: np.ndarray | None = None
+    """``(N,)``: each candidate's cost (the trajectory is the argmin)."""
+    cost_terms: Mapping[str, np.ndarray] | None = None
+    """Name -> ``(N,)``: the terms ``candidate_costs`` sums (privileged planner)."""
+    stats: Mapping[str, float] = field(default_factory=dict)
+    """Per-plan numbers for benchmark records (``backbone_gflops``, ``sparsity``, ...)."""
+    latency_s: float = float("nan")
+    """Wall time of ``Agent.plan`` [s], set by :meth:`Agent.act`."""
 
 
 class Agent(ABC):
@@ -24,102 +58,40 @@ class Agent(ABC):
     privileged: bool = False
     """True if the agent reads ground truth from ``info`` (scene, labels, expert_plan)."""
 
-    def __init__(self) -> None:
-        self.last_latency_s: float = float("nan")
-        self.last_attention: np.ndarray | None = None  # (H', W') binary mask, learned agents
-        self.last_cost_volume: np.ndarray | None = None  # (T, H, W), cost-volume agents
-
     def reset(self, info: dict[str, Any]) -> None:  # noqa: B027 - optional hook
         """Called at the start of every episode with the reset ``info``."""
 
     @abstractmethod
-    def plan(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        """Return a ``(T, 3)`` plan in the ego frame."""
+    def plan(self, obs: np.ndarray, info: dict[str, Any]) -> Plan:
+        """Return this step's :class:`Plan`."""
 
-    def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        """Plan, validate the plan and time it (``last_latency_s``)."""
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> Plan:
+        """Plan, validate the trajectory (shape, finite, within the action space's bounds) and
+        time it (``Plan.latency_s``). A bad plan is a ``ValueError`` that says what is wrong."""
         t0 = time.perf_counter()
-        traj = np.asarray(self.plan(obs, info), dtype=np.float64)
-        self.last_latency_s = time.perf_counter() - t0
-        if traj.shape != (PLAN_STEPS, 3) or not np.isfinite(traj).all():
-            raise ValueError(f"agent {self.name!r} returned an invalid plan of shape {traj.shape}")
-        return traj
-
-    def stats(self) -> dict[str, float]:
-        """Per-plan compute statistics for benchmark records (learned agents override):
-        ``backbone_gflops`` and ``sparsity``."""
-        return {}
+        result = self.plan(obs, info)
+        latency = time.perf_counter() - t0
+        if not isinstance(result, Plan):
+            raise TypeError(f"agent {self.name!r}: plan() must return a Plan, "
+                            f"got {type(result).__name__}")
+        traj = np.asarray(result.trajectory, dtype=np.float64)
+        check_trajectory(traj, self.name)
+        return dataclasses.replace(result, trajectory=traj, latency_s=latency)
 
 
-# name -> "module:factory". Factories are imported on first use, so importing pad_sim never
-# imports torch; learned agents register here too.
-AGENT_FACTORIES: dict[str, str] = {}
-LEARNED_FACTORY = "pad_sim.agents.learned:make_learned"
-"""The one factory of the learned agents (bound with ``name=``)."""
-_BOUND: dict[str, dict[str, Any]] = {}
-
-
-def register_agent(name: str, target: str, /, **bound: Any) -> None:
-    """Register ``target`` ("module:callable") under ``name``; ``bound`` keyword arguments are
-    passed to every call (e.g. ``name=`` for the one factory of the learned agents)."""
-    AGENT_FACTORIES[name] = target
-    _BOUND[name] = dict(bound)
-
-
-def agent_names() -> list[str]:
-    return sorted(AGENT_FACTORIES)
-
-
-class UnknownAgentError(ValueError):
-    """An agent spec names no registered agent (the message lists the valid ones)."""
-
-
-def resolve_agent(spec: str) -> tuple[str, dict[str, Any]]:
-    """``(registered name, keyword arguments)`` an agent spec builds: ``"NAME@vK"`` is version K
-    of a learned agent's weights (``version=K``; :mod:`pad_sim.agents.versions`), and
-    ``"NAME+forecast[W[gG][oO]][+map[W[mM]]]"`` a learned agent with its forecasts and / or the
-    drivable area in its cost (:func:`pad_sim.agents.versions.planner_variant`). Unknown names
-    fail with the valid choices (:class:`UnknownAgentError`); a known name with an impossible
-    option fails with a plain ``ValueError`` saying why."""
-    from pad_sim.agents.versions import planner_variant, split_spec
-
-    name, version = split_spec(spec)
-    kwargs: dict[str, Any] = {} if version is None else {"version": version}
-    variant = planner_variant(name) if name not in AGENT_FACTORIES else None
-    if variant is not None and variant[0] in AGENT_FACTORIES:
-        base, terms = variant
-        if AGENT_FACTORIES[base] != LEARNED_FACTORY or set(terms) & set(_BOUND[base]):
-            raise ValueError(f"agent {spec!r}: only learned agents have a cost to add forecasts "
-                             f"or the map to, and {base!r} is not one (or has them already)")
-        name = base
-        kwargs.update(planner_additions(terms))
-    if name not in AGENT_FACTORIES:
-        raise UnknownAgentError(f"unknown agent {name!r}; valid agents: {agent_names()}")
-    return name, kwargs
-
-
-def planner_additions(terms: dict[str, dict[str, float]]) -> dict[str, Any]:
-    """The ``forecast_cost`` / ``map_cost`` objects of parsed variant terms
-    (:func:`pad_sim.agents.versions.planner_variant`): the fields given, or the default
-    variant's (:data:`pad_sim.agents.registry.FORECAST_VARIANT`, ``MAP_VARIANT``) for a term
-    spelled without numbers."""
-    from pad_sim.agents.forecast_cost import ForecastCost
-    from pad_sim.agents.map_cost import MapCost
-    from pad_sim.agents.registry import FORECAST_VARIANT, MAP_VARIANT
-
-    out: dict[str, Any] = {}
-    if "forecast_cost" in terms:
-        f = terms["forecast_cost"]
-        out["forecast_cost"] = ForecastCost(**f) if f else FORECAST_VARIANT
-    if "map_cost" in terms:
-        f = terms["map_cost"]
-        out["map_cost"] = MapCost(**f) if f else MAP_VARIANT
-    return out
-
-
-def make_agent(name: str, /, **kwargs: Any) -> Agent:
-    """Build a registered agent from its spec (:func:`resolve_agent`)."""
-    name, extra = resolve_agent(name)
-    module, attr = AGENT_FACTORIES[name].split(":")
-    return getattr(importlib.import_module(module), attr)(**_BOUND.get(name, {}), **extra,
-                                                          **kwargs)
+def check_trajectory(traj: np.ndarray, agent: str) -> None:
+    """Raise ``ValueError`` naming the problem unless ``traj`` is a finite ``(T, 3)`` plan whose
+    x and y lie within the action space's bounds (:data:`pad_sim.conventions.ACTION_LOW` /
+    ``ACTION_HIGH``)."""
+    where = f"agent {agent!r} returned an invalid plan"
+    if traj.shape != (PLAN_STEPS, 3):
+        raise ValueError(f"{where}: shape {traj.shape}, expected ({PLAN_STEPS}, 3)")
+    bad = ~np.isfinite(traj)
+    if bad.any():
+        t, k = np.argwhere(bad)[0]
+        raise ValueError(f"{where}: waypoint {t} has a non-finite {'xyh'[k]} ({traj[t, k]})")
+    out = (traj[:, :2] < ACTION_LOW[:2]) | (traj[:, :2] > ACTION_HIGH[:2])
+    if out.any():
+        t, k = np.argwhere(out)[0]
+        raise ValueError(f"{where}: waypoint {t} {'xy'[k]} = {traj[t, k]:g} m is outside the "
+                         f"action space [{ACTION_LOW[k]:g}, {ACTION_HIGH[k]:g}] m")

@@ -21,7 +21,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-SCALES = (1, 2, 4)
+from pad_sim.agents.model_config import SCALES
 
 
 def mask_at_scale(mask: torch.Tensor, scale: int) -> torch.Tensor:

@@ -5,10 +5,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from pad_sim.agents.blocks import SCALES
 from pad_sim.conventions import PLAN_STEPS
 from pad_sim.grid import GridSpec
 from pad_sim.raster import MAP_CHANNELS
+
+SCALES = (1, 2, 4)
+"""Downsampling factors of a cross-scale block's branches (:mod:`pad_sim.agents.blocks`)."""
 
 MASKS = ("learned", "none", "road", "vehicle", "proximity")
 STATIC_MASKS = ("road", "vehicle", "proximity")

@@ -49,7 +49,7 @@ from highway_env.vehicle.controller import ControlledVehicle
 from scipy.ndimage import distance_transform_edt, map_coordinates
 from scipy.spatial import cKDTree
 
-from pad_sim.agents.base import Agent
+from pad_sim.agents.base import Agent, Plan
 from pad_sim.bicycle import VEHICLE_LENGTH_M
 from pad_sim.conventions import PLAN_STEPS, PLAN_TIMES_S, STATE_DIM, State, wrap_angle
 from pad_sim.envs.events import at_fault
@@ -708,8 +708,8 @@ def _route_progress(route: np.ndarray, points_xy: np.ndarray, ego_xy: np.ndarray
 class PrivilegedCostAgent(Agent):
     """Samples trajectories and takes the argmin of :func:`score_candidates` (privileged).
 
-    ``last_costs`` (N,), ``last_terms`` (name -> (N,)) and ``last_candidates`` (N, T, 3) are
-    kept for inspection. Between plans of an episode it keeps the actors' speeds, to see which
+    Its :class:`~pad_sim.agents.base.Plan` carries the candidates, their costs and the cost
+    terms they sum. Between plans of an episode it keeps the actors' speeds, to see which
     of them brake hard (``OracleConfig.braking_mps2``); :meth:`reset` forgets them.
     """
 
@@ -718,15 +718,11 @@ class PrivilegedCostAgent(Agent):
 
     def __init__(self, *, sampler: SamplerConfig | None = None, cost: OracleConfig | None = None,
                  seed: int = 0) -> None:
-        super().__init__()
         self.cost_cfg = cost if cost is not None else OracleConfig()
         scfg = sampler if sampler is not None else SamplerConfig(
             num_samples=self.cost_cfg.num_samples)
         self.sampler = TrajectorySampler(scfg, seed)
         self.dense_sampler = TrajectorySampler(scfg, seed, times_s=DENSE_TIMES_S)
-        self.last_costs: np.ndarray | None = None
-        self.last_terms: dict[str, np.ndarray] | None = None
-        self.last_candidates: np.ndarray | None = None
         self._speeds: tuple[float, dict[int, float]] | None = None
 
     def reset(self, info: dict[str, Any]) -> None:
@@ -751,7 +747,7 @@ class PrivilegedCostAgent(Agent):
         self._speeds = (float(now), speeds)
         return out
 
-    def plan(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+    def plan(self, obs: np.ndarray, info: dict[str, Any]) -> Plan:
         if "labels" not in info:
             raise ValueError(
                 "agent 'privileged-cost' needs info['labels'], which only a privileged env "
@@ -764,5 +760,5 @@ class PrivilegedCostAgent(Agent):
         costs, terms = score_candidates(cand, dense, info, self.cost_cfg,
                                         self.braking_actors(info))
         best = int(np.argmin(costs))
-        self.last_costs, self.last_terms, self.last_candidates = costs, terms, cand.poses
-        return cand.poses[best].copy()
+        return Plan(trajectory=cand.poses[best].copy(), candidates=cand.poses,
+                    candidate_costs=costs, cost_terms=terms)

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from pad_sim.agents.base import Agent
+from pad_sim.agents.base import Agent, Plan
 from pad_sim.conventions import PLAN_STEPS, PLAN_TIMES_S, Waypoint
 
 __all__ = ["ConstantVelocityAgent", "ExpertAgent", "constant_velocity_plan"]
@@ -37,14 +37,11 @@ class ExpertAgent(Agent):
     name = "expert"
     privileged = True
 
-    def __init__(self) -> None:
-        super().__init__()
-
-    def plan(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+    def plan(self, obs: np.ndarray, info: dict[str, Any]) -> Plan:
         plan = np.asarray(_require(info, "expert_plan", self.name), dtype=np.float64)
         if plan.shape != (PLAN_STEPS, 3):
             raise ValueError(f"info['expert_plan'] must be ({PLAN_STEPS}, 3), got {plan.shape}")
-        return plan.copy()
+        return Plan(trajectory=plan.copy())
 
 
 def constant_velocity_plan(speed_mps: float, times_s: np.ndarray = PLAN_TIMES_S) -> np.ndarray:
@@ -64,11 +61,8 @@ class ConstantVelocityAgent(Agent):
     name = "constant-velocity"
     privileged = False
 
-    def __init__(self) -> None:
-        super().__init__()
-
-    def plan(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+    def plan(self, obs: np.ndarray, info: dict[str, Any]) -> Plan:
         speed = float(info["ego_speed_mps"])
         if not np.isfinite(speed):
             raise ValueError(f"info['ego_speed_mps'] must be finite, got {speed}")
-        return constant_velocity_plan(speed)
+        return Plan(trajectory=constant_velocity_plan(speed))

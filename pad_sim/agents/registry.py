@@ -1,20 +1,55 @@
-"""Every agent PAD knows, by name, and the one entry per learned network.
+"""Every agent PAD knows, by name: the one source of agent names, factories and descriptions.
 
-Factories are imported lazily (:mod:`pad_sim.agents.base`), so importing this module never
-imports torch. :data:`LEARNED` is the single place a learned agent is named: the agent factory,
-the agent card check (``[model]`` mask / backbone), the training task
-(:mod:`pad_sim.train.tasks`), the training recipe (:mod:`pad_sim.train.recipes`: the run it is
-exported from, the card's description) and the shipped-agent tests all read it.
+:data:`AGENTS` maps a name to its factory (``"module:callable"``, imported on first use by
+:func:`pad_sim.agents.factory.make_agent`, so importing this module never imports torch) and its
+one-line description (``--help``, the README's agent table). :data:`LEARNED` is the single place a
+learned network is named: the agent factory, the agent card check (``[model]`` mask / backbone),
+the training task (:mod:`pad_sim.train.tasks`) and the training recipe read it.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
-from pad_sim.agents.base import LEARNED_FACTORY, register_agent
-from pad_sim.agents.forecast_cost import ForecastCost
-from pad_sim.agents.map_cost import MapCost
-from pad_sim.agents.versions import FORECAST_SUFFIX, MAP_SUFFIX
+__all__ = ["AGENTS", "LEARNED", "LEARNED_FACTORY", "SHIPPED_LEARNED", "AgentEntry",
+           "LearnedSpec", "agent_description", "agent_names", "register_agent"]
+
+LEARNED_FACTORY = "pad_sim.agents.learned:make_learned"
+"""The one factory of the learned agents (bound with ``name=``)."""
+
+
+@dataclass(frozen=True)
+class AgentEntry:
+    """A registered agent: how to build it and what it is."""
+
+    target: str
+    """``"module:callable"``: the factory."""
+    description: str = ""
+    """One line: what the agent is."""
+    bound: dict[str, Any] = field(default_factory=dict)
+    """Keyword arguments passed to every call of the factory (e.g. ``name=``)."""
+
+
+AGENTS: dict[str, AgentEntry] = {}
+"""Name -> :class:`AgentEntry` of every agent (reference, privileged and learned)."""
+
+
+def register_agent(name: str, target: str, /, description: str = "", **bound: Any) -> None:
+    """Register ``target`` ("module:callable") under ``name``; ``bound`` keyword arguments are
+    passed to every call (e.g. ``name=`` for the one factory of the learned agents)."""
+    AGENTS[name] = AgentEntry(target, description, dict(bound))
+
+
+def agent_names() -> list[str]:
+    """Every registered agent's name, sorted."""
+    return sorted(AGENTS)
+
+
+def agent_description(name: str) -> str:
+    """The one-line description of a registered agent ("" for an unknown name)."""
+    entry = AGENTS.get(name)
+    return entry.description if entry is not None else ""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -26,11 +61,10 @@ class LearnedSpec:
     model: tuple[tuple[str, str], ...]
     """ModelConfig keys the agent fixes (its card must have them; ``--model`` cannot override)."""
     fast_paths: tuple[bool, bool]
-    """(bf16 autocast, channels_last) when training with ``auto``: measured on the 2-core CPU,
-    batch 4, default grid (s/step fp32 / +channels_last / +both): dense 0.18 / 0.11 / 0.106;
-    learned 0.32 / 1.5 / 12 (mask broadcasts break the layout)."""
+    """(bf16 autocast, channels_last) when training with ``auto``: on for the networks whose
+    steps they make faster (the measurement: docs/training.md)."""
     description: str
-    """One line (the agent card's ``description``)."""
+    """One line: the agent's description (``--help``, README, the agent card's)."""
     task: str = "planner"
     """Training task kind (:data:`pad_sim.train.tasks.TASKS`): planner, attention (Gumbel noise
     annealed per step) or segmentation."""
@@ -77,20 +111,12 @@ LEARNED: dict[str, LearnedSpec] = {s.name: s for s in (
 SHIPPED_LEARNED: tuple[str, ...] = tuple(n for n, s in LEARNED.items() if s.shipped)
 """The learned PAD agents (each has a card ``agents/<name>.toml``)."""
 
-register_agent("expert", "pad_sim.agents.reference:ExpertAgent")
-register_agent("constant-velocity", "pad_sim.agents.reference:ConstantVelocityAgent")
-register_agent("privileged-cost", "pad_sim.agents.oracle:PrivilegedCostAgent")
-FORECAST_VARIANT = ForecastCost(weight=10.0)
-"""The forecast cost of the ``NAME+forecast`` variants of the shipped weights
-(:mod:`pad_sim.agents.forecast_cost`; a deviation from the paper)."""
-MAP_VARIANT = MapCost(weight=10.0)
-"""The map cost of the ``NAME+map`` variants (:mod:`pad_sim.agents.map_cost`; a deviation from
-the paper): chosen on dev together with the forecasts at weight 10, their boxes growing by
-1.5 m/s (``NAME+forecast10g1.5+map10m0.5``) and then 0.75 m/s (``NAME+forecast10g0.75+map10m0.5``,
-docs/results/map-cost.md)."""
-
+register_agent("expert", "pad_sim.agents.reference:ExpertAgent",
+               description="the yielding IDM/MOBIL expert's plan (privileged)")
+register_agent("constant-velocity", "pad_sim.agents.reference:ConstantVelocityAgent",
+               description="keeps its speed and heading")
+register_agent("privileged-cost", "pad_sim.agents.oracle:PrivilegedCostAgent",
+               description="samples trajectories, scores them on ground-truth costs "
+                           "(PDM-Closed-like, privileged)")
 for _name in SHIPPED_LEARNED:
-    register_agent(_name, LEARNED_FACTORY, name=_name)
-    register_agent(_name + FORECAST_SUFFIX, LEARNED_FACTORY, name=_name,
-                   forecast_cost=FORECAST_VARIANT)
-    register_agent(_name + MAP_SUFFIX, LEARNED_FACTORY, name=_name, map_cost=MAP_VARIANT)
+    register_agent(_name, LEARNED_FACTORY, description=LEARNED[_name].description, name=_name)

@@ -50,7 +50,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pad_sim.agents.blocks import SCALES, CrossScaleBlock
+from pad_sim.agents.blocks import CrossScaleBlock
+from pad_sim.agents.model_config import SCALES
 
 # Active-tile fraction (active tiles / all tiles) above which dense masked execution is faster
 # than block-sparse execution on this machine, for the default SA-NMP backbone (4 blocks,

@@ -21,9 +21,23 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from pad_sim.agents import (
+    UnknownAgentError,
+    agent_description,
+    agent_label,
+    agent_names,
+    agent_weights,
+    make_agent,
+    named_planner_spec,
+    planner_spec_names,
+)
+from pad_sim.bench import report
 from pad_sim.bench.records import MODES
+from pad_sim.bench.runner import parse_videos, run_benchmark
+from pad_sim.bench.suite import load_suite
 from pad_sim.cli_args import build_parser as build_dataclass_parser
 from pad_sim.parallel import BACKENDS
+from pad_sim.provenance import run_provenance
 
 MODE_CHOICES = (*MODES, "all")
 
@@ -33,8 +47,9 @@ class BenchArgs:
     """Benchmark PAD agents in open loop and closed loop (non-reactive and reactive traffic)."""
 
     agent: tuple[str, ...] = ("sa-nmp",)
-    """Agent to evaluate (repeat the flag for several); names from pad_sim.agents.agent_names();
-    NAME@vK: version K of a learned agent's weights (e.g. sa-nmp@v1)."""
+    """Agent to evaluate (repeat the flag for several): an agent's name, a named planner spec
+    (NAME-driving), or a planner spec .toml file; NAME@vK: version K of the weights (e.g.
+    sa-nmp@v4). The lists: below."""
     mode: str = "all"
     """open | closed-nonreactive | closed-reactive | all."""
     suite: str = "default"
@@ -76,22 +91,19 @@ class BenchArgs:
     """Show progress bars (--no-progress to hide)."""
 
     def __post_init__(self) -> None:
-        from pad_sim.agents import agent_names
-        from pad_sim.agents.base import UnknownAgentError, resolve_agent
-        from pad_sim.bench.suite import load_suite
-
-        bad = []
-        for spec in self.agent:
+        bad, labels = [], []
+        for agent in self.agent:
             try:
-                resolve_agent(spec)
+                labels.append(agent_label(agent))
             except UnknownAgentError:
-                bad.append(spec)
-            except ValueError as e:  # a known agent with an option it cannot take
-                bad.append(f"{spec} ({e})")
+                bad.append(agent)
+            except ValueError as e:  # a known agent with an option it cannot take, a bad spec
+                bad.append(f"{agent} ({e})")
         if bad:
-            raise ValueError(f"unknown agent(s) {bad}; valid agents: {agent_names()}")
-        if len(set(self.agent)) != len(self.agent):
-            raise ValueError(f"agent given twice: {list(self.agent)}")
+            raise ValueError(f"unknown agent(s) {bad}; agents: {agent_names()}; planner specs: "
+                             f"{planner_spec_names()} (or a spec .toml file)")
+        if len(set(labels)) != len(labels):
+            raise ValueError(f"agent given twice: {list(self.agent)} (names {labels})")
         if self.mode not in MODE_CHOICES:
             raise ValueError(f"unknown mode {self.mode!r}; valid modes: {list(MODE_CHOICES)}")
         if self.backend not in BACKENDS:
@@ -105,8 +117,6 @@ class BenchArgs:
             raise ValueError(f"--seed must be >= 0, got {self.seed}")
         if self.episode_timeout_s <= 0:
             raise ValueError(f"--episode-timeout-s must be > 0, got {self.episode_timeout_s}")
-        from pad_sim.bench.runner import parse_videos
-
         parse_videos(self.videos)  # a number >= 0 or "failures"
         if self.resume and not self.out:
             raise ValueError("--resume needs the --out folder of the run to continue")
@@ -129,51 +139,24 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescrip
 
 
 def agents_epilog() -> str:
-    """The ``--help`` epilog: every agent name, one line each with what it is."""
-    from pad_sim.agents import agent_names
-
+    """The ``--help`` epilog: every agent and named planner spec, one line each with what it
+    is (:func:`pad_sim.agents.agent_description`, the spec's ``description``)."""
+    specs = {n: named_planner_spec(n).description for n in planner_spec_names()}
+    width = max(map(len, [*agent_names(), *specs]), default=0)
     lines = ["agents (--agent NAME; repeat for several):"]
-    width = max(map(len, agent_names()), default=0)
-    lines += [f"  {n:<{width}} {agent_help(n)}".rstrip() for n in agent_names()]
-    lines += ["", "learned agents take planner additions (deviations from the paper) in their "
-              "name:", "  NAME+forecast[W[gG]]  its own forecasts in its cost, weight W (10), "
-              "margins growing G m/s (0)",
-              "  NAME+map[W[mM]]       the drivable area in its cost, weight W (10), margin M m "
-              "(0.5)",
-              "  NAME+forecast10g0.75+map10m0.5  both (the safety variant in the README)"]
+    lines += [f"  {n:<{width}} {agent_description(n)}".rstrip() for n in agent_names()]
+    lines += ["", "named planner specs (pad_sim/planners/NAME.toml; a deviation from the paper, "
+              "whose planner is the learned cost alone):"]
+    lines += [f"  {n:<{width}} {d}".rstrip() for n, d in specs.items()]
+    lines += ["", "any planner spec file: --agent my_planner.toml (docs/agents.md); "
+              "NAME@vK: weights version K"]
     lines += ["", "examples:", "  python -m pad_sim.bench --agent sa-nmp",
+              "  python -m pad_sim.bench --agent sa-nmp-driving --agent dense-driving",
               "  python -m pad_sim.bench --agent sa-nmp --agent expert --mode closed-reactive "
               "--videos 1",
               "  python -m pad_sim.bench --agent dense --videos failures --out results/run1",
               "  python -m pad_sim.board results/run1      # the results board"]
     return "\n".join(lines)
-
-
-AGENT_HELP = {
-    "expert": "the yielding IDM/MOBIL expert's plan (privileged)",
-    "constant-velocity": "keeps its speed and heading",
-    "privileged-cost": "samples trajectories, scores them on ground-truth costs (PDM-Closed-like)",
-    "sa-nmp": "learned attention mask (Gumbel-sigmoid) gating a cross-scale backbone",
-    "dense": "the same backbone without a mask",
-    "road-mask": "static mask: the drivable area",
-    "vehicle-mask": "static mask from a learned vehicle segmentation",
-    "proximity-mask": "static mask: a disc around the ego",
-    "nmp": "the original NMP backbone, no attention",
-}
-"""One line per shipped agent for ``--help`` (agents registered later show their name)."""
-
-
-def agent_help(name: str) -> str:
-    """The ``--help`` line of an agent name (``NAME+forecast[+map]``: NAME's weights, its
-    forecasts [and the drivable area] added to its cost)."""
-    from pad_sim.agents.versions import planner_variant
-
-    variant = planner_variant(name)
-    if variant is not None and variant[0] in AGENT_HELP:
-        added = {"forecast_cost": "its own forecasts", "map_cost": "the drivable area"}
-        what = " and ".join(added[k] for k in variant[1])
-        return f"{variant[0]}'s weights, {what} added to its cost (a deviation)"
-    return AGENT_HELP.get(name, "")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -203,8 +186,6 @@ def parse_args(argv: list[str] | None = None) -> BenchArgs:
 
 def check_agents_build(names: tuple[str, ...]) -> None:
     """Build every agent once so a missing weight file fails now, not in episode 1 of N."""
-    from pad_sim.agents import make_agent
-
     for name in names:
         try:
             make_agent(name)
@@ -214,10 +195,6 @@ def check_agents_build(names: tuple[str, ...]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from pad_sim.bench import report
-    from pad_sim.bench.runner import run_benchmark
-    from pad_sim.bench.suite import load_suite
-
     args = parse_args(argv)
     check_agents_build(args.agent)
     suite = load_suite(args.suite).with_overrides(episodes=args.episodes, seed=args.seed)
@@ -225,11 +202,9 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     command = "python -m pad_sim.bench " + shlex.join(sys.argv[1:] if argv is None else argv)
     run_file = out / ("run.json" if not args.resume else f"run-resume-{int(time.time())}.json")
-    from pad_sim.provenance import run_provenance, weights_of
-
     run_file.write_text(json.dumps({"command": command, "args": dataclasses.asdict(args),
                                     "provenance": {**run_provenance(), "agents": {
-                                        a: weights_of(a) for a in args.agent}}},
+                                        agent_label(a): agent_weights(a) for a in args.agent}}},
                                    indent=1) + "\n")
     try:
         records = run_benchmark(

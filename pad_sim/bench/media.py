@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from pad_sim.agents import Plan
 from pad_sim.conventions import PLAN_TIMES_S, State
 from pad_sim.episode_log import EVENT_NAMES, EpisodeLog
 
@@ -156,18 +157,17 @@ class FrameRecorder:
         self._frames: list[_Frame] = []
         self._note = ""
 
-    def add(self, obs: np.ndarray, info: dict[str, Any], step: int, plan: np.ndarray,
-            agent) -> None:
+    def add(self, obs: np.ndarray, info: dict[str, Any], step: int, plan: Plan) -> None:
         """The frame of one plan: what the agent saw (``obs``), planned, attended to and
-        scored."""
+        scored (the :class:`~pad_sim.agents.Plan`)."""
         from pad_sim.viz import cost_panel, render_rgb
 
-        scene = render_rgb(obs, self.names, self.grid, plan=plan,
+        scene = render_rgb(obs, self.names, self.grid, plan=plan.trajectory,
                            actor_boxes=info["labels"]["actor_boxes"],
-                           attention=agent.last_attention, scale=4)
-        cv, side = agent.last_cost_volume, None
+                           attention=plan.attention, scale=4)
+        cv, side = plan.cost_volume, None
         if cv is not None and np.shape(cv)[-2:] == tuple(self.grid.shape):
-            side = cost_panel(cv, COST_SLICE_INDEX, self.grid, scale=2, plan=plan,
+            side = cost_panel(cv, COST_SLICE_INDEX, self.grid, scale=2, plan=plan.trajectory,
                               plan_times_s=PLAN_TIMES_S)
         elif cv is not None:
             self._note = "cost volume on another grid: not shown"

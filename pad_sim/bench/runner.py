@@ -45,6 +45,16 @@ from typing import Any
 
 import numpy as np
 
+from pad_sim.agents import (
+    Agent,
+    Plan,
+    PlannerSpec,
+    agent_label,
+    agent_provenance,
+    make_agent,
+    resolve_planner,
+)
+from pad_sim.agents.spec import spec_from_mapping
 from pad_sim.bench import metrics as M
 from pad_sim.bench.backends import run_tasks
 from pad_sim.bench.records import (
@@ -55,29 +65,18 @@ from pad_sim.bench.records import (
     set_aside_failed,
 )
 from pad_sim.bench.suite import Suite
+from pad_sim.config import cache_dir
 from pad_sim.episode_log import EpisodeLog, LogError, load
+from pad_sim.provenance import resume_conflicts
 
 LOGS_DIR = "logs"
 VIDEOS_DIR = "videos"
 GALLERY_DIR = "gallery"
 EPISODES_DIR = "episodes"
-CACHE_ENV = "PAD_CACHE"
-"""Environment variable naming the cache folder (``--cache-dir`` wins over it)."""
 LOG_MODES = frozenset({"open", "closed-nonreactive", "closed-reactive"})
 """Modes that need the expert log of their (scenario, seed): open and closed-nonreactive
 replay it; closed-reactive takes the expert's progress (progress ratio) and the paths of the
 traffic divergence metrics from it."""
-
-
-def cache_dir(override: str | Path | None = None) -> Path:
-    """The shared cache folder: ``override`` (``--cache-dir``), else ``$PAD_CACHE``, else
-    ``$XDG_CACHE_HOME/pad-sim``, else ``~/.cache/pad-sim``."""
-    if override:
-        return Path(override).expanduser()
-    if os.environ.get(CACHE_ENV):
-        return Path(os.environ[CACHE_ENV]).expanduser()
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base).expanduser() / "pad-sim"
 
 
 def _code_fingerprint() -> str:
@@ -124,12 +123,16 @@ class EpisodeTask:
     """One benchmark episode (open: one log)."""
 
     agent: str
+    """The agent's name in records (:func:`pad_sim.agents.agent_label`)."""
     mode: str
     scenario: str
     family: str
     seed: int
     env: dict[str, Any]
     suite: str
+    planner: dict[str, Any] | None = None
+    """The learned planner's spec (:meth:`pad_sim.agents.PlannerSpec.to_dict`; None: a
+    reference or privileged agent): what a worker builds, on any machine."""
     log_path: str | None = None
     reference_progress_m: float = math.nan
     video_path: str | None = None
@@ -242,9 +245,9 @@ class _AgentMeter:
         self.latencies_s: list[float] = []
         self.stats: dict[str, list[float]] = {}
 
-    def add(self, agent) -> None:
-        self.latencies_s.append(float(agent.last_latency_s))
-        for k, v in (agent.stats() or {}).items():
+    def add(self, plan: Plan) -> None:
+        self.latencies_s.append(float(plan.latency_s))
+        for k, v in plan.stats.items():
             if isinstance(v, int | float | np.floating | np.integer):
                 self.stats.setdefault(k, []).append(float(v))
 
@@ -263,10 +266,8 @@ class _AgentMeter:
 def episode_task(task: EpisodeTask) -> dict[str, Any]:
     """Run one episode job and return its record (exceptions propagate: the backend turns
     them into failure records)."""
-    from pad_sim.agents import make_agent
-
     t0 = time.perf_counter()
-    agent = make_agent(task.agent)
+    agent = task_agent(task)
     _single_thread()
     meter = _AgentMeter()
     if task.mode == "open":
@@ -295,7 +296,8 @@ def open_loop_metrics(log: EpisodeLog, cfg, agent, *, every: int = 1,
                       after_plan: Callable[[Any], None] | None = None) -> dict[str, float]:
     """Open-loop metrics of ``agent`` on every ``every``-th scored planning frame of an expert
     ``log`` (observed with the env config ``cfg``): :func:`metrics.open_loop_log_metrics`.
-    ``after_plan(agent)`` runs after each plan (the runner's timing and compute meter)."""
+    ``after_plan(plan)`` runs after each :class:`~pad_sim.agents.Plan` (the runner's timing and
+    compute meter)."""
     from pad_sim.envs.frames import FrameCache, observe
 
     geometry = M.MapIndex.build(log)
@@ -309,8 +311,8 @@ def open_loop_metrics(log: EpisodeLog, cfg, agent, *, every: int = 1,
             agent.reset(info)
         plan = agent.act(obs, info)
         if after_plan is not None:
-            after_plan(agent)
-        frames.append(M.open_loop_frame(log, int(step), plan, geometry))
+            after_plan(plan)
+        frames.append(M.open_loop_frame(log, int(step), plan.trajectory, geometry))
     return M.open_loop_log_metrics(frames)
 
 
@@ -333,10 +335,11 @@ def _closed_loop(task: EpisodeTask, agent, meter: _AgentMeter):
         done = False
         while not done:
             plan = agent.act(obs, info)
-            meter.add(agent)
+            meter.add(plan)
             if frames is not None:  # what the agent saw, attended to, scored and planned
-                frames.add(obs, info, int(info["sim_step"]), plan, agent)
-            obs, _reward, terminated, truncated, info = env.step(plan.astype(np.float32))
+                frames.add(obs, info, int(info["sim_step"]), plan)
+            obs, _reward, terminated, truncated, info = env.step(
+                plan.trajectory.astype(np.float32))
             done = terminated or truncated
         log = env.unwrapped.episode_log()
     finally:
@@ -385,11 +388,10 @@ def base_record(task: EpisodeTask, *, status: str, metrics: dict | None = None,
                 stats: dict | None = None, timing: dict | None = None,
                 config: dict | None = None, error: str | None = None) -> dict[str, Any]:
     """A record for ``task`` (schema in :mod:`pad_sim.bench.records`)."""
-    from pad_sim.provenance import for_agent
-
     return {
-        "provenance": for_agent(task.agent),
-        "key": task.key, "agent": task.agent, "mode": task.mode, "scenario": task.scenario,
+        "provenance": agent_provenance(_agent_of(task)),
+        "key": task.key, "agent": task.agent, "planner": task.planner, "mode": task.mode,
+        "scenario": task.scenario,
         "family": task.family, "seed": int(task.seed), "status": status, "error": error,
         "metrics": metrics or {}, "stats": stats or {}, "timing": timing or {},
         "config": config or {"suite": task.suite, "family": task.family, "env": dict(task.env)},
@@ -397,17 +399,39 @@ def base_record(task: EpisodeTask, *, status: str, metrics: dict | None = None,
 
 
 # --- the run --------------------------------------------------------------------------------
-def plan_jobs(agents: list[str], modes: list[str], suite: Suite) -> list[EpisodeTask]:
-    """Every (agent, mode, scenario, seed) job, in canonical order."""
+def plan_jobs(agents: list[str | PlannerSpec], modes: list[str], suite: Suite
+              ) -> list[EpisodeTask]:
+    """Every (agent, mode, scenario, seed) job, in canonical order; an agent is a name, a
+    named planner spec, a spec file or a :class:`~pad_sim.agents.PlannerSpec`
+    (:func:`pad_sim.agents.make_agent`)."""
+    named = [_planner_of(a) for a in agents]
     return [
-        EpisodeTask(agent=a, mode=m, scenario=s.name, family=s.family, seed=seed,
-                    env=dict(s.env), suite=suite.name)
-        for a in agents for m in modes for s in suite.scenarios for seed in suite.seeds(s)
+        EpisodeTask(agent=label, mode=m, scenario=s.name, family=s.family, seed=seed,
+                    env=dict(s.env), suite=suite.name, planner=planner)
+        for label, planner in named for m in modes for s in suite.scenarios
+        for seed in suite.seeds(s)
     ]
 
 
+def _planner_of(agent: str | PlannerSpec) -> tuple[str, dict[str, Any] | None]:
+    """(record name, spec dict or None) of an agent as the user named it."""
+    _, spec = resolve_planner(agent)
+    return agent_label(agent), None if spec is None else spec.to_dict()
+
+
+def _agent_of(task: EpisodeTask) -> str | PlannerSpec:
+    """What :func:`pad_sim.agents.make_agent` builds the task's agent from."""
+    return spec_from_mapping(task.planner) if task.planner is not None else task.agent
+
+
+def task_agent(task: EpisodeTask) -> Agent:
+    """The agent of an episode job, built in the worker."""
+    return make_agent(_agent_of(task))
+
+
 def run_benchmark(
-    *, agents: list[str], modes: list[str], suite: Suite, out: Path, backend: str = "inline",
+    *, agents: list[str | PlannerSpec], modes: list[str], suite: Suite, out: Path,
+    backend: str = "inline",
     workers: int = 1, resume: bool = False, retry_failed: bool = False,
     episode_timeout_s: float | None = None, videos: int | str = 0,
     ray_address: str | None = None, progress: bool = True,
@@ -524,11 +548,10 @@ def run_benchmark(
     return read_records(records_path)
 
 
-def _check_same_provenance(records_path: Path, agents: list[str]) -> None:
+def _check_same_provenance(records_path: Path, agents: list[str | PlannerSpec]) -> None:
     """Refuse to resume a run whose records another code state wrote (ValueError)."""
-    from pad_sim.provenance import resume_conflicts
-
-    conflicts = resume_conflicts(read_records(records_path, repair=True), agents)
+    mine = {agent_label(a): agent_provenance(a) for a in agents}
+    conflicts = resume_conflicts(read_records(records_path, repair=True), mine)
     if conflicts:
         raise ValueError(
             f"{records_path} holds records of another code state than this run: "

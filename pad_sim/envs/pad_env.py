@@ -35,7 +35,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from pad_sim.conventions import PLAN_DT_S, PLAN_STEPS, STATE_DIM, State
+from pad_sim.conventions import ACTION_HIGH, ACTION_LOW, PLAN_DT_S, PLAN_STEPS, STATE_DIM, State
 from pad_sim.envs import bridge, scenarios
 from pad_sim.envs.config import EgoPerturbation, config_from_dict, make_config
 from pad_sim.envs.events import EV, EventChecker
@@ -45,9 +45,6 @@ from pad_sim.envs.tracker import TrackedPlan, control, make_plan
 from pad_sim.episode_log import EVENT_NAMES, EpisodeLog, load
 from pad_sim.geometry import poses_to_ego
 
-ACTION_LOW = np.array([-20.0, -60.0, -np.pi], dtype=np.float32)
-ACTION_HIGH = np.array([150.0, 60.0, np.pi], dtype=np.float32)
-"""Bounds of one waypoint (x [m], y [m], heading [rad]) of the action Box."""
 EXPERT_RADIUS_M = 100.0
 """The expert rollout simulates the vehicles within this distance of the ego."""
 ROAD_BUILDING_KEYS = ("scenario", "vehicles_count", "density", "spawn_probability", "lanes_count",

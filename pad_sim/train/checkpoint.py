@@ -27,6 +27,10 @@ from typing import Any
 
 import torch
 
+from pad_sim.agents.cards import CardError, card_path
+from pad_sim.agents.factory import split_version
+from pad_sim.agents.learned import load_card, load_weights
+
 FORMAT = "pad-sim-checkpoint"
 VERSION = 1
 REQUIRED_KEYS = ("format", "version", "agent", "step", "model", "model_config", "train_config")
@@ -134,17 +138,27 @@ def load_checkpoint(
     return ckpt
 
 
+def is_card_init(init: str | Path | None) -> bool:
+    """True if an ``--init`` names agent weights (a card ``.toml`` or ``NAME@vK``), not a
+    training checkpoint."""
+    return init is not None and (str(init).endswith(".toml") or "@v" in str(init))
+
+
 def load_init(path: str | Path) -> dict[str, Any]:
     """The start of a fine-tune (``--init``): a training checkpoint (:func:`load_checkpoint`),
-    or a shipped agent card (``.toml``, e.g. ``agents/dense/v3.toml``) whose weights are read
-    with their sha256 verified. A card gives ``{"model", "step", "agent", "card"}`` (``step``:
-    the card's training steps), so a chain whose ``runs/`` is gone can start again from what it
-    shipped. Raises :class:`CheckpointError` naming the file."""
-    path = Path(path)
-    if path.suffix != ".toml":
+    an agent card (``.toml``, e.g. ``agents/dense.toml``) or a weights version ``NAME@vK``
+    (``dense@v3``: archived versions load from git history, :mod:`pad_sim.agents.cards`), whose
+    weights are read with their sha256 verified. A card gives ``{"model", "step", "agent",
+    "card"}`` (``step``: the card's training steps), so a chain whose ``runs/`` is gone can start
+    again from what it shipped. Raises :class:`CheckpointError` naming the file."""
+    if not is_card_init(path):
         return load_checkpoint(path)
-    from pad_sim.agents.learned import CardError, load_card, load_weights
-
+    if not str(path).endswith(".toml"):
+        try:
+            path = card_path(*split_version(str(path)))
+        except ValueError as e:
+            raise CheckpointError(f"--init {path}: {e}") from None
+    path = Path(path)
     try:
         card = load_card(path)
         model = load_weights(card, path)

@@ -1,14 +1,17 @@
 """Export a training checkpoint as the next version of a shipped agent.
 
-Writes ``agents/<name>/v<k>.pt`` and its card ``agents/<name>/v<k>.toml`` with ``k`` one more than
-the newest version there (versions are never overwritten: :mod:`pad_sim.agents.versions`), then
-copies the card to ``agents/<name>.toml`` (the current version, ``weights = "<name>/v<k>.pt"``).
+Writes the weights ``agents/<name>/v<k>.pt`` and the card ``agents/<name>.toml`` (``version = k``,
+``weights = "<name>/v<k>.pt"``), with ``k`` one more than the newest version there is (the
+shipped card's and the archived ones, :mod:`pad_sim.agents.cards`) or ``--version K``. A weights
+file is never overwritten; the previous version's stay in git history, where
+``make_agent("NAME@vK")`` finds them once :data:`pad_sim.agents.cards.ARCHIVED_VERSIONS` and
+``ARCHIVE_COMMIT`` name them.
 
 ``python -m pad_sim.train.export --checkpoint runs/sa-nmp/last.pt --name sa-nmp
 --data-command "python -m pad_sim.envs.record ..." --train-command "python -m pad_sim.train ..."``
 
 The ``.pt`` file holds only the model's state dict (tensors; loads with ``weights_only=True``).
-The agent card (TOML, schema of :mod:`pad_sim.agents.learned`) names the weights file and its
+The agent card (TOML, schema of :mod:`pad_sim.agents.cards`) names the weights file and its
 sha256 (verified at load), the model config, the exact data and training commands, the seeds,
 the seed range of the data, the training steps and the final validation losses, and its
 ``[provenance]``: the commit the export ran at (``dirty`` when the tree had uncommitted edits)
@@ -21,15 +24,15 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from pad_sim.agents.learned import load_card, sha256_of
-from pad_sim.agents.versions import versions
+from pad_sim.agents.cards import ARCHIVED_VERSIONS, current_version, load_card, sha256_of
 from pad_sim.config import data_dir
+from pad_sim.provenance import run_provenance
 from pad_sim.train.checkpoint import load_checkpoint
 
 
@@ -158,8 +161,8 @@ def command_chain(checkpoint: str | Path, commands_file: str | Path) -> str:
 # --- export ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ExportArgs:
-    """Export a training checkpoint as the next version agents/<name>/v<k>.pt + its card (also
-    copied to agents/<name>.toml, the current version)."""
+    """Export a training checkpoint as the next version of an agent: agents/<name>/v<k>.pt and
+    its card agents/<name>.toml."""
 
     checkpoint: str
     """Training checkpoint (runs/<name>/last.pt)."""
@@ -186,52 +189,23 @@ class ExportArgs:
     evaluate_frames: int = 0
     """With --evaluate: that many validation frames, evenly spaced over the split (0: all). The
     card's metrics then hold val_frames."""
-    forecast_cost_weight: float = 0.0
-    """Plan with the model's own forecasts added to its cost at this weight: the card's
-    ``[forecast_cost]`` (pad_sim.agents.forecast_cost, a deviation). 0: none, the paper's."""
-    planner: str = ""
-    """Instead: the planner additions as an agent name spells them after its own, e.g.
-    '+forecast10g0.75+map10m0.5' (pad_sim.agents.versions.planner_variant): the card's
-    ``[forecast_cost]`` and / or ``[map_cost]`` (deviations), so the version plans that way by
-    default. Empty: the paper's planner."""
+    version: int = 0
+    """The version to write (0: one more than the newest there is)."""
 
     def __post_init__(self) -> None:
         if not self.name or "/" in self.name:
             raise ValueError(f"ExportArgs.name must be a plain agent name, got {self.name!r}")
-        from pad_sim.agents.forecast_cost import ForecastCost
-
-        ForecastCost(weight=self.forecast_cost_weight)  # a clear error for a bad weight
-        if self.planner:
-            if self.forecast_cost_weight > 0:
-                raise ValueError("ExportArgs: give planner or forecast_cost_weight, not both")
-            planner_terms(self.name, self.planner)  # a clear error for a bad spelling
+        if self.version < 0:
+            raise ValueError(f"ExportArgs.version must be >= 0, got {self.version}")
         if self.evaluate_frames < 0:
             raise ValueError(f"ExportArgs.evaluate_frames must be >= 0, got {self.evaluate_frames}")
 
 
-def planner_terms(name: str, planner: str) -> dict[str, dict[str, float]]:
-    """The card tables (``forecast_cost`` / ``map_cost``: every field) of the planner
-    additions ``planner`` spells after ``name`` (``'+forecast10g0.75+map10m0.5'``; ``''``:
-    none). A spelling that is not a variant of ``name`` is a ``ValueError`` naming it."""
-    if not planner:
-        return {}
-    from pad_sim.agents.base import planner_additions
-    from pad_sim.agents.registry import LEARNED
-    from pad_sim.agents.versions import planner_variant
-
-    variant = planner_variant(name + planner)
-    if name not in LEARNED or variant is None or variant[0] != name:
-        raise ValueError(f"planner {planner!r}: not a planner variant of {name!r}; spell it as "
-                         "an agent name does after the agent's, e.g. '+forecast10g0.75+map10m0.5'")
-    terms = planner_additions(variant[1])
-    return {k: asdict(v) for k, v in terms.items()}
-
-
 def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
            metrics: dict[str, float] | None = None) -> tuple[Path, Path]:
-    """Write version ``k`` (the next one): ``<out_dir>/<name>/v<k>.pt`` (state dict only) and
-    ``<out_dir>/<name>/v<k>.toml``, then the current card ``<out_dir>/<name>.toml``. Returns the
-    weights and the current card. An existing version file is never replaced.
+    """Write version ``k`` (``args.version``, else the next one): ``<out_dir>/<name>/v<k>.pt``
+    (state dict only), then its card ``<out_dir>/<name>.toml``. Returns the weights and the
+    card. An existing weights file is never replaced.
 
     ``metrics`` (e.g. from :func:`evaluate_checkpoint`) replace the checkpoint's last ``val_*``.
     """
@@ -239,22 +213,24 @@ def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
     train_command = args.train_command
     if not train_command and args.commands_file:
         train_command = command_chain(args.checkpoint, args.commands_file)
-    from pad_sim.provenance import run_provenance
-
     out_dir = Path(args.out_dir)
-    version = max(versions(args.name, out_dir), default=0) + 1
+    version = args.version or max((*ARCHIVED_VERSIONS, current_version(args.name, out_dir) or 0)
+                                  ) + 1
     (out_dir / args.name).mkdir(parents=True, exist_ok=True)
     state = {
         k: (v.half() if args.half and v.is_floating_point() else v).contiguous()
         for k, v in ckpt["model"].items()
     }
     weights = out_dir / args.name / f"v{version}.pt"
-    version_card = weights.with_suffix(".toml")
-    if weights.exists() or version_card.exists():
-        raise FileExistsError(f"{weights} or its card already exists: versions are not rewritten")
     tmp = weights.with_name(weights.name + ".tmp")
     torch.save(state, tmp)
-    os.replace(tmp, weights)
+    try:
+        os.link(tmp, weights)  # fails if the version exists: versions are not rewritten
+    except FileExistsError:
+        raise FileExistsError(f"{weights} already exists: versions are not rewritten; pass "
+                              "--version K for another") from None
+    finally:
+        tmp.unlink()
     train_cfg = ckpt["train_config"]
     if metrics is None:
         metrics = {k: v for k, v in ckpt.get("metrics", {}).items() if k.startswith("val_")}
@@ -263,7 +239,7 @@ def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
         "agent": ckpt["agent"],
         "description": args.description or None,
         "version": version,
-        "weights": weights.name,
+        "weights": f"{args.name}/{weights.name}",
         "sha256": sha256_of(weights),
         "model": ckpt["model_config"],
         "training": {
@@ -281,16 +257,11 @@ def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
         "metrics": metrics,
         "provenance": _provenance(run_provenance(), args.checkpoint),
     }
-    if args.forecast_cost_weight > 0:
-        card["forecast_cost"] = {"weight": float(args.forecast_cost_weight)}
-    card.update(planner_terms(args.name, args.planner))
     if extra:
         card.update(extra)
     header = (f"# Agent card for {args.name!r} v{version}, written by pad_sim.train.export from "
               f"{Path(args.checkpoint).as_posix()}\n")
-    _write_new(version_card, header + to_toml(card))
     path = out_dir / f"{args.name}.toml"
-    card["weights"] = f"{args.name}/{weights.name}"
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(header + to_toml(card))
     os.replace(tmp, path)
@@ -303,16 +274,6 @@ def _provenance(prov: dict[str, Any], checkpoint: str) -> dict[str, Any]:
     return {"commit": prov["commit"], "dirty": prov["dirty"],
             "source": f"pad_sim.train.export --checkpoint {Path(checkpoint).as_posix()}",
             "versions": {k: v for k, v in prov["versions"].items() if v is not None}}
-
-
-def _write_new(path: Path, text: str) -> None:
-    """Write a file that must not exist yet (exclusive create, then rename into place)."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    try:
-        os.link(tmp, path)  # fails if path exists, unlike os.replace
-    finally:
-        tmp.unlink()
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -40,6 +40,7 @@ from pad_sim.config import to_dict
 from pad_sim.train import tasks
 from pad_sim.train.checkpoint import (
     CheckpointError,
+    is_card_init,
     load_checkpoint,
     load_init,
     restore_model,
@@ -78,8 +79,9 @@ class TrainArgs:
     """Folder of expert EpisodeLog .npz files (python -m pad_sim.envs.record ...). Under torchrun
     (Python 3.11) spell it --expert-logs: torchrun's own parser takes --logs for --logs-specs."""
     init: str | None = None
-    """Checkpoint to fine-tune from (e.g. runs/dense/last.pt), or a shipped card whose verified
-    weights start it (e.g. agents/dense/v3.toml); keys that match are loaded."""
+    """Checkpoint to fine-tune from (e.g. runs/dense/last.pt), or agent weights whose verified
+    weights start it (a card, agents/dense.toml, or a version, dense@v3); keys that match are
+    loaded."""
     resume: bool = False
     """Continue from <out>/last.pt (model, optimizer, schedule, step, generators, the epoch's
     data order): the run ends where it would have without the interruption."""
@@ -169,7 +171,7 @@ class TrainArgs:
                 raise ValueError(f"TrainArgs.{name} must be auto, on or off, got "
                                  f"{getattr(self, name)!r}")
         if LEARNED[self.agent].needs_seg_checkpoint and not (
-                self.seg_checkpoint or str(self.init or "").endswith(".toml")):
+                self.seg_checkpoint or is_card_init(self.init)):
             raise ValueError(f"TrainArgs.seg_checkpoint is required for agent {self.agent} "
                              "(or --init a card of it, which holds its segmentation net)")
 

@@ -1,11 +1,9 @@
 """Golden outputs of every shipped learned agent on one fixed frame.
 
-``tests/data/golden/frame_log.npz`` is a recorded 6 s roundabout expert log (seed 7, outside
-every suite's and the training seeds; ``python -m pad_sim.envs.record --scenario roundabout
---seeds 7 --set duration_s=6``); its planning step :data:`STEP` (the ego curving at 4.3 m/s among
-six vehicles) is the golden frame. ``frame.npz`` holds that frame's observation and ego motion;
-``<agent>.npz`` each agent's plan, its cost volume on a 4-pixel lattice (and the whole volume's
-sum, sum of squares, min and max) and its mask sparsity.
+The golden frame is :mod:`pad_sim.diagnostics.golden_frame`'s (planning step :data:`STEP` of the
+expert log :data:`LOG`, ``tests/data/golden/frame_log.npz``). ``frame.npz`` holds that frame's
+observation and ego motion; ``<agent>.npz`` each agent's plan, its cost volume on a 4-pixel
+lattice (and the whole volume's sum, sum of squares, min and max) and its mask sparsity.
 
 Regenerate after a change that is meant to alter what the agents see or do (the raster, the
 sampler, the weights)::
@@ -23,23 +21,15 @@ from typing import Any
 
 import numpy as np
 
-DATA = Path(__file__).resolve().parents[1] / "data" / "golden"
-LOG = DATA / "frame_log.npz"
-STEP = 30
+from pad_sim.diagnostics.golden_frame import GOLDEN_DIR as DATA
+from pad_sim.diagnostics.golden_frame import LOG, STEP, frame
+
+__all__ = ["DATA", "LOG", "STEP", "check", "frame", "outputs", "regenerate", "stored_frame"]
+
 STRIDE = 4
 PLAN_ATOL_M = 1e-4
 COST_RTOL = 1e-4
 COST_ATOL = 1e-4
-
-
-def frame() -> tuple[np.ndarray, dict[str, Any]]:
-    """``(obs, info)`` of the golden frame, observed now through ``pad_sim.envs.frames``."""
-    from pad_sim.envs.frames import FrameCache, observe
-    from pad_sim.episode_log import load
-    from pad_sim.train.dataset import env_config_of
-
-    log = load(LOG)
-    return observe(log, STEP, env_config_of(log), FrameCache())
 
 
 def stored_frame() -> tuple[np.ndarray, dict[str, Any]]:
@@ -53,10 +43,11 @@ def outputs(agent: Any, obs: np.ndarray, info: dict[str, Any]) -> dict[str, np.n
     """What is compared: the plan, the cost volume (lattice + moments), the sparsity."""
     agent.reset(info)
     plan = agent.act(obs, info)
-    cv = np.asarray(agent.last_cost_volume, dtype=np.float64)
-    return {"plan": plan, "cost_lattice": cv[:, ::STRIDE, ::STRIDE].astype(np.float32),
+    cv = np.asarray(plan.cost_volume, dtype=np.float64)
+    return {"plan": plan.trajectory,
+            "cost_lattice": cv[:, ::STRIDE, ::STRIDE].astype(np.float32),
             "cost_moments": np.array([cv.sum(), (cv ** 2).sum(), cv.min(), cv.max()]),
-            "sparsity": np.array(agent.stats()["sparsity"])}
+            "sparsity": np.array(plan.stats["sparsity"])}
 
 
 def check(name: str, agent: Any) -> None:

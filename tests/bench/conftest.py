@@ -85,7 +85,7 @@ def _private_log_cache(tmp_path_factory):
     cache of their own, never the user's ~/.cache/pad-sim."""
     import os
 
-    from pad_sim.bench.runner import CACHE_ENV
+    from pad_sim.config import CACHE_ENV
 
     old = os.environ.get(CACHE_ENV)
     os.environ[CACHE_ENV] = str(tmp_path_factory.mktemp("pad-cache"))
