@@ -15,9 +15,10 @@ from pad_sim.agents.spec import (
     load_planner_spec,
     named_planner_spec,
     planner_spec_names,
+    spec_from_mapping,
 )
 
 __all__ = ["Agent", "Plan", "PlannerSpec", "UnknownAgentError", "agent_description",
            "agent_label", "agent_names", "agent_provenance", "agent_weights",
            "load_planner_spec", "make_agent", "named_planner_spec", "planner_spec_names",
-           "register_agent", "resolve_planner"]
+           "register_agent", "resolve_planner", "spec_from_mapping"]

@@ -53,8 +53,8 @@ from pad_sim.agents import (
     agent_provenance,
     make_agent,
     resolve_planner,
+    spec_from_mapping,
 )
-from pad_sim.agents.spec import spec_from_mapping
 from pad_sim.bench import metrics as M
 from pad_sim.bench.backends import run_tasks
 from pad_sim.bench.records import (
