@@ -247,7 +247,7 @@ class PadEnv(gym.Env):
                      cost_volume: np.ndarray | None = None) -> None:
         """What ``render`` draws over the scene until the next call or reset: a learned agent's
         attention mask (any resolution, values in [0, 1]) and cost volume ``(T, H, W)`` on the
-        observation grid (e.g. ``agent.last_attention``, ``agent.last_cost_volume``)."""
+        observation grid (e.g. an agent plan's ``attention`` and ``cost_volume``)."""
         if cost_volume is not None and np.shape(cost_volume)[-2:] != self.cfg.grid.shape:
             raise ValueError(f"PAD-v0: cost_volume must be on the {self.cfg.grid.shape} grid, "
                              f"got {np.shape(cost_volume)}")
