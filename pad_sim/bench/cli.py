@@ -219,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = report.summarise(records)
     report.write_report(records, rows, out, command=command, suite_name=suite.name)
     if args.board:
-        from pad_sim.board import build_board
+        from pad_sim.bench.board import build_board
 
         index = build_board(out)
         print(f"results board: {index} (opens as a file; or python -m pad_sim.board {out})")

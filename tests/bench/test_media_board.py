@@ -12,8 +12,8 @@ import pytest
 
 from pad_sim.bench import media, report
 from pad_sim.bench import runner as R
+from pad_sim.bench.board import build_board
 from pad_sim.bench.suite import load_suite
-from pad_sim.board import build_board
 
 AGENTS = ["constant-velocity", "sa-nmp"]
 MODES = ["open", "closed-nonreactive", "closed-reactive"]
@@ -77,7 +77,7 @@ def test_videos_argument_and_selection():
     with pytest.raises(ValueError, match="failures"):
         R.parse_videos("some")
     suite = load_suite("default").with_overrides(episodes=2)
-    tasks = R.plan_jobs(["b-agent", "a-agent"], MODES, suite)
+    tasks = R.plan_jobs(["expert", "constant-velocity"], MODES, suite)  # agents the runner knows
     keys = R._video_keys(tasks, 2)
     # every agent and closed mode gets its own two: seed 0 of the first two scenarios
     assert len(keys) == 2 * 2 * 2

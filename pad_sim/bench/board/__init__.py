@@ -13,7 +13,7 @@
 
 The pages are plain files (Jinja2 templates rendered here; CSS and JavaScript in
 ``board/static/``; no CDN, no server): open ``index.html`` in a browser, or run
-``python -m pad_sim.board OUT`` to build and serve it. Videos, strips and plots are linked
+``python -m pad_sim.bench.board OUT`` to build and serve it. Videos, strips and plots are linked
 from the run folder (``../videos/`` ...), so the board stays small.
 """
 
@@ -143,7 +143,7 @@ def build_board(out: str | Path) -> Path:
     returns the path of ``index.html``."""
     from jinja2 import DictLoader, Environment, select_autoescape
 
-    from pad_sim.board.templates import CSS, JS, TEMPLATES
+    from pad_sim.bench.board.templates import CSS, JS, TEMPLATES
 
     out = Path(out)
     records = sorted_records(read_records(out / RECORDS_FILE))

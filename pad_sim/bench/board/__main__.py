@@ -1,4 +1,4 @@
-"""``python -m pad_sim.board OUT``: build OUT/board/ from the run's records and serve it.
+"""``python -m pad_sim.bench.board OUT``: build OUT/board/ from the run's records and serve it.
 
 ``--no-serve`` only builds (the pages open as files too); ``--port`` picks the port.
 """
@@ -10,11 +10,11 @@ import functools
 import http.server
 from pathlib import Path
 
-from pad_sim.board import build_board
+from pad_sim.bench.board import build_board
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m pad_sim.board", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m pad_sim.bench.board", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("out", type=Path, help="a benchmark output folder (holds records.jsonl)")
     p.add_argument("--serve", action=argparse.BooleanOptionalAction, default=True,
