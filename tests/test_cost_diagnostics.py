@@ -1,8 +1,13 @@
-"""Cost-volume diagnostics with known answers on hand-built volumes."""
+"""Cost-volume diagnostics with known answers on hand-built volumes, and the
+``pad_sim.diagnostics.cost`` and ``forecast_coverage`` entry points on the golden log."""
 
 from __future__ import annotations
 
+import json
+import shutil
+import subprocess
 import sys
+import tomllib
 
 import numpy as np
 import pytest
@@ -15,9 +20,19 @@ from pad_sim.cost_diagnostics import (
     offroad_percentile,
     seen_actor_percentile,
 )
+from pad_sim.diagnostics import cost as script
+from pad_sim.diagnostics.golden_frame import LOG
 from pad_sim.grid import GridSpec
 
 GRID = GridSpec(x_min_m=-8.0, x_max_m=24.0, y_half_m=8.0, resolution_m=0.5)  # 64 x 32
+
+
+def _forecast_spec(folder, network: str):
+    """A planner spec file: ``network``'s weights with its forecast boxes in the cost at 10."""
+    path = folder / f"{network}-forecast10.toml"
+    path.write_text(f'name = "{network}-forecast10"\nnetwork = "{network}"\n'
+                    "[forecast]\nweight = 10.0\n")
+    return path
 
 
 def _scene():
@@ -90,34 +105,27 @@ def test_sensitivity_in_road_standard_deviations():
 
 
 def test_script_on_a_recorded_log(tmp_path):
-    """benchmarks/cost_diagnostics.py in a subprocess on the golden roundabout log (tiny budget):
-    one row per family and a JSONL record per frame with finite percentiles."""
-    import json
-    import shutil
-    import subprocess
-    import sys
-    import tomllib
-
-    from pad_sim.config import REPO_ROOT
-
+    """python -m pad_sim.diagnostics.cost in a subprocess on the golden roundabout log (tiny
+    budget): one row per family and a JSONL record per frame with finite percentiles."""
     logs = tmp_path / "logs"
     logs.mkdir()
-    shutil.copy(REPO_ROOT / "tests" / "data" / "golden" / "frame_log.npz", logs / "frame_log.npz")
-    out = tmp_path / "diag.jsonl"
+    shutil.copy(LOG, logs / "frame_log.npz")
+    out = tmp_path / "out" / "diag.jsonl"  # its folder is made
     card = REPO_ROOT / "agents" / "road-mask.toml"  # a card given by its path (--card)
-    p = subprocess.run([sys.executable, str(REPO_ROOT / "benchmarks" / "cost_diagnostics.py"),
-                        "--logs", str(logs), "--agent", "road-mask", "--agent", "road-mask@v3",
-                        "--every", "50",
-                        "--card", str(card), "--forecast", "10", "--out", str(out)],
+    spec = _forecast_spec(tmp_path, "road-mask")  # a planner spec file: the forecasts at 10
+    p = subprocess.run([sys.executable, "-m", "pad_sim.diagnostics.cost",
+                        "--logs", str(logs), "--agent", "road-mask", "--agent", str(spec),
+                        "--agent", "road-mask@v7", "--every", "50", "--card", str(card),
+                        "--out", str(out)],
                        capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
     rows = [json.loads(line) for line in out.read_text().splitlines()]
     by_card = [r for r in rows if r["agent"] == str(card)]
-    forecast = [r for r in rows if r["agent"] == "road-mask+forecast10"]
-    assert len(forecast) == len(by_card) and [r["agent"] for r in rows].count(
-        f"{card}+forecast10") == len(by_card)
-    # a version's forecast variant is spelled as an agent name: NAME+forecastW@vK
-    assert [r["agent"] for r in rows].count("road-mask+forecast10@v3") == len(by_card)
+    forecast = [r for r in rows if r["agent"] == "road-mask-forecast10"]  # the spec's name
+    assert by_card and len(forecast) == len(by_card)
+    # a version of the weights is labelled NAME@vK (v7: the shipped weights, the same numbers)
+    versioned = [r for r in rows if r["agent"] == "road-mask@v7"]
+    assert [r["actor_pct"] for r in versioned] == [r["actor_pct"] for r in by_card]
     # the forecasts add cost where the model sees the other cars (six of them on this log)
     assert any(f["actor_pct"] > r["actor_pct"] for f, r in zip(forecast, by_card, strict=True)
                if r["actor_cells"] > 0)
@@ -129,7 +137,7 @@ def test_script_on_a_recorded_log(tmp_path):
     assert all(len(r["seen_near_pct_t"]) == len(r["seen_far_pct_t"]) == 6 for r in rows)
     assert any(v is not None for r in rows for v in r["seen_near_pct_t"] + r["seen_far_pct_t"])
     assert "| seen actors | 0.5 s |" in p.stdout and "| `road-mask` | within 20 m |" in p.stdout
-    again = subprocess.run([sys.executable, str(REPO_ROOT / "benchmarks" / "cost_diagnostics.py"),
+    again = subprocess.run([sys.executable, "-m", "pad_sim.diagnostics.cost",
                             "--records", str(out)], capture_output=True, text=True, timeout=600)
     assert again.returncode == 0 and again.stdout == p.stdout  # the tables, from the records
     rows = [r for r in rows if r["agent"] == "road-mask"]
@@ -149,9 +157,6 @@ def test_script_on_a_recorded_log(tmp_path):
 
 
 def test_horizon_table_takes_medians_per_step_over_the_frames_that_have_cells():
-    sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
-    import cost_diagnostics as script
-
     rows = [{"agent": "a", "seen_near_pct_t": [90.0, None], "seen_far_pct_t": [10.0, 20.0]},
             {"agent": "a", "seen_near_pct_t": [100.0, 70.0], "seen_far_pct_t": [30.0, None]},
             {"agent": "b", "seen_near_pct_t": [0.0, 0.0], "seen_far_pct_t": [None, None]}]
@@ -163,9 +168,6 @@ def test_horizon_table_takes_medians_per_step_over_the_frames_that_have_cells():
 
 
 def test_median_ci_resamples_whole_logs():
-    sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
-    import cost_diagnostics as script
-
     assert script.median_ci([7.0, 7.0, 7.0], ["a", "a", "b"]) == (7.0, 7.0, 7.0)
     # two logs, each constant: every resample's median is 0, 5 or 10
     m, lo, hi = script.median_ci([0.0, 0.0, 10.0, 10.0], ["a", "a", "b", "b"])
@@ -178,34 +180,18 @@ def test_median_ci_resamples_whole_logs():
     assert all(np.isnan(x) for x in script.median_ci([float("nan")], ["a"]))
 
 
-def test_forecast_option_spells_the_variant_names():
-    import argparse
-
-    sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
-    from cost_diagnostics import _forecast_spec
-
-    assert [_forecast_spec(x) for x in ("10", "10.0", "10g0.75", "0o10", "10g1.5o3")] == [
-        "10", "10", "10g0.75", "0o10", "10g1.5o3"]
-    for bad in ("", "o10", "10x", "1.2.3", "10o"):
-        with pytest.raises(argparse.ArgumentTypeError, match="--forecast"):
-            _forecast_spec(bad)
-
-
 def test_forecast_coverage_script_on_a_recorded_log(tmp_path):
-    """benchmarks/forecast_coverage.py in a subprocess on the golden roundabout log: the grown
-    boxes cover at least what the core boxes cover, the frame's forecast percentile is the
-    cost_diagnostics script's ``+forecast10`` one (the same renderer and weight), and the tables
-    print again from the records."""
-    import json
-    import shutil
-    import subprocess
-
+    """python -m pad_sim.diagnostics.forecast_coverage in a subprocess on the golden roundabout
+    log: the grown boxes cover at least what the core boxes cover, the frame's forecast
+    percentile is the cost diagnostic's one with a spec's forecasts at 10 (the same renderer
+    and weight), and
+    the tables print again from the records."""
     logs = tmp_path / "logs"
     logs.mkdir()
-    shutil.copy(REPO_ROOT / "tests" / "data" / "golden" / "frame_log.npz", logs / "frame_log.npz")
+    shutil.copy(LOG, logs / "frame_log.npz")
     out, diag = tmp_path / "cov.jsonl", tmp_path / "diag.jsonl"
-    script = str(REPO_ROOT / "benchmarks" / "forecast_coverage.py")
-    p = subprocess.run([sys.executable, script, "--logs", str(logs), "--agent", "dense",
+    coverage = [sys.executable, "-m", "pad_sim.diagnostics.forecast_coverage"]
+    p = subprocess.run([*coverage, "--logs", str(logs), "--agent", "dense",
                         "--every", "50", "--out", str(out)], capture_output=True, text=True,
                        timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
@@ -217,15 +203,16 @@ def test_forecast_coverage_script_on_a_recorded_log(tmp_path):
         assert 0 <= r["covered_core"] <= r["covered_grown"] <= 1 and 0 <= r["road_in_grown"] <= 1
         assert r["provenance"]["weights_sha256"]
     assert all(0 <= c <= 1 for r in actors for c in r["cover_t"] if c is not None)
-    q = subprocess.run([sys.executable, str(REPO_ROOT / "benchmarks" / "cost_diagnostics.py"),
-                        "--logs", str(logs), "--agent", "dense", "--every", "50", "--forecast",
-                        "10", "--out", str(diag)], capture_output=True, text=True, timeout=600)
+    q = subprocess.run([sys.executable, "-m", "pad_sim.diagnostics.cost",
+                        "--logs", str(logs), "--agent", str(_forecast_spec(tmp_path, "dense")),
+                        "--every", "50", "--out", str(diag)], capture_output=True, text=True,
+                       timeout=600)
     assert q.returncode == 0, q.stderr[-2000:]
     with_boxes = [json.loads(x) for x in diag.read_text().splitlines()
-                  if json.loads(x)["agent"] == "dense+forecast10" and json.loads(x)["actor_cells"]]
+                  if json.loads(x)["agent"] == "dense-forecast10" and json.loads(x)["actor_cells"]]
     assert [r["step"] for r in with_boxes] == [r["step"] for r in frames]
     for a, b in zip(with_boxes, frames, strict=True):
         assert a["actor_pct"] == pytest.approx(b["forecast_pct"], abs=1e-6)
-    again = subprocess.run([sys.executable, script, "--records", str(out)], capture_output=True,
+    again = subprocess.run([*coverage, "--records", str(out)], capture_output=True,
                            text=True, timeout=600)
     assert again.returncode == 0 and again.stdout == p.stdout

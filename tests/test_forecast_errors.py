@@ -1,4 +1,5 @@
-"""benchmarks/forecast_errors.py: actor matching with known answers, and the script on a log."""
+"""pad_sim.diagnostics.forecast_errors: actor matching with known answers, and its entry point
+on the golden log."""
 
 from __future__ import annotations
 
@@ -6,15 +7,15 @@ import json
 import shutil
 import subprocess
 import sys
-import tomllib
 
 import numpy as np
 
 from pad_sim.config import REPO_ROOT
+from pad_sim.diagnostics import forecast_errors
+from pad_sim.diagnostics.golden_frame import LOG
 from pad_sim.grid import GridSpec
 
-sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
-import forecast_errors  # noqa: E402
+MODULE = [sys.executable, "-m", "pad_sim.diagnostics.forecast_errors"]
 
 GRID = GridSpec()
 
@@ -67,13 +68,11 @@ def test_track_components_and_constant_velocity_reference():
 def test_script_on_a_recorded_log(tmp_path):
     logs = tmp_path / "logs"
     logs.mkdir()
-    shutil.copy(REPO_ROOT / "tests" / "data" / "golden" / "frame_log.npz", logs / "frame_log.npz")
+    shutil.copy(LOG, logs / "frame_log.npz")
     out = tmp_path / "errors.jsonl"
-    version = tomllib.loads((REPO_ROOT / "agents" / "dense.toml").read_text())["version"]
-    card = REPO_ROOT / "agents" / "dense" / f"v{version}.toml"
-    p = subprocess.run([sys.executable, str(REPO_ROOT / "benchmarks" / "forecast_errors.py"),
-                        "--logs", str(logs), "--agent", "dense", "--every", "40", "--radius", "40",
-                        "--card", str(card), "--out", str(out)],
+    card = REPO_ROOT / "agents" / "dense.toml"  # the shipped card, given by its path
+    p = subprocess.run([*MODULE, "--logs", str(logs), "--agent", "dense", "--every", "40",
+                        "--radius", "40", "--card", str(card), "--out", str(out)],
                        capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
     rows = [json.loads(line) for line in out.read_text().splitlines()]
@@ -89,10 +88,9 @@ def test_script_on_a_recorded_log(tmp_path):
     assert all(r["lidar_points"] >= 0 for r in rows)  # from the frame's labels
     empty = tmp_path / "empty"
     empty.mkdir()
-    bad = subprocess.run([sys.executable, str(REPO_ROOT / "benchmarks" / "forecast_errors.py"),
-                          "--logs", str(empty), "--agent", "dense"], capture_output=True,
-                         text=True, timeout=600)
+    bad = subprocess.run([*MODULE, "--logs", str(empty), "--agent", "dense"],
+                         capture_output=True, text=True, timeout=600)
     assert bad.returncode == 2 and "no expert logs" in bad.stderr
-    none = subprocess.run([sys.executable, str(REPO_ROOT / "benchmarks" / "forecast_errors.py"),
-                           "--logs", str(logs)], capture_output=True, text=True, timeout=600)
+    none = subprocess.run([*MODULE, "--logs", str(logs)], capture_output=True, text=True,
+                          timeout=600)
     assert none.returncode == 2 and "give at least one --agent or --card" in none.stderr

@@ -1,4 +1,5 @@
-"""benchmarks/before_after.py: paired differences with known answers, and its command line."""
+"""pad_sim.diagnostics.before_after and safety_table: paired differences and safety rates with
+known answers, and their entry points."""
 
 from __future__ import annotations
 
@@ -6,10 +7,7 @@ import json
 import subprocess
 import sys
 
-from pad_sim.config import REPO_ROOT
-
-sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
-import before_after  # noqa: E402
+from pad_sim.diagnostics import before_after, safety_table
 
 
 def _rec(agent, mode, seed, **metrics):
@@ -27,17 +25,15 @@ def test_pairs_by_episode_and_knows_the_answer(tmp_path):
     assert before_after.paired(before, after, "a", "open", "l2_3s") is None
     for name, rows in (("b.jsonl", before), ("c.jsonl", after)):
         (tmp_path / name).write_text("".join(json.dumps(r) + "\n" for r in rows))
-    out = subprocess.run([sys.executable, str(REPO_ROOT / "benchmarks" / "before_after.py"),
+    out = subprocess.run([sys.executable, "-m", "pad_sim.diagnostics.before_after",
                           str(tmp_path / "b.jsonl"), str(tmp_path / "c.jsonl"),
-                          "--out", str(tmp_path / "t.md")], capture_output=True, text=True,
-                         check=True).stdout
+                          "--out", str(tmp_path / "tables" / "t.md")], capture_output=True,
+                         text=True, check=True).stdout
     assert "| `a` |" in out and "-0.500" in out
-    assert (tmp_path / "t.md").read_text().strip() == out.strip()
+    assert (tmp_path / "tables" / "t.md").read_text().strip() == out.strip()
 
 
 def test_safety_table_rates_and_cis():
-    import safety_table
-
     recs = [_rec("a", "closed-reactive", s, collision_at_fault=float(s == 0), collision=1.0,
                  off_road=0.0, wrong_way=0.0, progress_ratio=0.9) for s in range(4)]
     recs.append(dict(_rec("a", "closed-reactive", 9), status="failed"))  # not counted
@@ -54,8 +50,6 @@ def test_safety_table_rates_and_cis():
 
 
 def test_safety_table_pairs_two_agents_by_episode():
-    import safety_table
-
     a = [_rec("a", "closed-reactive", s, collision_at_fault=float(s < 2), collision=1.0,
               off_road=0.0, wrong_way=0.0, progress_ratio=0.5) for s in range(4)]
     b = [_rec("b", "closed-reactive", s, collision_at_fault=0.0, collision=1.0,
@@ -68,3 +62,21 @@ def test_safety_table_pairs_two_agents_by_episode():
     assert "`b` - `a` | closed-reactive | 4 | -0.500 [" in safety_table.paired_table(
         a + b, [("b", "a")])
     assert safety_table.paired_rows(a + b, [("a", "nobody")]) == []
+
+
+def test_safety_table_entry_point_prints_and_writes_the_table(tmp_path):
+    recs = [_rec("a", "closed-reactive", s, collision_at_fault=float(s == 0), collision=1.0,
+                 off_road=0.0, wrong_way=0.0, progress_ratio=0.9) for s in range(4)]
+    recs += [_rec("b", "closed-reactive", s, collision_at_fault=0.0, collision=1.0,
+                  off_road=0.0, wrong_way=0.0, progress_ratio=0.8) for s in range(4)]
+    (tmp_path / "r.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    cmd = [sys.executable, "-m", "pad_sim.diagnostics.safety_table", str(tmp_path / "r.jsonl")]
+    out = subprocess.run([*cmd, "--out", str(tmp_path / "t" / "s.md")], capture_output=True,
+                         text=True, check=True).stdout
+    assert "| `a` | closed-reactive | 4 | 0.250 [" in out
+    assert (tmp_path / "t" / "s.md").read_text().strip() == out.strip()
+    paired = subprocess.run([*cmd, "--paired", "b:a"], capture_output=True, text=True,
+                            check=True).stdout
+    assert "| `b` - `a` | closed-reactive | 4 | -0.250 [" in paired
+    bad = subprocess.run([*cmd, "--paired", "b"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "AGENT:REFERENCE" in bad.stderr

@@ -94,8 +94,7 @@ def test_same_seed_bit_identical_two_envs_and_different_seeds_differ(small):
 def test_same_seed_bit_identical_across_processes(small):
     kw = small(vehicles_count=6)
     code = (
-        "import json, sys, hashlib, numpy as np\n"
-        "sys.path.insert(0, '.')\n"
+        "import json, hashlib, numpy as np\n"
         "from tests.envs.test_pad_env import _rollout\n"
         f"obs = _rollout('roundabout', 7, 3, **json.loads({json.dumps(json.dumps(kw))}))\n"
         "print(hashlib.sha256(b''.join(o.tobytes() for o in obs)).hexdigest())\n"

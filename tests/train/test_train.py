@@ -384,7 +384,7 @@ def test_open_loop_checkpoints_script(tiny_logs, tmp_path):
     is its own L2."""
     train(_args(tiny_logs, tmp_path / "run"))
     out = tmp_path / "records.jsonl"
-    r = _run([sys.executable, str(REPO_ROOT / "benchmarks" / "open_loop_checkpoints.py"),
+    r = _run([sys.executable, "-m", "pad_sim.diagnostics.open_loop_checkpoints",
               "--logs", str(tiny_logs), "--agent", "expert", "--checkpoint",
               f"tiny={tmp_path / 'run' / 'last.pt'}", "--every", "2", "--out", str(out)])
     assert r.returncode == 0, r.stderr[-3000:]
@@ -399,7 +399,7 @@ def test_open_loop_checkpoints_script(tiny_logs, tmp_path):
     mean = sum(m["l2_3s"] * m["frames"] for m in tiny) / sum(m["frames"] for m in tiny)
     last = r.stdout.strip().splitlines()[-1]
     assert last == f"worst_paired_l2_3s_diff_m: {mean:.3f}" and mean > 0.01
-    r = _run([sys.executable, str(REPO_ROOT / "benchmarks" / "open_loop_checkpoints.py"),
+    r = _run([sys.executable, "-m", "pad_sim.diagnostics.open_loop_checkpoints",
               "--logs", str(tiny_logs), "--checkpoint", "no-path"])
     assert r.returncode == 2 and "LABEL=PATH" in r.stderr
 

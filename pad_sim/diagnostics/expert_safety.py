@@ -9,15 +9,15 @@ starts identically; only the ego's driving differs.
 Per family and driver it prints: collision rate, the share of episodes that reach the
 destination (intersection/roundabout: the exit road; merge: past the merge; highway: no
 destination, so the share that survive to the end), mean speed and mean route progress [m].
+It prints only and writes no file.
 
-    python benchmarks/expert_safety.py --quick          # < 2 min
-    python benchmarks/expert_safety.py --seeds 0:50     # the full measurement
+    python -m pad_sim.diagnostics.expert_safety --quick          # 6 seeds, short highway
+    python -m pad_sim.diagnostics.expert_safety --seeds 0:50     # the full measurement
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 import warnings
 from dataclasses import dataclass
@@ -27,13 +27,7 @@ import highway_env  # noqa: F401  (registers the envs)
 import numpy as np
 from highway_env.vehicle.behavior import IDMVehicle
 
-try:
-    from pad_sim.envs.expert_driver import YieldingIDMVehicle
-except ModuleNotFoundError:  # run from a checkout without `pip install -e .`
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from pad_sim.envs.expert_driver import YieldingIDMVehicle
+from pad_sim.envs.expert_driver import YieldingIDMVehicle
 
 FAMILIES = ("highway", "merge", "roundabout", "intersection")
 DRIVERS = {"idm": IDMVehicle, "yielding": YieldingIDMVehicle}
@@ -161,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--families", default=",".join(FAMILIES))
     parser.add_argument("--drivers", default="idm,yielding")
     parser.add_argument("--sim-hz", type=int, default=10, help="simulation frequency [Hz]")
-    parser.add_argument("--quick", action="store_true", help="few seeds, short episodes (<2 min)")
+    parser.add_argument("--quick", action="store_true", help="6 seeds, short highway episodes")
     parser.add_argument("--verbose", action="store_true", help="print each collision")
     args = parser.parse_args(argv)
     families = [f for f in args.families.split(",") if f]
@@ -181,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     for family in families:
         for d in drivers:
             t0 = time.perf_counter()
-            short = args.quick and family == "highway"  # highway-v0 is ~25 ms per sim step
+            short = args.quick and family == "highway"  # highway-v0 is the slowest to step
             results = [run_episode(family, s, DRIVERS[d], args.sim_hz,
                                    duration_s=10.0 if short else None,
                                    highway_vehicles=20 if short else None)

@@ -12,12 +12,13 @@ that ``python -m pad_sim.envs.record`` wrote. Judge checkpoints on **dev** logs 
 reported numbers.
 
     python -m pad_sim.envs.record --scenario all --seeds 500:510 --out results/dev-logs
-    python benchmarks/open_loop_checkpoints.py --logs results/dev-logs \\
+    python -m pad_sim.diagnostics.open_loop_checkpoints --logs results/dev-logs \\
         --agent dense --checkpoint dense-12k=runs/agents/dense-12k/last.pt --every 2
-    python benchmarks/open_loop_checkpoints.py --logs LOGS --agent sa-nmp --limit 4 --every 8
+    python -m pad_sim.diagnostics.open_loop_checkpoints --logs LOGS --agent sa-nmp --limit 4
 
 ``--agent NAME`` is a registered agent (shipped card); ``--checkpoint LABEL=PATH`` a training
-checkpoint of any learned agent. ``--out FILE`` also writes the per-log records as JSONL.
+checkpoint of any learned agent. ``--out FILE`` also writes the per-log records as JSONL
+(nothing is written without it).
 The last line printed is ``worst_paired_l2_3s_diff_m: <x>`` (the largest mean difference to
 constant-velocity over the planners; negative: every planner beats it).
 """
@@ -25,24 +26,27 @@ constant-velocity over the planners; negative: every planner beats it).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from pad_sim.agents import make_agent
+from pad_sim.agents.model_config import ModelConfig
+from pad_sim.agents.sanmp import SANMP
 from pad_sim.bench.report import REFERENCE_AGENT, paired_differences
+from pad_sim.bench.runner import open_loop_metrics
+from pad_sim.config import from_mapping
+from pad_sim.diagnostics.common import write_jsonl
+from pad_sim.episode_log import load
+from pad_sim.train.checkpoint import load_checkpoint, restore_model
+from pad_sim.train.dataset import env_config_of
 
 FAMILY_ORDER = ("highway", "merge", "roundabout", "intersection")
 
 
 def checkpoint_agent(path: str):
     """A learned agent around a training checkpoint (its agent name and model config)."""
-    from pad_sim.agents import make_agent
-    from pad_sim.agents.sanmp import SANMP, ModelConfig
-    from pad_sim.config import from_mapping
-    from pad_sim.train.checkpoint import load_checkpoint, restore_model
-
     ckpt = load_checkpoint(path)
     model = SANMP(config=from_mapping(ModelConfig, ckpt["model_config"], f"{path} model_config"))
     restore_model(model, ckpt["model"], path)
@@ -51,10 +55,6 @@ def checkpoint_agent(path: str):
 
 def score_log(agent, path: Path, every: int) -> dict:
     """Open-loop record (as the bench writes it) of ``agent`` on every ``every``-th frame."""
-    from pad_sim.bench.runner import open_loop_metrics
-    from pad_sim.episode_log import load
-    from pad_sim.train.dataset import env_config_of
-
     log = load(path)
     return {"mode": "open", "scenario": str(log.meta["scenario"]), "seed": int(log.meta["seed"]),
             "status": "ok", "metrics": open_loop_metrics(log, env_config_of(log), agent,
@@ -69,6 +69,7 @@ def mean_l2(records: list[dict]) -> float:
 
 
 def main(argv: list[str] | None = None) -> float:
+    """Score the planners, print the table; returns the worst paired difference [m]."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--logs", required=True, help="folder of expert logs (*.npz)")
     ap.add_argument("--agent", action="append", default=[], help="registered agent (repeat)")
@@ -76,7 +77,8 @@ def main(argv: list[str] | None = None) -> float:
                     help="training checkpoint to score under LABEL (repeat)")
     ap.add_argument("--every", type=int, default=1, help="score every N-th scored frame")
     ap.add_argument("--limit", type=int, default=0, help="first N logs only (0: all)")
-    ap.add_argument("--out", default="", help="also write the per-log records here (JSONL)")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="also write the per-log records here (JSONL)")
     args = ap.parse_args(argv)
     if args.every < 1 or args.limit < 0:
         ap.error("--every must be >= 1 and --limit >= 0")
@@ -92,8 +94,6 @@ def main(argv: list[str] | None = None) -> float:
     if not planners:
         ap.error("name at least one --agent or --checkpoint")
 
-    from pad_sim.agents import make_agent
-
     records = []
     for label in [REFERENCE_AGENT, *planners]:
         source = planners.get(label, label)
@@ -101,8 +101,8 @@ def main(argv: list[str] | None = None) -> float:
         for path in logs:
             records.append({"agent": label, **score_log(agent, path, args.every)})
         print(f"scored {label} on {len(logs)} logs", file=sys.stderr)
-    if args.out:
-        Path(args.out).write_text("".join(json.dumps(r) + "\n" for r in records))
+    if args.out is not None:
+        write_jsonl(args.out, records)
 
     families = [f for f in FAMILY_ORDER if any(r["scenario"] == f for r in records)]
     print(f"| planner | L2 at 3 s [m] | all: minus `{REFERENCE_AGENT}` [95% CI] | "

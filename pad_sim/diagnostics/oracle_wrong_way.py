@@ -1,6 +1,6 @@
 """Does every plan the oracle accepts as not wrong-way also pass the events' wrong-way rule?
 
-    python benchmarks/oracle_wrong_way_check.py --family intersection --seeds 600:640 \\
+    python -m pad_sim.diagnostics.oracle_wrong_way --family intersection --seeds 600:640 \\
         [--traffic reactive | --traffic nonreactive --logs DIR] [--set duration_s=10] [--out F]
 
 The oracle (`privileged-cost`) scores wrong way on per-heading lane rasters with margins meant
@@ -10,7 +10,8 @@ argmin) and, at every plan, checks the chosen candidate's poses at 10 Hz (the de
 with the events' own `wrong_way`. It counts the plans it accepted (wrong-way term 0) that the
 events would flag, the plans it chose although they were wrong-way (term > 0: no other
 candidate was better), and whether the episode's wrong-way event fired. Judge on dev seeds
-(`pad_sim.splits`). One JSON line per episode; the last line printed is the total.
+(`pad_sim.splits`). Prints one JSON line per episode and, last, the total; ``--out FILE`` also
+writes the episodes' lines there (nothing is written without it).
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ from pad_sim.sampler import ego_motion
 
 def check_episode(family: str, seed: int, traffic: str, log: str | None,
                   overrides: dict) -> dict:
+    """The counts of one episode of ``family`` and ``seed`` (module docstring) in ``traffic``
+    (``"nonreactive"`` replays the expert log ``log``), with EnvConfig ``overrides``."""
     kwargs = dict(overrides, **({"log": log} if log else {}))
     env = gymnasium.make("PAD-v0", scenario=family, traffic=traffic, privileged=True, **kwargs)
     obs, info = env.reset(seed=seed)
@@ -43,7 +46,7 @@ def check_episode(family: str, seed: int, traffic: str, log: str | None,
     done = False
     while not done:
         plan = agent.act(obs, info)
-        best = int(np.argmin(agent.last_costs))
+        best = int(np.argmin(plan.candidate_costs))
         scene = info["scene"]
         speed, curvature = ego_motion(info)
         dense = agent.dense_sampler.sample_detailed(
@@ -56,13 +59,13 @@ def check_episode(family: str, seed: int, traffic: str, log: str | None,
             if checker.wrong_way(row):
                 flagged = True
                 break
-        accepted = agent.last_terms["wrong_way"][best] == 0
+        accepted = plan.cost_terms["wrong_way"][best] == 0
         missed += int(flagged and accepted)
         chosen_wrong += int(not accepted)
         if flagged and accepted and first_missed is None:
             first_missed = plans
         plans += 1
-        obs, _, terminated, truncated, info = env.step(plan.astype(np.float32))
+        obs, _, terminated, truncated, info = env.step(plan.trajectory.astype(np.float32))
         done = terminated or truncated
         fired = max(fired, int(info["events"]["wrong_way"]))
     env.close()
@@ -91,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(check_episode(args.family, seed, args.traffic, log, overrides))
         print(json.dumps(rows[-1]), flush=True)
     if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text("".join(json.dumps(r) + "\n" for r in rows))
     total = {k: sum(r[k] for r in rows) for k in
              ("plans", "accepted_but_flagged", "chosen_wrong_way", "wrong_way_event")}

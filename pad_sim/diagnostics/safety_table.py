@@ -1,7 +1,7 @@
 """Closed-loop safety rates with bootstrap CIs, per agent and mode, from a run's records.
 
-    python benchmarks/safety_table.py OUT/records.jsonl [--agent NAME ...] [--out table.md]
-    python benchmarks/safety_table.py OUT/records.jsonl --paired AGENT:REFERENCE ...
+    python -m pad_sim.diagnostics.safety_table RUN/records.jsonl [--agent NAME ...] [--per-family]
+    python -m pad_sim.diagnostics.safety_table RUN/records.jsonl --paired AGENT:REFERENCE ...
 
 For every agent and closed-loop mode: episodes, and the mean over episodes with a bootstrap 95%
 CI (:func:`pad_sim.bench.metrics.bootstrap_ci`, episodes resampled) of at-fault collision,
@@ -13,6 +13,8 @@ planning layer's acceptance numbers (docs/planning_layer.md): the oracle must st
 REFERENCE on the very same episodes (the (scenario, seed) pairs both ran, ok) for each of those
 metrics: the mean difference and its paired bootstrap 95% CI over pairs (e.g. an agent with a
 planner addition against the same weights without it).
+
+Prints the Markdown table; ``--out FILE`` also writes it there (nothing is written without it).
 """
 
 from __future__ import annotations
@@ -59,6 +61,7 @@ def rows(records: list[dict], agents: list[str] | None = None, *, per_family: bo
 
 def table(records: list[dict], agents: list[str] | None = None, *, per_family: bool = False
           ) -> str:
+    """The Markdown table of :func:`rows`: ``mean [low, high]`` per metric."""
     head = ["agent", "mode", *(["family"] if per_family else []), "episodes",
             *(h for _, h, _ in COLUMNS)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -94,6 +97,7 @@ def paired_rows(records: list[dict], pairs: list[tuple[str, str]]) -> list[dict]
 
 
 def paired_table(records: list[dict], pairs: list[tuple[str, str]]) -> str:
+    """The Markdown table of :func:`paired_rows`: signed ``mean [low, high]`` per metric."""
     head = ["agent minus reference", "mode", "pairs", *(h for _, h, _ in COLUMNS)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in paired_rows(records, pairs):
@@ -119,13 +123,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--per-family", action="store_true", help="one row per scenario family")
     ap.add_argument("--paired", action="append", default=[], type=_pair,
                     metavar="AGENT:REFERENCE", help="AGENT minus REFERENCE, paired by episode")
-    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=None, help="also write the table here")
     args = ap.parse_args(argv)
     records = read_records(args.records)
     text = (paired_table(records, args.paired) if args.paired
             else table(records, args.agent, per_family=args.per_family))
     print(text)
     if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(text + "\n")
     return 0
 

@@ -1,6 +1,6 @@
 """How well do the learned agents' detection headers find and forecast the cars near the ego?
 
-    python benchmarks/forecast_errors.py --logs DEV_LOGS --agent dense --agent sa-nmp \\
+    python -m pad_sim.diagnostics.forecast_errors --logs DEV_LOGS --agent dense --agent sa-nmp \\
         [--card path/to/card.toml] [--every 32] [--radius 20] [--out errors.jsonl]
 
 For every ``--every``-th scored planning frame of each expert log (judge on **dev** logs:
@@ -14,23 +14,33 @@ the actor's heading and across it, and set beside a constant-velocity reference 
 extrapolates the same detection's own first second (:func:`constant_velocity_point`). Prints
 per agent and family the actors, the detected share, the median 3 s errors (absolute: total,
 along, across, constant velocity; and along, signed: negative is behind the car), and the
-detected share apart
-for the actors *seen* (at least one LiDAR return in the input, ``labels["actor_lidar_points"]``)
-and for those with none, which no sensor-based model can find. ``--out`` writes one JSON record
-per actor, with provenance (:mod:`pad_sim.provenance`).
+detected share apart for the actors *seen* (at least one LiDAR return in the input,
+``labels["actor_lidar_points"]``) and for those with none, which no sensor-based model can find.
+``--out FILE`` writes one JSON record per actor, with provenance
+(:func:`pad_sim.agents.agent_provenance`); nothing is written without it.
 
-The forecast cost (``NAME+forecast``) can only mark a car where these boxes put it, so this
-separates the two ways it fails: a missed car, or a car found now and forecast elsewhere.
+The forecast cost (a planner spec's ``[forecast]``) can only mark a car where these boxes put it,
+so this separates the two ways it fails: a missed car, or a car found now and forecast elsewhere.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
+
+from pad_sim.agents import agent_label, agent_provenance, make_agent
+from pad_sim.agents.boxes import anchor_boxes
+from pad_sim.agents.forecast_cost import ForecastCost, decode_detections
+from pad_sim.bench import metrics as M
+from pad_sim.bench.runner import env_config
+from pad_sim.diagnostics.common import add_threads_argument, set_threads, write_jsonl
+from pad_sim.envs.frames import FrameCache, observe
+from pad_sim.episode_log import load
+from pad_sim.sampler import ego_motion
 
 MATCH_M = 2.0
 """A detection's centre now within this of an actor's centre [m] claims it."""
@@ -91,18 +101,6 @@ def match_actors(boxes: np.ndarray, actors_now: np.ndarray, actors_future: np.nd
 
 
 def main(argv: list[str] | None = None) -> int:
-    from cost_diagnostics import add_threads_argument, set_threads  # benchmarks/, beside this
-
-    from pad_sim.agents import make_agent
-    from pad_sim.agents.forecast_cost import ForecastCost, decode_detections
-    from pad_sim.agents.sanmp import anchor_boxes
-    from pad_sim.bench import metrics as M
-    from pad_sim.bench.runner import env_config
-    from pad_sim.envs.frames import FrameCache, observe
-    from pad_sim.episode_log import load
-    from pad_sim.provenance import for_agent
-    from pad_sim.sampler import ego_motion
-
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--logs", type=Path, required=True)
     ap.add_argument("--agent", action="append", default=[])
@@ -110,7 +108,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="an agent card (TOML) outside agents/, e.g. an export to --out-dir")
     ap.add_argument("--every", type=int, default=32)
     ap.add_argument("--radius", type=float, default=20.0, help="actors within this of the ego [m]")
-    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=None,
+                    help="write the per-actor records here (JSONL); nothing is written without it")
     add_threads_argument(ap)
     args = ap.parse_args(argv)
     set_threads(args)
@@ -120,15 +119,13 @@ def main(argv: list[str] | None = None) -> int:
     if not paths:
         ap.error(f"no expert logs (*.npz) in {args.logs}")
     threshold = ForecastCost().score_threshold
-    import tomllib
-
-    specs = [(name, name, None) for name in args.agent]
+    specs = [(agent_label(name), name, None) for name in args.agent]
     specs += [(str(card), tomllib.loads(card.read_text())["name"], card) for card in args.card]
     rows = []
     for label, name, card in specs:
         agent = make_agent(name, card=card) if card else make_agent(name)
         anchors = anchor_boxes(agent.config)
-        prov = for_agent(name, card=card) if card else for_agent(name)
+        prov = agent_provenance(name, card=card)
         for i, path in enumerate(paths):
             print(f"[forecast_errors] {label}: log {i + 1}/{len(paths)}", file=sys.stderr,
                   flush=True)
@@ -148,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
                     rows.append({"agent": label, "log": path.name, "family": family,
                                  "step": int(step), **row, "provenance": prov})
     if args.out is not None:
-        args.out.write_text("".join(json.dumps(r) + "\n" for r in rows))
+        write_jsonl(args.out, rows)
     print(f"| agent | family | actors within {args.radius:g} m | detected | median 3 s error [m] "
           "| along | along, signed | across | constant velocity | seen: actors | detected "
           "| no LiDAR return: actors | detected |")

@@ -1,12 +1,13 @@
 """Before / after: the same agents on the same episodes, from two runs' records, paired.
 
-    python benchmarks/before_after.py BEFORE/records.jsonl AFTER/records.jsonl [--out table.md]
+    python -m pad_sim.diagnostics.before_after BEFORE/records.jsonl AFTER/records.jsonl \\
+        [--out table.md]
 
 For every agent, mode and metric below, the per-episode difference ``after - before`` over the
 (scenario, seed) pairs both runs hold with status ok, its mean and a paired bootstrap 95% CI
 (:func:`pad_sim.bench.metrics.bootstrap_ci`, resampling pairs; open loop weighted by frames, as
-the report's rows). Prints a Markdown table (and writes it with ``--out``); a cell whose whole
-interval lies on one side of zero is marked.
+the report's rows). Prints a Markdown table (and writes it to ``--out FILE`` when given, nothing
+otherwise); a cell whose whole interval lies on one side of zero is marked.
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ def paired(before: list[dict], after: list[dict], agent: str, mode: str, metric:
 
 
 def table(before: list[dict], after: list[dict]) -> str:
+    """The Markdown table: one row per agent both runs hold, one cell per entry of ROWS."""
     agents = sorted({r["agent"] for r in after} & {r["agent"] for r in before})
     head = ["agent", *(h for _, _, h, _ in ROWS)]
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -74,11 +76,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("before", type=Path)
     ap.add_argument("after", type=Path)
-    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=None, help="also write the table here")
     args = ap.parse_args(argv)
     text = table(read_records(args.before), read_records(args.after))
     print(text)
     if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(text + "\n")
     return 0
 

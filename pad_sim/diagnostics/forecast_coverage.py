@@ -1,6 +1,6 @@
 """Where do the forecast boxes stop covering the cars? Open-loop coverage on expert logs.
 
-    python benchmarks/forecast_coverage.py --logs DEV_LOGS --agent dense [--card CARD] \\
+    python -m pad_sim.diagnostics.forecast_coverage --logs DEV_LOGS --agent dense [--card CARD] \\
         [--every 16] [--margin 2.5] [--out coverage.jsonl]
 
 For every ``--every``-th scored planning frame of each log (judge on **dev** logs:
@@ -15,13 +15,14 @@ and grown by ``--margin`` m (*grown*, the planner's 2.5 m). Per frame:
 - ``road_in_grown``: the share of the other road cells the grown boxes raise (how much a margin
   dilutes the actors' percentile);
 - ``actor_pct`` / ``forecast_pct``: the actors' percentile on the model's own cost, and with the
-  grown boxes added at weight 10 (what ``NAME+forecast10`` plans on).
+  grown boxes added at weight 10 (what a planner spec with ``[forecast] weight = 10`` plans on).
 
 Per seen actor (a LiDAR return in the input) and future step: the share of its true box's cells
 the core boxes cover, ``cover_t``, split by its distance from the ego now (within 20 m, 20 - 40,
 beyond). Prints per agent the family medians over frames and the mean coverage per step and
-distance band. ``--out`` writes one record per frame (``"kind": "frame"``) and per actor
-(``"kind": "actor"``), each with provenance (:mod:`pad_sim.provenance`).
+distance band. ``--out FILE`` writes one record per frame (``"kind": "frame"``) and per actor
+(``"kind": "actor"``), each with provenance (:func:`pad_sim.agents.agent_provenance`); nothing
+is written without it. ``--records FILE`` prints the tables of such records again.
 
 A forecast box can only mark a car where it puts it. Low core coverage with little road in the
 grown boxes means the boxes are in the wrong place, not too small.
@@ -30,14 +31,26 @@ grown boxes means the boxes are in the wrong place, not too small.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from cost_diagnostics import add_threads_argument, log_frames, set_threads  # noqa: E402
+from pad_sim import cost_diagnostics as cd
+from pad_sim.agents import agent_label, agent_provenance, make_agent
+from pad_sim.agents.boxes import anchor_boxes
+from pad_sim.agents.forecast_cost import decode_detections, render_occupancy, slice_spread
+from pad_sim.bench.runner import env_config
+from pad_sim.diagnostics.common import (
+    add_threads_argument,
+    log_frames,
+    read_jsonl,
+    set_threads,
+    write_jsonl,
+)
+from pad_sim.episode_log import load
+from pad_sim.sampler import ego_motion
 
 BANDS_M = ((0.0, 20.0), (20.0, 40.0), (40.0, float("inf")))
 """Distance bands of the per-actor table [m], from the ego now."""
@@ -47,11 +60,7 @@ SCORE_THRESHOLD = 0.3
 
 def frame_coverage(agent, anchors, obs, info, grid, margin_m: float):
     """``(frame record, actor records)`` of one frame (module docstring), ``anchors`` the
-    agent's :func:`pad_sim.agents.sanmp.anchor_boxes`; None without actor cells."""
-    from pad_sim import cost_diagnostics as cd
-    from pad_sim.agents.forecast_cost import decode_detections, render_occupancy, slice_spread
-    from pad_sim.sampler import ego_motion
-
+    agent's :func:`pad_sim.agents.boxes.anchor_boxes`; None without actor cells."""
     out = agent.forward(obs, ego_motion(info))
     cost = out["cost_volume"][0].float().numpy().astype(np.float64)
     steps = cost.shape[0]
@@ -86,6 +95,8 @@ def frame_coverage(agent, anchors, obs, info, grid, margin_m: float):
 
 
 def print_tables(rows: list[dict], names: list[str]) -> None:
+    """Print the per-family frame table and the per-step, per-distance coverage table of
+    ``rows`` (records), agents in ``names`` order."""
     keys = ("actor_pct", "forecast_pct", "covered_core", "covered_grown", "road_in_grown")
     print("| agent | family | frames | " + " | ".join(keys) + " |")
     print("|---|---|---|" + "---|" * len(keys))
@@ -130,28 +141,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--every", type=int, default=16)
     ap.add_argument("--limit", type=int, default=0)
     ap.add_argument("--margin", type=float, default=2.5, help="the grown boxes' margin [m]")
-    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=None,
+                    help="write the frame and actor records here (JSONL); nothing is written "
+                         "without it")
     add_threads_argument(ap)
     args = ap.parse_args(argv)
     if args.records is not None:
-        rows = [json.loads(x) for x in args.records.read_text().splitlines() if x]
+        rows = read_jsonl(args.records)
         print_tables(rows, list(dict.fromkeys(r["agent"] for r in rows)))
         return 0
     if not args.agent and not args.card:
         ap.error("give at least one --agent or --card")
     set_threads(args)
-    import tomllib
-
-    from pad_sim.agents import make_agent
-    from pad_sim.agents.sanmp import anchor_boxes
-    from pad_sim.bench.runner import env_config
-    from pad_sim.episode_log import load
-    from pad_sim.provenance import for_agent
-
-    agents = [(n, make_agent(n), for_agent(n)) for n in args.agent]
+    agents = [(agent_label(n), make_agent(n), agent_provenance(n)) for n in args.agent]
     for card in args.card:
         name = tomllib.loads(card.read_text())["name"]
-        agents.append((str(card), make_agent(name, card=card), for_agent(name, card=card)))
+        agents.append((str(card), make_agent(name, card=card), agent_provenance(name, card=card)))
     anchors = [anchor_boxes(agent.config) for _, agent, _ in agents]
     rows: list[dict] = []
     paths = sorted(args.logs.glob("*.npz"))[: args.limit or None]
@@ -169,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
                 rows.append({"kind": "frame", **base, **got[0], "provenance": prov})
                 rows += [{"kind": "actor", **base, **a, "provenance": prov} for a in got[1]]
     if args.out is not None:
-        args.out.write_text("".join(json.dumps(r) + "\n" for r in rows))
+        write_jsonl(args.out, rows)
     print_tables(rows, [label for label, _, _ in agents])
     return 0
 
