@@ -9,8 +9,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from shapely import Polygon
 
 from pad_sim.conventions import STATE_DIM, State
+from pad_sim.map_checks import drivable_union
 
 _MAP_FIELDS = ("centerlines", "solid_lines", "dashed_lines", "lane_polygons", "route")
 
@@ -59,10 +61,6 @@ class MapGeometry:
     def drivable_area(self):
         """The drivable area as a shapely geometry (:func:`pad_sim.map_checks.drivable_union` of
         the lane polygons; computed on demand: cache per episode)."""
-        from shapely import Polygon
-
-        from pad_sim.map_checks import drivable_union
-
         return drivable_union([Polygon(p).buffer(0) for p in self.lane_polygons if len(p) >= 3])
 
 

@@ -12,7 +12,8 @@ import re
 from collections.abc import Sequence
 
 import numpy as np
-from PIL import Image, ImageDraw
+from matplotlib import colormaps, font_manager
+from PIL import Image, ImageDraw, ImageFont
 
 from pad_sim.geometry import box_corners
 from pad_sim.grid import GridSpec
@@ -197,19 +198,13 @@ def cost_range(cv: np.ndarray) -> tuple[float, float]:
 
 
 def _cost_rgb(cv: np.ndarray, lo: float, hi: float, shape: tuple[int, int]) -> np.ndarray:
-    from matplotlib import colormaps
-
     norm = np.clip(np.where(np.isfinite(cv), (cv - lo) / (hi - lo), 0.0), 0.0, 1.0)
     return colormaps[COST_CMAP](_upsample(norm, shape))[..., :3].astype(np.float32) * 255.0
 
 
 def font(size: int = 13):
     """DejaVu Sans (shipped with matplotlib) at ``size`` px; Pillow's default font if absent."""
-    from PIL import ImageFont
-
     try:
-        from matplotlib import font_manager
-
         return ImageFont.truetype(font_manager.findfont("DejaVu Sans"), size)
     except (OSError, ValueError):
         return ImageFont.load_default()

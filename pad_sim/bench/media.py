@@ -22,10 +22,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from PIL import Image, ImageDraw
 
 from pad_sim.agents import Plan
 from pad_sim.conventions import PLAN_TIMES_S, State
+from pad_sim.envs.frames import FrameCache, channel_names, observe
 from pad_sim.episode_log import EVENT_NAMES, EpisodeLog
+from pad_sim.viz import ATTENTION_COLOUR, LEGEND, annotate, cost_panel, font, render_rgb
 
 VIDEO_FPS = 2
 """One frame per plan: 2 Hz re-planning -> 2 frames per second of simulated time."""
@@ -43,7 +46,7 @@ GIF_FALLBACK_WARNING = ("no ffmpeg (neither imageio-ffmpeg's bundled binary nor 
 def ffmpeg_exe() -> str | None:
     """imageio-ffmpeg's bundled ffmpeg, else ``ffmpeg`` on PATH, else None."""
     try:
-        import imageio_ffmpeg
+        import imageio_ffmpeg  # lazy: optional at run time (then ffmpeg on PATH, or GIF)
 
         return imageio_ffmpeg.get_ffmpeg_exe()
     except (ImportError, RuntimeError):
@@ -90,8 +93,6 @@ def write_video(frames: list[np.ndarray], path: str | Path, fps: int = VIDEO_FPS
                       "writing GIF instead", stacklevel=2)
     else:
         warnings.warn(GIF_FALLBACK_WARNING, stacklevel=2)
-    from PIL import Image
-
     target = path.with_suffix(".gif")
     imgs = [Image.fromarray(f) for f in frames]
     imgs[0].save(target, save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0)
@@ -160,8 +161,6 @@ class FrameRecorder:
     def add(self, obs: np.ndarray, info: dict[str, Any], step: int, plan: Plan) -> None:
         """The frame of one plan: what the agent saw (``obs``), planned, attended to and
         scored (the :class:`~pad_sim.agents.Plan`)."""
-        from pad_sim.viz import cost_panel, render_rgb
-
         scene = render_rgb(obs, self.names, self.grid, plan=plan.trajectory,
                            actor_boxes=info["labels"]["actor_boxes"],
                            attention=plan.attention, scale=4)
@@ -175,8 +174,6 @@ class FrameRecorder:
 
     def frames(self, log: EpisodeLog) -> list[np.ndarray]:
         """The annotated frames, given the episode's log (for the events so far)."""
-        from pad_sim.viz import ATTENTION_COLOUR, LEGEND, annotate
-
         legend = [*LEGEND, ("attention (fill + outline)", ATTENTION_COLOUR)]
         width = max((f.scene.shape[1] + (f.side.shape[1] + 6 if f.side is not None else 0)
                      for f in self._frames), default=0) + 12
@@ -203,11 +200,6 @@ def strip_steps(log: EpisodeLog, seconds: float = STRIP_SECONDS) -> list[int]:
 def failure_strip(log: EpisodeLog, cfg, *, title: str, scale: int = 2) -> np.ndarray:
     """The last seconds of an episode as one image: a panel per plan step (what the agent saw
     there, its plan, the vehicle it hit outlined in red), each with its time and events."""
-    from PIL import Image, ImageDraw
-
-    from pad_sim.envs.frames import FrameCache, channel_names, observe
-    from pad_sim.viz import annotate, font, render_rgb
-
     names = channel_names(cfg)
     cache = FrameCache()
     plan_at = {int(s): p for s, p in zip(log.plan_steps, log.plans, strict=True)}
@@ -239,8 +231,6 @@ def failure_strip(log: EpisodeLog, cfg, *, title: str, scale: int = 2) -> np.nda
 
 
 def save_png(img: np.ndarray, path: str | Path) -> Path:
-    from PIL import Image
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     Image.fromarray(np.asarray(img, dtype=np.uint8)).save(path)

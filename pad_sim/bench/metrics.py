@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.signal import savgol_filter
 
 from pad_sim.conventions import PLAN_DT_S, PLAN_STEPS, PLAN_TIMES_S, State, wrap_angle
 from pad_sim.episode_log import EpisodeLog
@@ -314,8 +315,6 @@ def ego_kinematics(log: EpisodeLog) -> dict[str, np.ndarray]:
     """Smoothed ego signals (S,): speed [m/s], lon accel [m/s^2], lon jerk [m/s^3], yaw rate
     [rad/s], lat accel = speed * yaw rate [m/s^2]. Savitzky-Golay derivatives over a 0.9 s
     window (9 samples at 10 Hz; shorter episodes use what they have)."""
-    from scipy.signal import savgol_filter
-
     dt = log.sim_dt_s
     v = np.nan_to_num(log.states[:, 0, State.SPEED])
     h = np.unwrap(np.nan_to_num(log.states[:, 0, State.HEADING]))

@@ -26,9 +26,13 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
+from scipy.stats import spearmanr
 
 from pad_sim import provenance
+from pad_sim.bench import media
 from pad_sim.bench import metrics as M
 from pad_sim.bench.records import MODES, clean, sorted_records
 
@@ -186,11 +190,7 @@ def markdown_table(rows: list[dict], *, scenario: str | None = "all") -> str:
 # --- plots ----------------------------------------------------------------------------------
 def plot_rates(rows: list[dict], path: Path) -> Path:
     """Bar chart: collision and lane-violation rates per agent and mode, 95% CI error bars."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    matplotlib.use("Agg")  # files, no display: chosen when drawing, not on import
     rows = [r for r in rows if r["scenario"] == "all"]
     agents = sorted({r["agent"] for r in rows})
     modes = [m for m in MODES if any(r["mode"] == m for r in rows)]
@@ -238,8 +238,6 @@ def open_vs_closed(rows: list[dict]) -> dict[str, Any]:
     """Per agent: open-loop collision rate and L2 at 3 s vs the closed-loop (reactive, else
     non-reactive) collision rate and score; Spearman rank correlations over agents (NaN with
     fewer than 3 agents with both)."""
-    from scipy.stats import spearmanr
-
     allrows = {(r["agent"], r["mode"]): r for r in rows if r["scenario"] == "all"}
     agents = sorted({a for a, _ in allrows})
     closed_mode = ("closed-reactive" if any(m == "closed-reactive" for _, m in allrows)
@@ -266,11 +264,7 @@ def open_vs_closed(rows: list[dict]) -> dict[str, Any]:
 
 def plot_open_vs_closed(corr: dict[str, Any], path: Path) -> Path:
     """Scatter: open-loop vs closed-loop per agent, Spearman rho in the titles."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    matplotlib.use("Agg")  # files, no display: chosen when drawing, not on import
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     specs = (("open_collision_rate", "closed_collision_rate", "spearman_collision"),
              ("open_l2_3s", "closed_score", "spearman_l2_vs_score"))
@@ -495,12 +489,10 @@ def gallery_entries(records: Iterable[dict[str, Any]], out: Path) -> list[dict[s
     """Closed-loop episodes that collided or left the road, canonical order, with the media
     files the run wrote for them (paths relative to ``out``; None when absent): ``strip``
     (gallery/), ``video`` (videos/, mp4 or gif), ``log`` (episodes/)."""
-    from pad_sim.bench.media import failed
-
     out = Path(out)
     entries = []
     for r in sorted_records(records):
-        if r["status"] != "ok" or r["mode"] == "open" or not failed(r["metrics"]):
+        if r["status"] != "ok" or r["mode"] == "open" or not media.failed(r["metrics"]):
             continue
         stem = r["key"].replace("|", "_")
         found = {}
@@ -627,6 +619,4 @@ def open_vs_closed_lines(corr: dict[str, Any]) -> list[str]:
 def write_video(frames: list[np.ndarray], path: str | Path, fps: int = 2) -> Path:
     """Frames (H, W, 3) uint8 -> MP4 (H.264, yuv420p) or, without any ffmpeg, GIF:
     :func:`pad_sim.bench.media.write_video` (kept here for older callers)."""
-    from pad_sim.bench.media import write_video as _write
-
-    return _write(frames, path, fps=fps)
+    return media.write_video(frames, path, fps=fps)

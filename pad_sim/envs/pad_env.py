@@ -40,10 +40,12 @@ from pad_sim.envs import bridge, scenarios
 from pad_sim.envs.config import EgoPerturbation, config_from_dict, make_config
 from pad_sim.envs.events import EV, EventChecker
 from pad_sim.envs.frames import FrameCache, channel_names, observe
+from pad_sim.envs.labels import Labels
 from pad_sim.envs.replay import ReplayTraffic
 from pad_sim.envs.tracker import TrackedPlan, control, make_plan
 from pad_sim.episode_log import EVENT_NAMES, EpisodeLog, load
 from pad_sim.geometry import poses_to_ego
+from pad_sim.viz import render_rgb
 
 EXPERT_RADIUS_M = 100.0
 """The expert rollout simulates the vehicles within this distance of the ego."""
@@ -256,8 +258,6 @@ class PadEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array" or self._last_obs is None:
             return None
-        from pad_sim.viz import render_rgb
-
         labels = self._last_info["labels"]
         return render_rgb(self._last_obs, self.channel_names, self.cfg.grid,
                           plan=self._last_plan, actor_boxes=labels["actor_boxes"],
@@ -474,8 +474,6 @@ def perturb_ego(sc: scenarios.Scenario, p: EgoPerturbation, seed: int,
 
 
 def _with_expert_future(labels, future: np.ndarray):
-    from pad_sim.envs.labels import Labels
-
     data = dict(labels)
     data["expert_future"] = future
     return Labels(data)

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from pad_sim.config import merge
 from pad_sim.conventions import PLAN_DT_S, PLAN_STEPS
@@ -349,12 +350,7 @@ class _Progress:
         self.bar = None
         self._every = max(1, total // 20)
         if enabled and sys.stderr.isatty():
-            try:
-                from tqdm import tqdm
-            except ImportError:
-                tqdm = None
-            if tqdm is not None:
-                self.bar = tqdm(total=total, desc=desc, unit="seed")
+            self.bar = tqdm(total=total, desc=desc, unit="seed")
 
     def update(self, result: dict[str, Any] | None) -> None:
         self.done += 1

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import tomllib
 
 import numpy as np
 import pytest
@@ -10,11 +12,22 @@ import torch
 
 from pad_sim.agents.blocks import CrossScaleBlock
 from pad_sim.agents.boxes import anchor_boxes, decode_boxes, encode_boxes, head_cell_centres
+from pad_sim.agents.cards import (
+    AGENTS_DIR,
+    ARCHIVE_COMMIT,
+    ARCHIVED_VERSIONS,
+    archive_reachable,
+    load_card,
+    parse_card,
+)
 from pad_sim.agents.headers import OccupancyHeader, PlanningHeader
-from pad_sim.agents.model_config import MASKS, ModelConfig
+from pad_sim.agents.model_config import MASKS, NEW_MODEL_DEFAULTS, SCENE_POOLS, ModelConfig
+from pad_sim.agents.registry import SHIPPED_LEARNED
 from pad_sim.agents.sanmp import SANMP, VehicleSegNet
 from pad_sim.agents.static_masks import proximity_disc, road_mask
-from pad_sim.config import from_mapping, to_dict
+from pad_sim.config import REPO_ROOT, from_mapping, to_dict
+from pad_sim.grid import GridSpec
+from pad_sim.sampler import SamplerConfig, TrajectorySampler
 from tests.agents.conftest import TINY_GRID, tiny_config
 
 VARIANTS = [(m, "cross-scale") for m in MASKS] + [("none", "nmp")]
@@ -287,8 +300,6 @@ def test_plan_ego_offsets_are_from_the_samplers_constant_velocity_arc(speed, cur
     # in the frame of its start direction (the header's circle starts along the body heading,
     # the sampler's along the direction of travel, start_slip_rad from it: the shipped models
     # were trained with the former)
-    from pad_sim.sampler import SamplerConfig, TrajectorySampler
-
     cfg = tiny_config()
     head = PlanningHeader(in_channels=8, width=8, horizon=6, cell_xy=head_cell_centres(cfg),
                           ego_state=True)
@@ -318,8 +329,6 @@ def _far_change_model(pool: str) -> tuple[SANMP, torch.Tensor, torch.Tensor]:
     """A proximity-mask SA-NMP on a 64 x 32 grid (ego at row 48, disc of 3 m) whose pooled-scene
     and position terms are switched on, and two rasters that differ only in rows 0-11 (x > 18 m,
     far outside the disc and the attended cells' receptive field)."""
-    from pad_sim.grid import GridSpec
-
     grid = GridSpec(x_min_m=-8.0, x_max_m=24.0, y_half_m=8.0, resolution_m=0.5)
     cfg = tiny_config(grid=grid, mask="proximity", proximity_radius_m=3.0, plan_scene_pool=pool)
     torch.manual_seed(0)
@@ -391,23 +400,32 @@ def test_a_dense_model_is_the_same_under_every_scene_pool_but_none() -> None:
 
 
 def test_scene_pool_key_defaults_to_the_old_behaviour_for_stored_configs() -> None:
-    from pad_sim.agents.learned import AGENTS_DIR, load_card
-    from pad_sim.agents.model_config import NEW_MODEL_DEFAULTS, SCENE_POOLS
-
     stored = to_dict(tiny_config())
     del stored["plan_scene_pool"]  # a card or checkpoint from before the key
     assert from_mapping(ModelConfig, stored).plan_scene_pool == "all"
     assert NEW_MODEL_DEFAULTS["plan_scene_pool"] == "mask" and "mask" in SCENE_POOLS
-    cards = sorted(AGENTS_DIR.glob("*/v*.toml"))
-    assert cards
-    for path in cards:  # v1 and v2 pool over the whole grid, as they were trained; v3 on
-        card = load_card(path)  # with the new defaults pools over attended cells
-        assert card.model.plan_scene_pool == ("all" if (card.version or 0) <= 2 else "mask"), path
+    cards = sorted(AGENTS_DIR.glob("*.toml"))
+    assert {p.stem for p in cards} == set(SHIPPED_LEARNED)
+    for path in cards:  # the shipped version was trained with the new defaults
+        assert load_card(path).model.plan_scene_pool == "mask", path
     with pytest.raises(ValueError, match="plan_scene_pool"):
         tiny_config(plan_scene_pool="attended")
     none = SANMP(config=tiny_config(plan_scene_pool="none"))
     assert none.planning.scene is None
     assert not any(k.startswith("planning.scene.") for k in none.state_dict())
+
+
+def test_archived_cards_read_the_scene_pool_they_were_trained_with() -> None:
+    """v1 and v2 (cards without the key) pool over the whole grid; v3 on over attended cells."""
+    if not archive_reachable():
+        pytest.skip(f"commit {ARCHIVE_COMMIT} (the archived cards) is not in this checkout")
+    for name in SHIPPED_LEARNED:
+        for version in ARCHIVED_VERSIONS:
+            where = f"{ARCHIVE_COMMIT}:agents/{name}/v{version}.toml"
+            text = subprocess.run(["git", "-C", str(REPO_ROOT), "show", where], check=True,
+                                  capture_output=True, text=True, timeout=60).stdout
+            card = parse_card(tomllib.loads(text), where)
+            assert card.model.plan_scene_pool == ("all" if version <= 2 else "mask"), where
 
 
 def test_the_occupancy_header_leaves_every_other_output_as_it_was() -> None:

@@ -14,6 +14,7 @@ from pad_sim.bench import media, report
 from pad_sim.bench import runner as R
 from pad_sim.bench.board import build_board
 from pad_sim.bench.suite import load_suite
+from pad_sim.envs.config import make_config
 
 AGENTS = ["constant-velocity", "sa-nmp"]
 MODES = ["open", "closed-nonreactive", "closed-reactive"]
@@ -130,8 +131,6 @@ def test_board_in_headless_chromium(run, tmp_path):
 
 
 def test_failure_strip_and_gallery(tmp_path, make_log, track):
-    from pad_sim.envs.config import make_config
-
     crash = np.zeros(41)
     crash[35:] = 1.0
     log = make_log([track(0.0, 0.0, 0.0, 10.0, 41), track(60.0, 0.0, np.pi, 10.0, 41)],

@@ -248,7 +248,7 @@ def test_bad_cli_values_fail_with_a_clear_message(tmp_path, capsys, argv, messag
 
 def test_frame_count_is_the_datasets(tmp_path, small):
     pytest.importorskip("torch")
-    from pad_sim.train.dataset import frame_steps
+    from pad_sim.train.dataset import frame_steps  # lazy: torch (importorskip above)
 
     recorder.record("roundabout", [1], tmp_path, duration_s=4.5, **small())
     log = load(tmp_path / "roundabout_00001.npz")

@@ -25,7 +25,12 @@ import math
 from pathlib import Path
 from typing import Any
 
+from jinja2 import DictLoader, Environment, select_autoescape
+
 from pad_sim.bench import report
+from pad_sim.bench.board.templates import CSS, JS, TEMPLATES
+from pad_sim.bench.media import failed
+from pad_sim.bench.metrics import DEPARTED_THRESHOLD_M
 from pad_sim.bench.records import MODES, RECORDS_FILE, read_records, sorted_records
 
 BOARD_DIR = "board"
@@ -141,10 +146,6 @@ EPISODE_VALUES = (("collision", 0), ("off_road", 0), ("lane_violation", 0), ("l2
 def build_board(out: str | Path) -> Path:
     """Write ``OUT/board/`` from ``OUT/records.jsonl`` (and the media files beside it);
     returns the path of ``index.html``."""
-    from jinja2 import DictLoader, Environment, select_autoescape
-
-    from pad_sim.bench.board.templates import CSS, JS, TEMPLATES
-
     out = Path(out)
     records = sorted_records(read_records(out / RECORDS_FILE))
     board = out / BOARD_DIR
@@ -168,8 +169,6 @@ def build_board(out: str | Path) -> Path:
     # episodes and their pages
     by_pair: dict[tuple[str, str, int], list[dict[str, Any]]] = {}
     episodes = []
-    from pad_sim.bench.media import failed
-
     for r in records:
         stem = r["key"].replace("|", "_")
         media = _media(out, stem)
@@ -223,8 +222,6 @@ def build_board(out: str | Path) -> Path:
     ovc_lines = report.open_vs_closed_lines(corr)
     ovc = (len(corr["points"]) >= report.OPEN_VS_CLOSED_MIN_AGENTS
            and (out / "open_vs_closed.png").exists())
-    from pad_sim.bench.metrics import DEPARTED_THRESHOLD_M
-
     write(board / "index.html", "index.html", 0, rows=table, columns=columns, agents=agents,
           modes=modes, families=families, command=run.get("command"),
           n_records=len(records), n_ok=sum(r["status"] == "ok" for r in records),
