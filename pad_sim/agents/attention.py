@@ -20,8 +20,8 @@ so ``P(A = 1) = sigmoid(z / s)``, and ``s = 0`` gives exactly the inference mask
 the forward pass while the backward pass keeps the relaxation's gradient, d sigmoid(z/K) / dz.
 Training anneals ``s`` towards 0 (``pad_sim.train.loop``) because a model that only ever saw
 sampled masks is evaluated on thresholded ones: locations with ``z`` slightly below 0 are on in
-training a good share of the time and always off at inference, and with the sparsity loss
-pushing many logits just below 0 that gap was 35% of locations on in training vs 7% at inference.
+training a good share of the time and always off at inference, and the sparsity loss pushes many
+logits just below 0 (the measured gap: docs/paper_deviations.md).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Mask-aware backbone FLOPs and sparsity (issue 4 item 3; paper Table I "Backbone FLOPs").
+"""Mask-aware backbone FLOPs and sparsity (paper Table I "Backbone FLOPs").
 
 Convention (one, used by every agent and every benchmark record):
 

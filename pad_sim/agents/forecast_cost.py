@@ -1,12 +1,13 @@
 """The model's own detections and forecasts rendered into its cost volume (a deviation from the
-paper, off unless asked for).
+paper, off unless a planner spec asks for it: ``PlannerSpec.forecast``,
+:mod:`pad_sim.agents.spec`).
 
 SA-NMP and its baselines learn a detection header (boxes now and at the plan times,
-:class:`pad_sim.agents.sanmp.DetectionHeader`) beside the planning cost, but the paper plans on
-the cost volume alone. Trained by imitation on a few thousand frames, the learned cost ranks
-actors' future boxes near the median of the road (issue 14), while the same network's
-forecasts find them. :class:`ForecastCost` adds, to every slice ``t`` of the cost volume, a
-penalty where a detected actor will be at ``t``:
+:class:`pad_sim.agents.headers.DetectionHeader`) beside the planning cost, but the paper plans on
+the cost volume alone, and a learned cost need not rank the actors' future boxes above the road
+where the same network's forecasts find them (why this term exists: docs/paper_deviations.md).
+:class:`ForecastCost` adds, to every slice ``t`` of the cost volume, a penalty where a detected
+actor will be at ``t``:
 
     C'[t] = C[t] + spread(C[t]) * (weight * occupancy[t] + occupancy_weight * p[t])
 
@@ -17,8 +18,9 @@ its length of it) plus ``growth_mps * t`` (the forecasts' error grows with the h
 same margin at every step). ``spread(C[t])`` is the spread of the slice's own costs (95th minus
 5th percentile, :func:`slice_spread`), so ``weight`` is in units of the learned cost's range and
 means the same for every model. ``p[t]`` is the model's own per-pixel probability that another
-vehicle will be there at ``t``, from its occupancy header (``ModelConfig.occupancy_head``,
-:class:`pad_sim.agents.sanmp.OccupancyHeader`; ``occupancy_weight`` > 0 needs one): where the
+vehicle will be there at ``t``, from its occupancy header
+(``pad_sim.agents.model_config.ModelConfig.occupancy_head``,
+:class:`pad_sim.agents.headers.OccupancyHeader`; ``occupancy_weight`` > 0 needs one): where the
 boxes put each car at one place, the probabilities spread over where it may be. With both
 weights 0 the planner is the paper's.
 
@@ -129,8 +131,8 @@ def decode_detections(cls_logits: np.ndarray, reg: np.ndarray, anchors: np.ndarr
 
     Args:
         cls_logits: ``(A, h, w)`` anchor logits.
-        reg: ``(A, T+1, 6, h, w)`` box deltas (:func:`pad_sim.agents.sanmp.encode_boxes`).
-        anchors: ``(A, h, w, 5)`` :func:`pad_sim.agents.sanmp.anchor_boxes`.
+        reg: ``(A, T+1, 6, h, w)`` box deltas (:func:`pad_sim.agents.boxes.encode_boxes`).
+        anchors: ``(A, h, w, 5)`` :func:`pad_sim.agents.boxes.anchor_boxes`.
 
     No suppression: an actor is claimed by every cell inside its box, and the occupancy takes
     the maximum over boxes, so duplicates cover the same pixels.

@@ -1,10 +1,9 @@
 """The map's drivable area added to a learned planner's cost volume (a deviation from the paper,
-off unless asked for).
+off unless a planner spec asks for it: ``PlannerSpec.map``, :mod:`pad_sim.agents.spec`).
 
-The learned cost volumes rank off-road cells near the median of the road (issue 14's
-diagnostics: the 62nd - 64th percentile on the test logs), so nothing in the cost keeps a plan
-on the road, and the sparse masks cut the entry curve of roundabouts (docs/results/v3-test.md).
-The drivable area is already in the model's input (the ``drivable`` map channel,
+A learned cost volume need not rank off-road cells above the road, so nothing in the cost keeps
+a plan on the road (why this term exists: docs/paper_deviations.md). The drivable area is
+already in the model's input (the ``drivable`` map channel,
 :data:`pad_sim.raster.MAP_CHANNELS`). :class:`MapCost` adds, to every slice ``t`` of the cost
 volume, a penalty where the ego's centre would put its body off that area:
 
@@ -12,12 +11,11 @@ volume, a penalty where the ego's centre would put its body off that area:
 
 ``off_road`` is 1 at every pixel whose centre is off the drivable area or closer than
 ``margin_m`` to its edge, 0 elsewhere; the same map at every ``t``. The default margin, 0.5 m,
-is half the ego's half width: on dev the full half width (1 m, where a side of the ego's box
-would touch the edge) left too narrow a band on the roundabout ring, and the sparse agents
-crawled round it (docs/results/map-cost.md). ``spread(C[t])`` is the slice's cost spread
-(95th minus 5th percentile, :func:`pad_sim.agents.forecast_cost.slice_spread`), so ``weight``
-is in the units of :class:`~pad_sim.agents.forecast_cost.ForecastCost`'s. With ``weight = 0``
-the planner is the paper's.
+is half the ego's half width (the full half width, where a side of the ego's box would touch
+the edge, leaves too narrow a band on a roundabout's ring). ``spread(C[t])`` is the slice's cost
+spread (95th minus 5th percentile, :func:`pad_sim.agents.forecast_cost.slice_spread`), so
+``weight`` is in the units of :class:`~pad_sim.agents.forecast_cost.ForecastCost`'s. With
+``weight = 0`` the planner is the paper's.
 
 The edge is the rasterised one: the distance from a pixel centre to the nearest off-road pixel
 centre, less half a pixel. Pixels outside the raster are unknown, not off-road (the planner

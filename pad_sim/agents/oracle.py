@@ -30,9 +30,10 @@ at waypoint centres:
   than ``route_tolerance_m`` from the route's centre line pay per metre (a wrong turn costs more
   than waiting for the right one; highways excepted, where every lane is on the route).
 
-The hard terms cost more than any progress can pay (``1e4`` - ``1e6`` against at most ~100 m),
-so progress never buys a collision or leaving the road; among plans that all collide, the one
-that collides latest (usually full braking) wins: it stops and yields when it must.
+The hard terms cost more than any progress can pay (``1e4`` - ``1e6`` against a reward capped at
+``progress_reward_per_m`` times the target speed times the 3 s horizon), so progress never buys a
+collision or leaving the road; among plans that all collide, the one that collides latest
+(usually full braking) wins: it stops and yields when it must.
 
 Map lookups go through world-frame rasters (``resolution_m``) of the drivable area's signed
 distance, the distance to solid lines, the distance to lane centre lines and, per heading bin,
@@ -68,7 +69,10 @@ _HEADING_BINS = 8
 
 @dataclass(frozen=True)
 class OracleConfig:
-    """Weights, margins and targets of the privileged planner (SI units)."""
+    """Weights, margins and targets of the privileged planner (SI units).
+
+    The cases behind the margins: docs/planning-layer.md, "Why the oracle's margins are what
+    they are"."""
 
     collision_cost: float = 1.0e6
     """A collision at the first step; later ones cost down to half of it."""
@@ -105,19 +109,16 @@ class OracleConfig:
     """Wrong way: a point is on a lane it may drive when a centre line running its way (within 90
     degrees) is this close, and on lanes at all when any centre line is within 2.2 m. The
     events use 2.0 m for both (``map_checks.LANE_HALF_WIDTH_M``): the margins make every plan
-    this accepts also pass the event (dev intersection 504 cut a left turn's corner between the
-    two)."""
+    this accepts also pass the event."""
     fault_stopped_mps: float = 0.0
     """A planned contact is not the ego's fault below this speed (the events' rule,
     :func:`pad_sim.envs.events.at_fault`, with this threshold instead of the events' 0.1 m/s).
-    0: only a contact the ego does not move into is free. A plan that brakes into a car ends its
-    approach below 0.1 m/s, but the tracked ego lags the plan and touches it sooner and faster
-    (dev intersection 508: planned contact under 0.1 m/s, real contact at 0.27 m/s, at fault)."""
+    0: only a contact the ego does not move into is free, because the tracked ego lags a plan
+    that brakes into a car and touches it sooner and faster than planned."""
     braking_mps2: float = 1.0
     """An actor whose speed fell faster than this since the previous plan (in reactive traffic,
     where its future is unknown) may go on braking as hard until it stops: a second future
-    beside constant speed. A car that brakes hard ahead has often hit another (dev merges 538,
-    541: pile-ups behind cars that crashed while changing lanes)."""
+    beside constant speed (a car that brakes hard ahead may have hit another)."""
     resolution_m: float = 0.2
     """Cell size of the world map rasters [m]."""
     num_samples: int = 2000
@@ -433,9 +434,7 @@ def actor_boxes_at(info: dict[str, Any], times_s: np.ndarray, lanes: LaneGraph |
     both at constant speed and braking at that deceleration until it stops
     (:func:`braking_distance`). An actor that has crashed into another (privileged
     ``info["actor_crashed"]``, ids) goes straight on along its heading as highway-env moves it
-    (:func:`crashed_distance`): it neither follows nor returns to its lane (dev intersection
-    686: a car knocked 0.8 m off its lane by a crash was predicted back on its lane centre, and
-    the ego stopped against its side).
+    (:func:`crashed_distance`): it neither follows nor returns to its lane.
     """
     labels = info["labels"]
     now = np.asarray(labels["actor_boxes"], dtype=np.float64).reshape(-1, 5)

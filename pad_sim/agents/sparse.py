@@ -16,10 +16,9 @@ masked computation ``block(x, mask)`` (within float rounding):
 3. A 3x3 conv on the stacked tiles is one gather and one GEMM: the 3x3 neighbourhood (the
    one-pixel halo) of every active tile pixel is gathered with precomputed flat indices
    (``index_select``, no unfold) and multiplied by the conv weight reshaped to
-   ``(9 * C_in, C_out)`` with BatchNorm folded into weight and bias (``addmm``). On this CPU
-   that is 2-3x faster than ``conv2d`` on haloed tile stacks (measured: 61 us vs 146 us for
-   8 tiles, 32 -> 16 channels). ReLU and the mask are applied on the tile rows, which are
-   then scattered (``index_copy_``) into the next layer's buffer. All three branches share
+   ``(9 * C_in, C_out)`` with BatchNorm folded into weight and bias (``addmm``), which on CPU
+   beats ``conv2d`` on haloed tile stacks. ReLU and the mask are applied on the tile rows,
+   which are then scattered (``index_copy_``) into the next layer's buffer. All three branches share
    the buffers, so each layer is one gather, one GEMM per branch, one ReLU/mask, one scatter
    (gather + GEMM in chunks of ``CHUNK_ROWS`` rows when many tiles are active, for cache).
    The halo is read, never computed, so small tiles waste least: the default is 4.
@@ -53,21 +52,17 @@ from torch import nn
 from pad_sim.agents.blocks import CrossScaleBlock
 from pad_sim.agents.model_config import SCALES
 
-# Active-tile fraction (active tiles / all tiles) above which dense masked execution is faster
-# than block-sparse execution on this machine, for the default SA-NMP backbone (4 blocks,
-# 32 channels, branch width 16, 80x48, batch 1, 4x4 tiles, one thread). Measured by
-#     python benchmarks/sparse_speed.py
-# (its line ``break_even_active_tile_fraction``; 2-core CPU, torch 2.13, otherwise idle
-# machine): 0.88 against the faster dense baseline (channels_last), full run; the --quick run
-# gave 0.89. Under load (load average 8-12) earlier runs gave 0.69 - 0.94. Between ~70% and
-# 100% active tiles sparse and dense are within ~15% of each other, so the exact value matters
-# little. Override per backbone with ``SparseConfig(break_even=...)``.
 BREAK_EVEN_ACTIVE_TILE_FRACTION = 0.88
+"""Active-tile fraction (active tiles / all tiles) above which dense masked execution is faster
+than block-sparse execution, for the default SA-NMP backbone (4 blocks, 32 channels, branch
+width 16, 80x48, batch 1, 4x4 tiles, one thread), against the faster dense baseline
+(channels_last): the ``break_even_active_tile_fraction`` line of ``benchmarks/sparse_speed.py``
+(the measurement: docs/speed.md). Override per backbone with ``SparseConfig(break_even=...)``."""
 
 DEFAULT_TILE = 4
 """Tile edge [px at block resolution]. With gathered 3x3 neighbourhoods a tile costs no halo
 compute, so the smallest tile the stride-4 branch allows (4: 4x4 / 2x2 / 1x1) wastes the least
-work on inactive pixels; measured faster than 8 at every sparsity here."""
+work on inactive pixels."""
 
 CHUNK_ROWS = 512
 """Output rows per im2col gather + GEMM chunk (gathered columns stay in cache)."""

@@ -52,9 +52,9 @@ _LOADED: dict[tuple[str, int, int], EpisodeLog] = {}
 def load_log(path: str | Path) -> EpisodeLog:
     """:func:`pad_sim.episode_log.load`, kept per process by (resolved path, size, mtime): the
     split, the raster check, the frame index and the samples read each log once, not four
-    times (a 1,600-log dataset costs minutes per read). A rewritten file is read again; a
-    corrupt one raises :class:`~pad_sim.episode_log.LogError` each time and is not kept. The
-    logs are shared, so their arrays are read-only."""
+    times. A rewritten file is read again; a corrupt one raises
+    :class:`~pad_sim.episode_log.LogError` each time and is not kept. The logs are shared, so
+    their arrays are read-only."""
     p = Path(path)
     st = p.stat() if p.exists() else None
     if st is None:
@@ -275,7 +275,7 @@ def frame_negatives(info: dict[str, Any], labels: dict[str, Any], n: int, seed: 
     The pool is ``negative_pool_factor * n`` candidates of :func:`sample_negatives` (same
     ``seed``); its violation flags are computed once and the chosen rows kept. Deterministic
     for a seed. With ``negative_pool_factor=1`` and both shares 0 the result is
-    :func:`sample_negatives` and :func:`negative_violations` of the frame, as before.
+    :func:`sample_negatives` and :func:`negative_violations` of the frame (no selection).
     """
     from pad_sim.train import losses
 
@@ -302,7 +302,7 @@ def negative_violations(negatives: np.ndarray, labels: dict[str, Any], loss_conf
 
 def without_actors(log: EpisodeLog) -> EpisodeLog:
     """``log`` with every other vehicle deleted (only the ego valid): what
-    ``benchmarks/cost_diagnostics.py`` observes for the with-vs-without-actors rise (LiDAR,
+    ``python -m pad_sim.diagnostics.cost`` observes for the with-vs-without-actors rise (LiDAR,
     history and labels all lose them)."""
     import dataclasses
 

@@ -27,9 +27,9 @@ The weight decay term is NOT computed here: it goes in the optimizer
   (``detach_reweight=False``, the default): dL/dA_ij = gamma1 L_ij, which pushes the mask off
   where detection is hard, against the planning loss that needs the actors attended.
   ``detach_reweight=True`` detaches A here (the attention then learns from the planning loss
-  and the sparsity term only): the default of every run before this change, so the shipped
-  weights (agents/, v1 and v2) were trained with it. Both sums are divided by the number of
-  positive anchors in the batch (at least 1) - a normalisation the paper leaves unstated.
+  and the sparsity term only; which shipped weights train with it: docs/paper_deviations.md).
+  Both sums are divided by the number of positive anchors in the batch (at least 1) - a
+  normalisation the paper leaves unstated.
 - **Sparsity** (eq. 17): ``L_A = sum_ij A_ij / (H/2 * W/2)``, i.e. the mean of the
   straight-through mask (gradient via the Gumbel relaxation), averaged over the batch. Because of
   this normalisation ``lambda_attention`` is NOT on the paper's scale (1e-6 for a sum over
@@ -70,13 +70,13 @@ class LossConfig:
     detach_reweight: bool = False
     """Detach A in the detection reweighting (see the module docstring). False = the paper's
     eqs. 15-16, the gradient of ``gamma1 * sum A_ij L_ij`` reaches the attention logits; True =
-    the shipped weights' training (the default before issue 14), kept as a measured option."""
+    the attention learns from the planning loss and the sparsity term only."""
     num_negatives: int = 64
     """Sampled negative trajectories per frame for the planning loss."""
     negative_pool_factor: int = 4
     """The negatives are chosen from ``negative_pool_factor * num_negatives`` sampled candidates
     (:func:`choose_negatives`; 1 with both shares 0 = the first ``num_negatives`` of the sampler,
-    the negatives of every run before hard negatives)."""
+    no selection)."""
     hard_negative_share: float = 0.25
     """Minimum share of every frame's negatives that collide with an actor's future box or leave
     the drivable area (colliding ones first), when the pool has that many."""
@@ -486,7 +486,7 @@ def choose_negatives(
        off-road ones (fewer when the pool has fewer);
     2. ``ceil(near_actor_share * n)`` candidates within ``near_actor_m`` of an actor;
     3. the rest uniformly. A pool of exactly ``n`` with both shares 0 is kept as it is, in its
-       order (the negatives before this selection).
+       order (no selection).
     """
     p = len(near_m)
     if p < n:

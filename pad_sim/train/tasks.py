@@ -76,7 +76,7 @@ def model_config_for(args: Any, spec: Any) -> Any:
     """The ``ModelConfig`` of ``args.agent`` for rasters of ``spec`` (a
     :class:`~pad_sim.train.dataset.RasterSpec`; ``--model`` overrides the
     keys the agent's registry entry does not fix). A new model starts from
-    :data:`pad_sim.agents.sanmp.NEW_MODEL_DEFAULTS` (e.g. ``plan_scene_pool="mask"``; the
+    :data:`pad_sim.agents.model_config.NEW_MODEL_DEFAULTS` (e.g. ``plan_scene_pool="mask"``; the
     dataclass default stays what a stored config without the key was trained with)."""
     from pad_sim.agents.model_config import NEW_MODEL_DEFAULTS, ModelConfig
     from pad_sim.agents.registry import LEARNED
@@ -138,7 +138,7 @@ def planning_metrics(cost_volumes: torch.Tensor, ego_motion: torch.Tensor, exper
 def cost_diagnostics(cost_with: np.ndarray, cost_without: np.ndarray, frames: Any
                      ) -> dict[str, float]:
     """Medians over frames of :mod:`pad_sim.cost_diagnostics` (what
-    ``benchmarks/cost_diagnostics.py`` reports): ``diag_actor_pct`` (percentile of the cost at
+    ``python -m pad_sim.diagnostics.cost`` reports): ``diag_actor_pct`` (percentile of the cost at
     the actors' future boxes among road cells), ``diag_seen_actor_pct`` (the same over the
     actors with a LiDAR return in the input:
     :func:`pad_sim.cost_diagnostics.seen_actor_percentile`), ``diag_offroad_pct`` (the
