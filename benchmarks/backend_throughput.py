@@ -6,7 +6,9 @@ the ratio measures the backends, not the recording. Last line:
 ``process_over_inline_throughput: <ratio>`` (target >= 1.6 on 2 cores).
 
     python benchmarks/backend_throughput.py            # default suite, 3 agents, all modes
-    python benchmarks/backend_throughput.py --quick    # smoke suite, under a minute
+    python benchmarks/backend_throughput.py --quick    # smoke suite, 4 episodes
+
+The runs live in a temporary folder that is removed at the end: it prints only.
 """
 
 from __future__ import annotations
@@ -21,18 +23,20 @@ from pad_sim.bench.runner import run_benchmark
 from pad_sim.bench.suite import load_suite
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="smoke suite, 4 episodes")
+    p.add_argument("--episodes", type=int, default=0,
+                   help="episodes per family with --quick (0: 4)")
     p.add_argument("--agent", action="append", default=None)
     p.add_argument("--workers", type=int, default=2)
-    args = p.parse_args()
+    args = p.parse_args(argv)
     agents = args.agent or (
         ["constant-velocity"] if args.quick else ["constant-velocity", "dense", "privileged-cost"]
     )
     suite = load_suite("smoke" if args.quick else "default")
     if args.quick:
-        suite = suite.with_overrides(episodes=4, seed=None)
+        suite = suite.with_overrides(episodes=args.episodes or 4, seed=None)
     modes = ["open", "closed-nonreactive", "closed-reactive"]
     root = Path(tempfile.mkdtemp(prefix="pad-throughput-"))
     quiet = lambda *_: None  # noqa: E731

@@ -1,7 +1,7 @@
 """PAD-v0 step cost against a bare highway-env step with the same traffic, side by side.
 
     python benchmarks/env_speed.py            # defaults: highway preset, 30 IDM vehicles
-    python benchmarks/env_speed.py --quick    # under a minute
+    python benchmarks/env_speed.py --quick    # fewer rounds and steps
 
 Both envs run the same road (highway-env ``HighwayEnv``, same lanes, vehicle count and density),
 the same IDM/MOBIL traffic, 10 Hz simulation and 2 Hz decisions, so one step is 5 simulation
@@ -10,28 +10,27 @@ observation; PAD steps a constant-speed plan (reactive traffic, not privileged) 
 LiDAR + map raster, labels and events. Episodes of the two alternate, and each env's per-step
 wall time is summarised by its median. A third row times the same traffic alone
 (``road.act(); road.step()``, no observation, no ego) as a stricter reference
-(``pad_step_over_traffic_only``). The last line is ``pad_step_over_highway_step: <ratio>``.
+(``pad_step_over_traffic_only``). The last line is ``pad_step_over_highway_step: <ratio>``. It
+prints only and writes no file.
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import gymnasium as gym
+import highway_env  # noqa: F401  (registers highway-v0)
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout
-import pad_sim  # noqa: E402,F401
-from pad_sim.conventions import PLAN_STEPS, PLAN_TIMES_S  # noqa: E402
+import pad_sim  # noqa: F401  (registers PAD-v0)
+from pad_sim.conventions import PLAN_STEPS, PLAN_TIMES_S
+from pad_sim.envs import scenarios
 
 
-def highway_env(cfg) -> gym.Env:
-    import highway_env  # noqa: F401  (registers highway-v0)
-
+def bare_env(cfg) -> gym.Env:
+    """highway-env's own ``highway-v0`` with PAD's road, traffic and rates of ``cfg``."""
     return gym.make("highway-v0", config={
         "lanes_count": cfg.lanes_count, "vehicles_count": cfg.vehicles_count,
         "vehicles_density": cfg.density, "simulation_frequency": cfg.sim_hz,
@@ -41,6 +40,7 @@ def highway_env(cfg) -> gym.Env:
 
 
 def time_steps(env, action, seed: int, steps: int) -> list[float]:
+    """Wall seconds of each of ``steps`` steps of ``env`` with ``action`` (reset on an end)."""
     env.reset(seed=seed)
     out = []
     for _ in range(steps):
@@ -54,8 +54,6 @@ def time_steps(env, action, seed: int, steps: int) -> list[float]:
 
 def time_traffic_only(cfg, seed: int, steps: int) -> list[float]:
     """The same traffic simulated alone (road.act + road.step), for reference."""
-    from pad_sim.envs import scenarios
-
     sc = scenarios.build(cfg, np.random.default_rng(seed))
     out = []
     for _ in range(steps):
@@ -70,7 +68,7 @@ def time_traffic_only(cfg, seed: int, steps: int) -> list[float]:
 def main(argv: list[str] | None = None) -> float:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--quick", action="store_true", help="fewer steps (< 1 min)")
+    p.add_argument("--quick", action="store_true", help="2 rounds of 12 steps")
     p.add_argument("--vehicles", type=int, default=None, help="other vehicles (default: preset)")
     p.add_argument("--rounds", type=int, default=None)
     p.add_argument("--steps", type=int, default=None, help="steps per env per round")
@@ -82,7 +80,7 @@ def main(argv: list[str] | None = None) -> float:
         overrides["vehicles_count"] = args.vehicles
     pad = gym.make("PAD-v0", scenario="highway", **overrides)
     cfg = pad.unwrapped.cfg
-    bare = highway_env(cfg)
+    bare = bare_env(cfg)
     plan = np.zeros((PLAN_STEPS, 3), np.float32)
     plan[:, 0] = cfg.ego_speed_mps * PLAN_TIMES_S
     idle = 1  # DiscreteMetaAction IDLE

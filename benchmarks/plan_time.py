@@ -1,41 +1,34 @@
-"""Plan latency of agents side by side on the golden frame (tests/data/golden), one torch thread.
+"""Plan latency of agents side by side on the golden frame, one torch thread.
 
+    python benchmarks/plan_time.py --agent sa-nmp --agent sa-nmp-driving [--rounds 15]
+
+The frame is :func:`pad_sim.diagnostics.golden_frame.frame` (a checkout's tests/data/golden).
 Each round plans once with every agent in turn, so the machine's noise falls on all of them
-alike; prints each agent's median over the rounds and its ratio to the first agent's::
-
-    python benchmarks/plan_time.py --agent sa-nmp@v4 --agent sa-nmp@v7 \
-        --agent sa-nmp+forecast10o10@v7
-
-Measured with that command (2-core CPU, 15 rounds): a v7 agent on its own cost plans in v4's
-time (sa-nmp 12.5 against 12.4 ms, ratio 1.00), as the planner skips the occupancy header it
-does not use; before the skip it took 15.5 ms. With the probabilities in its cost it takes 17.9
-ms (1.44): the header and the added term.
+alike; prints each agent's median over the rounds and its ratio to the first agent's. It prints
+only and writes no file.
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests.agents.golden
+from pad_sim.agents import make_agent
+from pad_sim.diagnostics.golden_frame import frame
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--agent", action="append", required=True, help="Agent spec (repeat).")
+    parser.add_argument("--agent", action="append", required=True,
+                        help="an agent, a named planner spec or a spec .toml file (repeat)")
     parser.add_argument("--rounds", type=int, default=15, help="Plans per agent.")
     args = parser.parse_args(argv)
     if args.rounds < 1:
         parser.error(f"--rounds must be >= 1, got {args.rounds}")
     torch.set_num_threads(1)
-    from pad_sim.agents import make_agent
-    from tests.agents.golden import frame
-
     obs, info = frame()
     agents = {spec: make_agent(spec) for spec in args.agent}
     for agent in agents.values():  # warm up: first-call allocations, the raster contract check

@@ -4,10 +4,10 @@ Times ``TrajectorySampler.sample`` + ``cost_volume.select`` (bilinear sum over T
 argmin) at the default raster size (``GridSpec()``: 160 x 96, T = 6), N = 2,000 by default, over
 varied ego states. Target: median under 5 ms in total on one core.
 
-    python benchmarks/sampler_speed.py            # ~10 s
-    python benchmarks/sampler_speed.py --quick    # ~1 s
+    python benchmarks/sampler_speed.py            # 500 timed plans
+    python benchmarks/sampler_speed.py --quick    # 50
 
-The last line printed is ``sample_and_score_ms_median: <x>``.
+The last line printed is ``sample_and_score_ms_median: <x>``. It prints only and writes no file.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ def main(argv: list[str] | None = None) -> float:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--num-samples", type=int, default=2000, help="N trajectories per plan")
     ap.add_argument("--repeats", type=int, default=500, help="timed plans")
-    ap.add_argument("--quick", action="store_true", help="50 repeats (about a second)")
+    ap.add_argument("--quick", action="store_true", help="50 repeats")
     ap.add_argument("--dtype", choices=("float32", "float64"), default="float32",
                     help="cost volume dtype")
     args = ap.parse_args(argv)

@@ -22,32 +22,33 @@ to hit the sparsity exactly, like a learned attention mask), and the real learne
 trained SA-NMP when ``agents/sa-nmp.toml`` and its weights exist (skipped with a message
 otherwise).
 
-    python benchmarks/sparse_speed.py            # full (a few minutes)
-    python benchmarks/sparse_speed.py --quick    # under a minute
+    python benchmarks/sparse_speed.py                       # the full sweep
+    python benchmarks/sparse_speed.py --quick --out DIR     # fewer masks and repeats
 
-Writes benchmarks/results/sparse_speed.png; the last line is ``backbone_speedup_at_95: <r>``.
+Writes the curves to ``DIR/sparse_speed.png`` (``--out DIR``; default ``results/sparse_speed/``
+in the checkout, which git ignores) and nothing else; the last line printed is
+``backbone_speedup_at_95: <r>``.
 """
 
 from __future__ import annotations
 
 import copy
 import statistics
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
 
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
-
-from pad_sim.agents.blocks import CrossScaleBlock  # noqa: E402
-from pad_sim.agents.sparse import (  # noqa: E402
+import pad_sim  # noqa: F401  (registers PAD-v0)
+from pad_sim.agents import make_agent
+from pad_sim.agents.blocks import CrossScaleBlock
+from pad_sim.agents.model_config import ModelConfig
+from pad_sim.agents.sparse import (
     BREAK_EVEN_ACTIVE_TILE_FRACTION,
     DEFAULT_TILE,
     SparseBackbone,
@@ -55,7 +56,8 @@ from pad_sim.agents.sparse import (  # noqa: E402
     active_tile_fraction,
     block_flops,
 )
-from pad_sim.cli_args import parse  # noqa: E402
+from pad_sim.cli_args import parse
+from pad_sim.config import REPO_ROOT as REPO
 
 SPARSITIES = (0.0, 0.5, 0.75, 0.9, 0.95, 0.99)
 
@@ -87,8 +89,8 @@ class Args:
     seed: int = 0
     device: str = "cpu"
     """torch device (the same code path runs on cuda)."""
-    out: str = "benchmarks/results/sparse_speed.png"
-    """Curve PNG (relative to the repository root)."""
+    out: str = ""
+    """Folder for ``sparse_speed.png`` (empty: ``results/sparse_speed`` in the checkout)."""
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -97,15 +99,9 @@ def parse_args(argv: list[str] | None = None) -> Args:
 
 def sanmp_defaults() -> tuple[int, int, int, int, int]:
     """(H/2, W/2, width, branch_width, depth) of SA-NMP's default ModelConfig."""
-    try:
-        from pad_sim.agents.model_config import ModelConfig
-
-        c = ModelConfig(in_channels=16)  # in_channels does not shape the blocks
-        h, w = c.half_shape
-        return h, w, c.width, c.branch_width, c.depth
-    except Exception as e:  # the model module is optional for this benchmark
-        print(f"note: SA-NMP ModelConfig unavailable ({e}); using 80x48, 32/16, depth 4")
-        return 80, 48, 32, 16, 4
+    c = ModelConfig(in_channels=16)  # in_channels does not shape the blocks
+    h, w = c.half_shape
+    return h, w, c.width, c.branch_width, c.depth
 
 
 def random_blocks(c: int, cb: int, depth: int, seed: int, device: str) -> list[CrossScaleBlock]:
@@ -161,21 +157,16 @@ def learned_masks(h: int, w: int, count: int) -> tuple[list[np.ndarray], list | 
     if not card.is_file():
         return [], None, f"skipped: no trained SA-NMP ({card.relative_to(REPO)} not found)"
     try:
-        import gymnasium as gym
-
-        import pad_sim  # noqa: F401  (registers PAD-v0)
-        from pad_sim.agents.base import make_agent
-
         agent = make_agent("sa-nmp")
         masks: list[np.ndarray] = []
         for scenario in ("highway", "merge", "intersection", "roundabout"):
             env = gym.make("PAD-v0", scenario=scenario, traffic="reactive")
             obs, info = env.reset(seed=0)
             for _ in range(max(1, count // 4)):
-                action = agent.act(obs, info)
-                if agent.last_attention is not None:
-                    masks.append(np.asarray(agent.last_attention, np.float32))
-                obs, _, term, trunc, info = env.step(action)
+                plan = agent.act(obs, info)
+                if plan.attention is not None:
+                    masks.append(np.asarray(plan.attention, np.float32))
+                obs, _, term, trunc, info = env.step(plan.trajectory)
                 if term or trunc:
                     break
             env.close()
@@ -429,9 +420,9 @@ def main(argv: list[str] | None = None) -> float:
         f"break_even_active_tile_fraction: {be:.2f} "
         f"(constant in pad_sim/agents/sparse.py: {BREAK_EVEN_ACTIVE_TILE_FRACTION:.2f})"
     )
-    out = REPO / args.out
+    out = (Path(args.out) if args.out else REPO / "results" / "sparse_speed") / "sparse_speed.png"
     plot(rows, learned, (fracs, ratios, be), out, title)
-    print(f"wrote {out.relative_to(REPO) if out.is_relative_to(REPO) else out}")
+    print(f"wrote {out}")
     at95 = next(r for r in rows if abs(r.sparsity - 0.95) < 1e-3)
     print(f"backbone_speedup_at_95: {at95.speedup:.2f}")
     return at95.speedup

@@ -12,7 +12,9 @@ in one run (interleaved, one torch thread, medians over repeats):
 It prints whether the CPU has native bf16 (``pad_sim.train.loop.cpu_has_native_bf16``, what
 ``--bf16 auto`` follows) and, last, ``bf16_over_fp32: <ratio>`` (above 1: autocast is slower).
 
-    python benchmarks/train_step_speed.py --logs data/logs-v4/a [--agent dense] [--repeats 5]
+    python benchmarks/train_step_speed.py --logs LOGS [--agent dense] [--repeats 5]
+
+It prints only and writes no file (the training task is built in memory).
 """
 
 from __future__ import annotations
@@ -21,6 +23,13 @@ import argparse
 import statistics
 import time
 from pathlib import Path
+
+import numpy as np
+import torch
+
+from pad_sim.train import tasks
+from pad_sim.train.dataset import FrameDataset, collate, load_log, raster_spec, split_logs
+from pad_sim.train.loop import TrainArgs, cpu_has_native_bf16
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -31,14 +40,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--negatives", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args(argv)
-
-    import numpy as np
-    import torch
-
-    from pad_sim.train import tasks
-    from pad_sim.train.dataset import FrameDataset, collate, load_log, raster_spec, split_logs
-    from pad_sim.train.loop import TrainArgs, cpu_has_native_bf16
-
     torch.set_num_threads(1)
     train_args = TrainArgs(agent=args.agent, logs=str(args.logs), out="/tmp/unused", steps=1,
                            batch_size=args.batch_size, workers=0, threads=1, progress=False,

@@ -318,20 +318,25 @@ def test_sa_nmp_backbone_blocks_integration():
 
 
 def test_benchmark_smoke(tmp_path):
-    """benchmarks/sparse_speed.py end to end on a tiny backbone (subprocess, tiny budget)."""
+    """benchmarks/sparse_speed.py end to end on a tiny backbone (subprocess, tiny budget): it
+    writes its curve into the --out folder and nothing into the checkout."""
     import subprocess
     import sys
 
     from pad_sim.config import REPO_ROOT
 
-    png = tmp_path / "curve.png"
+    out = tmp_path / "sparse"
     args = "--height 16 --width 16 --channels 4 --branch-channels 2 --depth 1"
     cmd = [sys.executable, str(REPO_ROOT / "benchmarks" / "sparse_speed.py"), *args.split()]
-    cmd += ["--masks", "1", "--repeats", "1", "--quick", "--out", str(png)]
+    cmd += ["--masks", "1", "--repeats", "1", "--quick", "--out", str(out)]
+    tracked = REPO_ROOT / "benchmarks" / "results" / "sparse_speed.png"
+    before = tracked.stat().st_mtime_ns if tracked.exists() else None
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
     assert res.returncode == 0, res.stderr[-2000:]
     last = res.stdout.strip().splitlines()[-1]
     assert last.startswith("backbone_speedup_at_95: ")
     assert float(last.split(": ")[1]) > 0
     assert "break_even_active_tile_fraction:" in res.stdout
-    assert png.stat().st_size > 1000
+    assert [p.name for p in out.iterdir()] == ["sparse_speed.png"]
+    assert (out / "sparse_speed.png").stat().st_size > 1000
+    assert (tracked.stat().st_mtime_ns if tracked.exists() else None) == before
