@@ -20,7 +20,7 @@ COMMANDS = (
 # docs/training.md is another engineer's page; it still links the deleted docs/results/ pages
 # (their text is at the archive commit: docs/archive.md). Listed here until its owner moves
 # those links; test_link_exceptions_are_still_needed fails once they resolve.
-LINK_EXCEPTIONS = {"docs/training.md"}
+LINK_EXCEPTIONS: set[str] = set()
 
 LINK = re.compile(r"(?<!!)\[[^\]]*\]\(([^)\s]+)\)|!\[[^\]]*\]\(([^)\s]+)\)")
 FENCE = re.compile(r"^```.*?^```", re.S | re.M)

@@ -155,7 +155,7 @@ def agents_epilog() -> str:
               "  python -m pad_sim.bench --agent sa-nmp --agent expert --mode closed-reactive "
               "--videos 1",
               "  python -m pad_sim.bench --agent dense --videos failures --out results/run1",
-              "  python -m pad_sim.board results/run1      # the results board"]
+              "  python -m pad_sim.bench.board results/run1      # the results board"]
     return "\n".join(lines)
 
 
@@ -222,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
         from pad_sim.bench.board import build_board
 
         index = build_board(out)
-        print(f"results board: {index} (opens as a file; or python -m pad_sim.board {out})")
+        print(f"results board: {index} (opens as a file; or python -m pad_sim.bench.board {out})")
     print(report.terminal_table(rows, scenario="all"))
     bad = report.failures(records)
     n_fail = sum(r["status"] == "failed" for r in bad)
