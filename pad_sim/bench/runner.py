@@ -66,6 +66,7 @@ from pad_sim.bench.records import (
 )
 from pad_sim.bench.suite import Suite
 from pad_sim.config import cache_dir
+from pad_sim.envs.recorder import record_episode
 from pad_sim.episode_log import EpisodeLog, LogError, load
 from pad_sim.provenance import resume_conflicts
 
@@ -178,9 +179,8 @@ def make_env(family: str, *, traffic: str, log: str | EpisodeLog | None, privile
 
 
 def record_expert_log(family: str, seed: int, overrides: dict[str, Any]) -> EpisodeLog:
-    """The environment's recorder (pad_sim.envs.record): the privileged expert drives one
-    reactive episode."""
-    from pad_sim.envs.recorder import record_episode
+    """The environment's recorder (:func:`pad_sim.envs.recorder.record_episode`): the
+    privileged expert drives one reactive episode."""
 
     return record_episode(family, seed, **overrides)
 
