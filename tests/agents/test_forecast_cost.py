@@ -11,8 +11,10 @@ import torch
 
 from pad_sim.agents.boxes import anchor_boxes, encode_boxes
 from pad_sim.agents.forecast_cost import ForecastCost, decode_detections, render_occupancy
-from pad_sim.agents.learned import CardError, load_card, make_learned
+from pad_sim.agents.learned import make_learned
+from pad_sim.agents.map_cost import MapCost
 from pad_sim.agents.sanmp import SANMP
+from pad_sim.agents.spec import PlannerSpec, default_spec, load_planner_spec, spec_from_mapping
 from pad_sim.grid import GridSpec
 from tests.agents.conftest import tiny_config
 from tests.agents.test_learned import INFO, SMALL, _card, _obs
@@ -75,66 +77,55 @@ def test_decode_detections_inverts_the_encoder():
     assert none.shape == (0, t1, 5) and s0.shape == (0,)
 
 
+def _spec(**terms) -> PlannerSpec:
+    return PlannerSpec(name="sa-nmp-test", network="sa-nmp", **terms)
+
+
 def test_learned_agent_plans_on_its_forecasts_when_asked(tmp_path: Path):
     torch.manual_seed(0)
     model = SANMP(config=tiny_config())
     plain = make_learned(name="sa-nmp", model=model, sampler_config=SMALL)
     plan0 = plain.act(_obs(), INFO)
-    assert plain.last_occupancy is None
-    np.testing.assert_array_equal(plain.last_cost_volume, plain.last_learned_cost_volume)
+    assert plan0.occupancy is None and plain.name == "sa-nmp"
+    np.testing.assert_array_equal(plan0.cost_volume, plan0.learned_cost_volume)
     fc = ForecastCost(weight=5.0, score_threshold=0.0)  # every anchor: occupancy everywhere
-    agent = make_learned(name="sa-nmp", model=model, sampler_config=SMALL, forecast_cost=fc)
-    agent.act(_obs(), INFO)
-    np.testing.assert_array_equal(agent.last_learned_cost_volume, plain.last_learned_cost_volume)
-    added = agent.last_cost_volume - agent.last_learned_cost_volume
-    assert agent.last_occupancy.shape == added.shape and (added >= 0).all() and added.max() > 0
+    agent = make_learned(name="sa-nmp", spec=_spec(forecast=fc), model=model,
+                         sampler_config=SMALL)
+    assert agent.name == "sa-nmp-test" and agent.forecast_cost == fc
+    plan = agent.act(_obs(), INFO)
+    np.testing.assert_array_equal(plan.learned_cost_volume, plan0.learned_cost_volume)
+    added = plan.cost_volume - plan.learned_cost_volume
+    assert plan.occupancy.shape == added.shape and (added >= 0).all() and added.max() > 0
+    assert plan.stats["forecast_cost_weight"] == 5.0 and plan0.stats["forecast_cost_weight"] == 0
     from pad_sim.cost_volume import select
 
     trajs = agent.sampler.sample(INFO["ego_speed_mps"], 0.0)
-    best, _ = select(agent.last_cost_volume, trajs, agent.config.grid, out_of_grid_cost=None)
-    np.testing.assert_array_equal(agent.act(_obs(), INFO), best)
-    assert plan0.shape == best.shape
-    # from a card's [forecast_cost] table (strict), and off without one
-    path = _card(tmp_path, forecast_cost={"weight": 2.0, "margin_m": 1.0})
-    assert load_card(path).forecast_cost == ForecastCost(weight=2.0, margin_m=1.0)
-    assert make_learned(name="sa-nmp", card=path).forecast_cost.weight == 2.0
-    plain_dir, bad_dir = tmp_path / "plain", tmp_path / "bad"
-    plain_dir.mkdir(), bad_dir.mkdir()
-    assert load_card(_card(plain_dir)).forecast_cost == ForecastCost()
-    with pytest.raises(CardError, match="forecast_cost"):
-        load_card(_card(bad_dir, forecast_cost={"wieght": 2.0}))
+    best, _ = select(plan.cost_volume, trajs, agent.config.grid, out_of_grid_cost=None)
+    np.testing.assert_array_equal(agent.act(_obs(), INFO).trajectory, best)
+    assert plan0.trajectory.shape == best.shape
+    # a spec's [forecast] table (strict) on a card's weights; the card has no planner terms
+    path = _card(tmp_path)
+    spec = spec_from_mapping({"name": "sa-nmp-test", "network": "sa-nmp",
+                              "forecast": {"weight": 2.0, "margin_m": 1.0}})
+    assert spec.forecast == ForecastCost(weight=2.0, margin_m=1.0) and spec.map == MapCost()
+    assert make_learned(name="sa-nmp", spec=spec, card=path).forecast_cost.weight == 2.0
+    assert make_learned(name="sa-nmp", card=path).forecast_cost == ForecastCost()
+    with pytest.raises(ValueError, match=r"\[forecast\].*wieght"):
+        spec_from_mapping({"name": "x", "network": "sa-nmp", "forecast": {"wieght": 2.0}})
+    with pytest.raises(ValueError, match="runs 'sa-nmp', not 'dense'"):
+        make_learned(name="dense", spec=spec, model=SANMP(config=tiny_config(mask="none")))
 
 
-def test_forecast_variants_are_agents_with_the_same_weights():
-    from pad_sim.agents import agent_names
-    from pad_sim.agents.registry import FORECAST_VARIANT, SHIPPED_LEARNED
-    from pad_sim.agents.versions import card_info
+def test_the_driving_specs_run_the_networks_own_weights():
+    """``NAME-driving`` adds terms, never weights: it loads the card ``NAME`` loads."""
+    from pad_sim.agents import agent_weights
+    from pad_sim.agents.registry import SHIPPED_LEARNED
 
     for name in SHIPPED_LEARNED:
-        assert f"{name}+forecast" in agent_names()
-        assert card_info(f"{name}+forecast") == card_info(name)
-    assert card_info("sa-nmp+forecast@v1") == card_info("sa-nmp@v1")
-    assert FORECAST_VARIANT.enabled
-
-
-def test_forecast_variant_names_spell_the_weight_and_the_growth():
-    from pad_sim.agents import make_agent
-    from pad_sim.agents.versions import card_info, planner_variant
-
-    assert planner_variant("dense+forecast3") == (
-        "dense", {"forecast_cost": {"weight": 3.0, "growth_mps": 0.0}})
-    assert planner_variant("sa-nmp+forecast10g1.5") == (
-        "sa-nmp", {"forecast_cost": {"weight": 10.0, "growth_mps": 1.5}})
-    for other in ("dense", "dense+forecastx", "dense+forecast3g", "+forecast3"):
-        assert planner_variant(other) is None, other
-    agent = make_agent("dense+forecast10g1.5@v1")
-    assert agent.forecast_cost == ForecastCost(weight=10.0, growth_mps=1.5)
-    assert card_info("dense+forecast10g1.5@v1") == card_info("dense@v1")
-    for bad in ("expert+forecast3", "dense+forecast+forecast3"):
-        with pytest.raises(ValueError, match="only learned agents"):
-            make_agent(bad)
-    with pytest.raises(ValueError, match="unknown agent"):
-        make_agent("nobody+forecast3")
+        own = agent_weights(name)
+        assert own["weights_sha256"] and own["weights_version"] == 7
+        assert agent_weights(f"{name}-driving") == own
+        assert agent_weights(f"{name}-driving@v7") == own
 
 
 def test_margins_grow_with_the_horizon():
@@ -150,8 +141,9 @@ def test_margins_grow_with_the_horizon():
 
 
 def test_sweep_script_runs_the_variants_beside_the_agent(tmp_path):
-    """benchmarks/forecast_sweep.py in a subprocess, one smoke episode: the variant's records
-    carry its weight and the agent's own card."""
+    """pad_sim.diagnostics.forecast_sweep in a subprocess, one smoke episode: each variant is a
+    spec file under the run's folder, its records carry the spec and its weight, and the agent's
+    own card."""
     import json
     import subprocess
     import sys
@@ -160,7 +152,7 @@ def test_sweep_script_runs_the_variants_beside_the_agent(tmp_path):
 
     out = tmp_path / "run"
     p = subprocess.run(
-        [sys.executable, str(REPO_ROOT / "benchmarks" / "forecast_sweep.py"), "--weights", "4",
+        [sys.executable, "-m", "pad_sim.diagnostics.forecast_sweep", "--weights", "4",
          "--growths", "0,1", "--agents", "dense", "--", "--suite", "smoke", "--mode",
          "closed-reactive", "--episodes", "1", "--out", str(out), "--no-progress",
          "--backend", "process", "--workers", "1"],
@@ -168,12 +160,19 @@ def test_sweep_script_runs_the_variants_beside_the_agent(tmp_path):
     assert p.returncode == 0, p.stderr[-3000:]
     recs = {json.loads(x)["agent"]: json.loads(x)
             for x in (out / "records.jsonl").read_text().splitlines()}
-    assert set(recs) == {"dense", "dense+forecast4", "dense+forecast4g1"}
-    assert recs["dense+forecast4"]["stats"]["forecast_cost_weight"] == 4.0
-    assert recs["dense+forecast4g1"]["stats"]["forecast_growth_mps"] == 1.0
+    assert set(recs) == {"dense", "dense-forecast4", "dense-forecast4g1"}
+    assert sorted(f.name for f in (out / "planners").iterdir()) == [
+        "dense-forecast4.toml", "dense-forecast4g1.toml"]
+    spec = spec_from_mapping(recs["dense-forecast4g1"]["planner"])
+    assert spec == load_planner_spec(out / "planners" / "dense-forecast4g1.toml")
+    assert (spec.network, spec.forecast, spec.map) == (
+        "dense", ForecastCost(weight=4.0, growth_mps=1.0), MapCost())
+    assert recs["dense-forecast4"]["stats"]["forecast_cost_weight"] == 4.0
+    assert recs["dense-forecast4g1"]["stats"]["forecast_growth_mps"] == 1.0
     assert recs["dense"]["stats"]["forecast_cost_weight"] == 0.0
+    assert spec_from_mapping(recs["dense"]["planner"]) == default_spec("dense")
     sha = recs["dense"]["provenance"]["weights_sha256"]
-    assert sha and recs["dense+forecast4"]["provenance"]["weights_sha256"] == sha
+    assert sha and recs["dense-forecast4"]["provenance"]["weights_sha256"] == sha
 
 
 def test_occupancy_probabilities_add_in_spread_units_with_or_without_boxes():
@@ -211,8 +210,9 @@ def test_learned_agent_plans_on_its_occupancy_header():
     torch.manual_seed(0)
     model = SANMP(config=tiny_config(occupancy_head=True))
     fc = ForecastCost(occupancy_weight=3.0)
-    agent = make_learned(name="sa-nmp", model=model, sampler_config=SMALL, forecast_cost=fc)
-    agent.act(_obs(), INFO)
+    agent = make_learned(name="sa-nmp", spec=_spec(forecast=fc), model=model,
+                         sampler_config=SMALL)
+    plan = agent.act(_obs(), INFO)
     from pad_sim.agents.forecast_cost import slice_spread
     from pad_sim.sampler import ego_motion
 
@@ -220,14 +220,16 @@ def test_learned_agent_plans_on_its_occupancy_header():
         out = model.eval()(torch.from_numpy(_obs()[None]).float(),
                            ego_state=torch.tensor([ego_motion(INFO)], dtype=torch.float32))
     probs = torch.sigmoid(out["occupancy_logits"][0]).numpy()
-    learned = agent.last_learned_cost_volume
+    learned = plan.learned_cost_volume
+    np.testing.assert_allclose(learned, out["cost_volume"][0].numpy(), rtol=1e-5, atol=1e-6)
     want = learned + slice_spread(learned)[:, None, None] * 3.0 * probs
-    np.testing.assert_allclose(agent.last_cost_volume, want, rtol=1e-4, atol=1e-5)
-    assert agent.stats()["forecast_occupancy_weight"] == 3.0
+    np.testing.assert_allclose(plan.cost_volume, want, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(plan.occupancy, 3.0 * probs, rtol=1e-5, atol=1e-6)
+    assert plan.stats["forecast_occupancy_weight"] == 3.0
     # weights without the header cannot plan on it, and say so when the agent is built
     with pytest.raises(ValueError, match="occupancy header"):
-        make_learned(name="sa-nmp", model=SANMP(config=tiny_config()), sampler_config=SMALL,
-                     forecast_cost=fc)
+        make_learned(name="sa-nmp", spec=_spec(forecast=fc), model=SANMP(config=tiny_config()),
+                     sampler_config=SMALL)
 
 
 def test_the_occupancy_header_runs_only_where_the_cost_adds_its_probabilities():
@@ -242,46 +244,39 @@ def test_the_occupancy_header_runs_only_where_the_cost_adds_its_probabilities():
     for name, fc in (("own", ForecastCost()), ("boxes", ForecastCost(weight=10.0)),
                      ("probabilities", ForecastCost(occupancy_weight=3.0))):
         calls.clear()
-        agent = make_learned(name="sa-nmp", model=model, sampler_config=SMALL, forecast_cost=fc)
-        plans[name] = (agent.plan(_obs(), INFO), agent.last_cost_volume)
+        agent = make_learned(name="sa-nmp", spec=_spec(forecast=fc), model=model,
+                             sampler_config=SMALL)
+        plans[name] = agent.plan(_obs(), INFO)
         assert len(calls) == (1 if name == "probabilities" else 0), name
     from pad_sim.sampler import ego_motion
 
     with torch.no_grad():  # the learned cost is the same whether the header ran or not
         out = model.eval()(torch.from_numpy(_obs()[None]).float(),
                            ego_state=torch.tensor([ego_motion(INFO)], dtype=torch.float32))
-    np.testing.assert_array_equal(plans["own"][1], out["cost_volume"][0].numpy())
+    np.testing.assert_array_equal(plans["own"].cost_volume, out["cost_volume"][0].numpy())
+    np.testing.assert_array_equal(plans["own"].trajectory, plans["boxes"].candidates[
+        int(np.argmin(plans["own"].candidate_costs))])
     calls.clear()
     assert agent.forward(_obs(), ego_motion(INFO))["occupancy_logits"] is not None and calls
 
 
-def test_occupancy_variant_names_spell_the_probabilities_weight():
-    from pad_sim.agents.versions import planner_variant
-
-    assert planner_variant("dense+forecast10o5") == (
-        "dense", {"forecast_cost": {"weight": 10.0, "growth_mps": 0.0, "occupancy_weight": 5.0}})
-    assert planner_variant("dense+forecast0o5+map10m0.5") == (
-        "dense", {"forecast_cost": {"weight": 0.0, "growth_mps": 0.0, "occupancy_weight": 5.0},
-                  "map_cost": {"weight": 10.0, "margin_m": 0.5}})
-    assert planner_variant("dense+forecast10g0.75o2")[1]["forecast_cost"] == {
-        "weight": 10.0, "growth_mps": 0.75, "occupancy_weight": 2.0}
-    for other in ("dense+forecasto5", "dense+forecast10o", "dense+forecast10o5g1"):
-        assert planner_variant(other) is None, other
-
-
-def test_plan_time_benchmark_smoke():
-    """benchmarks/plan_time.py in a subprocess, two rounds: a row per agent, the first at 1.00."""
+def test_plan_time_benchmark_smoke(tmp_path):
+    """benchmarks/plan_time.py in a subprocess, two rounds: a row per agent (a name and a spec
+    file), the first at 1.00."""
     import subprocess
     import sys
 
     from pad_sim.config import REPO_ROOT
 
+    spec = tmp_path / "dense-o10.toml"
+    spec.write_text('name = "dense-o10"\nnetwork = "dense"\n[forecast]\nweight = 10.0\n'
+                    'occupancy_weight = 10.0\n')
     cmd = [sys.executable, str(REPO_ROOT / "benchmarks" / "plan_time.py"), "--agent", "dense",
-           "--agent", "dense+forecast10o10", "--rounds", "2"]
+           "--agent", str(spec), "--rounds", "2"]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
     assert res.returncode == 0, res.stderr[-2000:]
     rows = [r for r in res.stdout.splitlines() if r.startswith("| `")]
-    assert [r.split("`")[1] for r in rows] == ["dense", "dense+forecast10o10"]
+    assert [r.split("`")[1] for r in rows] == ["dense", str(spec)]
     assert rows[0].endswith("| 1.00 |") and float(rows[1].split("|")[2]) > 0
     bad = subprocess.run([*cmd[:2], "--agent", "dense", "--rounds", "0"], capture_output=True,
                          text=True, timeout=300, check=False)

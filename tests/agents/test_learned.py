@@ -1,7 +1,9 @@
-"""Learned agents: planning through the cost volume, stats, agent cards and verified weights."""
+"""Learned agents: planning through the cost volume, the Plan they return, stats, agent cards
+and verified weights."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from pathlib import Path
 
@@ -9,18 +11,13 @@ import numpy as np
 import pytest
 import torch
 
-from pad_sim.agents.base import make_agent
+from pad_sim.agents import Plan, make_agent
+from pad_sim.agents.cards import CardError, load_card, parse_card
 from pad_sim.agents.flops import backbone_flops, mask_net_flops
-from pad_sim.agents.learned import (
-    CardError,
-    LearnedAgent,
-    load_card,
-    make_learned,
-    parse_card,
-)
+from pad_sim.agents.learned import LearnedAgent, make_learned
 from pad_sim.agents.sanmp import SANMP
 from pad_sim.config import to_dict
-from pad_sim.sampler import SamplerConfig
+from pad_sim.sampler import SamplerConfig, TrajectorySampler
 from tests.agents.conftest import tiny_config
 
 SMALL = SamplerConfig(num_samples=64)
@@ -66,16 +63,26 @@ def test_plan_from_the_cost_volume_matches_select() -> None:
     cfg = tiny_config()
     agent = make_learned(name="sa-nmp", model=SANMP(config=cfg), sampler_config=SMALL)
     plan = agent.act(_obs(), INFO)
-    assert plan.shape == (6, 3) and np.isfinite(plan).all()
-    assert agent.last_cost_volume.shape == (6, 32, 32)
-    assert agent.last_attention.shape == (16, 16)
-    assert set(np.unique(agent.last_attention)) <= {0.0, 1.0}
-    trajs = agent.sampler.sample(INFO["ego_speed_mps"], 0.0)
-    best, _ = select(agent.last_cost_volume, trajs, cfg.grid, out_of_grid_cost=None)
-    np.testing.assert_array_equal(plan, best)
-    st = agent.stats()
-    mask = torch.from_numpy(agent.last_attention)[None, None]
-    assert st["sparsity"] == pytest.approx(1 - agent.last_attention.mean())
+    assert isinstance(plan, Plan) and plan.latency_s > 0
+    assert plan.trajectory.shape == (6, 3) and np.isfinite(plan.trajectory).all()
+    assert plan.cost_volume.shape == (6, 32, 32)
+    # the paper's planner: the learned cost alone, nothing added
+    np.testing.assert_array_equal(plan.cost_volume, plan.learned_cost_volume)
+    assert plan.occupancy is None and plan.off_road is None and plan.cost_terms is None
+    assert plan.attention.shape == (16, 16)
+    assert set(np.unique(plan.attention)) <= {0.0, 1.0}
+    # a fresh sampler of the same seed draws the candidates the agent chose among
+    trajs = TrajectorySampler(SMALL, 0).sample(INFO["ego_speed_mps"], 0.0)
+    np.testing.assert_array_equal(plan.candidates, trajs)
+    best, costs = select(plan.cost_volume, trajs, cfg.grid, out_of_grid_cost=None)
+    np.testing.assert_array_equal(plan.trajectory, best)
+    np.testing.assert_array_equal(plan.candidate_costs, costs)
+    np.testing.assert_array_equal(plan.trajectory, trajs[int(np.argmin(costs))])
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        plan.trajectory = best  # a Plan is a value
+    st = plan.stats
+    mask = torch.from_numpy(plan.attention)[None, None]
+    assert st["sparsity"] == pytest.approx(1 - plan.attention.mean())
     assert st["backbone_gflops"] == pytest.approx(backbone_flops(agent.model, mask) / 1e9)
     # the attention U-Net's own cost, counted apart from the backbone, and the sum of both
     assert st["mask_net_gflops"] == pytest.approx(mask_net_flops(agent.model) / 1e9)
@@ -86,14 +93,16 @@ def test_plan_from_the_cost_volume_matches_select() -> None:
 def test_dense_agent_stats_and_no_attention() -> None:
     agent = make_learned(name="dense", model=SANMP(config=tiny_config(mask="none")),
                          sampler_config=SMALL)
-    agent.act(_obs(), INFO)
-    assert agent.last_attention is None
-    assert agent.stats()["sparsity"] == 0.0
-    assert agent.stats()["backbone_gflops"] == pytest.approx(
-        backbone_flops(agent.model, None) / 1e9
-    )
-    assert agent.stats()["mask_net_gflops"] == 0.0  # no mask network
-    assert agent.stats()["total_gflops"] == agent.stats()["backbone_gflops"]
+    plan = agent.act(_obs(), INFO)
+    assert plan.attention is None
+    st = plan.stats
+    assert st["sparsity"] == 0.0
+    assert st["backbone_gflops"] == pytest.approx(backbone_flops(agent.model, None) / 1e9)
+    assert st["mask_net_gflops"] == 0.0  # no mask network
+    assert st["total_gflops"] == st["backbone_gflops"]
+    # the paper's planner adds no term: every term weight in its stats is 0
+    assert [st[k] for k in ("forecast_cost_weight", "forecast_growth_mps",
+                            "forecast_occupancy_weight", "map_cost_weight")] == [0.0] * 4
     with pytest.raises(ValueError, match="needs a model"):
         make_learned(name="sa-nmp", model=SANMP(config=tiny_config(mask="none")))
     with pytest.raises(ValueError, match="observation must be"):
@@ -106,7 +115,9 @@ def test_channels_last_gives_the_same_plan() -> None:
     a = LearnedAgent(model=model, config=model.config, sampler_config=SMALL)
     plan_a = a.act(_obs(1), INFO)
     b = LearnedAgent(model=model, config=model.config, sampler_config=SMALL, channels_last=True)
-    np.testing.assert_allclose(b.act(_obs(1), INFO), plan_a)
+    plan_b = b.act(_obs(1), INFO)
+    np.testing.assert_allclose(plan_b.trajectory, plan_a.trajectory)
+    np.testing.assert_allclose(plan_b.cost_volume, plan_a.cost_volume, rtol=1e-5, atol=1e-5)
 
 
 def test_card_round_trip_through_the_registry(tmp_path: Path) -> None:
@@ -119,7 +130,11 @@ def test_card_round_trip_through_the_registry(tmp_path: Path) -> None:
     ref.load_state_dict(torch.load(tmp_path / "sa-nmp.pt", weights_only=True))
     for k, v in ref.state_dict().items():
         assert torch.equal(agent.model.state_dict()[k], v)
-    assert agent.act(_obs(), INFO).shape == (6, 3)
+    # the card's [planner] table: 64 samples, sampler seed 3
+    assert agent.sampler.cfg.num_samples == 64
+    plan = agent.act(_obs(), INFO)
+    np.testing.assert_array_equal(plan.candidates,
+                                  TrajectorySampler(SMALL, 3).sample(INFO["ego_speed_mps"], 0.0))
 
 
 def test_missing_card_says_how_to_train(tmp_path: Path) -> None:
@@ -183,6 +198,10 @@ def test_strict_card_validation(tmp_path: Path) -> None:
         parse_card({**base, "weights": "../elsewhere.pt"})
     with pytest.raises(CardError, match="planner"):
         parse_card({**base, "planner": {"num_smaples": 3}})
+    # planner terms live in planner specs now (pad_sim.agents.spec), not in cards
+    for old in ("forecast_cost", "map_cost"):
+        with pytest.raises(CardError, match=rf"unknown key\(s\) \['{old}'\]"):
+            parse_card({**base, old: {"weight": 2.0}})
 
 
 @pytest.mark.parametrize("mask", ["learned", "proximity", "road"])
@@ -196,5 +215,7 @@ def test_block_sparse_inference_gives_the_dense_masked_outputs(mask: str) -> Non
     a, b = sparse.forward(obs, (8.0, 0.01)), dense.forward(obs, (8.0, 0.01))
     torch.testing.assert_close(a["cost_volume"], b["cost_volume"], atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(a["cls_logits"], b["cls_logits"], atol=1e-5, rtol=1e-5)
-    sparse.act(obs, INFO)
-    assert sparse.stats()["backbone_latency_ms"] > 0
+    plan = sparse.act(obs, INFO)
+    assert plan.stats["backbone_latency_ms"] > 0
+    np.testing.assert_allclose(plan.cost_volume, dense.act(obs, INFO).cost_volume,
+                               atol=1e-5, rtol=1e-5)

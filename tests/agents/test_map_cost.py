@@ -1,5 +1,5 @@
 """The drivable area added to a learned cost volume: known answers on hand-built rasters, the real
-sampler and argmin kept on a curved road, the agent and variant names that use it."""
+sampler and argmin kept on a curved road, the agent and the planner specs that use it."""
 
 from __future__ import annotations
 
@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from pad_sim.agents.learned import CardError, load_card, make_learned, plan_from_cost_volume
+from pad_sim.agents.forecast_cost import ForecastCost
+from pad_sim.agents.learned import make_learned, plan_from_cost_volume
 from pad_sim.agents.map_cost import MapCost, off_road_map
 from pad_sim.agents.sanmp import SANMP
+from pad_sim.agents.spec import PlannerSpec, spec_from_mapping
 from pad_sim.grid import GridSpec
 from pad_sim.sampler import SamplerConfig, TrajectorySampler
 from tests.agents.conftest import tiny_config
@@ -80,6 +82,10 @@ def test_the_real_planner_stays_on_a_curved_road_with_the_map_and_leaves_it_with
     assert mapped[-1, 0] > 5.0  # it still drives on, along the ring
 
 
+def _spec(**terms) -> PlannerSpec:
+    return PlannerSpec(name="sa-nmp-test", network="sa-nmp", **terms)
+
+
 def test_learned_agent_adds_the_map_from_its_drivable_channel(tmp_path: Path):
     names = ("lidar_a", "ego_history", "drivable", "centerline", "solid", "dashed", "route")
     torch.manual_seed(0)
@@ -88,54 +94,41 @@ def test_learned_agent_adds_the_map_from_its_drivable_channel(tmp_path: Path):
     obs[2] = 0.0
     obs[3, :, 8:24] = 1.0  # a road down the middle columns
     plain = make_learned(name="sa-nmp", model=model, sampler_config=SMALL)
-    plain.act(obs, INFO)
-    assert plain.last_off_road is None and plain.stats()["map_cost_weight"] == 0.0
-    agent = make_learned(name="sa-nmp", model=model, sampler_config=SMALL,
-                         map_cost=MapCost(weight=4.0, margin_m=0.0))
-    agent.act(obs, INFO)
-    np.testing.assert_array_equal(agent.last_off_road, 1.0 - obs[2])
-    added = agent.last_cost_volume - agent.last_learned_cost_volume
+    plan0 = plain.act(obs, INFO)
+    assert plan0.off_road is None and plan0.stats["map_cost_weight"] == 0.0
+    agent = make_learned(name="sa-nmp", spec=_spec(map=MapCost(weight=4.0, margin_m=0.0)),
+                         model=model, sampler_config=SMALL)
+    plan = agent.act(obs, INFO)
+    np.testing.assert_array_equal(plan.off_road, 1.0 - obs[2])
+    np.testing.assert_array_equal(plan.learned_cost_volume, plan0.learned_cost_volume)
+    added = plan.cost_volume - plan.learned_cost_volume
     np.testing.assert_array_equal(added > 0, np.broadcast_to(obs[2] == 0, added.shape))
-    assert agent.stats()["map_cost_weight"] == 4.0
+    assert plan.stats["map_cost_weight"] == 4.0 and plan.occupancy is None
     # weights whose channels name no drivable area cannot use it
     bare = tiny_config(num_map_channels=4)  # no names, and not the env's map layout
     with pytest.raises(ValueError, match="'drivable' channel; the card records no channel names"):
-        make_learned(name="sa-nmp", model=SANMP(config=bare), map_cost=MapCost(1.0))
+        make_learned(name="sa-nmp", spec=_spec(map=MapCost(1.0)), model=SANMP(config=bare))
     # cards from before channel names were recorded: the layout's (map channels last)
-    unnamed = make_learned(name="sa-nmp", model=SANMP(config=tiny_config()),
-                           sampler_config=SMALL, map_cost=MapCost(weight=4.0, margin_m=0.0))
-    unnamed.act(obs, INFO)
-    np.testing.assert_array_equal(unnamed.last_off_road, 1.0 - obs[2])
-    # from a card's [map_cost] table (strict)
-    good, bad = tmp_path / "good", tmp_path / "bad"
-    good.mkdir(), bad.mkdir()
-    assert load_card(_card(good, map_cost={"weight": 2.0})).map_cost == MapCost(weight=2.0)
-    with pytest.raises(CardError, match="map_cost"):
-        load_card(_card(bad, map_cost={"wieght": 2.0}))
+    unnamed = make_learned(name="sa-nmp", spec=_spec(map=MapCost(weight=4.0, margin_m=0.0)),
+                           model=SANMP(config=tiny_config()), sampler_config=SMALL)
+    np.testing.assert_array_equal(unnamed.act(obs, INFO).off_road, 1.0 - obs[2])
+    # a spec's [map] table (strict) on a card's weights
+    spec = spec_from_mapping({"name": "sa-nmp-test", "network": "sa-nmp",
+                              "map": {"weight": 2.0}})
+    assert spec.map == MapCost(weight=2.0) and spec.forecast == ForecastCost()
+    assert make_learned(name="sa-nmp", spec=spec, card=_card(tmp_path)).map_cost.weight == 2.0
+    with pytest.raises(ValueError, match=r"\[map\].*wieght"):
+        spec_from_mapping({"name": "x", "network": "sa-nmp", "map": {"wieght": 2.0}})
 
 
-def test_variant_names_spell_the_terms_and_load_the_same_weights():
-    from pad_sim.agents import agent_names, make_agent
-    from pad_sim.agents.registry import FORECAST_VARIANT, MAP_VARIANT, SHIPPED_LEARNED
-    from pad_sim.agents.versions import card_info, planner_variant
+def test_specs_with_the_map_build_agents_on_the_shipped_weights():
+    from pad_sim.agents import agent_weights, make_agent
 
-    assert planner_variant("dense+map") == ("dense", {"map_cost": {}})
-    assert planner_variant("dense+map2.5") == ("dense", {"map_cost": {"weight": 2.5}})
-    assert planner_variant("dense+forecast3+map1") == (
-        "dense", {"forecast_cost": {"weight": 3.0, "growth_mps": 0.0}, "map_cost": {"weight": 1.0}})
-    assert planner_variant("dense+forecast") == ("dense", {"forecast_cost": {}})
-    for other in ("dense", "dense+mapx", "+map3"):
-        assert planner_variant(other) is None, other
-    for name in SHIPPED_LEARNED:
-        assert f"{name}+map" in agent_names()
-        assert card_info(f"{name}+forecast10g1.5+map10m0.5") == card_info(name)
-    both = make_agent("dense+forecast+map@v1")
-    assert both.forecast_cost == FORECAST_VARIANT and both.map_cost == MAP_VARIANT
-    assert make_agent("dense+map").map_cost == MAP_VARIANT
-    assert make_agent("dense+map").forecast_cost.weight == 0.0
-    assert make_agent("dense+map1.5").map_cost == MapCost(weight=1.5, margin_m=0.5)
-    assert make_agent("dense+map2m1").map_cost == MapCost(weight=2.0, margin_m=1.0)
-    assert planner_variant("dense+map2m") is None
-    assert card_info("dense+map1.5@v1") == card_info("dense@v1")
-    with pytest.raises(ValueError, match="only learned agents"):
-        make_agent("constant-velocity+map")
+    spec = PlannerSpec(name="dense-map", network="dense", map=MapCost(weight=1.5, margin_m=1.0))
+    agent = make_agent(spec)
+    assert agent.name == "dense-map" and agent.map_cost == MapCost(weight=1.5, margin_m=1.0)
+    assert agent.forecast_cost == ForecastCost() and not agent.forecast_cost.enabled
+    assert agent_weights(spec) == agent_weights("dense")
+    # the map term needs weights: a reference agent is no spec's network
+    with pytest.raises(ValueError, match="'constant-velocity' is not a learned agent"):
+        PlannerSpec(name="cv-map", network="constant-velocity", map=MapCost(weight=1.0))

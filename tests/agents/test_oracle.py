@@ -21,27 +21,36 @@ def _agent(**cost):
 def test_drives_on_in_a_free_lane_at_the_target_speed():
     info = dict(_info(15.0), target_speed_mps=15.0)
     agent = _agent()
-    plan = agent.act(None, info)
+    result = agent.act(None, info)
+    plan = result.trajectory
     assert 15.0 * 3.0 - 3.0 <= plan[-1, 0] <= 15.0 * 3.0 + 3.0  # about its target speed
     assert np.abs(plan[:, 1]).max() < 0.5  # stays in its lane
-    best = int(np.argmin(agent.last_costs))
-    assert all(agent.last_terms[k][best] == 0 for k in
+    best = int(np.argmin(result.candidate_costs))
+    assert all(result.cost_terms[k][best] == 0 for k in
                ("collision", "off_road", "wrong_way", "solid_line", "stopping"))
+    # the plan is the cheapest candidate; each candidate's cost is the sum of its terms
+    n = len(result.candidates)
+    assert result.candidates.shape == (n, 6, 3) and n == len(result.candidate_costs) > 1
+    np.testing.assert_array_equal(plan, result.candidates[best])
+    np.testing.assert_allclose(result.candidate_costs, sum(result.cost_terms.values()))
+    assert all(v.shape == (n,) for v in result.cost_terms.values())
+    assert result.cost_volume is None and result.attention is None and result.latency_s > 0
 
 
 def test_brakes_for_a_stopped_car_in_a_single_lane():
     info = _info(15.0, [(30.0, 0.0, 0.0, 0.0)])
-    plan = _agent().act(None, info)
+    plan = _agent().act(None, info).trajectory
     assert not _collides(plan, info)
     assert plan[-1, 0] < 30.0 - EGO_L  # stopped behind it
     assert np.abs(plan[:, 1]).max() < 1.0
-    assert _collides(ConstantVelocityAgent().act(None, info), info)  # the baseline would hit it
+    # the baseline would hit it
+    assert _collides(ConstantVelocityAgent().act(None, info).trajectory, info)
 
 
 def test_swerves_into_a_free_lane():
     info = _info(15.0, [(30.0, 0.0, 0.0, 0.0)], lanes=((-2.0, 2.0), (-6.0, -2.0)),
                  solid=(2.0, -6.0))
-    plan = _agent().act(None, info)
+    plan = _agent().act(None, info).trajectory
     assert not _collides(plan, info)
     assert plan[-1, 0] > 30.0  # passes it ...
     assert -5.0 < plan[-1, 1] < -2.5  # ... in the right lane
@@ -50,7 +59,7 @@ def test_swerves_into_a_free_lane():
 def test_follows_a_moving_car_using_known_or_extrapolated_futures():
     for future in ("gt", "unknown"):  # unknown futures: along its lane at the scene speed
         info = _info(15.0, [(20.0, 0.0, 0.0, 15.0)], future=future)
-        plan = _agent().act(None, info)
+        plan = _agent().act(None, info).trajectory
         assert not _collides(plan, info)
         assert plan[-1, 0] > 35.0, future  # no emergency stop behind a car moving at our speed
 
@@ -64,10 +73,11 @@ def test_never_drives_against_its_lane():
                                     solid_lines=info["map"].solid_lines, dashed_lines=(),
                                     lane_polygons=info["map"].lane_polygons)
     agent = _agent()
-    plan = agent.act(None, info)
+    result = agent.act(None, info)
+    plan = result.trajectory
     assert not _collides(plan, info)
     assert np.abs(plan[:, 1]).max() < 1.0 and plan[-1, 0] < 30.0 - EGO_L
-    assert (agent.last_terms["wrong_way"] > 0).any()  # the swerves were there, and refused
+    assert (result.cost_terms["wrong_way"] > 0).any()  # the swerves were there, and refused
 
 
 def test_collision_geometry_is_heading_aware_and_checked_between_waypoints():
@@ -76,9 +86,9 @@ def test_collision_geometry_is_heading_aware_and_checked_between_waypoints():
     info = _info(20.0, [(5.0 + 20.0 * 0.25, 3.4, np.deg2rad(120.0), 0.0)], lanes=((-2.0, 6.0),),
                  solid=(-2.0, 6.0))
     agent = _agent()
-    agent.act(None, dict(info, target_speed_mps=20.0))
+    result = agent.act(None, dict(info, target_speed_mps=20.0))
     straight = 0  # anchor 0: straight on at 20 m/s; its box at t = 0.25 s sits on the car
-    assert agent.last_terms["collision"][straight] > 0
+    assert result.cost_terms["collision"][straight] > 0
     # ... and between waypoints: the car is there only at t = 0.25 s (it moves away fast)
     boxes, _ = actor_boxes_at(info, DENSE_TIMES_S)
     assert boxes.shape == (1, len(DENSE_TIMES_S), 5)
@@ -90,10 +100,11 @@ def test_hit_while_stopped_is_not_its_fault():
     info = _info(3.0, [(8.0, 12.0, -np.pi / 2, 8.0)], lanes=((-2.0, 2.0), (-30.0, 30.0)),
                  solid=())
     agent = _agent()
-    plan = agent.act(None, info)
+    result = agent.act(None, info)
+    plan = result.trajectory
     assert not _collides(plan, info)
     assert plan[-1, 0] + 0.5 * EGO_L < 8.0 - 1.0  # stops short of the crossing car
-    assert agent.last_terms["collision"][int(np.argmin(agent.last_costs))] == 0
+    assert result.cost_terms["collision"][int(np.argmin(result.candidate_costs))] == 0
 
 
 def test_creeping_into_a_crossing_car_is_its_fault():
@@ -103,15 +114,16 @@ def test_creeping_into_a_crossing_car_is_its_fault():
     info = _info(0.4, [(4.0, 3.0, -np.pi / 2, 3.0)], lanes=((-2.0, 2.0), (-30.0, 30.0)),
                  solid=())
     agent = _agent()
-    plan = agent.act(None, info)
+    result = agent.act(None, info)
+    plan = result.trajectory
     assert not _collides(plan, info)
-    assert agent.last_terms["collision"][int(np.argmin(agent.last_costs))] == 0
+    assert result.cost_terms["collision"][int(np.argmin(result.candidate_costs))] == 0
     # every plan that creeps on at under 0.5 m/s (3 s end point 1.0 - 1.45 m: at 0.33 - 0.48
     # m/s on average) and straight on meets the car's flank, and is charged with it
-    end = agent.last_candidates[:, -1]
+    end = result.candidates[:, -1]
     creep = (end[:, 0] > 1.0) & (end[:, 0] < 1.45) & (np.abs(end[:, 1]) < 0.2)
     assert creep.sum() >= 3
-    assert (agent.last_terms["collision"][creep] > 0).all()
+    assert (result.cost_terms["collision"][creep] > 0).all()
 
 
 def test_actor_futures_interpolate_known_boxes_and_extrapolate_unknown_ones():
@@ -230,13 +242,14 @@ def test_a_car_braking_hard_may_go_on_braking_until_it_stops():
                target_speed_mps=15.0)
     fresh = _agent()
     assert fresh.braking_actors(now) == {}  # nothing to compare with: constant speed only
-    assert fresh.act(None, now)[-1, 0] > 35.0  # keeps its speed behind a car at its speed
+    # keeps its speed behind a car at its speed
+    assert fresh.act(None, now).trajectory[-1, 0] > 35.0
     agent = _agent()
     agent.act(None, before)
     assert agent.braking_actors(dict(now)) == pytest.approx({1: 10.0})
     agent.reset(before)
     agent.act(None, before)
-    plan = agent.act(None, now)
+    plan = agent.act(None, now).trajectory
     # braking on at 10 m/s^2 it stops 11.25 m on, at x = 33.25: the ego stops behind that
     assert plan[-1, 0] < 33.25 - EGO_L
     boxes, owner = actor_boxes_at(now, PLAN_TIMES_S, decel_mps2={1: 10.0})
@@ -248,21 +261,17 @@ def test_a_car_braking_hard_may_go_on_braking_until_it_stops():
 
 
 def test_wrong_way_check_script_counts_what_the_events_flag(monkeypatch, tmp_path):
-    """benchmarks/oracle_wrong_way_check.py: with the events' rule forced to flag every pose,
+    """pad_sim.diagnostics.oracle_wrong_way: with the events' rule forced to flag every pose,
     every plan the oracle accepted counts; with the real rule, none on a short free episode;
     and its command line in a subprocess."""
-    import importlib.util
     import json
     import subprocess
     import sys
 
     from pad_sim.config import REPO_ROOT
+    from pad_sim.diagnostics import oracle_wrong_way as mod
     from pad_sim.envs.events import EventChecker
 
-    path = REPO_ROOT / "benchmarks" / "oracle_wrong_way_check.py"
-    spec = importlib.util.spec_from_file_location("oracle_wrong_way_check", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
     real = mod.check_episode("highway", 0, "reactive", None, {"duration_s": 1.5,
                                                               "vehicles_count": 5})
     assert real["plans"] >= 3 and real["accepted_but_flagged"] == 0
@@ -271,7 +280,8 @@ def test_wrong_way_check_script_counts_what_the_events_flag(monkeypatch, tmp_pat
                                                                 "vehicles_count": 5})
     assert forced["accepted_but_flagged"] == forced["plans"] - forced["chosen_wrong_way"] > 0
     assert forced["first_accepted_but_flagged"] == 0
-    p = subprocess.run([sys.executable, str(path), "--family", "highway", "--seeds", "0:1",
+    p = subprocess.run([sys.executable, "-m", mod.__name__, "--family", "highway", "--seeds",
+                        "0:1",
                         "--set", "duration_s=1.5", "--set", "vehicles_count=5",
                         "--out", str(tmp_path / "ww.jsonl")],
                        capture_output=True, text=True, timeout=300, cwd=REPO_ROOT)
@@ -292,8 +302,9 @@ def test_when_every_candidate_starts_wrong_way_it_leaves_the_oncoming_lane():
     info["map"] = type(m)(centerlines=(against, m.centerlines[1]), solid_lines=m.solid_lines,
                           dashed_lines=(), lane_polygons=m.lane_polygons)
     agent = _agent()
-    plan = agent.act(None, info)
-    wrong = agent.last_terms["wrong_way"]
+    result = agent.act(None, info)
+    plan = result.trajectory
+    wrong = result.cost_terms["wrong_way"]
     assert (wrong > 0).all()  # no candidate avoids it
     assert wrong.max() > wrong.min()  # but they are ranked by how long they stay
     assert plan[-1, 1] > 2.0  # in the left lane, which runs its way, by 3 s

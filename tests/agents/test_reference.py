@@ -68,17 +68,19 @@ SMALL = SamplerConfig(num_samples=600)
 
 def test_constant_velocity_is_x_equals_vt():
     agent = ConstantVelocityAgent()
-    plan = agent.act(None, {"ego_speed_mps": 12.5})
+    result = agent.act(None, {"ego_speed_mps": 12.5})
+    plan = result.trajectory
     np.testing.assert_allclose(plan[:, 0], 12.5 * PLAN_TIMES_S)
     np.testing.assert_allclose(plan[:, 1:], 0.0)
-    np.testing.assert_allclose(agent.act(None, {"ego_speed_mps": -1.0}), 0.0)
+    assert result.candidates is None and result.cost_volume is None and dict(result.stats) == {}
+    np.testing.assert_allclose(agent.act(None, {"ego_speed_mps": -1.0}).trajectory, 0.0)
     assert not agent.privileged
 
 
 def test_expert_returns_plan_and_explains_missing_privilege():
     plan = np.cumsum(np.ones((PLAN_STEPS, 3)), 0)
     agent = ExpertAgent()
-    np.testing.assert_array_equal(agent.act(None, {"expert_plan": plan}), plan)
+    np.testing.assert_array_equal(agent.act(None, {"expert_plan": plan}).trajectory, plan)
     assert agent.privileged
     with pytest.raises(ValueError, match="privileged=True"):
         agent.act(None, {"ego_speed_mps": 3.0})
@@ -90,3 +92,7 @@ def test_registry_builds_reference_agents():
     agent = make_agent("privileged-cost", sampler=SMALL)
     assert isinstance(agent, PrivilegedCostAgent) and agent.privileged
     assert make_agent("privileged-cost").sampler.cfg == SamplerConfig()  # the shared sampler
+    for name in ("expert", "constant-velocity", "privileged-cost"):
+        assert make_agent(name).name == name
+        with pytest.raises(ValueError, match=f"agent '{name}' has no weights, so no version 2"):
+            make_agent(f"{name}@v2")
