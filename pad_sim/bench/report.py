@@ -530,6 +530,34 @@ def gallery_lines(entries: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def planner_lines(records: Iterable[dict[str, Any]]) -> list[str]:
+    """The ``## Planners`` section: every learned planner's spec as the records carry it (its
+    TOML: network, weights version, every cost-term field), once per agent name."""
+    specs: dict[str, dict[str, Any]] = {}
+    for r in records:
+        if r.get("planner") and r["agent"] not in specs:
+            specs[r["agent"]] = r["planner"]
+    if not specs:
+        return []
+    lines = ["## Planners", "", "The planner spec of each learned agent (`--agent SPEC.toml` runs "
+             "it again):", ""]
+    for name, spec in sorted(specs.items()):
+        lines += [f"### `{name}`", "", "```toml", spec_toml(spec).rstrip(), "```", ""]
+    return lines
+
+
+def spec_toml(spec: dict[str, Any]) -> str:
+    """A record's ``planner`` dict as the TOML of a spec file (tables last)."""
+    def value(v: Any) -> str:
+        return json.dumps(v) if isinstance(v, str) else str(v).lower() if isinstance(v, bool) \
+            else repr(v)
+
+    top = [f"{k} = {value(v)}" for k, v in spec.items() if not isinstance(v, dict)]
+    tables = [f"\n[{k}]\n" + "\n".join(f"{kk} = {value(vv)}" for kk, vv in v.items())
+              for k, v in spec.items() if isinstance(v, dict)]
+    return "\n".join(top) + "\n" + "\n".join(tables) + "\n"
+
+
 def write_report(records: list[dict], rows: list[dict], out: Path, *,
                  command: str = "", suite_name: str = "") -> Path:
     """summary.json, report.md and the PNG plots in ``out``."""
@@ -549,6 +577,7 @@ def write_report(records: list[dict], rows: list[dict], out: Path, *,
     if command:
         lines += ["Command:", "", f"    {command}", ""]
     lines += provenance.report_lines(records)
+    lines += planner_lines(records)
     lines += [
         "Rates are means over episodes (open loop: over planning frames of the expert logs, "
         "frame-weighted) with bootstrap 95% confidence intervals over episodes in brackets "

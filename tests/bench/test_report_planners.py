@@ -1,0 +1,34 @@
+"""The report carries each learned planner's full spec, as a TOML file that runs it again."""
+
+from __future__ import annotations
+
+import re
+
+from pad_sim.agents import load_planner_spec, named_planner_spec
+from pad_sim.agents.forecast_cost import ForecastCost
+from pad_sim.agents.spec import PlannerSpec
+from pad_sim.bench.report import planner_lines
+
+
+def _record(agent, planner):
+    return {"agent": agent, "planner": planner, "mode": "open"}
+
+
+def test_the_planners_section_holds_each_spec_once_and_reloads_exactly(tmp_path):
+    own = PlannerSpec(name="mine", network="dense", version=4,
+                      forecast=ForecastCost(weight=3.5, growth_mps=0.25))
+    driving = named_planner_spec("sa-nmp-driving")
+    records = [_record("sa-nmp-driving", driving.to_dict()), _record("mine", own.to_dict()),
+               _record("mine", own.to_dict()), _record("expert", None)]
+    text = "\n".join(planner_lines(records))
+    assert text.count("### `mine`") == 1 and "### `expert`" not in text
+    blocks = dict(re.findall(r"### `([^`]+)`\n\n```toml\n(.*?)```", text, re.S))
+    assert set(blocks) == {"mine", "sa-nmp-driving"}
+    for name, want in (("mine", own), ("sa-nmp-driving", driving)):
+        path = tmp_path / f"{name}.toml"
+        path.write_text(blocks[name])
+        assert load_planner_spec(path) == want  # every field, the version included
+
+
+def test_no_section_without_learned_planners():
+    assert planner_lines([_record("expert", None), _record("constant-velocity", None)]) == []
