@@ -26,7 +26,7 @@ import numpy as np
 import pad_sim  # noqa: F401  (registers PAD-v0)
 from pad_sim.agents.oracle import PrivilegedCostAgent
 from pad_sim.conventions import STATE_DIM, State
-from pad_sim.envs.record import parse_set
+from pad_sim.envs.recorder import parse_set
 from pad_sim.geometry import ego_to_world
 from pad_sim.sampler import ego_motion
 

@@ -1,9 +1,7 @@
-"""pad_sim.diagnostics.forecast_sweep: the variants are planner spec files in the run's folder,
-and one smoke episode of the benchmark runs them beside the agent."""
+"""pad_sim.diagnostics.forecast_sweep: the variants are planner spec files in the run's folder."""
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 
@@ -25,21 +23,14 @@ def test_variant_specs_name_and_hold_every_term(tmp_path):
     assert [load_planner_spec(p) for p in paths] == specs  # the files read back as written
 
 
-def test_sweep_runs_the_spec_files_beside_the_agent(tmp_path):
-    out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "pad_sim.diagnostics.forecast_sweep", "--weights", "4",
-           "--growths", "0,1", "--agents", "dense", "--", "--suite", "smoke", "--mode",
-           "closed-reactive", "--episodes", "1", "--no-progress"]
-    p = subprocess.run([*cmd, "--out", str(out)], capture_output=True, text=True, timeout=600)
-    assert p.returncode == 0, p.stderr[-3000:]
-    assert sorted(f.name for f in (out / "planners").iterdir()) == [
-        "dense-forecast4.toml", "dense-forecast4g1.toml"]
-    recs = {json.loads(x)["agent"]: json.loads(x)
-            for x in (out / "records.jsonl").read_text().splitlines()}
-    assert set(recs) == {"dense", "dense-forecast4", "dense-forecast4g1"}
-    assert recs["dense-forecast4g1"]["planner"]["forecast"]["growth_mps"] == 1.0
-    assert recs["dense-forecast4"]["planner"]["forecast"]["weight"] == 4.0
-    sha = recs["dense"]["provenance"]["weights_sha256"]
-    assert sha and recs["dense-forecast4"]["provenance"]["weights_sha256"] == sha
-    bad = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    assert bad.returncode == 2 and "--out" in bad.stderr
+def test_sweep_needs_the_benchmark_out_folder():
+    """The spec files go into the run's folder, so a sweep without one stops before running
+    (the run itself: tests/agents/test_forecast_cost.py::test_sweep_script_runs_the_variants_
+    beside_the_agent)."""
+    p = subprocess.run([sys.executable, "-m", "pad_sim.diagnostics.forecast_sweep", "--weights",
+                        "4", "--agents", "dense", "--", "--suite", "smoke"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2 and "give the benchmark an --out" in p.stderr
+    bad = subprocess.run([sys.executable, "-m", "pad_sim.diagnostics.forecast_sweep", "--weights",
+                          "4,x"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "comma-separated numbers" in bad.stderr
