@@ -24,16 +24,34 @@ def cli(*args: str, **kw) -> subprocess.Popen:
 
 def test_cli_smoke(tmp_path):
     out = tmp_path / "run"
-    p = cli("--agent", "constant-velocity", "--suite", "smoke", "--episodes", "1",
-            "--out", str(out), "--no-progress")
+    spec = tmp_path / "dense-map.toml"
+    spec.write_text('name = "dense-map"\nnetwork = "dense"\n[map]\nweight = 2.0\n')
+    p = cli("--agent", "constant-velocity", "--agent", str(spec), "--suite", "smoke",
+            "--episodes", "1", "--out", str(out), "--no-progress")
     stdout, stderr = p.communicate(timeout=300)
     assert p.returncode == 0, stderr
-    assert "constant-velocity" in stdout and "collision_rate" in stdout
+    assert "constant-velocity" in stdout and "dense-map" in stdout and "collision_rate" in stdout
     rows = json.loads((out / "summary.json").read_text())
     modes = {r["mode"] for r in rows if r["scenario"] == "all"}
     assert modes == {"open", "closed-nonreactive", "closed-reactive"}
+    assert {r["agent"] for r in rows} == {"constant-velocity", "dense-map"}
     records = read_records(out / "records.jsonl")
-    assert len(records) == 3 and all(r["status"] in ("ok", "excluded") for r in records), records
+    assert len(records) == 6 and all(r["status"] in ("ok", "excluded") for r in records), records
+    # records key on the spec's name and carry the spec; the agent without weights carries None
+    want = {"constant-velocity": None, "dense-map": {
+        "name": "dense-map", "network": "dense", "description": "",
+        "forecast": {"weight": 0.0, "score_threshold": 0.3, "margin_m": 2.5, "growth_mps": 0.0,
+                     "occupancy_weight": 0.0},
+        "map": {"weight": 2.0, "margin_m": 0.5, "threshold": 0.5}}}
+    assert all(r["planner"] == want[r["agent"]] for r in records)
+    assert {r["stats"].get("map_cost_weight") for r in records if r["agent"] == "dense-map"
+            and r["status"] == "ok"} == {2.0}
+    run = json.loads((out / "run.json").read_text())
+    weights = run["provenance"]["agents"]
+    assert weights["constant-velocity"] == {"weights_sha256": None, "weights_version": None}
+    assert weights["dense-map"]["weights_version"] == 7
+    assert {r["provenance"]["weights_sha256"] for r in records if r["agent"] == "dense-map"} == {
+        weights["dense-map"]["weights_sha256"]}
     assert (out / "report.md").exists() and (out / "rates.png").exists()
     assert (out / "logs" / "highway-0.npz").exists()
 

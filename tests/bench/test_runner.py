@@ -8,7 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from pad_sim.agents.base import AGENT_FACTORIES, Agent, register_agent
+from pad_sim.agents import Agent, Plan
+from pad_sim.agents.registry import AGENTS, register_agent
 from pad_sim.bench.records import FAILED_FILE, dumps, read_records, without_timing
 from pad_sim.bench.runner import run_benchmark
 from pad_sim.bench.suite import parse_suite
@@ -29,7 +30,7 @@ class SidestepAgent(Agent):
         p = np.zeros((len(PLAN_TIMES_S), 3))
         p[:, 0] = info["ego_speed_mps"] * PLAN_TIMES_S
         p[:, 1] = PLAN_TIMES_S
-        return p
+        return Plan(trajectory=p, stats={"sidestep_m_per_s": 1.0})
 
 
 @pytest.fixture
@@ -45,7 +46,7 @@ def out(tmp_path):
     (tmp_path / "nr").mkdir()
     (tmp_path / "nr" / "logs").symlink_to(logs)
     yield tmp_path
-    AGENT_FACTORIES.pop("test-sidestep", None)
+    AGENTS.pop("test-sidestep", None)
 
 
 def test_open_loop_on_cached_logs_and_exclusion(out):
@@ -63,6 +64,9 @@ def test_open_loop_on_cached_logs_and_exclusion(out):
     assert ok["metrics"]["l2_3s"] == pytest.approx(3.0)
     assert ok["metrics"]["collision"] == 0.0 and ok["metrics"]["lane_violation"] == 0.0
     assert ok["timing"]["plans"] == 7 and ok["config"]["env"] == {"duration_s": 6.0}
+    # the plan's stats, averaged over the episode; no planner spec for a non-learned agent
+    assert ok["stats"] == {"sidestep_m_per_s": 1.0} and ok["planner"] is None
+    assert ok["agent"] == "test-sidestep"
     for mode in ("open", "closed-nonreactive"):
         ex = by[f"test-sidestep|{mode}|highway|1"]
         assert ex["status"] == "excluded" and "expert collided" in ex["error"]
@@ -106,3 +110,35 @@ def test_retry_failed_reruns_only_the_failed_and_keeps_their_old_lines(out):
     assert again[other] == first[other]  # not rerun: the very same line
     aside = read_records(out / FAILED_FILE)
     assert [(r["key"], r["error"]) for r in aside] == [(key, "boom")]
+
+
+def test_records_key_on_the_spec_name_and_carry_the_spec(out):
+    from pad_sim.agents import PlannerSpec, agent_weights, named_planner_spec
+    from pad_sim.bench.runner import _agent_of, plan_jobs
+
+    own = PlannerSpec(name="dense-own", network="dense", description="dense's own cost")
+    driving = named_planner_spec("sa-nmp-driving")
+    jobs = plan_jobs(["sa-nmp-driving", own, "test-sidestep"], ["open"], SUITE)
+    assert [(j.agent, j.planner, j.seed) for j in jobs] == [
+        ("sa-nmp-driving", driving.to_dict(), 0), ("sa-nmp-driving", driving.to_dict(), 1),
+        ("dense-own", own.to_dict(), 0), ("dense-own", own.to_dict(), 1),
+        ("test-sidestep", None, 0), ("test-sidestep", None, 1)]
+    # a worker rebuilds the very spec from the job's dict
+    assert _agent_of(jobs[0]) == driving and _agent_of(jobs[2]) == own
+    assert _agent_of(jobs[4]) == "test-sidestep"
+    records = run_benchmark(agents=["sa-nmp-driving", own], modes=["open"],
+                            suite=SUITE.with_overrides(episodes=1), out=out, progress=False,
+                            log=lambda s: None)
+    by = {r["agent"]: r for r in records}
+    assert set(by) == {"sa-nmp-driving", "dense-own"}
+    for name, spec, net in (("sa-nmp-driving", driving, "sa-nmp"), ("dense-own", own, "dense")):
+        r = by[name]
+        assert r["status"] == "ok", r["error"]
+        assert r["key"] == f"{name}|open|highway|0" and r["planner"] == spec.to_dict()
+        assert r["metrics"]["frames"] == 7
+        assert r["provenance"]["weights_sha256"] == agent_weights(net)["weights_sha256"]
+    assert by["sa-nmp-driving"]["stats"]["forecast_cost_weight"] == 10.0
+    assert by["sa-nmp-driving"]["stats"]["map_cost_weight"] == 10.0
+    assert by["sa-nmp-driving"]["stats"]["sparsity"] > 0.5  # the learned mask is sparse
+    assert by["dense-own"]["stats"]["forecast_cost_weight"] == 0.0
+    assert by["dense-own"]["stats"]["sparsity"] == 0.0
