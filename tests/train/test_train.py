@@ -219,7 +219,7 @@ def test_torchrun_two_processes_produce_a_checkpoint(tiny_logs, tmp_path):
 
 
 def test_export_writes_weights_and_a_verifiable_card(tiny_logs, tmp_path):
-    from pad_sim.agents.learned import sha256_of
+    from pad_sim.agents.cards import sha256_of
     from pad_sim.train.export import ExportArgs, evaluate_checkpoint, export
 
     run = tmp_path / "run"
@@ -239,55 +239,60 @@ def test_export_writes_weights_and_a_verifiable_card(tiny_logs, tmp_path):
     assert two["val_frames"] == 2
     with pytest.raises(ValueError, match="evaluate_frames must be >= 0"):
         ExportArgs(checkpoint="x", name="road-mask", evaluate_frames=-1)
-    weights, card_path = export(metrics=metrics, args=ExportArgs(
-        checkpoint=str(run / "last.pt"), name="road-mask", out_dir=str(tmp_path / "agents"),
-        data_command="python -m pad_sim.envs.record ...", train_command="python -m pad_sim.train",
-        data_seeds="highway 0:5"))
+    agents = tmp_path / "agents"
+    common = dict(checkpoint=str(run / "last.pt"), name="road-mask", out_dir=str(agents),
+                  data_command="python -m pad_sim.envs.record ...",
+                  train_command="python -m pad_sim.train")
+    weights, card_path = export(metrics=metrics, args=ExportArgs(**common,
+                                                                 data_seeds="highway 0:5"))
+    # the next version after the archived ones (1-4, 6) when out_dir has no card yet
+    assert (weights, card_path) == (agents / "road-mask" / "v7.pt", agents / "road-mask.toml")
     card = tomllib.loads(card_path.read_text())
-    assert card["sha256"] == sha256_of(weights) and card["weights"] == "road-mask/v1.pt"
+    assert card["sha256"] == sha256_of(weights) and card["weights"] == "road-mask/v7.pt"
     prov = card["provenance"]  # the exporting commit and the package versions
-    assert card["version"] == 1 and len(prov["commit"]) == 40 and prov["versions"]["torch"]
-    # a second export is version 2; version 1 stays as it was, the current card moves on
-    v1 = (weights.read_bytes(), (weights.parent / "v1.toml").read_text())
-    weights2, _ = export(args=ExportArgs(
-        checkpoint=str(run / "last.pt"), name="road-mask", out_dir=str(tmp_path / "agents"),
-        data_command="python -m pad_sim.envs.record ...", train_command="python -m pad_sim.train",
-        forecast_cost_weight=10.0))
-    assert weights2.name == "v2.pt" and tomllib.loads(card_path.read_text())["version"] == 2
-    assert "forecast_cost" not in card  # v1: the paper's planner; v2 adds its forecasts
-    assert (weights.read_bytes(), (weights.parent / "v1.toml").read_text()) == v1
-    weights = weights2  # the current card's
+    assert card["version"] == 7 and len(prov["commit"]) == 40 and prov["versions"]["torch"]
     assert card["model"]["mask"] == "road" and card["training"]["train_steps"] == 1
     assert card["metrics"]["val_sparsity"] == pytest.approx(metrics["val_sparsity"])
     assert card["training"]["data_command"].startswith("python -m pad_sim.envs.record")
-    # the agents' loader accepts the card and verifies the sha256
+    assert card["training"]["data_seeds"] == "highway 0:5"
+    # no planner terms in a card (they are planner specs'), and no per-version card
+    assert not {"forecast_cost", "map_cost"} & set(card)
+    assert [p.name for p in (agents / "road-mask").iterdir()] == ["v7.pt"]
+    # a second export is version 8: v7's weights stay as they were, the card moves on
+    v7 = weights.read_bytes()
+    weights8, card8 = export(args=ExportArgs(**common))
+    assert weights8 == agents / "road-mask" / "v8.pt" and card8 == card_path
+    assert tomllib.loads(card_path.read_text())["version"] == 8 and weights.read_bytes() == v7
+    from pad_sim.agents.cards import CardError, current_version, load_card
+    from pad_sim.agents.learned import load_weights, make_learned
+
+    assert current_version("road-mask", agents) == 8
+    assert load_card(card_path).weights == "road-mask/v8.pt"
+    # --version K: that version; a version's weights are never rewritten
+    other = tmp_path / "other"
+    w3, c3 = export(args=ExportArgs(**{**common, "out_dir": str(other)}, version=3))
+    assert w3 == other / "road-mask" / "v3.pt" and load_card(c3).version == 3
+    with pytest.raises(FileExistsError, match=r"v8\.pt already exists: versions are not "
+                                              r"rewritten; pass --version K"):
+        export(args=ExportArgs(**common, version=8))
+    with pytest.raises(ValueError, match="version must be >= 0"):
+        ExportArgs(checkpoint="x.pt", name="road-mask", version=-1)
+    assert parse(ExportArgs, ["--checkpoint", "x.pt", "--name", "dense", "--version",
+                              "4"]).version == 4
+    for gone in ("planner", "forecast_cost_weight"):
+        with pytest.raises(TypeError, match=gone):
+            ExportArgs(checkpoint="x.pt", name="road-mask", **{gone: 1.0})
+    # the agents' loader accepts the card and verifies the sha256; terms come from a spec
     from pad_sim.agents.forecast_cost import ForecastCost
-    from pad_sim.agents.learned import CardError, load_card, load_weights
+    from pad_sim.agents.spec import PlannerSpec
 
-    assert load_card(card_path).forecast_cost == ForecastCost(weight=10.0)
-    with pytest.raises(ValueError, match="weight"):
-        ExportArgs(checkpoint="x.pt", name="road-mask", forecast_cost_weight=-1.0)
-    # --planner: the card plans with the variant an agent name spells (v3 of the same weights)
-    from pad_sim.agents.map_cost import MapCost
-
-    export(args=ExportArgs(
-        checkpoint=str(run / "last.pt"), name="road-mask", out_dir=str(tmp_path / "agents"),
-        data_command="python -m pad_sim.envs.record ...", train_command="python -m pad_sim.train",
-        planner="+forecast10g0.75+map10m0.5"))
-    v3 = load_card(tmp_path / "agents" / "road-mask" / "v3.toml")
-    assert v3.forecast_cost == ForecastCost(weight=10.0, growth_mps=0.75)
-    assert v3.map_cost == MapCost(weight=10.0, margin_m=0.5)
-    assert load_card(tmp_path / "agents" / "road-mask" / "v2.toml").map_cost == MapCost()
-    for bad, says in (({"planner": "+fly"}, "not a planner variant of 'road-mask'"),
-                      ({"planner": "+map", "forecast_cost_weight": 3.0}, "not both")):
-        with pytest.raises(ValueError, match=says):
-            ExportArgs(checkpoint="x.pt", name="road-mask", **bad)
-    assert parse(ExportArgs, ["--checkpoint", "x.pt", "--name", "dense", "--planner",
-                              "+forecast"]).planner == "+forecast"
-    card_path = tmp_path / "agents" / "road-mask" / "v2.toml"  # its weights are v2's
+    spec = PlannerSpec(name="road-mask-fc", network="road-mask", forecast=ForecastCost(weight=3.0))
+    agent = make_learned(name="road-mask", spec=spec, card=card_path)
+    assert agent.name == "road-mask-fc" and agent.forecast_cost.weight == 3.0
+    assert make_learned(name="road-mask", card=card_path).forecast_cost == ForecastCost()
     model = load_weights(load_card(card_path), card_path)
     assert model.config.mask == "road"
-    weights.write_bytes(weights.read_bytes()[:-10])
+    weights8.write_bytes(weights8.read_bytes()[:-10])
     with pytest.raises(CardError, match="sha256"):
         load_weights(load_card(card_path), card_path)
 
@@ -339,6 +344,40 @@ def test_init_from_a_shipped_card_starts_from_its_verified_weights(tiny_logs, tm
     weights.write_bytes(weights.read_bytes()[:-10])  # a damaged shipped file is refused by name
     with pytest.raises(CheckpointError, match="sha256"):
         load_init(card)
+
+
+def test_init_names_a_weights_version(tmp_path, monkeypatch):
+    """--init NAME@vK: the card of that version (the shipped one, or an archived one from git
+    history), its weights verified; a version that does not exist, or history out of reach, is
+    refused by name."""
+    from pad_sim.agents import cards
+    from pad_sim.agents.learned import load_weights
+    from pad_sim.train.checkpoint import CheckpointError, is_card_init, load_init
+
+    assert is_card_init("agents/dense.toml") and is_card_init("dense@v4")
+    assert not is_card_init("runs/dense/last.pt") and not is_card_init(None)
+    monkeypatch.setenv("PAD_CACHE", str(tmp_path / "cache"))
+    shipped = cards.load_card(cards.card_path("dense"))
+    init = load_init("dense@v7")
+    assert init["agent"] == "dense" and init["card"] == shipped
+    assert init["step"] == shipped.training.train_steps > 0
+    want = load_weights(shipped, cards.card_path("dense")).state_dict()
+    assert init["model"].keys() == want.keys()
+    assert all(torch.equal(init["model"][k], v) for k, v in want.items())
+    with pytest.raises(CheckpointError, match=r"--init dense@v5: agent 'dense' has no version 5 "
+                                              r"\(v5 was not kept"):
+        load_init("dense@v5")
+    if cards.archive_reachable():
+        old = load_init("dense@v4")
+        assert old["card"].version == 4 and old["card"].sha256 != shipped.sha256
+        # v4 had no occupancy header (v6 added it): v7's keys less the header's
+        assert set(old["model"]) == {k for k in want if not k.startswith("occupancy.")}
+    monkeypatch.setenv("PAD_CACHE", str(tmp_path / "empty"))
+    monkeypatch.setattr(cards, "archive_reachable", lambda *a, **k: False)
+    with pytest.raises(CheckpointError, match=rf"--init dense@v3: version 3 of 'dense' is not "
+                                              rf"shipped; it lives in git history at commit "
+                                              rf"{cards.ARCHIVE_COMMIT}"):
+        load_init("dense@v3")
 
 
 def test_a_vehicle_mask_fine_tune_from_its_card_keeps_the_cards_segmentation_net(tiny_logs,
