@@ -1,5 +1,6 @@
 """The non-editable package: a wheel built from the checkout carries the scenario presets, the
-suites and every agent card and weights version, and finds them with no checkout around."""
+suites, the shipped agent cards and weights and the named planner specs, and finds them with no
+checkout around (where an archived weights version says which commit to check out)."""
 
 from __future__ import annotations
 
@@ -47,14 +48,16 @@ def test_wheel_holds_presets_suites_cards_and_weights(wheel):
         *(REPO_ROOT / "envs").glob("*.toml"), *(REPO_ROOT / "benchmarks").glob("*.toml"),
         *(REPO_ROOT / "agents").glob("*.toml"), *(REPO_ROOT / "agents").glob("*/v*.*")]}
     assert {data + "envs/highway.toml", data + "benchmarks/smoke.toml",
-            data + "agents/sa-nmp.toml", data + "agents/sa-nmp/v1.pt"} <= want
+            data + "agents/sa-nmp.toml", data + "agents/sa-nmp/v7.pt"} <= want
     assert want <= names, sorted(want - names)
+    # one weights version ships: the older ones live in git history
+    assert not any(n.startswith(data + "agents/") and n.endswith(("v1.pt", "v4.pt", "v6.pt"))
+                   for n in names)
+    specs = {f"pad_sim/planners/{n}-driving.toml" for n in
+             ("dense", "nmp", "road-mask", "vehicle-mask", "sa-nmp", "proximity-mask")}
+    assert {n for n in names if n.startswith("pad_sim/planners/")} == specs  # package data
     assert "pad_sim/train/recipes.toml" in names  # the training chain, as data
-    assert "pad_sim/train/recipes_v5.toml" in names  # the measured v5 chain, not shipped
-    assert "pad_sim/train/recipes_v4.toml" in names  # the chain of the v4 weights
-    assert "pad_sim/train/recipes_v6.toml" in names  # the chain of the v6 weights
-    assert "pad_sim/train/recipes_v3.toml" in names  # the chain of the v3 weights
-    assert "pad_sim/train/recipes_v2.toml" in names  # the chain of the v2 weights
+    assert not any(n.startswith("pad_sim/train/recipes_v") for n in names)  # frozen in history
     assert not any("results/" in n or n.endswith("_speed.py") for n in names)
 
 
@@ -62,17 +65,37 @@ def test_installed_package_finds_its_data_without_a_checkout(wheel, tmp_path):
     site = tmp_path / "site"
     zipfile.ZipFile(wheel).extractall(site)
     code = (
+        "import numpy as np\n"
         "from pad_sim.config import data_dir\n"
-        "from pad_sim.agents import make_agent\n"
+        "from pad_sim.agents import make_agent, planner_spec_names\n"
+        "from pad_sim.agents.cards import ARCHIVE_COMMIT, CardError\n"
+        "from pad_sim.agents.spec import PLANNERS_DIR\n"
         "from pad_sim.bench.suite import load_suite\n"
         "from pad_sim.envs.config import make_config\n"
         "from pad_sim.provenance import run_provenance\n"
+        f"site = {str(site)!r}\n"
         "assert all('_data' in str(data_dir(n)) for n in ('envs', 'agents', 'benchmarks'))\n"
+        "assert str(PLANNERS_DIR).startswith(site), PLANNERS_DIR\n"
         "load_suite('smoke'); make_config('intersection')\n"
-        "assert make_agent('sa-nmp@v1').config.plan_ego is False\n"
+        "assert planner_spec_names() == ['dense-driving', 'nmp-driving', "
+        "'proximity-mask-driving', 'road-mask-driving', 'sa-nmp-driving', "
+        "'vehicle-mask-driving'], planner_spec_names()\n"
+        "agent = make_agent('sa-nmp-driving')\n"
+        "assert agent.name == 'sa-nmp-driving' and agent.forecast_cost.weight == 10.0\n"
+        "assert agent.map_cost.weight == 10.0 and agent.config.occupancy_head\n"
+        "c = agent.config\n"
+        "obs = np.random.default_rng(0).random((c.in_channels, *c.grid.shape), np.float32)\n"
+        "plan = agent.act(obs, {'ego_speed_mps': 8.0, 'ego_curvature_1pm': 0.0})\n"
+        "assert plan.trajectory.shape == (6, 3) and plan.off_road is not None\n"
+        "assert make_agent('sa-nmp@v7').name == 'sa-nmp@v7'\n"
+        "try:\n"
+        "    make_agent('sa-nmp@v4')\n"
+        "    raise SystemExit('v4 loaded without a checkout')\n"
+        "except CardError as e:\n"
+        "    assert f'git checkout {ARCHIVE_COMMIT[:12]}' in str(e), e\n"
         "assert run_provenance()['commit'] is None\n"
         "print('ok')\n")
-    env = {**os.environ, "PYTHONPATH": str(site)}
+    env = {**os.environ, "PYTHONPATH": str(site), "PAD_CACHE": str(tmp_path / "cache")}
     p = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True,
                        text=True, timeout=300)
     assert p.returncode == 0 and p.stdout.strip() == "ok", p.stderr[-2000:]
