@@ -208,9 +208,15 @@ def test_an_archived_version_loads_from_history_and_plans(tmp_path, monkeypatch)
 
 
 def test_without_history_an_archived_version_says_which_commit(tmp_path, monkeypatch):
+    from pad_sim.agents import factory
+
     monkeypatch.setenv("PAD_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(cards_module, "archive_reachable", lambda *a, **k: False)
+    factory._weights.cache_clear()  # agent_weights remembers each (network, version) it read
     with pytest.raises(CardError, match=rf"version 2 of 'dense' is not shipped; it lives in git "
                                         rf"history at commit {ARCHIVE_COMMIT}"):
         make_agent("dense@v2")
-    assert agent_weights("dense@v2") == {"weights_sha256": None, "weights_version": None}
+    try:
+        assert agent_weights("dense@v2") == {"weights_sha256": None, "weights_version": None}
+    finally:
+        factory._weights.cache_clear()  # no other test may see the out-of-reach answer
