@@ -13,14 +13,13 @@ imported on first use, so importing this module never imports torch.
 
 from __future__ import annotations
 
-import functools
 import importlib
 import re
 from pathlib import Path
 from typing import Any
 
 from pad_sim.agents.base import Agent
-from pad_sim.agents.cards import card_info
+from pad_sim.agents.cards import AGENTS_DIR, card_info
 from pad_sim.agents.registry import AGENTS, LEARNED_FACTORY, agent_names
 from pad_sim.agents.spec import (
     PlannerSpec,
@@ -57,12 +56,14 @@ def _is_spec_file(text: str) -> bool:
     return text.endswith(".toml")
 
 
-def resolve_planner(agent: str | PlannerSpec) -> tuple[str, PlannerSpec | None]:
+def resolve_planner(agent: str | Path | PlannerSpec) -> tuple[str, PlannerSpec | None]:
     """``(registered name, spec)`` that ``agent`` builds: the spec of a learned planner, None
     for a reference or privileged agent. Unknown names are :class:`UnknownAgentError`; a known
     name with an impossible option (a version of an agent without weights) a ``ValueError``."""
     if isinstance(agent, PlannerSpec):
         return agent.network, agent
+    if isinstance(agent, Path):
+        agent = str(agent)
     if not isinstance(agent, str):
         raise TypeError(f"an agent is a name, a spec file or a PlannerSpec, "
                         f"got {type(agent).__name__}")
@@ -84,14 +85,14 @@ def resolve_planner(agent: str | PlannerSpec) -> tuple[str, PlannerSpec | None]:
         f"{planner_spec_names()} (or a path to a spec .toml file, :mod:`pad_sim.agents.spec`)")
 
 
-def agent_label(agent: str | PlannerSpec) -> str:
+def agent_label(agent: str | Path | PlannerSpec) -> str:
     """The name records and reports key on: the agent's name, or its planner spec's
     (``NAME@vK`` for another weights version)."""
     name, spec = resolve_planner(agent)
     return name if spec is None else spec.name
 
 
-def make_agent(agent: str | PlannerSpec, /, **kwargs: Any) -> Agent:
+def make_agent(agent: str | Path | PlannerSpec, /, **kwargs: Any) -> Agent:
     """Build the agent ``agent`` names (module docstring); ``kwargs`` go to its factory (e.g.
     ``card=`` or ``model=`` for a learned agent)."""
     name, spec = resolve_planner(agent)
@@ -104,12 +105,20 @@ def make_agent(agent: str | PlannerSpec, /, **kwargs: Any) -> Agent:
 
 
 
-@functools.cache
-def _weights(network: str, version: int | None) -> tuple[tuple[str, Any], ...]:
-    info = card_info(network, version)
-    if info is None:
-        return tuple(NO_WEIGHTS.items())
-    return (("weights_sha256", info["sha256"]), ("weights_version", info["version"]))
+_WEIGHTS: dict[tuple[str, int | None, int], dict[str, Any]] = {}
+"""(network, version, the shipped card's mtime) -> its weights: a record reads its card once
+per process, and a re-exported card is read again."""
+
+
+def _weights(network: str, version: int | None) -> dict[str, Any]:
+    current = AGENTS_DIR / f"{network}.toml"
+    key = (network, version, current.stat().st_mtime_ns if current.is_file() else 0)
+    if key not in _WEIGHTS:
+        info = card_info(network, version)
+        if info is None:
+            return dict(NO_WEIGHTS)  # not remembered: the card may appear (an export, history)
+        _WEIGHTS[key] = {"weights_sha256": info["sha256"], "weights_version": info["version"]}
+    return dict(_WEIGHTS[key])
 
 
 def agent_weights(agent: str | PlannerSpec, card: str | Path | None = None) -> dict[str, Any]:
@@ -123,7 +132,7 @@ def agent_weights(agent: str | PlannerSpec, card: str | Path | None = None) -> d
     _, spec = resolve_planner(agent)
     if spec is None:
         return dict(NO_WEIGHTS)
-    return dict(_weights(spec.network, spec.version))
+    return _weights(spec.network, spec.version)
 
 
 def agent_provenance(agent: str | PlannerSpec, card: str | Path | None = None) -> dict[str, Any]:

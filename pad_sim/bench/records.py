@@ -17,7 +17,7 @@ Record schema (keys sorted when written)::
     status    "ok" | "failed" | "excluded"
     error     str | null          (failed: the exception / timeout / crash; excluded: why)
     metrics   {name: float | null} (open: per-log frame means + frames; closed: per episode)
-    stats     {backbone_gflops, sparsity, ...}  mean over the episode's plans (agent.stats())
+    stats     {backbone_gflops, sparsity, ...}  mean over the episode's plans (Plan.stats)
     config    {suite, env overrides, sim settings}: what is needed to rerun the episode
     timing    {planning_latency_ms, backbone_latency_ms, wall_s}: wall-clock, NOT reproducible
     provenance {commit, dirty, versions: {pad-sim, torch, highway-env, gymnasium, numpy},

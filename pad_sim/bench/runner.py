@@ -239,7 +239,7 @@ def _single_thread() -> None:
 
 
 class _AgentMeter:
-    """Collects the agent's per-plan latency and stats() over an episode."""
+    """Collects each plan's latency and stats (:class:`~pad_sim.agents.Plan`) over an episode."""
 
     def __init__(self) -> None:
         self.latencies_s: list[float] = []

@@ -212,11 +212,9 @@ def test_without_history_an_archived_version_says_which_commit(tmp_path, monkeyp
 
     monkeypatch.setenv("PAD_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(cards_module, "archive_reachable", lambda *a, **k: False)
-    factory._weights.cache_clear()  # agent_weights remembers each (network, version) it read
+    monkeypatch.setattr(factory, "_WEIGHTS", {})  # agent_weights remembers what it read
     with pytest.raises(CardError, match=rf"version 2 of 'dense' is not shipped; it lives in git "
                                         rf"history at commit {ARCHIVE_COMMIT}"):
         make_agent("dense@v2")
-    try:
-        assert agent_weights("dense@v2") == {"weights_sha256": None, "weights_version": None}
-    finally:
-        factory._weights.cache_clear()  # no other test may see the out-of-reach answer
+    assert agent_weights("dense@v2") == {"weights_sha256": None, "weights_version": None}
+    assert not factory._WEIGHTS  # an answer out of reach is not remembered

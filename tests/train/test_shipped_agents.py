@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import pytest
 
-from pad_sim.agents.learned import AGENTS_DIR, EXPECTED, load_card, load_weights
+from pad_sim.agents.cards import AGENTS_DIR, EXPECTED, load_card
+from pad_sim.agents.learned import load_weights
 
 SHIPPED = sorted(EXPECTED)
 
@@ -26,12 +27,13 @@ def test_shipped_card_verifies_and_loads(name):
     assert "val_plan_l2_3s_m" in card.metrics and "val_sparsity" in card.metrics
 
 
-def test_all_weights_together_are_small():
-    """Each version's weights (``agents/<name>/v<k>.pt`` of every agent) stay under 16 MB and all
-    of them together under 64 MB: the repository ships every version (v7: 12.4 MB, its wider
-    occupancy header; v1 - v4: 7.6 MB each)."""
-    per_version: dict[str, int] = {}
-    for p in AGENTS_DIR.rglob("*.pt"):
-        per_version[p.stem] = per_version.get(p.stem, 0) + p.stat().st_size
-    assert per_version and all(0 < size < 16e6 for size in per_version.values()), per_version
-    assert sum(per_version.values()) < 64e6
+def test_only_the_current_version_ships_and_it_is_small():
+    """``agents/`` holds one card and one weights file per learned agent, the card's version,
+    and all of them together stay under 16 MB (older versions live in git history)."""
+    pts = sorted(AGENTS_DIR.rglob("*.pt"))
+    assert sorted(p.parent.name for p in pts) == SHIPPED
+    for p in pts:
+        card = load_card(AGENTS_DIR / f"{p.parent.name}.toml")
+        assert card.weights == f"{p.parent.name}/{p.name}" and p.stem == f"v{card.version}"
+    assert not list(AGENTS_DIR.glob("*/*.toml"))  # no per-version cards
+    assert 0 < sum(p.stat().st_size for p in pts) < 16e6
