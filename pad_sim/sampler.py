@@ -64,6 +64,7 @@ __all__ = [
     "SampledTrajectories",
     "SamplerConfig",
     "TrajectorySampler",
+    "circle_plan",
     "clothoid_local",
     "ego_motion",
     "piecewise_clothoid",
@@ -705,6 +706,37 @@ def ego_motion(info: dict[str, Any]) -> tuple[float, float]:
     """``(speed [m/s], curvature [1/m])`` of the ego from a PAD-v0 ``info``: the state every
     candidate starts from (``ego_speed_mps``; ``ego_curvature_1pm``, 0 when absent)."""
     return float(info["ego_speed_mps"]), float(info.get("ego_curvature_1pm", 0.0))
+
+
+def circle_plan(speed_mps: float, curvature_1pm: float, travel_heading_rad: float = 0.0, *,
+                sim_dt_s: float = 0.1, length_m: float = VEHICLE_LENGTH_M,
+                times_s: np.ndarray | None = None) -> np.ndarray:
+    """A PAD-v0 plan ``(T, 3)`` (ego frame; columns :class:`~pad_sim.conventions.Waypoint`) that
+    drives a circle of curvature ``curvature_1pm`` [1/m] (+ = left) at a constant
+    ``speed_mps`` for ``times_s`` (default :data:`~pad_sim.conventions.PLAN_TIMES_S`).
+
+    The path is the ego centre's: it starts at the origin along ``travel_heading_rad``, the
+    ego's direction of travel in its own frame (PAD-v0's ``info["ego_travel_heading_rad"]``,
+    the slip angle); 0, the body heading, is right only for an ego driving straight. The
+    tracker realises a circle started along the body heading on a curve with much less turn
+    (63% of the heading change at 10 m/s, re-planned every 0.5 s; tests/envs/
+    test_action_contract.py). Headings are the body's, as the sampler's: the path's tangent
+    minus :func:`pad_sim.bicycle.travel_slip` of the curvature and speed (the tracker reads
+    only the positions). ``circle_plan(v, k, travel_slip(k, v, dt))`` is the sampler's circle
+    anchor (candidate 2 of ``TrajectorySampler(...).sample(v, k)``)."""
+    v, k, theta = float(speed_mps), float(curvature_1pm), float(travel_heading_rad)
+    if not (np.isfinite(v) and np.isfinite(k) and np.isfinite(theta)) or v < 0:
+        raise ValueError("circle_plan: speed_mps must be finite and >= 0, curvature_1pm and "
+                         f"travel_heading_rad finite; got {v}, {k}, {theta}")
+    t = np.asarray(PLAN_TIMES_S if times_s is None else times_s, dtype=np.float64)
+    s = v * t
+    x, y = _arc(s, np.full_like(s, k))
+    c, sn = np.cos(theta), np.sin(theta)
+    out = np.empty((len(t), 3))
+    out[:, Waypoint.X] = c * x - sn * y
+    out[:, Waypoint.Y] = sn * x + c * y
+    out[:, Waypoint.HEADING] = theta + k * s - travel_slip(k, v, sim_dt_s, length_m)
+    return out
 
 
 def sample_trajectories(

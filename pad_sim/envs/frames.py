@@ -127,6 +127,26 @@ def ego_kinematics(log: EpisodeLog, step: int) -> tuple[float, float, float]:
     return speed, curvature, accel
 
 
+def ego_travel_heading(log: EpisodeLog, step: int) -> float:
+    """The ego's direction of travel at ``step`` in its own frame [rad]: the bicycle's slip angle
+    (:mod:`pad_sim.bicycle`), the angle from the body heading to the centre's velocity.
+
+    highway-env's Euler step moves the box centre along ``heading + beta`` (the heading before
+    the step's turn) and then turns the heading, so the atan2 of the last simulation step's
+    displacement in the ego frame of that step's start is the slip angle ``beta`` of the
+    steering in effect, exactly; the centre keeps moving along it while that steering is held.
+    0 at the first step, after an invalid one and while the ego moves less than 1 mm a step
+    (stopped: no direction to measure). A plan's path starts along it (docs/environment.md)."""
+    if step == 0 or not log.valid[step - 1, 0]:
+        return 0.0
+    prev, ego = log.states[step - 1, 0], log.states[step, 0]
+    dx, dy = float(ego[State.X] - prev[State.X]), float(ego[State.Y] - prev[State.Y])
+    if np.hypot(dx, dy) <= 1e-3:
+        return 0.0
+    c, s = np.cos(prev[State.HEADING]), np.sin(prev[State.HEADING])
+    return float(np.arctan2(-s * dx + c * dy, c * dx + s * dy))
+
+
 def observe(log: EpisodeLog, step: int, cfg: EnvConfig, cache: FrameCache | None = None
             ) -> tuple[np.ndarray, dict[str, Any]]:
     """Observation and info of frame ``step`` of ``log`` (see the module docstring)."""
@@ -159,6 +179,7 @@ def observe(log: EpisodeLog, step: int, cfg: EnvConfig, cache: FrameCache | None
         "ego_speed_mps": speed,
         "ego_curvature_1pm": curvature,
         "ego_accel_mps2": accel,
+        "ego_travel_heading_rad": ego_travel_heading(log, step),
         "target_speed_mps": float(cfg.expert_speed_mps),
         "sim_step": int(step),
         "time_s": float(step * log.sim_dt_s),

@@ -7,8 +7,11 @@ every simulation step is appended to a vector log (:class:`~pad_sim.episode_log.
 with its :mod:`~pad_sim.envs.events`, and the observation and info come from
 :func:`pad_sim.envs.frames.observe` applied to that running log.
 
-- ``action``: ``(T, 3)`` float32 ego-frame waypoints ``(x, y, heading)`` at PLAN_TIMES_S;
-  NaN, inf or a wrong shape raise ``ValueError``.
+- ``action``: ``(T, 3)`` float32 ego-frame waypoints ``(x, y, heading)`` at PLAN_TIMES_S: the
+  path of the ego's centre (the bicycle's reference point), starting along its direction of
+  travel ``info["ego_travel_heading_rad"]``, with body headings (docs/environment.md). NaN,
+  inf, a wrong shape or an x / y outside the action space's bounds raise ``ValueError``
+  (:func:`validate_action`).
 - ``env.step`` runs ``sim_hz / plan_hz`` simulation steps (fewer if the episode ends).
 - ``terminated``: collision, off-road (``terminate_on_off_road``) or route complete.
   ``truncated``: time limit (or the end of the replayed log).
@@ -61,7 +64,12 @@ drivable area or onto a vehicle, before it drops the offsets."""
 
 
 def validate_action(action: Any) -> np.ndarray:
-    """The action as a ``(T, 3)`` float64 array, or ``ValueError`` saying what is wrong."""
+    """The action as a ``(T, 3)`` float64 array, or ``ValueError`` saying what is wrong: a
+    wrong shape, a NaN or infinite value, or a waypoint whose x or y lies outside the action
+    space's bounds (:data:`pad_sim.conventions.ACTION_LOW` / ``ACTION_HIGH``, the Box's),
+    named by its index. The same rule as :func:`pad_sim.agents.base.check_trajectory` for
+    agents' plans; headings are unwrapped angles and need only be finite (the tracker reads
+    the positions alone)."""
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError) as e:
@@ -73,6 +81,11 @@ def validate_action(action: Any) -> np.ndarray:
         rows = sorted(set(np.argwhere(bad)[:, 0].tolist()))
         kind = "NaN" if np.isnan(a).any() else "infinite"
         raise ValueError(f"PAD-v0 action has {kind} values in waypoint(s) {rows}")
+    out = (a[:, :2] < ACTION_LOW[:2]) | (a[:, :2] > ACTION_HIGH[:2])
+    if out.any():
+        t, k = np.argwhere(out)[0]
+        raise ValueError(f"PAD-v0 action: waypoint {t} {'xy'[k]} = {a[t, k]:g} m is outside the "
+                         f"action space [{ACTION_LOW[k]:g}, {ACTION_HIGH[k]:g}] m")
     return a
 
 

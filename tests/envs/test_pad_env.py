@@ -20,7 +20,7 @@ from pad_sim.episode_log import EVENT_NAMES
 from pad_sim.geometry import poses_to_world
 
 INFO_KEYS = {"scene", "map", "labels", "events", "ego_speed_mps", "ego_curvature_1pm",
-             "ego_accel_mps2", "sim_step", "time_s", "scenario", "seed"}
+             "ego_accel_mps2", "ego_travel_heading_rad", "sim_step", "time_s", "scenario", "seed"}
 
 
 def cruise(speed: float) -> np.ndarray:
@@ -62,6 +62,7 @@ def test_spaces_and_channel_names(small):
     (np.full((6, 3), np.nan), "NaN"),
     (np.full((6, 3), np.inf), "infinite"),
     ("go", "numeric"),
+    (np.array([[1e6, 0.0, 0.0]] * 6), r"waypoint 0 x = 1e\+06 m is outside the action space"),
 ])
 def test_bad_actions_raise_with_the_reason(small, bad, reason):
     env = gym.make("PAD-v0", scenario="highway", **small(vehicles_count=2))
