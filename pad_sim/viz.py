@@ -8,6 +8,7 @@ mapped with :meth:`GridSpec.to_pixel`.
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Sequence
 
@@ -212,14 +213,21 @@ def font(size: int = 13):
 
 def cost_panel(cost_volume: np.ndarray, index: int, grid: GridSpec, *, scale: int = 2,
                plan: np.ndarray | None = None, plan_times_s: Sequence[float] | None = None,
-               ) -> np.ndarray:
+               slices: int | None = None) -> np.ndarray:
     """The cost volume's slice ``index`` as its own image, uint8 ``(H * scale + 54, W * scale
     + 46, 3)``: the slice in the same ego-grid axes as :func:`render_rgb` (front up), the
     plan's waypoint at that time as a white ring, a title naming the time and slice, and a
-    vertical colour bar with the low and high ends of the scale (:func:`cost_range`)."""
-    cv = cost_slice(cost_volume, index)
-    t = np.asarray(cost_volume).shape[0] if np.ndim(cost_volume) == 3 else 1
-    k = index % t
+    vertical colour bar with the low and high ends of the scale (:func:`cost_range`).
+    ``cost_volume`` is ``(T, h, w)``, or the ``(h, w)`` slice ``index`` itself of a volume of
+    ``slices`` time slices (what a video keeps of each plan)."""
+    if np.ndim(cost_volume) == 2:
+        t = int(slices or 1)
+        k = index % t
+        cv = cost_slice(cost_volume)
+    else:
+        cv = cost_slice(cost_volume, index)
+        t = np.asarray(cost_volume).shape[0]
+        k = index % t
     lo, hi = cost_range(cv)
     h, w = grid.height * scale, grid.width * scale
     body = _cost_rgb(cv, lo, hi, (h, w))
@@ -258,17 +266,20 @@ def annotate(scene: np.ndarray, lines: Sequence[str], *, legend: Sequence = LEGE
              side: np.ndarray | None = None, width: int | None = None) -> np.ndarray:
     """A video frame: ``lines`` of text above, the ``scene`` (and an optional ``side`` panel to
     its right, top-aligned), the ``legend`` (name, colour) swatches below; uint8 RGB with even
-    height and width (H.264 / yuv420p needs both). ``width`` pads to at least that width."""
+    height and width (H.264 / yuv420p needs both). ``width`` pads to at least that width. The
+    frame is widened to fit every text line and legend entry whole: no text is ever cut off."""
     f = font(13)
-    line_h, pad = 17, 6
+    line_h, pad, swatch = 17, 6, 16
     sh, sw = scene.shape[:2]
     side_h, side_w = (side.shape[:2] if side is not None else (0, 0))
     body_w = sw + (side_w + pad if side is not None else 0)
-    cols = max(1, body_w // 150)
+    text_w = max((math.ceil(f.getlength(t)) for t in lines), default=0)
+    col_w = max((swatch + math.ceil(f.getlength(n)) + 14 for n, _ in legend), default=1)
+    w = max(body_w + 2 * pad, text_w + 2 * pad, col_w + 2 * pad, width or 0)
+    cols = max(1, (w - 2 * pad) // col_w)
     legend_rows = -(-len(legend) // cols)
     top = pad + line_h * len(lines)
     h = top + pad + max(sh, side_h) + pad + legend_rows * line_h + pad
-    w = max(body_w + 2 * pad, width or 0)
     h, w = h + h % 2, w + w % 2
     out = np.full((h, w, 3), 255, dtype=np.uint8)
     y0 = top + pad
@@ -280,9 +291,9 @@ def annotate(scene: np.ndarray, lines: Sequence[str], *, legend: Sequence = LEGE
     for i, text in enumerate(lines):
         draw.text((pad, pad + i * line_h), text, fill=(0, 0, 0), font=f)
     ly = y0 + max(sh, side_h) + pad
-    col_w = max(1, (w - 2 * pad) // cols)
+    col_w = max(col_w, (w - 2 * pad) // cols)
     for i, (name, colour) in enumerate(legend):
         x, y = pad + (i % cols) * col_w, ly + (i // cols) * line_h
         draw.rectangle((x, y + 3, x + 11, y + 13), fill=tuple(colour), outline=(0, 0, 0))
-        draw.text((x + 16, y), name, fill=(0, 0, 0), font=f)
+        draw.text((x + swatch, y), name, fill=(0, 0, 0), font=f)
     return np.asarray(pil, dtype=np.uint8).copy()

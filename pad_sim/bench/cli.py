@@ -75,10 +75,11 @@ class BenchArgs:
     or weights (or carry no provenance); the report then says the records are mixed."""
     episode_timeout_s: float = 900.0
     """Wall-clock limit of one episode [s]; a longer one is cut and recorded as a failure."""
-    videos: str = "0"
-    """K: videos of the first K (scenario, seed) pairs of every agent and closed-loop mode;
-    failures: of every episode that collided or left the road. MP4 (H.264) in OUT/videos
-    through imageio-ffmpeg's bundled ffmpeg (GIF only without any ffmpeg, with a warning)."""
+    videos: str = "failures"
+    """Every closed-loop episode that collided or left the road gets a video (10 fps, one frame
+    per simulation step, ending on the event); K adds videos of the first K (scenario, seed)
+    pairs of every agent and closed-loop mode (0 or failures: the failures only). MP4 (H.264)
+    in OUT/videos through imageio-ffmpeg's bundled ffmpeg (GIF only without any ffmpeg)."""
     cache_dir: str = ""
     """Cache of expert logs shared between runs; default $PAD_CACHE, else
     $XDG_CACHE_HOME/pad-sim, else ~/.cache/pad-sim."""

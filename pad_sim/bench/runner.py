@@ -20,11 +20,14 @@ gives the expert's route progress, the reference of the closed-loop progress rat
 modes, reactive included: without it the ratio would fall back to route completion and the
 score would change meaning), and the paths the traffic divergence metrics compare with.
 
-Media (:mod:`pad_sim.bench.media`): ``videos`` K gives every agent and closed mode videos of
-its first K (scenario, seed) pairs (the same pairs for every agent, seeds first so K = 3 covers
-three families), ``"failures"`` those that collided or left the road; every closed-loop
-episode that collided or left the road also gets a strip of its last seconds under
-``OUT/gallery/`` and its log under ``OUT/episodes/``.
+Media (:mod:`pad_sim.bench.media`): every closed-loop episode saves its log to
+``OUT/episodes/<stem>.npz`` and its plans (:class:`pad_sim.bench.media.PlanTrace`: each plan's
+step, trajectory, attention and cost slice) beside it as ``<stem>.plans.npz``, what the board's
+step-through viewer reads (``<stem>`` = :func:`media_stem` of the record key). Every closed-loop
+episode that collided or left the road gets a video (drawn from its log at every simulation
+step, so it ends on the event's step) and a strip of its last seconds under ``OUT/gallery/``;
+``videos`` K adds videos of the first K (scenario, seed) pairs of every agent and closed mode
+(the same pairs for every agent, seeds first so K = 3 covers three families).
 
 Episode functions are pure functions of their task (fresh agent and env, seeded), so records are
 the same whichever backend runs them (:mod:`pad_sim.bench.backends`).
@@ -38,6 +41,7 @@ import math
 import os
 import sys
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -137,11 +141,13 @@ class EpisodeTask:
     log_path: str | None = None
     reference_progress_m: float = math.nan
     video_path: str | None = None
+    """Where the episode's video goes (closed loop; None: no video)."""
     video_failures_only: bool = False
-    """Render every frame, but write the video only if the episode collided or left the road."""
+    """Write the video only if the episode collided or left the road (frames are drawn from
+    the log afterwards, so an episode without a failure costs nothing)."""
     media_dir: str | None = None
-    """The run's folder: a closed-loop episode that collided or left the road writes its strip
-    to ``gallery/`` and its log to ``episodes/`` there (None: neither)."""
+    """The run's folder: a closed-loop episode writes its log and plans to ``episodes/``
+    there, and one that collided or left the road its strip to ``gallery/`` (None: neither)."""
 
     @property
     def key(self) -> str:
@@ -318,30 +324,26 @@ def open_loop_metrics(log: EpisodeLog, cfg, agent, *, every: int = 1,
 
 def _closed_loop(task: EpisodeTask, agent, meter: _AgentMeter):
     """The agent drives: obs -> agent.act -> env.step until the episode ends."""
+    from pad_sim.bench.media import PlanTrace, timeline
+
     traffic = "reactive" if task.mode == "closed-reactive" else "nonreactive"
     env = make_env(task.family, traffic=traffic,
                    log=task.log_path if traffic == "nonreactive" else None,
                    privileged=agent.privileged, render_mode=None, overrides=dict(task.env))
-    frames = None
+    trace = PlanTrace()  # what each plan was: the video's and the viewer's input
     try:
         obs, info = env.reset(seed=task.seed)
-        if task.video_path:
-            from pad_sim.bench.media import FrameRecorder
-
-            frames = FrameRecorder(agent=task.agent, mode=task.mode, family=task.family,
-                                   seed=task.seed, grid=env.unwrapped.cfg.grid,
-                                   channel_names=tuple(env.unwrapped.channel_names))
         agent.reset(info)
         done = False
         while not done:
             plan = agent.act(obs, info)
             meter.add(plan)
-            if frames is not None:  # what the agent saw, attended to, scored and planned
-                frames.add(obs, info, int(info["sim_step"]), plan)
+            trace.add(int(info["sim_step"]), plan)
             obs, _reward, terminated, truncated, info = env.step(
                 plan.trajectory.astype(np.float32))
             done = terminated or truncated
         log = env.unwrapped.episode_log()
+        cfg = env.unwrapped.cfg
     finally:
         env.close()
     reference = None
@@ -354,27 +356,32 @@ def _closed_loop(task: EpisodeTask, agent, meter: _AgentMeter):
                              reference_progress_m=task.reference_progress_m,
                              reference_log=reference)
     metrics = M.closed_loop_episode_metrics(log, extras)
-    _episode_media(task, log, metrics, frames)
-    from pad_sim.bench.media import timeline
-
+    _episode_media(task, log, cfg, metrics, trace)
     return metrics, _config(task, log), timeline(log)
 
 
-def _episode_media(task: EpisodeTask, log: EpisodeLog, metrics: dict[str, float],
-                   frames) -> None:
-    """Write the episode's video (if asked) and, if it collided or left the road, its strip
-    and log (:mod:`pad_sim.bench.media`)."""
+def _episode_media(task: EpisodeTask, log: EpisodeLog, cfg, metrics: dict[str, float],
+                   trace) -> None:
+    """Write the episode's log and plans (``episodes/``), its video if asked or if it collided
+    or left the road, and then its strip (:mod:`pad_sim.bench.media`). A video ffmpeg cannot
+    write is a warning, not a failed episode."""
     from pad_sim.bench import media
 
     bad = media.failed(metrics)
-    if frames is not None and (bad or not task.video_failures_only):
-        media.write_video(frames.frames(log), task.video_path)
-    if bad and task.media_dir:
-        out, stem = Path(task.media_dir), media_stem(task.key)
+    out, stem = (Path(task.media_dir), media_stem(task.key)) if task.media_dir else (None, "")
+    if out is not None:
         log.save(out / EPISODES_DIR / f"{stem}.npz")
+        trace.save(out / EPISODES_DIR / f"{stem}{media.PLANS_SUFFIX}")
+    if task.video_path and (bad or not task.video_failures_only):
+        try:
+            media.write_episode_video(log, cfg, trace, task.video_path, agent=task.agent,
+                                      mode=task.mode, family=task.family, seed=task.seed)
+        except RuntimeError as e:
+            warnings.warn(f"{task.key}: no video ({e})", stacklevel=2)
+    if bad and out is not None:
         ev = ", ".join(media.events_so_far(log, log.num_steps - 1)) or "none"
         title = f"{task.agent} | {task.mode} | {task.family} seed {task.seed}: {ev}"
-        strip = media.failure_strip(log, env_config(task.family, dict(task.env)), title=title)
+        strip = media.failure_strip(log, cfg, title=title)
         media.save_png(strip, out / GALLERY_DIR / f"{stem}.png")
 
 
@@ -442,10 +449,11 @@ def run_benchmark(
     ``retry_failed`` (with ``resume``): rerun the failed ones too (:func:`set_aside_failed`).
     ``resume`` refuses records of another commit, package versions or weights (or without
     provenance) unless ``allow_mixed`` (:func:`pad_sim.provenance.resume_conflicts`).
-    ``videos``: K (an int or its digits) or ``"failures"`` (see the module docstring);
+    ``videos``: K more videos per agent and closed mode besides the failures' (an int, its
+    digits, or ``"failures"`` = 0: :func:`parse_videos`; see the module docstring);
     ``cache``: the expert-log cache folder (default :func:`cache_dir`)."""
     out = Path(out)
-    video_k, video_failures = parse_videos(videos)
+    video_k = parse_videos(videos)
     records_path = out / RECORDS_FILE
     if retry_failed and not resume:
         raise ValueError("--retry-failed needs --resume")
@@ -524,12 +532,10 @@ def run_benchmark(
                     error="the expert collided in this log: excluded from open and "
                           "closed-nonreactive"))
             else:
-                wants_video = t.mode != "open" and (t.key in video_keys or video_failures)
                 vid = (str(out / VIDEOS_DIR / (media_stem(t.key) + ".mp4"))
-                       if wants_video else None)
+                       if t.mode != "open" else None)  # failures always, the K others too
                 runnable.append(replace(t, log_path=info.path, video_path=vid,
-                                        video_failures_only=video_failures and
-                                        t.key not in video_keys,
+                                        video_failures_only=t.key not in video_keys,
                                         reference_progress_m=info.progress_m,
                                         media_dir=str(out)))
         bar = _progress(len(runnable), "episodes", "ep", progress)
@@ -559,19 +565,22 @@ def _check_same_provenance(records_path: Path, agents: list[str | PlannerSpec]) 
             "(the report will say the records are mixed), or choose another --out")
 
 
-def parse_videos(videos: int | str) -> tuple[int, bool]:
-    """``--videos`` -> (K per agent and closed mode, failures): ``3`` -> (3, False),
-    ``"failures"`` -> (0, True)."""
+def parse_videos(videos: int | str) -> int:
+    """``--videos`` -> K, the videos per agent and closed mode on top of the failures' (every
+    closed-loop episode that collided or left the road has a video whatever K is): ``3`` or
+    ``"3"`` -> 3; ``0`` and ``"failures"`` -> 0 (failures only). Anything else is a
+    ValueError that says what is accepted."""
     if isinstance(videos, str) and videos.strip().lower() == "failures":
-        return 0, True
+        return 0
     try:
         k = int(videos)
     except (TypeError, ValueError):
-        raise ValueError(f"--videos must be a number of episodes or 'failures', got {videos!r}"
+        raise ValueError(f"--videos must be a number of episodes (K more videos besides the "
+                         f"failures') or 'failures' (the failures only), got {videos!r}"
                          ) from None
     if k < 0:
         raise ValueError(f"--videos must be >= 0, got {k}")
-    return k, False
+    return k
 
 
 def _video_keys(tasks: list[EpisodeTask], k: int) -> set[str]:

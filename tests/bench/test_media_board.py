@@ -72,11 +72,7 @@ def test_expert_logs_come_from_the_cache_the_second_time(run, tmp_path, monkeypa
     assert (tmp_path / "logs" / "highway-0.npz").exists()
 
 
-def test_videos_argument_and_selection():
-    assert R.parse_videos(3) == (3, False) and R.parse_videos("2") == (2, False)
-    assert R.parse_videos("failures") == (0, True)
-    with pytest.raises(ValueError, match="failures"):
-        R.parse_videos("some")
+def test_video_selection():
     suite = load_suite("default").with_overrides(episodes=2)
     tasks = R.plan_jobs(["expert", "constant-velocity"], MODES, suite)  # agents the runner knows
     keys = R._video_keys(tasks, 2)
