@@ -11,10 +11,14 @@ Row columns: agent, mode, scenario, episodes (ok records), failures, excluded; t
 (frame-weighted over logs), ``frames``; closed: ``collision_at_fault_rate``, ``off_road_rate``,
 ``comfort_rate``, ``progress_ratio``, ``route_completion``, ``min_ttc_s``, ``mean_speed_mps``,
 ``score``; per-plan means ``backbone_gflops``, ``sparsity`` and the timings ``backbone_latency_ms``,
-``planning_latency_ms``; ``provenance`` (:func:`pad_sim.provenance.summary_of`: the code /
+``planning_latency_ms``; ``few_episodes``: fewer than :data:`MIN_EPISODES` ok episodes, so the
+row's intervals are rough; ``provenance`` (:func:`pad_sim.provenance.summary_of`: the code /
 package / weights states of the row's records with their counts, and whether they are mixed).
 Columns that do not apply to a mode are null. The report's header lists the provenance states
-and says so when the records are mixed (records without provenance count as ``unknown``).
+and says so when the records are mixed (records without provenance count as ``unknown``), then
+how the run relates to the README's tables (:func:`readme_relation`) and which cells have too
+few episodes for their intervals (:func:`sample_size_lines`). :func:`terminal_table` is the
+compact end-of-run summary (at most :data:`TERMINAL_WIDTH` characters a line).
 """
 
 from __future__ import annotations
@@ -60,6 +64,11 @@ RATE_COLUMNS = {
 STAT_COLUMNS = ("backbone_gflops", "mask_net_gflops", "total_gflops", "sparsity")
 TIMING_COLUMNS = ("planning_latency_ms", "backbone_latency_ms")
 """Wall-clock columns: differ between runs and backends; everything else is reproducible."""
+MIN_EPISODES = 10
+"""A row (agent x mode x family, or pooled) with fewer ok episodes has rough intervals: a
+bootstrap over a handful of episodes understates the uncertainty. The report says so."""
+ROUGH_MARK = "*"
+"""Marks the episode count of a row with fewer than :data:`MIN_EPISODES` in the tables."""
 
 
 def _kind(mode: str) -> str:
@@ -102,6 +111,7 @@ def _row(key: tuple[str, str, str], recs: list[dict]) -> dict[str, Any]:
         row[col] = _nanmean(vals)
     for col in TIMING_COLUMNS:
         row[col] = _nanmean([_num(r.get("timing", {}).get(col)) for r in ok])
+    row["few_episodes"] = len(ok) < MIN_EPISODES
     row["provenance"] = provenance.summary_of(recs)
     return clean(row)
 
@@ -140,10 +150,17 @@ def _ci(row: dict, col: str, digits: int = 3) -> str:
 TABLE_COLUMNS = (
     ("agent", None), ("mode", None), ("scenario", None), ("episodes", None), ("failures", None),
     ("excluded", None), ("collision_rate", "ci"), ("lane_violation_rate", "ci"),
-    ("l2_3s", "ci"), ("collision_at_fault_rate", None), ("progress_ratio", None),
-    ("score", "ci"), ("backbone_gflops", 3), ("sparsity", 3), ("backbone_latency_ms", 2),
-    ("planning_latency_ms", 3),
+    ("l2_3s", "ci"), ("collision_at_fault_rate", "ci"), ("off_road_rate", "ci"),
+    ("progress_ratio", "ci"), ("score", "ci"), ("backbone_gflops", 3), ("sparsity", 3),
+    ("backbone_latency_ms", 2), ("planning_latency_ms", 3),
 )
+"""(column, how) of the report's tables: ``"ci"``: mean [95% CI]; an int: that many digits."""
+
+
+def _episodes(row: dict) -> str:
+    """The episode count, marked :data:`ROUGH_MARK` when it is below :data:`MIN_EPISODES`."""
+    n = row.get("episodes")
+    return "-" if n is None else f"{n}{ROUGH_MARK if n < MIN_EPISODES else ''}"
 
 
 def table_rows(rows: list[dict], *, scenario: str | None = "all") -> tuple[list[str], list[list]]:
@@ -155,7 +172,9 @@ def table_rows(rows: list[dict], *, scenario: str | None = "all") -> tuple[list[
             continue
         line = []
         for col, how in TABLE_COLUMNS:
-            if how == "ci":
+            if col == "episodes":
+                line.append(_episodes(r))
+            elif how == "ci":
                 line.append(_ci(r, col))
             elif isinstance(how, int):
                 line.append(_fmt(r.get(col), how))
@@ -165,19 +184,49 @@ def table_rows(rows: list[dict], *, scenario: str | None = "all") -> tuple[list[
     return header, cells
 
 
+TERMINAL_WIDTH = 100
+"""The end-of-run summary's lines are at most this many characters."""
+TERMINAL_COLUMNS = (
+    ("collision", "collision_rate", 3), ("at fault", "collision_at_fault_rate", 3),
+    ("off road", "off_road_rate", 3), ("progress", "progress_ratio", 3), ("L2@3s", "l2_3s", 2),
+)
+"""(heading, summary column, digits) of :func:`terminal_table` after agent, mode and n."""
+
+
+def _clip(text: str, width: int) -> str:
+    return text if len(text) <= width else text[: width - 3] + "..."
+
+
 def terminal_table(rows: list[dict], *, scenario: str | None = "all") -> str:
-    """Fixed-width text table for the terminal."""
-    header, cells = table_rows(rows, scenario=scenario)
+    """The compact end-of-run summary, one line per row (pooled rows by default): agent, mode,
+    ``n`` (ok episodes, :data:`ROUGH_MARK` below :data:`MIN_EPISODES`), collision, at fault,
+    off road, progress and L2 at 3 s (means; ``-`` where a column does not apply to the mode),
+    then where the intervals are. Every line is at most :data:`TERMINAL_WIDTH` characters
+    (long agent names are cut with ``...``)."""
+    shown = [r for r in rows if scenario is None or r["scenario"] == scenario]
+    fixed = ["mode", "n", *(h for h, _, _ in TERMINAL_COLUMNS)]
+    cells = [[r["mode"], _episodes(r), *(_fmt(r.get(c), d) for _, c, d in TERMINAL_COLUMNS)]
+             for r in shown]
     widths = [max(len(h), *(len(c[i]) for c in cells)) if cells else len(h)
-              for i, h in enumerate(header)]
-    lines = ["  ".join(h.ljust(w) for h, w in zip(header, widths, strict=True))]
+              for i, h in enumerate(fixed)]
+    if scenario is None:
+        fixed.insert(1, "scenario")
+        widths.insert(1, max(len("scenario"), *(len(r["scenario"]) for r in shown)))
+        for c, r in zip(cells, shown, strict=True):
+            c.insert(1, r["scenario"])
+    room = TERMINAL_WIDTH - sum(widths) - 2 * len(widths)
+    agent_w = max(len("agent"), min(room, max((len(r["agent"]) for r in shown), default=5)))
+    header = ["agent", *fixed]
+    widths = [agent_w, *widths]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(header, widths, strict=True)).rstrip()]
     lines.append("  ".join("-" * w for w in widths))
-    lines += ["  ".join(c.ljust(w) for c, w in zip(line, widths, strict=True)) for line in cells]
+    for r, c in zip(shown, cells, strict=True):
+        line = [_clip(r["agent"], agent_w), *c]
+        lines.append("  ".join(x.ljust(w) for x, w in zip(line, widths, strict=True)).rstrip())
+    lines.append("means; 95% intervals, every metric and each family: report.md")
+    if any(r.get("episodes") is not None and r["episodes"] < MIN_EPISODES for r in shown):
+        lines.append(f"{ROUGH_MARK} fewer than {MIN_EPISODES} episodes: rough intervals")
     return "\n".join(lines)
-
-
-def _rho(r: float) -> str:
-    return "n/a" if r is None or math.isnan(r) else f"{r:.2f}"
 
 
 def markdown_table(rows: list[dict], *, scenario: str | None = "all") -> str:
@@ -237,7 +286,9 @@ correlation needs them; fewer points say nothing)."""
 def open_vs_closed(rows: list[dict]) -> dict[str, Any]:
     """Per agent: open-loop collision rate and L2 at 3 s vs the closed-loop (reactive, else
     non-reactive) collision rate and score; Spearman rank correlations over agents (NaN with
-    fewer than 3 agents with both)."""
+    fewer than 3 agents with both, or when one side is the same for every agent) and, for each,
+    the reason it is NaN (``why_collision``, ``why_l2_vs_score``: :func:`rank_reason`; None
+    when it is a number)."""
     allrows = {(r["agent"], r["mode"]): r for r in rows if r["scenario"] == "all"}
     agents = sorted({a for a, _ in allrows})
     closed_mode = ("closed-reactive" if any(m == "closed-reactive" for _, m in allrows)
@@ -251,24 +302,55 @@ def open_vs_closed(rows: list[dict]) -> dict[str, Any]:
                         "closed_score": c.get("score")})
 
     def rho(x: str, y: str) -> float:
-        xs = [p[x] for p in pts if p[x] is not None and p[y] is not None]
-        ys = [p[y] for p in pts if p[x] is not None and p[y] is not None]
-        if len(xs) < 3 or len(set(xs)) < 2 or len(set(ys)) < 2:
+        if rank_reason(pts, x, y, closed_mode) is not None:
             return math.nan
+        xs, ys = zip(*((p[x], p[y]) for p in pts if p[x] is not None and p[y] is not None),
+                     strict=True)
         return float(spearmanr(xs, ys).statistic)
 
     return {"closed_mode": closed_mode, "points": pts,
             "spearman_collision": rho("open_collision_rate", "closed_collision_rate"),
-            "spearman_l2_vs_score": rho("open_l2_3s", "closed_score")}
+            "spearman_l2_vs_score": rho("open_l2_3s", "closed_score"),
+            "why_collision": rank_reason(pts, "open_collision_rate", "closed_collision_rate",
+                                         closed_mode),
+            "why_l2_vs_score": rank_reason(pts, "open_l2_3s", "closed_score", closed_mode)}
+
+
+RANK_LABELS = {"open_collision_rate": "open-loop collision rate", "open_l2_3s":
+               "open-loop L2 at 3 s", "closed_collision_rate": "{mode} collision rate",
+               "closed_score": "{mode} score"}
+"""What :func:`rank_reason` calls each point field (``{mode}``: the closed mode)."""
+
+
+def rank_reason(points: list[dict[str, Any]], x: str, y: str, closed_mode: str) -> str | None:
+    """Why the Spearman correlation of ``x`` and ``y`` over ``points`` cannot be computed, as a
+    phrase (``"every open-loop collision rate is 0"``, ``"2 agents have both; a rank
+    correlation needs 3"``), or None when it can."""
+    both = [(p[x], p[y]) for p in points if p[x] is not None and p[y] is not None]
+    if len(both) < OPEN_VS_CLOSED_MIN_AGENTS:
+        return (f"{len(both)} agent(s) have both; a rank correlation needs "
+                f"{OPEN_VS_CLOSED_MIN_AGENTS}")
+    for k, name in ((0, x), (1, y)):
+        values = {v[k] for v in both}
+        if len(values) < 2:
+            label = RANK_LABELS.get(name, name).format(mode=closed_mode)
+            return f"every {label} is {next(iter(values)):g}"
+    return None
+
+
+def _rho_text(r: float, why: str | None) -> str:
+    return f"{r:.2f}" if why is None and not math.isnan(r) else f"n/a ({why or 'undefined'})"
 
 
 def plot_open_vs_closed(corr: dict[str, Any], path: Path) -> Path:
-    """Scatter: open-loop vs closed-loop per agent, Spearman rho in the titles."""
+    """Scatter: open-loop vs closed-loop per agent, Spearman rho in the titles (or why it is
+    not defined: :func:`rank_reason`)."""
     matplotlib.use("Agg")  # files, no display: chosen when drawing, not on import
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    specs = (("open_collision_rate", "closed_collision_rate", "spearman_collision"),
-             ("open_l2_3s", "closed_score", "spearman_l2_vs_score"))
-    for ax, (x, y, rk) in zip(axes, specs, strict=True):
+    specs = (("open_collision_rate", "closed_collision_rate", "spearman_collision",
+              "why_collision"),
+             ("open_l2_3s", "closed_score", "spearman_l2_vs_score", "why_l2_vs_score"))
+    for ax, (x, y, rk, why) in zip(axes, specs, strict=True):
         for p in corr["points"]:
             if p[x] is None or p[y] is None:
                 continue
@@ -277,12 +359,94 @@ def plot_open_vs_closed(corr: dict[str, Any], path: Path) -> Path:
                         textcoords="offset points")
         ax.set_xlabel(f"open loop: {x.removeprefix('open_')}")
         ax.set_ylabel(f"{corr['closed_mode']}: {y.removeprefix('closed_')}")
-        r = corr[rk]
-        ax.set_title(f"Spearman rho = {'n/a (< 3 agents)' if math.isnan(r) else f'{r:.2f}'}")
+        ax.set_title(f"Spearman rho = {_rho_text(corr[rk], corr.get(why))}", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+# --- what the numbers can be compared with --------------------------------------------------
+README_RECORDS = "benchmarks/results/v7-test-uni"
+"""The record folder the README's results table comes from."""
+README_SUITE = "test"
+README_AGENTS = {
+    "constant-velocity": "constant-velocity",
+    **{f"{n}-driving": f"{n}-driving" for n in
+       ("sa-nmp", "dense", "nmp", "road-mask", "vehicle-mask", "proximity-mask")},
+    **{f"{n}+forecast10o1+map10m0@v7": f"{n}-driving" for n in
+       ("sa-nmp", "dense", "nmp", "road-mask", "vehicle-mask", "proximity-mask")},
+}
+"""Record agent name -> its row in the README's table (the README's own records name the
+driving specs in the old grammar, ``NAME+forecast10o1+map10m0@v7``)."""
+README_EPISODES = 100
+"""Episodes per agent and mode in the README's run (25 seeds x 4 families)."""
+
+
+def readme_relation(records: Iterable[dict[str, Any]], suite_name: str = "") -> str:
+    """One paragraph: whether this run's suite and agents are those of the README's table
+    (:data:`README_RECORDS`: the ``test`` suite, the six ``NAME-driving`` specs and
+    ``constant-velocity``, every mode) and so whether its numbers can be set beside it. A
+    learned network named alone (``sa-nmp``) is the paper's planner, its learned cost alone,
+    not the README's ``sa-nmp-driving``."""
+    recs = list(records)
+    suites = sorted({str((r.get("config") or {}).get("suite") or suite_name) for r in recs}
+                    - {""}) or ([suite_name] if suite_name else [])
+    agents = list(dict.fromkeys(r["agent"] for r in recs))
+    theirs = ("the README's results table comes from the `test` suite with the six "
+              "`NAME-driving` planner specs and `constant-velocity`, every mode, "
+              f"{README_EPISODES} episodes per agent and mode ({README_RECORDS})")
+    same = [a for a in agents if a in README_AGENTS]
+    other = [a for a in agents if a not in README_AGENTS]
+    plain = [a for a in other if f"{a}-driving" in README_AGENTS]
+    why_plain = (f" {', '.join(f'`{a}`' for a in plain)} "
+                 f"{'is' if len(plain) == 1 else 'are'} the learned cost alone (the paper's "
+                 "planner), not the README's "
+                 f"{', '.join(f'`{a}-driving`' for a in plain)}." if plain else "")
+    if suites != [README_SUITE]:
+        named = ", ".join(f"`{x}`" for x in suites) or "unknown"
+        return (f"**Compared with the README**: {theirs}. This run's suite is {named}, not "
+                f"`{README_SUITE}`, so its numbers are not comparable with the README's."
+                + why_plain)
+    if not same:
+        return (f"**Compared with the README**: {theirs}. This run is on `{README_SUITE}` but "
+                "none of its agents is in that table, so its numbers are not comparable with "
+                f"the README's rows.{why_plain}")
+    counts: dict[tuple[str, str], int] = defaultdict(int)
+    for r in recs:
+        if r["agent"] in README_AGENTS:
+            counts[(r["agent"], r["mode"])] += 1
+    fewest = min(counts.values())
+    sample = ("" if fewest >= README_EPISODES else
+              f" It has as few as {fewest} of the README's {README_EPISODES} episodes per agent "
+              "and mode: a subset, comparable in expectation only, with wider intervals.")
+    rows = ", ".join(f"`{a}`" for a in same)
+    rest = ("" if not other else
+            f" {', '.join(f'`{a}`' for a in other)} "
+            f"{'is' if len(other) == 1 else 'are'} not in the README's table.{why_plain}")
+    return (f"**Compared with the README**: {theirs}. This run is on the same suite, and "
+            f"{rows} {'is' if len(same) == 1 else 'are'} in that table: those rows are "
+            "comparable with the README's (a difference beyond the intervals is a change of "
+            f"code or weights: see the provenance above).{sample}{rest}")
+
+
+def sample_size_lines(rows: list[dict[str, Any]]) -> list[str]:
+    """The report's warning about small samples: how many rows (agent x mode x family, and
+    pooled) have fewer than :data:`MIN_EPISODES` ok episodes, so their intervals are rough
+    (marked :data:`ROUGH_MARK` in the tables); nothing when none has."""
+    cells = [r for r in rows if r["scenario"] != "all"]
+    few = [r for r in cells if (r.get("episodes") or 0) < MIN_EPISODES]
+    pooled = [r for r in rows if r["scenario"] == "all" and (r.get("episodes") or 0)
+              < MIN_EPISODES]
+    if not few and not pooled:
+        return []
+    least = min(r.get("episodes") or 0 for r in [*few, *pooled])
+    return [f"**Small samples**: {len(few)} of {len(cells)} family / agent / mode cells"
+            + (f" and {len(pooled)} pooled rows" if pooled else "")
+            + f" have fewer than {MIN_EPISODES} episodes (as few as {least}): their 95% "
+            "intervals are rough (a bootstrap over a few episodes understates the "
+            f"uncertainty). Their episode counts are marked `{ROUGH_MARK}`; run more "
+            "episodes (`--episodes N`) before reading differences between them.", ""]
 
 
 # --- files ----------------------------------------------------------------------------------
@@ -302,23 +466,32 @@ SIDE_BY_SIDE = (
     ("closed-reactive", "collision_rate", "closed-reactive: collision", 3),
     ("closed-reactive", "lane_violation_rate", "closed-reactive: lane viol.", 3),
     ("closed-reactive", "score", "closed-reactive: score", 3),
+    ("closed-nonreactive", "collision_at_fault_rate", "closed-nonreactive: at fault", 3),
+    ("closed-reactive", "collision_at_fault_rate", "closed-reactive: at fault", 3),
+    ("closed-reactive", "off_road_rate", "closed-reactive: off road", 3),
+    ("closed-reactive", "progress_ratio", "closed-reactive: progress", 3),
 )
-"""(mode, column, heading, digits) of :func:`side_by_side_table`, each with its 95% CI."""
+"""(mode, column, heading, digits) of :func:`side_by_side_table`, each with its 95% CI (the
+last four are the README's results columns)."""
 
 
 def side_by_side_table(rows: list[dict], *, scenario: str = "all") -> str:
     """Markdown table with one line per agent and the modes side by side (open-loop L2, collision
     and lane violation; closed-loop collision in both traffic modes, reactive lane violation and
-    score; each with its CI), then per-plan backbone GFLOPs, the mask network's GFLOPs (counted
-    separately), their sum, sparsity and backbone ms (from the
-    agent's closed-reactive row, else its first). A mode that was not run shows ``-``."""
+    score, at fault in both traffic modes, reactive off road and progress; each with its CI),
+    then per-plan backbone GFLOPs, the mask network's GFLOPs (counted separately), their sum,
+    sparsity and backbone ms (from the agent's closed-reactive row, else its first). A mode
+    that was not run shows ``-``; an agent with a row of fewer than :data:`MIN_EPISODES`
+    episodes is marked :data:`ROUGH_MARK`."""
     by = {(r["agent"], r["mode"]): r for r in rows if r["scenario"] == scenario}
     agents = list(dict.fromkeys(r["agent"] for r in rows if r["scenario"] == scenario))
     header = ["agent", *(h for _, _, h, _ in SIDE_BY_SIDE), "backbone GFLOPs",
               "mask-net GFLOPs", "total GFLOPs", "sparsity", "backbone ms"]
     out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for agent in agents:
-        cells = [f"`{agent}`"]
+        rough = any(r.get("episodes") is not None and r["episodes"] < MIN_EPISODES
+                    for (a, _), r in by.items() if a == agent)
+        cells = [f"`{agent}`{ROUGH_MARK if rough else ''}"]
         for mode, col, _, digits in SIDE_BY_SIDE:
             row = by.get((agent, mode))
             cells.append(_ci(row, col, digits) if row else "-")
@@ -577,6 +750,8 @@ def write_report(records: list[dict], rows: list[dict], out: Path, *,
     if command:
         lines += ["Command:", "", f"    {command}", ""]
     lines += provenance.report_lines(records)
+    lines += [readme_relation(records, suite_name), ""]
+    lines += sample_size_lines(rows)
     lines += planner_lines(records)
     lines += [
         "Rates are means over episodes (open loop: over planning frames of the expert logs, "
@@ -632,8 +807,9 @@ def write_report(records: list[dict], rows: list[dict], out: Path, *,
 
 
 def open_vs_closed_lines(corr: dict[str, Any]) -> list[str]:
-    """The open-vs-closed plot and its rank correlations, or the sentence saying why there is
-    no plot (fewer than OPEN_VS_CLOSED_MIN_AGENTS agents with both modes)."""
+    """The open-vs-closed plot and its rank correlations (each a number or why it is not one:
+    :func:`rank_reason`), or the sentence saying why there is no plot (fewer than
+    OPEN_VS_CLOSED_MIN_AGENTS agents with both modes)."""
     n = len(corr["points"])
     if n < OPEN_VS_CLOSED_MIN_AGENTS:
         return [f"No open-vs-closed plot: {n} agent(s) ran both open loop and "
@@ -641,8 +817,9 @@ def open_vs_closed_lines(corr: dict[str, Any]) -> list[str]:
                 f"{OPEN_VS_CLOSED_MIN_AGENTS}."]
     return ["![open vs closed](open_vs_closed.png)", "",
             f"Open loop vs {corr['closed_mode']} over {n} agents: Spearman rho (collision rate) "
-            f"= {_rho(corr['spearman_collision'])}, rho (open L2 at 3 s vs closed score) = "
-            f"{_rho(corr['spearman_l2_vs_score'])} (n/a with constant values)."]
+            f"= {_rho_text(corr['spearman_collision'], corr.get('why_collision'))}, rho (open "
+            "L2 at 3 s vs closed score) = "
+            f"{_rho_text(corr['spearman_l2_vs_score'], corr.get('why_l2_vs_score'))}."]
 
 
 def write_video(frames: list[np.ndarray], path: str | Path, fps: int = 2) -> Path:
