@@ -5,8 +5,14 @@
 - ``index.html``: the summary table (one row per agent x mode, pooled over families; choose a
   family to see its rows) with 95% CIs, sortable by any column and filterable by agent, mode and
   scenario family; the plots; the reactive-vs-non-reactive traffic divergence table.
-- ``episodes.html``: every record, same filters; ``episodes/<key>.html``: one episode's video,
-  metrics, event timeline (speed over time and event intervals, an SVG) and failure strip.
+  The filters (agent, mode, family, outcome: :mod:`pad_sim.bench.board.outcomes`) are read from
+  and written to the page's query string (``?agent=expert&outcome=collided``), so a filtered
+  view can be linked; under the table, a histogram per metric of the episodes they select.
+- ``episodes.html``: every record, same filters; ``episodes/<key>.html``: one episode's
+  step-through viewer (a closed-loop episode whose log ``RUN/episodes/<key>.npz`` the run kept:
+  :mod:`pad_sim.bench.board.episode_data`, written beside the page as ``<key>.viewer.js`` and
+  drawn by ``static/viewer.js``; else a note that there is no log), video, metrics, event
+  timeline (speed over time and event intervals, an SVG) and failure strip.
 - ``compare.html`` and ``compare/<mode>_<scenario>_<seed>.html``: two agents (chosen on the
   page) side by side on the same seed.
 - ``gallery.html``: every closed-loop collision and off-road episode, per agent.
@@ -14,7 +20,11 @@
 The pages are plain files (Jinja2 templates rendered here; CSS and JavaScript in
 ``board/static/``; no CDN, no server): open ``index.html`` in a browser, or run
 ``python -m pad_sim.bench.board OUT`` to build and serve it. Videos, strips and plots are linked
-from the run folder (``../videos/`` ...), so the board stays small.
+from the run folder (``../videos/`` ...), so the board stays small; an episode's viewer data is a
+script beside its page (``window.PAD_EPISODE = {...}``), so the pages work from ``file://`` too.
+
+Several runs compared, episode by episode:
+:func:`pad_sim.bench.board.compare_runs.build_comparison`.
 """
 
 from __future__ import annotations
@@ -28,10 +38,20 @@ from typing import Any
 from jinja2 import DictLoader, Environment, select_autoescape
 
 from pad_sim.bench import report
-from pad_sim.bench.board.templates import CSS, JS, TEMPLATES
+from pad_sim.bench.board.episode_data import PlansFileError, episode_data, read_plans
+from pad_sim.bench.board.outcomes import (
+    OUTCOME_TITLES,
+    OUTCOMES,
+    histogram_bins,
+    outcome_flags,
+)
+from pad_sim.bench.board.templates import CSS, ERRORS_JS, JS, TEMPLATES
+from pad_sim.bench.board.viewer_js import VIEWER_JS
 from pad_sim.bench.media import failed
-from pad_sim.bench.metrics import DEPARTED_THRESHOLD_M
-from pad_sim.bench.records import MODES, RECORDS_FILE, read_records, sorted_records
+from pad_sim.bench.metrics import DEPARTED_THRESHOLD_M, PROGRESS_THRESHOLD
+from pad_sim.bench.records import MODES, RECORDS_FILE, clean, read_records, sorted_records
+from pad_sim.bench.runner import EPISODES_DIR, media_stem
+from pad_sim.episode_log import LogError, load
 
 BOARD_DIR = "board"
 
@@ -91,13 +111,15 @@ def _media(out: Path, stem: str) -> dict[str, str | None]:
     return found
 
 
-def timeline_svg(timeline: dict[str, Any], width: int = 640, height: int = 150) -> str:
+def timeline_svg(timeline: dict[str, Any], width: int = 640, height: int = 164) -> str:
     """An inline SVG of an episode: ego speed over time (line) and one band per event
-    interval (collision red, off-road dark red, lane violation amber, wrong way orange)."""
+    interval (collision red, off-road dark red, lane violation amber, wrong way orange), every
+    band inside the plot (an event at the last step ends at its right edge); the legend under
+    the time axis."""
     speed = timeline.get("speed_mps") or []
     dt = float(timeline.get("plan_dt_s") or 0.5)
     dur = max(float(timeline.get("duration_s") or 0.0), dt * max(len(speed) - 1, 1))
-    left, right, top, bottom = 40, 10, 10, 30
+    left, right, top, bottom = 40, 10, 10, 46
     w, h = width - left - right, height - top - bottom
     vmax = max([1.0, *speed]) * 1.1
     colours = {"collision": "#e5322d", "collision_at_fault": "#9e1b17", "off_road": "#7a0c0c",
@@ -115,7 +137,8 @@ def timeline_svg(timeline: dict[str, Any], width: int = 640, height: int = 150) 
     names = list(colours)
     for e in timeline.get("events", []):
         k = names.index(e["event"]) if e["event"] in names else 0
-        x0, x1 = x(e["start_s"]), max(x(e["end_s"] + 0.1), x(e["start_s"]) + 2)
+        x0 = min(x(e["start_s"]), left + w - 2)
+        x1 = min(max(x(e["end_s"] + 0.1), x0 + 2), left + w)
         parts.append(f'<rect x="{x0:.1f}" y="{top + h - 8 - 8 * k}" width="{x1 - x0:.1f}" '
                      f'height="7" fill="{colours.get(e["event"], "#888")}">'
                      f'<title>{e["event"]} {e["start_s"]:.1f}-{e["end_s"]:.1f} s</title></rect>')
@@ -123,20 +146,54 @@ def timeline_svg(timeline: dict[str, Any], width: int = 640, height: int = 150) 
         pts = " ".join(f"{x(i * dt):.1f},{y(v):.1f}" for i, v in enumerate(speed))
         parts.append(f'<polyline points="{pts}" fill="none" stroke="#1f6fd1" stroke-width="2"/>')
     for t in range(0, int(dur) + 1, max(1, int(dur) // 8 or 1)):
-        parts.append(f'<text x="{x(t):.1f}" y="{height - 14}" font-size="10" '
+        parts.append(f'<text x="{x(t):.1f}" y="{top + h + 12}" font-size="10" '
                      f'text-anchor="middle">{t}</text>')
-    parts.append(f'<text x="{left + w / 2}" y="{height - 2}" font-size="10" '
+    parts.append(f'<text x="{left + w / 2}" y="{top + h + 24}" font-size="10" '
                  'text-anchor="middle">time [s]</text>')
     parts.append(f'<text x="4" y="{top + 10}" font-size="10">{vmax:.0f} m/s</text>')
     parts.append(f'<text x="4" y="{top + h}" font-size="10">0</text>')
     legend = [("speed", "#1f6fd1"), *((n.replace("_", " "), c) for n, c in colours.items())]
     lx = left + 4
     for name, c in legend:
-        parts.append(f'<rect x="{lx}" y="{top + 2}" width="9" height="9" fill="{c}"/>'
-                     f'<text x="{lx + 12}" y="{top + 10}" font-size="10">{name}</text>')
+        parts.append(f'<rect x="{lx}" y="{height - 11}" width="9" height="9" fill="{c}"/>'
+                     f'<text x="{lx + 12}" y="{height - 3}" font-size="10">{name}</text>')
         lx += 14 + 6 * len(name) + 8
     parts.append("</svg>")
     return "".join(parts)
+
+
+def page_json(data: Any) -> str:
+    """``data`` as JSON to embed in a page's script (NaN -> null; ``</`` escaped so no string
+    can close a ``<script>`` element)."""
+    return json.dumps(clean(data), allow_nan=False, separators=(",", ":")).replace("</", "<\\/")
+
+
+def viewer_for(out: Path, record: dict[str, Any]) -> tuple[dict[str, Any] | None, str | None]:
+    """(the viewer's data, None) for a closed-loop record whose log the run kept, else
+    (None, why there is no viewer; None for an open-loop record, which has no episode log)."""
+    if record["mode"] == "open":
+        return None, None
+    stem = media_stem(record["key"])
+    path = out / EPISODES_DIR / f"{stem}.npz"
+    if record.get("status") != "ok":
+        return None, f"the episode {record.get('status')}, so it has no log."
+    if not path.exists():
+        return None, (f"{EPISODES_DIR}/{stem}.npz is not in the run folder (the run kept no "
+                      "log of this episode), so there is nothing to step through.")
+    try:
+        log = load(path)
+    except LogError as e:
+        return None, f"{EPISODES_DIR}/{stem}.npz could not be read: {e}"
+    plans, note = None, None
+    plans_path = out / EPISODES_DIR / f"{stem}.plans.npz"
+    if plans_path.exists():
+        try:
+            plans = read_plans(plans_path)
+        except PlansFileError as e:
+            note = f"the plans file was left out: {e}"
+    data = episode_data(log, plans)
+    data["note"] = note
+    return data, None
 
 
 EPISODE_VALUES = (("collision", 0), ("off_road", 0), ("lane_violation", 0), ("l2_3s", 2),
@@ -153,9 +210,8 @@ def build_board(out: str | Path) -> Path:
         (board / sub).mkdir(parents=True, exist_ok=True)
     (board / "static" / "board.css").write_text(CSS)
     (board / "static" / "board.js").write_text(JS)
-    env = Environment(loader=DictLoader(TEMPLATES), autoescape=select_autoescape(["html"]),
-                      trim_blocks=True, lstrip_blocks=True)
-    env.globals["fmt"] = _fmt
+    (board / "static" / "viewer.js").write_text(VIEWER_JS)
+    env = board_env()
 
     rows = report.summarise(records)
     agents = list(dict.fromkeys(r["agent"] for r in rows))
@@ -170,7 +226,7 @@ def build_board(out: str | Path) -> Path:
     by_pair: dict[tuple[str, str, int], list[dict[str, Any]]] = {}
     episodes = []
     for r in records:
-        stem = r["key"].replace("|", "_")
+        stem = media_stem(r["key"])
         media = _media(out, stem)
         bad = r["status"] == "ok" and r["mode"] != "open" and failed(r["metrics"])
         page = f"episodes/{stem}.html"
@@ -178,7 +234,7 @@ def build_board(out: str | Path) -> Path:
                    "text": _fmt(r["metrics"].get(k), d)} for k, d in EPISODE_VALUES]
         entry = {"agent": r["agent"], "mode": r["mode"], "scenario": r["scenario"],
                  "seed": r["seed"], "status": r["status"], "page": page, "cols": values,
-                 "bad": bad, "stem": stem, **media, "record": r}
+                 "bad": bad, "stem": stem, **media, "record": r, "outcome": outcome_flags(r)}
         episodes.append(entry)
         by_pair.setdefault((r["mode"], r["scenario"], int(r["seed"])), []).append(entry)
     compare_pages = []
@@ -206,7 +262,14 @@ def build_board(out: str | Path) -> Path:
     for e in episodes:
         r = e["record"]
         tl = r.get("timeline")
+        viewer, no_log = viewer_for(out, r)
+        data_js = board / "episodes" / f"{e['stem']}.viewer.js"
+        if viewer:
+            data_js.write_text(f"window.PAD_EPISODE = {page_json(viewer)};\n")
+        else:
+            data_js.unlink(missing_ok=True)
         write(board / e["page"], "episode.html", 1, r=r, video=_rel(out, e["video"], 1),
+              viewer=viewer, viewer_js=data_js.name, no_log=no_log,
               strip=_rel(out, e["strip"], 1), compare=e["compare"],
               timeline=timeline_svg(tl) if tl else None, events=(tl or {}).get("events", []),
               metrics=[(k, _fmt(v)) for k, v in sorted(r["metrics"].items())],
@@ -218,6 +281,12 @@ def build_board(out: str | Path) -> Path:
              for r in rows]
     columns = [{"label": label, "title": title, "left": kind == "text"}
                for label, _, kind, _, title in COLUMNS]
+    outcomes = [(o, OUTCOME_TITLES[o]) for o in OUTCOMES]
+    bins = histogram_bins(records)
+    hist_episodes = [{"agent": r["agent"], "mode": r["mode"], "scenario": r["scenario"],
+                      "outcome": " ".join(outcome_flags(r)),
+                      "m": {b["metric"]: r["metrics"].get(b["metric"]) for b in bins}}
+                     for r in records if r["status"] == "ok"]
     corr = report.open_vs_closed(rows)
     ovc_lines = report.open_vs_closed_lines(corr)
     ovc = (len(corr["points"]) >= report.OPEN_VS_CLOSED_MIN_AGENTS
@@ -228,9 +297,12 @@ def build_board(out: str | Path) -> Path:
           n_failed=sum(r["status"] == "failed" for r in records),
           n_excluded=sum(r["status"] == "excluded" for r in records),
           open_vs_closed=ovc, open_vs_closed_text=ovc_lines[-1],
-          reactive=report.reactive_vs_nonreactive(records), threshold=DEPARTED_THRESHOLD_M)
+          reactive=report.reactive_vs_nonreactive(records), threshold=DEPARTED_THRESHOLD_M,
+          outcomes=outcomes, hist_bins=bins, n_hist=len(hist_episodes),
+          hist_json=page_json({"bins": bins, "episodes": hist_episodes}),
+          rates_png=(out / "rates.png").exists())
     write(board / "episodes.html", "episodes.html", 0, episodes=episodes, agents=agents,
-          modes=modes, families=families)
+          modes=modes, families=families, outcomes=outcomes, outcome_doc=OUTCOME_DOC)
     write(board / "compare.html", "compare_index.html", 0, pages=compare_pages)
     gallery = report.gallery_entries(records, out)
     groups = []
@@ -244,6 +316,20 @@ def build_board(out: str | Path) -> Path:
     return board / "index.html"
 
 
+OUTCOME_DOC = ("collided (the ego hit a vehicle; open loop: a planned path did), at fault, "
+               f"off road, stalled (closed loop: progress ratio under {PROGRESS_THRESHOLD}, no "
+               "collision, on the road), ok (none of these).")
+
+
+def board_env() -> Environment:
+    """The Jinja2 environment of the board's templates (also the runs comparison's)."""
+    env = Environment(loader=DictLoader(TEMPLATES), autoescape=select_autoescape(["html"]),
+                      trim_blocks=True, lstrip_blocks=True)
+    env.globals["fmt"] = _fmt
+    env.globals["errors_js"] = ERRORS_JS
+    return env
+
+
 def _run_info(out: Path) -> dict[str, Any]:
     try:
         return json.loads((out / "run.json").read_text())
@@ -251,4 +337,4 @@ def _run_info(out: Path) -> dict[str, Any]:
         return {}
 
 
-__all__ = ["BOARD_DIR", "build_board", "timeline_svg"]
+__all__ = ["BOARD_DIR", "board_env", "build_board", "page_json", "timeline_svg", "viewer_for"]
