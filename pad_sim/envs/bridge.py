@@ -10,11 +10,18 @@ solid, ``NONE`` -> no line. ``line_types[0]`` is the boundary at lateral ``-widt
 ``line_types[1]`` at ``+width/2`` (highway-env lane frame). Where a lane ends short of the lane it
 feeds (highway-env's roundabout entries end just outside the ring), a junction filler closes
 exactly that gap (:func:`_junction_fillers`). Where a solid boundary runs inside
-another lane (a roundabout's outer line at an entry, a ramp's edge at its merge), that stretch is
-left out: drivers legitimately cross it there, and real roads break the line there.
+another lane (a ramp's edge at its merge), or across the mouth of a lane that joins it (a
+roundabout's outer line across an entry or exit: :func:`_mouths`), that stretch is left out:
+drivers legitimately cross it there, and real roads break the line there. Where a lane joins
+another at a kink (a roundabout's entries and exits meet the ring at ~55 degrees, highway-env's
+lanes have no flare), the corner on the inside of the turn is rounded by a fillet of radius
+:data:`FILLET_RADIUS_M` (:func:`_fillets`): the fillet is drivable, its arc is the solid edge, and
+the straight edges it replaces are left out. Everywhere else the lanes are highway-env's.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import shapely
@@ -37,6 +44,24 @@ JOIN_RAYS = 41
 """Rays cast across a lane's end edge to find the gap in front of it."""
 JOIN_OVERLAP_M = 0.05
 """A filler reaches this far [m] into the lane it joins (no seam in the union)."""
+MOUTH_M = 1.0
+"""A solid line of another lane that passes within this distance [m] of a joining lane's open
+end edge (along the lane's end tangent, and laterally inside the lane by more than
+:data:`LINE_INSIDE_M`) crosses its mouth and is left out; the roundabout's outer line passes
+<= 0.6 m from its entries' and exits' end edges."""
+LINE_INSIDE_M = 0.15
+"""A solid point counts as inside another lane (or mouth) when it is this far [m] inside it: the
+lines lying on a neighbour's edge stay."""
+KINK_RAD = np.deg2rad(15.0)
+"""A junction whose lanes' headings differ by more than this [rad] at the joint is a kink and
+gets a fillet; tangent joins (highway, merge, the intersection's turns) do not."""
+U_TURN_RAD = np.deg2rad(120.0)
+"""A "join" turning by more than this [rad] is no junction: the intersection's outer nodes are
+both the start of an incoming lane and the end of the outgoing lane beside it."""
+FILLET_RADIUS_M = 12.0
+"""Radius [m] of the fillet that rounds a kink's inside corner (a kerb radius at the low end of
+real roundabout entries). Its arc lies up to ~1.5 m outside highway-env's sharp ~55 degree
+roundabout corners, where highway-env's drivers (and the expert) cut up to 0.8 m."""
 LANE_WIDTH_M = 4.0
 """The width [m] of every lane in PAD's highway-env networks (highway-env's DEFAULT_WIDTH);
 :func:`pad_sim.map_checks.LANE_HALF_WIDTH_M` relies on it; other widths are rejected."""
@@ -127,16 +152,32 @@ def _network_geometry(network: RoadNetwork) -> dict:
     for key, poly in _junction_fillers(lanes, polygons, polygon_lane):
         polygons.append(poly)
         polygon_lane.append(key)
+    ends = _joined_ends(lanes)
+    fillets = _fillets(ends, polygons)
+    for key, poly, _arc in fillets:
+        polygons.append(poly)
+        polygon_lane.append(key)
     shrunk = {}
     for poly, index in zip(polygons, polygon_lane, strict=True):
-        shrunk.setdefault(index, []).append(shapely.Polygon(poly).buffer(-0.15))
+        shrunk.setdefault(index, []).append(shapely.Polygon(poly).buffer(-LINE_INSIDE_M))
     lane_area = {k: shapely.union_all(v) for k, v in shrunk.items()}
+    mouths = _mouths(ends)
+    # The straight edges a fillet replaces: on its outline, not along its arc.
+    replaced = shapely.union_all(
+        [shapely.Polygon(p).buffer(0.01).difference(shapely.LineString(a).buffer(LINE_INSIDE_M))
+         for _k, p, a in fillets]) if fillets else None
     solid, dashed = [], []
+    for _key, _poly, arc in fillets:
+        d = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(arc, axis=0), axis=1))])
+        solid.extend(arc[sl] for sl in _chunks(len(arc), d))
     for pts, is_solid, index, s in boundaries:
         if not is_solid:
             dashed.extend(pts[sl] for sl in _chunks(len(s), s))
             continue
         others = [a for k, a in lane_area.items() if k != index and not a.is_empty]
+        others += [m for k, m in mouths if k != index]
+        if replaced is not None:
+            others.append(replaced)
         inside = np.zeros(len(pts), dtype=bool)
         if others:
             other = shapely.union_all(others)
@@ -207,6 +248,113 @@ def _junction_fillers(lanes: dict, polygons: list[np.ndarray], polygon_lane: lis
             for part in getattr(poly, "geoms", [poly]):
                 if part.geom_type == "Polygon" and part.area > 1e-6:
                     out.append((("join", tag, *index), np.asarray(part.exterior.coords)[:-1]))
+    return out
+
+
+@dataclass(frozen=True)
+class JoinedEnd:
+    """An end (``tag`` "end") or start ("start") of lane ``index`` that the network joins to
+    other lanes (lanes that start at its end node, or end at its start node), PAD world frame."""
+
+    index: tuple
+    tag: str
+    centre: np.ndarray
+    """``(2,)`` the middle of the end edge [m]."""
+    travel: np.ndarray
+    """``(2,)`` unit direction of travel of the lane there."""
+    half: float
+    """Half the lane's width [m]."""
+    turn_rad: float
+    """Heading change (CCW positive) from the arriving lane to the leaving one at the joint,
+    measured on the joined lane nearest the end's centre (0: a tangent join)."""
+
+    @property
+    def left(self) -> np.ndarray:
+        """``(2,)`` unit lateral direction (left of travel)."""
+        return np.array([-self.travel[1], self.travel[0]])
+
+
+def _joined_ends(lanes: dict) -> list[JoinedEnd]:
+    """Every lane end or start that the network joins to other lanes, with its turn at the
+    joint (see :class:`JoinedEnd`); joins turning by more than :data:`U_TURN_RAD` are left
+    out."""
+    out = []
+    for index, lane in lanes.items():
+        for tag, s_end in (("end", lane.length), ("start", 0.0)):
+            node = index[1] if tag == "end" else index[0]
+            joined = [k for k in lanes if k != index and (k[0] if tag == "end" else k[1]) == node]
+            if not joined:
+                continue
+            p_hw = lane_points(lane, np.array([s_end]))[0]
+            h_hw = float(lane_headings(lane, np.array([s_end]))[0])
+            best, turn = np.inf, 0.0
+            for k in joined:
+                other = lanes[k]
+                s_o, lat_o = other.local_coordinates(p_hw)
+                h_o = float(lane_headings(other, np.array([float(s_o)]))[0])
+                if abs(lat_o) < best:
+                    # highway-env's heading is clockwise positive in PAD's frame: negate
+                    d = h_o - h_hw if tag == "end" else h_hw - h_o
+                    best, turn = abs(lat_o), -float(np.arctan2(np.sin(d), np.cos(d)))
+            if abs(turn) > U_TURN_RAD:
+                continue
+            centre, heading = from_highway(p_hw, h_hw)
+            out.append(JoinedEnd(index=index, tag=tag, centre=np.asarray(centre, float),
+                                 travel=np.array([np.cos(heading), np.sin(heading)]),
+                                 half=lane.width_at(0.0) / 2, turn_rad=turn))
+    return out
+
+
+def _mouths(ends: list[JoinedEnd]) -> list[tuple[tuple, object]]:
+    """``(lane index, polygon)`` per joined end: its end edge swept :data:`MOUTH_M` both ways
+    along the lane's tangent, :data:`LINE_INSIDE_M` narrower than the lane on each side. A
+    solid line of another lane inside it runs across the lane's mouth."""
+    out = []
+    for e in ends:
+        a, b = MOUTH_M * e.travel, (e.half - LINE_INSIDE_M) * e.left
+        c = e.centre
+        out.append((e.index, shapely.Polygon([c - a - b, c + a - b, c + a + b, c - a + b])))
+    return out
+
+
+def _fillets(ends: list[JoinedEnd], polygons: list[np.ndarray]
+             ) -> list[tuple[tuple, np.ndarray, np.ndarray]]:
+    """``(key, outline (K, 2), arc (M, 2))`` per kinked joint (``|turn| > KINK_RAD``): the
+    corner on the inside of the turn rounded with radius :data:`FILLET_RADIUS_M`.
+
+    The fillet is what a morphological closing by that radius adds to the lanes near the
+    corner (the region a disc of the radius rolling inside the road cannot reach), kept within
+    one radius of the corner and on the turn's inside half of the lane (so the other corner of
+    the same end, a splitter island's nose, stays as it is). The arc is its outline off the
+    lanes: the new kerb."""
+    r = FILLET_RADIUS_M
+    out = []
+    shapes = [shapely.Polygon(p) for p in polygons]
+    tree = shapely.STRtree(shapes)
+    for e in ends:
+        if abs(e.turn_rad) <= KINK_RAD:
+            continue
+        side = 1.0 if e.turn_rad > 0 else -1.0
+        corner = e.centre + side * e.half * e.left
+        near = shapely.Point(corner).buffer(3 * r)
+        local = shapely.union_all([shapes[i] for i in tree.query(near)]).intersection(near)
+        closed = local.buffer(r, quad_segs=32).buffer(-r, quad_segs=32)
+        t, n = 4 * r * e.travel, 4 * r * side * e.left
+        inner = shapely.Polygon([e.centre - t, e.centre + t, e.centre + t + n, e.centre - t + n])
+        add = closed.difference(local).intersection(shapely.Point(corner).buffer(r))
+        add = add.intersection(inner)
+        for part in getattr(add, "geoms", [add]):
+            if part.geom_type != "Polygon" or part.area < 0.05 or part.distance(
+                    shapely.Point(corner)) > 0.1:
+                continue
+            arc = shapely.line_merge(part.exterior.difference(local.buffer(1e-3)))
+            arcs = [g for g in getattr(arc, "geoms", [arc])
+                    if g.geom_type == "LineString" and g.length > 0.5]
+            if not arcs:
+                continue
+            line = max(arcs, key=lambda g: g.length)
+            out.append((("fillet", e.tag, *e.index), np.asarray(part.exterior.coords)[:-1],
+                        np.asarray(line.coords)))
     return out
 
 

@@ -58,20 +58,27 @@ def test_drivable_area_is_the_lanes_plus_only_the_junction_gaps(family):
     sc, geo = _map(family)
     fine = fine_union(sc.road.network)
     area = geo.drivable_area()
-    lanes = shapely.union_all([shapely.Polygon(p) for p in bridge._network_geometry(
-        sc.road.network)["polygons"][:_n_lane_polygons(sc.road.network)]])
+    geo_net = bridge._network_geometry(sc.road.network)
+    kinds = [k[0] for k in geo_net["polygon_lane"]]
+    lanes = shapely.union_all([shapely.Polygon(p) for p, k in zip(
+        geo_net["polygons"], kinds, strict=True) if k not in ("join", "fillet")])
+    fillets = shapely.union_all([shapely.Polygon(p) for p, k in zip(
+        geo_net["polygons"], kinds, strict=True) if k == "fillet"])
     # the lane polygons alone are the fine union up to sampling error, both ways
     assert max_distance_outside(lanes, fine) <= LANE_TOL_M
     assert max_distance_outside(fine, area) <= LANE_TOL_M  # nothing of the lanes is missing
     # with the junction fillers: at most half the gap they fill; the seam closing may add up to
-    # SEAM_CLOSING_M at concave corners (0.046 m at the merge's taper)
-    reach = max_distance_outside(area, fine)
+    # SEAM_CLOSING_M at concave corners (0.046 m at the merge's taper); the kink fillets (the
+    # roundabout's only) are measured on their own below
+    reach = max_distance_outside(area.difference(fillets), fine)
     assert reach <= (JUNCTION_REACH_M if family == "roundabout"
                      else LANE_TOL_M + SEAM_CLOSING_M), reach
-
-
-def _n_lane_polygons(network) -> int:
-    return sum(1 for k in bridge._network_geometry(network)["polygon_lane"] if k[0] != "join")
+    assert (kinds.count("fillet") == 8) == (family == "roundabout")  # 4 entries, 4 exits
+    if family == "roundabout":
+        # a fillet of radius R in a corner that turns by ~59 degrees reaches at most
+        # R (1 / cos(59/2) - 1) = 1.79 m past the lanes (measured: 1.5 m)
+        depth = max_distance_outside(fillets, fine)
+        assert 1.0 < depth <= bridge.FILLET_RADIUS_M * (1 / np.cos(np.deg2rad(29.5)) - 1), depth
 
 
 def test_junction_gaps_are_filled_where_vehicles_drive():
