@@ -30,7 +30,7 @@ def test_cli_smoke(tmp_path):
             "--episodes", "1", "--out", str(out), "--no-progress")
     stdout, stderr = p.communicate(timeout=300)
     assert p.returncode == 0, stderr
-    assert "constant-velocity" in stdout and "dense-map" in stdout and "collision_rate" in stdout
+    assert "constant-velocity" in stdout and "dense-map" in stdout and "at fault" in stdout
     rows = json.loads((out / "summary.json").read_text())
     modes = {r["mode"] for r in rows if r["scenario"] == "all"}
     assert modes == {"open", "closed-nonreactive", "closed-reactive"}
