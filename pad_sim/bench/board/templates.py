@@ -431,7 +431,7 @@ pairs are discordant; {{ n_unpaired }} episodes found no partner.</p>
 <option value="yes">discordant</option><option value="no">concordant</option></select></label>
 </p>
 <p id="filter-note" class="muted" hidden></p>
-<h2>Discordant pairs (<span id="summary-count">{{ summary | length }}</span> rows)</h2>
+<h2>Summary: discordant pairs per run pair, agents and mode (<span id="summary-count">{{ summary | length }}</span> rows)</h2>
 <table id="summary" class="sortable filtered"><thead><tr><th class="sortable l">run A vs B</th>
 <th class="sortable l">agents</th><th class="sortable l">mode</th><th class="sortable">pairs</th>
 <th class="sortable">discordant</th><th class="sortable">worse in B</th><th class="sortable">better in B</th>
