@@ -36,7 +36,7 @@ import numpy as np
 from scipy.stats import spearmanr
 
 from pad_sim import provenance
-from pad_sim.bench import media
+from pad_sim.bench import media, sanity
 from pad_sim.bench import metrics as M
 from pad_sim.bench.records import MODES, clean, sorted_records
 
@@ -703,6 +703,14 @@ def gallery_lines(entries: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def expert_section(records: Iterable[dict[str, Any]]) -> list[str]:
+    """``## The expert on the same episodes``: each family's expert rate of every event metric,
+    flagged where the expert itself fails a metric (:func:`pad_sim.bench.sanity.expert_lines`);
+    nothing without expert records."""
+    lines = sanity.expert_lines(records)
+    return ["## The expert on the same episodes", "", *lines, ""] if lines else []
+
+
 def planner_lines(records: Iterable[dict[str, Any]]) -> list[str]:
     """The ``## Planners`` section: every learned planner's spec as the records carry it (its
     TOML: network, weights version, every cost-term field), once per agent name."""
@@ -786,6 +794,7 @@ def write_report(records: list[dict], rows: list[dict], out: Path, *,
         "## Per scenario family", "", markdown_table(
             [r for r in rows if r["scenario"] != "all"], scenario=None), "",
         *reactive_lines(reactive_vs_nonreactive(records)),
+        *expert_section(records),
         "## Plots", "", "![rates](rates.png)", "", *open_vs_closed_lines(corr), "",
         "## Metric definitions", "", "### Open loop (per planning frame of an expert log)", "",
     ]

@@ -32,3 +32,15 @@ def test_the_planners_section_holds_each_spec_once_and_reloads_exactly(tmp_path)
 
 def test_no_section_without_learned_planners():
     assert planner_lines([_record("expert", None), _record("constant-velocity", None)]) == []
+
+
+def test_the_report_has_the_expert_section_only_with_expert_records():
+    from pad_sim.bench.report import expert_section
+
+    rec = {"agent": "expert", "status": "ok", "mode": "closed-reactive", "family": "roundabout",
+           "scenario": "roundabout", "metrics": {"lane_violation": 1.0, "collision": 0.0}}
+    lines = expert_section([rec, dict(rec, metrics={"lane_violation": 1.0, "collision": 0.0})])
+    assert lines[0] == "## The expert on the same episodes"
+    text = "\n".join(lines)
+    assert "roundabout" in text and "lane_violation" in text and "does not discriminate" in text
+    assert expert_section([dict(rec, agent="dense")]) == []
