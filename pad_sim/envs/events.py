@@ -27,6 +27,9 @@ the state columns):
   corner over the edge while the centre is on the road is a lane violation, not off-road.
 - ``lane_violation``: :func:`pad_sim.map_checks.box_violations` - a box corner outside the
   drivable area, or the box meets a solid lane line (box corners, not just the centre point).
+  No tolerance: touching counts. The map is what :mod:`pad_sim.envs.bridge` builds, where a
+  roundabout's ring line is open across its entries' and exits' mouths and their kinked
+  corners are rounded (12 m fillets), so the expert's own entries and exits do not violate.
 - ``wrong_way``: the ego's centre lies within ``LANE_HALF_WIDTH_M`` of some lane centre-line
   segment, and every such segment runs against the ego's heading by more than
   ``WRONG_WAY_ANGLE_RAD`` (115 degrees). On no lane: not wrong way (that is off-road's job).
