@@ -15,6 +15,12 @@ None and ``error`` a message (exception, timeout, crashed worker). No task is ev
   ``ray.init`` (None = a local cluster with ``workers`` CPUs); hung tasks are cancelled with
   ``force=True``.
 
+Ctrl-C (SIGINT) stops a run: ``run_tasks`` raises ``KeyboardInterrupt`` in the caller, after
+every outcome reported so far went through ``on_result``. The process backend's workers ignore
+SIGINT (a terminal's Ctrl-C reaches the whole process group), so none prints a traceback; the
+caller kills the busy ones at once and stops the idle ones. The ray backend cancels its tasks in
+flight.
+
 Outcomes arrive in completion order, which differs between backends; when ``fn`` is
 deterministic given its task, the set of results is the same on every backend. This module is
 part of the core: it imports nothing from :mod:`pad_sim.envs`, :mod:`pad_sim.agents` or
@@ -106,7 +112,10 @@ def _run_inline(fn, tasks, timeout_s, on_result, task_name) -> None:
 
 # --- process --------------------------------------------------------------------------------
 def _worker_main(conn) -> None:
-    """Worker loop: receive (fn, task), send ("ok", result) or ("error", message)."""
+    """Worker loop: receive (fn, task), send ("ok", result) or ("error", message). SIGINT is
+    ignored (inherited from :class:`_Worker`'s start, set again here): Ctrl-C is the parent's
+    to handle, which then kills or stops this worker."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     while True:
         try:
             msg = conn.recv()
@@ -127,7 +136,15 @@ class _Worker:
     def __init__(self, ctx) -> None:
         self.conn, child = ctx.Pipe(duplex=True)
         self.proc = ctx.Process(target=_worker_main, args=(child,), daemon=True)
-        self.proc.start()
+        # the spawned interpreter inherits an ignored SIGINT, so a Ctrl-C during its start-up
+        # (imports) cannot print a traceback either; only the main thread may set handlers
+        main = threading.current_thread() is threading.main_thread()
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        try:
+            self.proc.start()
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, old)
         child.close()
         self.index: int | None = None
         self.deadline = float("inf")
@@ -201,7 +218,12 @@ def _run_process(fn, tasks, workers, timeout_s, on_result, task_name) -> None:
                     w.index = None
                     on_result(index, result, error)
     finally:
+        # busy workers are killed at once (an interrupt or an error in on_result leaves their
+        # tasks unreported; nothing waits for them), idle ones are asked to stop
         for w in pool:
+            if w.index is not None:
+                w.kill()
+                continue
             try:
                 w.conn.send(None)
             except (OSError, BrokenPipeError):
@@ -240,6 +262,17 @@ def _run_ray(fn, tasks, workers, timeout_s, on_result, address, task_name) -> No
     fn_ref = ray.put(fn)
     pending = deque(range(len(tasks)))
     inflight: dict[Any, tuple[int, float]] = {}
+    try:
+        _ray_loop(ray, remote, fn_ref, tasks, workers, timeout_s, on_result, task_name, pending,
+                  inflight)
+    except BaseException:  # Ctrl-C or an error in on_result: nothing keeps running
+        for ref in inflight:
+            ray.cancel(ref, force=True)
+        raise
+
+
+def _ray_loop(ray, remote, fn_ref, tasks, workers, timeout_s, on_result, task_name, pending,
+              inflight) -> None:
     while pending or inflight:
         while pending and len(inflight) < workers:
             i = pending.popleft()

@@ -8,18 +8,25 @@ Examples::
         --suite main --backend process --workers 2 --out results/run1
     python -m pad_sim.bench ... --out results/run1 --resume
     python -m pad_sim.bench ... --out results/run1 --resume --retry-failed
+
+Bad input exits with status 2 and one line on stderr, ``python -m pad_sim.bench: error: ...``,
+that names the problem and its fix, before anything is written: no OUT folder and no
+OUT/run.json from a refused run. Ctrl-C stops a run without a traceback, keeps the records
+written so far and ends with the command that resumes it (status 130).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.util
 import json
 import shlex
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NoReturn
 
 from pad_sim.agents import (
     UnknownAgentError,
@@ -32,14 +39,17 @@ from pad_sim.agents import (
     planner_spec_names,
 )
 from pad_sim.bench import report
-from pad_sim.bench.records import MODES
+from pad_sim.bench.records import MODES, RECORDS_FILE
 from pad_sim.bench.runner import parse_videos, run_benchmark
-from pad_sim.bench.suite import load_suite
+from pad_sim.bench.suite import SUITES_DIR, Suite, load_suite, suite_names
 from pad_sim.cli_args import build_parser as build_dataclass_parser
 from pad_sim.parallel import BACKENDS
 from pad_sim.provenance import run_provenance
 
 MODE_CHOICES = (*MODES, "all")
+PROG = "python -m pad_sim.bench"
+INTERRUPTED_STATUS = 130
+"""Exit status after Ctrl-C (128 + SIGINT, the shell's convention)."""
 
 
 @dataclass(frozen=True)
@@ -50,10 +60,12 @@ class BenchArgs:
     """Agent to evaluate (repeat the flag for several): an agent's name, a named planner spec
     (NAME-driving), or a planner spec .toml file; NAME@vK: version K of the weights (e.g.
     sa-nmp@v4). The lists: below."""
-    mode: str = "all"
-    """open | closed-nonreactive | closed-reactive | all."""
+    mode: tuple[str, ...] = ("all",)
+    """open | closed-nonreactive | closed-reactive | all; repeat the flag for several
+    (--mode open --mode closed-reactive)."""
     suite: str = "default"
-    """Suite name (benchmarks/<name>.toml) or a path to a suite TOML file."""
+    """A suite's name (the names: below; their files NAME.toml are in the package data folder,
+    benchmarks/ of a checkout) or a path to a suite .toml file."""
     episodes: int | None = None
     """Seeds per scenario family (overrides the suite's episodes)."""
     seed: int | None = None
@@ -105,10 +117,21 @@ class BenchArgs:
                              f"{planner_spec_names()} (or a spec .toml file)")
         if len(set(labels)) != len(labels):
             raise ValueError(f"agent given twice: {list(self.agent)} (names {labels})")
-        if self.mode not in MODE_CHOICES:
-            raise ValueError(f"unknown mode {self.mode!r}; valid modes: {list(MODE_CHOICES)}")
+        bad_modes = [m for m in self.mode if m not in MODE_CHOICES]
+        if bad_modes:
+            raise ValueError(f"unknown mode(s) {bad_modes}; valid modes: {list(MODE_CHOICES)} "
+                             "(repeat --mode for several)")
+        twice = sorted({m for m in self.mode if self.mode.count(m) > 1})
+        if twice:
+            raise ValueError(f"--mode {twice[0]} given twice: give each mode once")
+        if "all" in self.mode and len(self.mode) > 1:
+            raise ValueError(f"--mode all already runs every mode: drop the other --mode flags "
+                             f"({[m for m in self.mode if m != 'all']})")
         if self.backend not in BACKENDS:
             raise ValueError(f"unknown backend {self.backend!r}; valid backends: {list(BACKENDS)}")
+        if self.backend == "ray" and importlib.util.find_spec("ray") is None:
+            raise ValueError("--backend ray needs Ray: pip install 'pad-sim[ray]', or use "
+                             "--backend process")
         load_suite(self.suite)  # unknown suite / bad schema -> ValueError with the choices
         if self.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {self.workers}")
@@ -123,10 +146,33 @@ class BenchArgs:
             raise ValueError("--resume needs the --out folder of the run to continue")
         if self.retry_failed and not self.resume:
             raise ValueError("--retry-failed needs --resume")
+        self._check_out()
+
+    def _check_out(self) -> None:
+        """``--out`` must be a folder (or not exist yet); ``--resume`` needs one with records,
+        a new run one without."""
+        if not self.out:
+            return
+        out = Path(self.out)
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"--out {self.out} is a file, not a folder: give a folder path (a "
+                             "new one, or an earlier run's with --resume)")
+        records = out / RECORDS_FILE
+        has_records = records.is_file() and records.stat().st_size > 0
+        if self.resume and not out.is_dir():
+            raise ValueError(f"--resume: there is no run folder {self.out}: give the --out of "
+                             "the run to continue, or drop --resume to start a new run there")
+        if self.resume and not has_records:
+            raise ValueError(f"--resume: {self.out} has no records ({RECORDS_FILE} is missing "
+                             "or empty): drop --resume to start a new run there")
+        if not self.resume and has_records:
+            raise ValueError(f"--out {self.out} already has records: add --resume to continue "
+                             "that run, or choose another --out")
 
     @property
     def modes(self) -> list[str]:
-        return list(MODES) if self.mode == "all" else [self.mode]
+        """The modes to run, in :data:`pad_sim.bench.records.MODES` order."""
+        return [m for m in MODES if "all" in self.mode or m in self.mode]
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
@@ -140,10 +186,13 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescrip
 
 
 def agents_epilog() -> str:
-    """The ``--help`` epilog: every agent and named planner spec, one line each with what it
-    is (:func:`pad_sim.agents.agent_description`, the spec's ``description``)."""
+    """The ``--help`` epilog: every agent, named planner spec and suite, one line each with
+    what it is (:func:`pad_sim.agents.agent_description`, the spec's and the suite's
+    ``description``), and where the suite files are (:data:`pad_sim.bench.suite.SUITES_DIR`:
+    a checkout's benchmarks/, the package data folder after ``pip install .``)."""
     specs = {n: named_planner_spec(n).description for n in planner_spec_names()}
-    width = max(map(len, [*agent_names(), *specs]), default=0)
+    suites = {n: load_suite(n).description for n in suite_names()}
+    width = max(map(len, [*agent_names(), *specs, *suites]), default=0)
     lines = ["agents (--agent NAME; repeat for several):"]
     lines += [f"  {n:<{width}} {agent_description(n)}".rstrip() for n in agent_names()]
     lines += ["", "named planner specs (pad_sim/planners/NAME.toml; a deviation from the paper, "
@@ -151,6 +200,9 @@ def agents_epilog() -> str:
     lines += [f"  {n:<{width}} {d}".rstrip() for n, d in specs.items()]
     lines += ["", "any planner spec file: --agent my_planner.toml (docs/agents.md); "
               "NAME@vK: weights version K"]
+    lines += ["", f"suites (--suite NAME: the file NAME.toml in {SUITES_DIR}; or --suite "
+                  "PATH.toml, any suite file):"]
+    lines += [f"  {n:<{width}} {d}".rstrip() for n, d in suites.items()]
     lines += ["", "examples:", "  python -m pad_sim.bench --agent sa-nmp",
               "  python -m pad_sim.bench --agent sa-nmp-driving --agent dense-driving",
               "  python -m pad_sim.bench --agent sa-nmp --agent expert --mode closed-reactive "
@@ -160,53 +212,115 @@ def agents_epilog() -> str:
     return "\n".join(lines)
 
 
+def fail(message: str) -> NoReturn:
+    """Exit with status 2 and the one line ``python -m pad_sim.bench: error: MESSAGE``."""
+    print(f"{PROG}: error: {' '.join(message.split())}", file=sys.stderr, flush=True)
+    raise SystemExit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The parser of :class:`BenchArgs` with the agent list in its help."""
-    parser = build_dataclass_parser(BenchArgs, prog="python -m pad_sim.bench")
+    """The parser of :class:`BenchArgs` with the agent and suite lists in its help. Its errors
+    are one line (no usage block) and flags are never abbreviated (``--ou`` is not ``--out``),
+    so the command a run records and prints to resume it is the one typed."""
+    parser = build_dataclass_parser(BenchArgs, prog=PROG)
     parser.formatter_class = _HelpFormatter
     parser.epilog = agents_epilog()
+    parser.allow_abbrev = False
+    parser.error = lambda message: fail(f"{message} ({PROG} --help lists the options)")
     return parser
 
 
 def parse_args(argv: list[str] | None = None) -> BenchArgs:
-    """Parse and validate; bad values exit at once (status 2) naming the valid choices."""
+    """Parse and validate; bad values exit at once (status 2, one line) naming the valid
+    choices."""
     parser = build_parser()
     ns = vars(parser.parse_args(argv))
     kwargs = {}
     for f in dataclasses.fields(BenchArgs):
         value = ns[f.name]
-        if value is None and f.name == "agent":
-            continue  # keep the field default
+        if value is None and f.name in ("agent", "mode"):
+            continue  # a repeatable flag not given: keep the field default
         kwargs[f.name] = tuple(value) if isinstance(value, list) else value
     try:
         return BenchArgs(**kwargs)
     except ValueError as e:
-        parser.error(str(e))
-        raise  # unreachable: parser.error exits
+        fail(str(e))
+
+
+def resume_command(argv: list[str], out: Path, *, resume: bool = True) -> str:
+    """The command that continues the run ``argv`` writes into ``out``: ``argv`` with its
+    ``--out`` replaced by ``out`` and ``--resume`` added once (``resume=False``: removed, the
+    command that starts the run again in ``out``)."""
+    kept, skip = [], False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif arg == "--out":
+            skip = True
+        elif not arg.startswith("--out=") and arg not in ("--resume", "--no-resume"):
+            kept.append(arg)
+    return f"{PROG} " + shlex.join([*kept, "--out", str(out), *(["--resume"] if resume else [])])
 
 
 def check_agents_build(names: tuple[str, ...]) -> None:
-    """Build every agent once so a missing weight file fails now, not in episode 1 of N."""
+    """Build every agent once so a missing weight file fails now (:func:`fail`: status 2, one
+    line), not in episode 1 of N."""
     for name in names:
         try:
             make_agent(name)
         except Exception as e:  # noqa: BLE001 - any reason is reported the same way
-            raise SystemExit(
-                f"error: agent {name!r} cannot be built: {type(e).__name__}: {e}") from None
+            fail(f"agent {name!r} cannot be built: {type(e).__name__}: {e}")
+
+
+def _count_records(path: Path) -> int:
+    try:
+        return path.read_bytes().count(b"\n")
+    except OSError:
+        return 0
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    check_agents_build(args.agent)
-    suite = load_suite(args.suite).with_overrides(episodes=args.episodes, seed=args.seed)
-    out = Path(args.out or f"results/{suite.name}-{time.strftime('%Y%m%d-%H%M%S')}")
-    out.mkdir(parents=True, exist_ok=True)
-    command = "python -m pad_sim.bench " + shlex.join(sys.argv[1:] if argv is None else argv)
+    """Run the benchmark of the command line ``argv`` (default ``sys.argv[1:]``); 0 when done,
+    :data:`INTERRUPTED_STATUS` after Ctrl-C (with the command that resumes the run), 2 on bad
+    input (:func:`fail`)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    out: Path | None = None
+    try:
+        args = parse_args(argv)
+        check_agents_build(args.agent)
+        suite = load_suite(args.suite).with_overrides(episodes=args.episodes, seed=args.seed)
+        out = Path(args.out or f"results/{suite.name}-{time.strftime('%Y%m%d-%H%M%S')}")
+        return _run(args, argv, suite, out)
+    except KeyboardInterrupt:
+        n = _count_records(out / RECORDS_FILE) if out is not None else 0
+        if n:
+            message = (f"interrupted: the {n} records written so far are kept in "
+                       f"{out / RECORDS_FILE}; resume with:\n{resume_command(argv, out)}")
+        elif out is not None:
+            message = ("interrupted before any record was written; start again with:\n"
+                       + resume_command(argv, out, resume=False))
+        else:
+            message = "interrupted before the run started; nothing was written"
+        print(f"\n{message}", file=sys.stderr, flush=True)
+        return INTERRUPTED_STATUS
+
+
+def _run(args: BenchArgs, argv: list[str], suite: Suite, out: Path) -> int:
+    """Create ``out``, write its run file, run, report. A run the runner refuses before any
+    record (records of another code state, ...) leaves ``out`` as it found it."""
+    created = not out.exists()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        fail(f"--out {out}: cannot create the folder ({e.strerror}): choose another --out")
+    command = f"{PROG} " + shlex.join(argv)
     run_file = out / ("run.json" if not args.resume else f"run-resume-{int(time.time())}.json")
     run_file.write_text(json.dumps({"command": command, "args": dataclasses.asdict(args),
                                     "provenance": {**run_provenance(), "agents": {
                                         agent_label(a): agent_weights(a) for a in args.agent}}},
                                    indent=1) + "\n")
+    records_path = out / RECORDS_FILE
+    before = _count_records(records_path)
     try:
         records = run_benchmark(
             agents=list(args.agent), modes=args.modes, suite=suite, out=out,
@@ -215,8 +329,15 @@ def main(argv: list[str] | None = None) -> int:
             episode_timeout_s=args.episode_timeout_s, videos=args.videos,
             ray_address=args.ray_address, progress=args.progress, cache=args.cache_dir or None,
         )
-    except ValueError as e:
-        raise SystemExit(f"error: {e}") from None
+    except ValueError as e:  # refused before any episode ran: leave nothing behind
+        if _count_records(records_path) == before:
+            run_file.unlink(missing_ok=True)
+            if created:
+                if records_path.is_file() and records_path.stat().st_size == 0:
+                    records_path.unlink()
+                if not any(out.iterdir()):
+                    out.rmdir()
+        fail(str(e))
     rows = report.summarise(records)
     report.write_report(records, rows, out, command=command, suite_name=suite.name)
     if args.board:

@@ -1,6 +1,10 @@
-"""Benchmark suites: ``benchmarks/<name>.toml`` -> a frozen, validated :class:`Suite`.
+"""Benchmark suites: ``<SUITES_DIR>/<name>.toml`` -> a frozen, validated :class:`Suite`.
 
-Schema (unknown keys anywhere are a ``ValueError`` naming them)::
+:data:`SUITES_DIR` is ``benchmarks/`` of a checkout, the package data folder
+(``pad_sim/_data/benchmarks``) after ``pip install .`` (:func:`pad_sim.config.data_dir`).
+
+Schema (unknown keys anywhere, and env overrides PAD-v0 would refuse, are a ``ValueError``
+naming the suite file, the scenario and the key)::
 
     name = "default"                  # must match the file name
     description = "..."
@@ -11,8 +15,8 @@ Schema (unknown keys anywhere are a ``ValueError`` naming them)::
     family = "highway"                # PAD-v0 scenario family
     name = "highway"                  # label in records and reports (default: family); unique
     episodes = 2                      # optional per-scenario override of the suite's episodes
-    env = { duration_s = 20.0 }       # PAD-v0 config overrides, passed to gym.make (the env
-                                      # validates them and names unknown keys)
+    env = { duration_s = 20.0 }       # PAD-v0 config overrides, passed to gym.make; checked
+                                      # when the suite loads (pad_sim.envs.config.make_config)
 """
 
 from __future__ import annotations
@@ -22,8 +26,10 @@ from pathlib import Path
 from typing import Any
 
 from pad_sim.config import data_dir, load_toml
+from pad_sim.envs.config import make_config
 
 SUITES_DIR = data_dir("benchmarks")
+"""Where the named suites' files are: ``benchmarks/`` of a checkout, else the package data."""
 FAMILIES = ("highway", "merge", "roundabout", "intersection")
 """Scenario families a suite may name (PAD-v0's scenario argument)."""
 
@@ -101,12 +107,14 @@ class Suite:
 
 
 def suite_names(directory: Path = SUITES_DIR) -> list[str]:
-    """Suites shipped in ``benchmarks/`` (TOML files)."""
+    """The named suites: the TOML files in ``directory`` (:data:`SUITES_DIR`)."""
     return sorted(p.stem for p in Path(directory).glob("*.toml"))
 
 
 def parse_suite(data: dict[str, Any], where: str = "suite") -> Suite:
-    """Validate a suite mapping strictly."""
+    """Validate a suite mapping strictly; every ``ValueError`` starts with ``where`` (the suite
+    file) and names the scenario and key. Each scenario's ``env`` is checked as PAD-v0 will
+    apply it (:func:`pad_sim.envs.config.make_config` on the family's preset)."""
     allowed = {"name", "description", "episodes", "seed", "scenarios"}
     unknown = sorted(set(data) - allowed)
     if unknown:
@@ -120,31 +128,59 @@ def parse_suite(data: dict[str, Any], where: str = "suite") -> Suite:
     specs = []
     for i, s in enumerate(raw):
         if not isinstance(s, dict):
-            raise ValueError(f"{where}.scenarios[{i}]: expected a table")
+            raise ValueError(f"{where}: scenarios[{i}]: expected a table")
         bad = sorted(set(s) - spec_keys)
         if bad:
             raise ValueError(
-                f"{where}.scenarios[{i}]: unknown key(s) {bad}; valid keys are {sorted(spec_keys)}"
+                f"{where}: scenarios[{i}]: unknown key(s) {bad}; valid keys are {sorted(spec_keys)}"
             )
         if "family" not in s:
-            raise ValueError(f"{where}.scenarios[{i}]: missing key 'family'")
-        specs.append(ScenarioSpec(**{k: (dict(v) if k == "env" else v) for k, v in s.items()}))
-    return Suite(
-        name=data["name"], scenarios=tuple(specs), description=data.get("description", ""),
-        episodes=data.get("episodes", 3), seed=data.get("seed", 0),
-    )
+            raise ValueError(f"{where}: scenarios[{i}]: missing key 'family'")
+        try:
+            spec = ScenarioSpec(**{k: (dict(v) if isinstance(v, dict) and k == "env" else v)
+                                   for k, v in s.items()})
+        except ValueError as e:
+            raise ValueError(f"{where}: scenarios[{i}]: {e}") from None
+        _check_env(spec, f"{where}: scenarios[{i}] ({spec.name!r}) env")
+        specs.append(spec)
+    try:
+        return Suite(
+            name=data["name"], scenarios=tuple(specs), description=data.get("description", ""),
+            episodes=data.get("episodes", 3), seed=data.get("seed", 0),
+        )
+    except ValueError as e:
+        raise ValueError(f"{where}: {e}") from None
+
+
+def _check_env(spec: ScenarioSpec, where: str) -> None:
+    """``ValueError`` starting with ``where`` unless PAD-v0 takes ``spec.env`` for its family;
+    the config's own class name (``EnvConfig.lidar: ...``) becomes the key's path in the suite
+    (``env.lidar: ...``)."""
+    try:
+        make_config(spec.family, **spec.env)
+    except (ValueError, TypeError) as e:
+        text = str(e)
+        if text.startswith("EnvConfig."):
+            text = text[len("EnvConfig."):]
+        elif text.startswith("EnvConfig: "):
+            text = text[len("EnvConfig: "):]
+        raise ValueError(f"{where}: {text}; fix the suite file") from None
 
 
 def load_suite(name_or_path: str, directory: Path = SUITES_DIR) -> Suite:
-    """Load ``benchmarks/<name>.toml`` (or a path to a TOML file); unknown names fail with the
-    valid choices."""
+    """Load the named suite ``<directory>/<name>.toml`` or a suite file: ``name_or_path`` is a
+    path when it ends in ``.toml`` or names a folder. A missing file fails with ``suite file not
+    found: PATH``, an unknown name with the valid ones; errors in the file name it."""
     p = Path(name_or_path)
-    if p.suffix == ".toml" and p.exists():
+    if p.suffix == ".toml" or len(p.parts) > 1:
+        if not p.is_file():
+            raise ValueError(f"suite file not found: {name_or_path} (give an existing .toml "
+                             f"file, or a suite's name: {suite_names(directory)})")
         path = p
     else:
         path = Path(directory) / f"{name_or_path}.toml"
-        if not path.exists():
-            raise ValueError(
-                f"unknown suite {name_or_path!r}; valid suites: {suite_names(directory)}")
-    suite = parse_suite(load_toml(path), where=str(path))
-    return suite
+        if not path.is_file():
+            raise ValueError(f"unknown suite {name_or_path!r}; valid suites: "
+                             f"{suite_names(directory)} (files in {directory}), or a path to a "
+                             "suite .toml file")
+    return parse_suite(load_toml(path), where=f"suite file {path}")

@@ -1,14 +1,17 @@
-"""End to end on the real PAD-v0 with the smoke suite: the CLI in a subprocess and resume
-after kill -9."""
+"""End to end on the real PAD-v0 with the smoke suite: the CLI in a subprocess, resume after
+kill -9, and Ctrl-C (no traceback, the records kept, the resume command printed and working)."""
 
 from __future__ import annotations
 
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
 import time
+
+import pytest
 
 from pad_sim.bench.records import read_records
 from pad_sim.bench.suite import load_suite
@@ -79,3 +82,41 @@ def test_resume_after_kill_9(tmp_path):
     keys = [r["key"] for r in after]
     assert len(keys) == len(set(keys)) == 8  # 2 agents x 4 seeds, no duplicates
     assert after[: len(before)] == before  # finished episodes kept as they were
+
+
+@pytest.mark.parametrize("backend", ["process", "inline"])
+def test_ctrl_c_keeps_the_records_and_ends_with_the_resume_command(tmp_path, backend):
+    out = tmp_path / "run"
+    args = ["--agent", "constant-velocity", "--agent", "expert", "--mode", "closed-reactive",
+            "--suite", "smoke", "--episodes", "4", "--backend", backend, "--workers", "2",
+            "--out", str(out), "--no-progress", "--no-board"]
+    p = cli(*args, start_new_session=True)
+    path = out / "records.jsonl"
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and p.poll() is None:
+        if path.exists() and path.read_bytes().count(b"\n") >= 2:
+            break
+        time.sleep(0.05)
+    assert p.poll() is None, "the run finished before it could be interrupted"
+    os.killpg(p.pid, signal.SIGINT)  # a terminal's Ctrl-C: the whole process group
+    _, stderr = p.communicate(timeout=60)
+    assert p.returncode == 130, stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
+    before = read_records(path)
+    assert 2 <= len(before) < 8
+    lines = stderr.strip().splitlines()
+    assert lines[-2] == (f"interrupted: the {len(before)} records written so far are kept in "
+                         f"{path}; resume with:")
+    resume = lines[-1]
+    assert resume == "python -m pad_sim.bench " + shlex.join(
+        [*(a for a in args if a not in ("--out", str(out))), "--out", str(out), "--resume"])
+    if backend == "inline":
+        return  # the process backend's run resumes below
+    command = shlex.split(resume)
+    assert command[:3] == ["python", "-m", "pad_sim.bench"]
+    q = cli(*command[3:])
+    _, stderr = q.communicate(timeout=300)
+    assert q.returncode == 0, stderr
+    after = read_records(path)
+    assert len({r["key"] for r in after}) == len(after) == 8
+    assert after[: len(before)] == before
