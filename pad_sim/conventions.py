@@ -19,11 +19,12 @@ PLAN_DT_S = 0.5
 """Spacing of plan / forecast waypoints [s]; T * dt = 3 s horizon."""
 PLAN_TIMES_S = PLAN_DT_S * np.arange(1, PLAN_STEPS + 1)
 """Times of the waypoints after the planning instant [s], shape (T,)."""
-ACTION_LOW = np.array([-20.0, -60.0, -np.pi], dtype=np.float32)
-ACTION_HIGH = np.array([150.0, 60.0, np.pi], dtype=np.float32)
-"""Bounds of one waypoint (x [m], y [m], heading [rad]) of PAD-v0's action Box. Agents' plans
-are checked against the x and y bounds (:meth:`pad_sim.agents.base.Agent.act`); headings are
-unwrapped angles and only need to be finite."""
+ACTION_LOW = np.array([-20.0, -60.0, -2 * np.pi], dtype=np.float32)
+ACTION_HIGH = np.array([150.0, 60.0, 2 * np.pi], dtype=np.float32)
+"""Bounds of one waypoint (x [m], y [m], heading [rad]) of PAD-v0's action Box: what the env
+accepts (:func:`pad_sim.envs.pad_env.validate_action`) and agents' plans are checked against
+(:meth:`pad_sim.agents.base.Agent.act`). Headings are unwrapped angles from the planning
+instant: a tight turn at low speed passes pi within 3 s, never a full turn each way."""
 LIDAR_SWEEPS = 10
 """T': past LiDAR sweeps in an observation."""
 

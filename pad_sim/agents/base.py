@@ -80,9 +80,8 @@ class Agent(ABC):
 
 
 def check_trajectory(traj: np.ndarray, agent: str) -> None:
-    """Raise ``ValueError`` naming the problem unless ``traj`` is a finite ``(T, 3)`` plan whose
-    x and y lie within the action space's bounds (:data:`pad_sim.conventions.ACTION_LOW` /
-    ``ACTION_HIGH``)."""
+    """Raise ``ValueError`` naming the problem unless ``traj`` is a finite ``(T, 3)`` plan within
+    the action space's bounds (:data:`pad_sim.conventions.ACTION_LOW` / ``ACTION_HIGH``)."""
     where = f"agent {agent!r} returned an invalid plan"
     if traj.shape != (PLAN_STEPS, 3):
         raise ValueError(f"{where}: shape {traj.shape}, expected ({PLAN_STEPS}, 3)")
@@ -90,8 +89,9 @@ def check_trajectory(traj: np.ndarray, agent: str) -> None:
     if bad.any():
         t, k = np.argwhere(bad)[0]
         raise ValueError(f"{where}: waypoint {t} has a non-finite {'xyh'[k]} ({traj[t, k]})")
-    out = (traj[:, :2] < ACTION_LOW[:2]) | (traj[:, :2] > ACTION_HIGH[:2])
+    out = (traj < ACTION_LOW) | (traj > ACTION_HIGH)
     if out.any():
         t, k = np.argwhere(out)[0]
-        raise ValueError(f"{where}: waypoint {t} {'xy'[k]} = {traj[t, k]:g} m is outside the "
-                         f"action space [{ACTION_LOW[k]:g}, {ACTION_HIGH[k]:g}] m")
+        name, unit = (("x", "m"), ("y", "m"), ("heading", "rad"))[k]
+        raise ValueError(f"{where}: waypoint {t} {name} = {traj[t, k]:g} {unit} is outside the "
+                         f"action space [{ACTION_LOW[k]:g}, {ACTION_HIGH[k]:g}] {unit}")

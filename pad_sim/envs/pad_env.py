@@ -65,11 +65,9 @@ drivable area or onto a vehicle, before it drops the offsets."""
 
 def validate_action(action: Any) -> np.ndarray:
     """The action as a ``(T, 3)`` float64 array, or ``ValueError`` saying what is wrong: a
-    wrong shape, a NaN or infinite value, or a waypoint whose x or y lies outside the action
-    space's bounds (:data:`pad_sim.conventions.ACTION_LOW` / ``ACTION_HIGH``, the Box's),
-    named by its index. The same rule as :func:`pad_sim.agents.base.check_trajectory` for
-    agents' plans; headings are unwrapped angles and need only be finite (the tracker reads
-    the positions alone)."""
+    wrong shape, a NaN or infinite value, or a waypoint outside the action space's bounds
+    (:data:`pad_sim.conventions.ACTION_LOW` / ``ACTION_HIGH``, the Box's), named by its index.
+    The same rule as :func:`pad_sim.agents.base.check_trajectory` for agents' plans."""
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError) as e:
@@ -81,11 +79,12 @@ def validate_action(action: Any) -> np.ndarray:
         rows = sorted(set(np.argwhere(bad)[:, 0].tolist()))
         kind = "NaN" if np.isnan(a).any() else "infinite"
         raise ValueError(f"PAD-v0 action has {kind} values in waypoint(s) {rows}")
-    out = (a[:, :2] < ACTION_LOW[:2]) | (a[:, :2] > ACTION_HIGH[:2])
+    out = (a < ACTION_LOW) | (a > ACTION_HIGH)
     if out.any():
         t, k = np.argwhere(out)[0]
-        raise ValueError(f"PAD-v0 action: waypoint {t} {'xy'[k]} = {a[t, k]:g} m is outside the "
-                         f"action space [{ACTION_LOW[k]:g}, {ACTION_HIGH[k]:g}] m")
+        name, unit = (("x", "m"), ("y", "m"), ("heading", "rad"))[k]
+        raise ValueError(f"PAD-v0 action: waypoint {t} {name} = {a[t, k]:g} {unit} is outside "
+                         f"the action space [{ACTION_LOW[k]:g}, {ACTION_HIGH[k]:g}] {unit}")
     return a
 
 

@@ -35,12 +35,14 @@ def test_a_valid_plan_comes_back_as_float64_with_its_latency():
     assert isinstance(plan, Plan) and plan.trajectory.dtype == np.float64
     np.testing.assert_array_equal(plan.trajectory[:, 0], 10.0 * PLAN_TIMES_S)
     assert plan.latency_s >= 0 and dict(plan.stats) == {"k": 1.0}
-    # the bounds themselves are inside; headings are only checked for being finite
+    # the bounds themselves are inside (headings included: +-2 pi); a full turn is not
     edge = _straight()
-    edge[-1, :2] = ACTION_HIGH[:2]
-    edge[0, :2] = ACTION_LOW[:2]
-    edge[:, 2] = 7.0
+    edge[-1] = ACTION_HIGH
+    edge[0] = ACTION_LOW
     np.testing.assert_array_equal(Fixed(edge).act(None, {}).trajectory, edge)
+    edge[2, 2] = 7.0
+    with pytest.raises(ValueError, match=r"waypoint 2 heading = 7 rad is outside"):
+        Fixed(edge).act(None, {})
 
 
 def test_a_nan_plan_names_the_waypoint_and_the_coordinate():

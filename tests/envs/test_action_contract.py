@@ -125,9 +125,14 @@ def test_validate_action_refuses_what_the_action_space_bounds(small):
     edge = np.zeros((PLAN_STEPS, 3))
     edge[:, 0], edge[:, 1] = ACTION_HIGH[0], ACTION_LOW[1]
     validate_action(edge)  # on the bounds: inside
-    # headings are unwrapped angles (the tracker reads only positions): finite is enough, as
-    # for agents' plans (pad_sim.agents.base.check_trajectory); the sampler's own circle at
-    # 5.5 m/s on its tightest curve turns past pi in 3 s
+    # headings are unwrapped angles: the sampler's own circle at 5.5 m/s on its tightest curve
+    # turns past pi in 3 s, inside the space (+-2 pi), and is accepted; a full turn is not
     turning = TrajectorySampler(SamplerConfig(num_samples=4), 0).sample(5.5, 0.2)[2]
-    assert turning[-1, 2] > np.pi
+    assert np.pi < turning[-1, 2] < ACTION_HIGH[2]
+    assert space.contains(turning.astype(np.float32))
     validate_action(turning)
+    spun = turning.copy()
+    spun[-1, 2] = 7.0
+    with pytest.raises(ValueError, match=r"waypoint 5 heading = 7 rad is outside the action "
+                                         r"space \[-6.28319, 6.28319\] rad"):
+        validate_action(spun)
