@@ -156,35 +156,62 @@ def render_occupancy(boxes: np.ndarray, scores: np.ndarray, grid: GridSpec,
                      margin_m: float | np.ndarray = 0.0) -> np.ndarray:
     """``(T, H, W)`` float: at each pixel centre and step, the highest score of the boxes
     ``(K, T, 5)`` that cover it, each grown by ``margin_m`` on every side (one value, or one
-    per step ``(T,)``; 0 where none does; non-finite boxes are skipped)."""
+    per step ``(T,)``; 0 where none does; non-finite boxes are skipped).
+
+    Vectorised over the K x T boxes: each box is tested on the pixel centres of its own
+    bounding window (all windows padded to the largest, in chunks of at most
+    :data:`_RENDER_CHUNK` pixels), with the per-pixel arithmetic of one box at a time, so the
+    result is the same bit for bit; the scores are max-scattered into the output."""
     boxes = np.asarray(boxes, dtype=np.float64)
     scores = np.asarray(scores, dtype=np.float64)
     if boxes.ndim != 3 or boxes.shape[-1] != 5 or scores.shape != boxes.shape[:1]:
         raise ValueError(f"render_occupancy: boxes must be (K, T, 5) with scores (K,), got "
                          f"{boxes.shape} and {scores.shape}")
+    steps = boxes.shape[1]
     margins = np.broadcast_to(np.asarray(margin_m, dtype=np.float64), boxes.shape[1:2])
-    out = np.zeros((boxes.shape[1], *grid.shape))
+    height, width = grid.shape
+    out = np.zeros((steps, height, width))
+    flat_boxes = boxes.reshape(-1, 5)  # box k at step t is row k * T + t
+    keep = np.isfinite(flat_boxes).all(axis=1)
+    if not keep.any():
+        return out
+    t_idx = np.tile(np.arange(steps), len(boxes))[keep]
+    score = np.repeat(scores, steps)[keep]
+    x, y, h, length, wid = flat_boxes[keep].T
+    half_l, half_w = 0.5 * length + margins[t_idx], 0.5 * wid + margins[t_idx]
+    c, s = np.cos(h), np.sin(h)
+    ex, ey = np.abs(c) * half_l + np.abs(s) * half_w, np.abs(s) * half_l + np.abs(c) * half_w
     res = grid.resolution_m
-    for k in range(len(boxes)):
-        for t in range(boxes.shape[1]):
-            x, y, h, length, width = boxes[k, t]
-            if not np.isfinite([x, y, h, length, width]).all():
-                continue
-            half_l, half_w = 0.5 * length + margins[t], 0.5 * width + margins[t]
-            c, s = np.cos(h), np.sin(h)
-            ex, ey = abs(c) * half_l + abs(s) * half_w, abs(s) * half_l + abs(c) * half_w
-            # pixel window of the box's bounding box (rows along -x, columns along -y)
-            r0 = max(int(np.floor((grid.x_max_m - x - ex) / res)), 0)
-            r1 = min(int(np.ceil((grid.x_max_m - x + ex) / res)), grid.height)
-            c0 = max(int(np.floor((grid.y_half_m - y - ey) / res)), 0)
-            c1 = min(int(np.ceil((grid.y_half_m - y + ey) / res)), grid.width)
-            if r0 >= r1 or c0 >= c1:
-                continue
-            px = grid.x_max_m - (np.arange(r0, r1) + 0.5) * res - x  # (R,)
-            py = grid.y_half_m - (np.arange(c0, c1) + 0.5) * res - y  # (C,)
-            along = c * px[:, None] + s * py[None, :]
-            across = -s * px[:, None] + c * py[None, :]
-            inside = (np.abs(along) <= half_l) & (np.abs(across) <= half_w)
-            win = out[t, r0:r1, c0:c1]
-            np.maximum(win, np.where(inside, scores[k], 0.0), out=win)
+    # pixel window of each box's bounding box (rows along -x, columns along -y), clipped
+    r0 = np.clip(np.floor((grid.x_max_m - x - ex) / res), 0, height).astype(np.intp)
+    r1 = np.clip(np.ceil((grid.x_max_m - x + ex) / res), 0, height).astype(np.intp)
+    c0 = np.clip(np.floor((grid.y_half_m - y - ey) / res), 0, width).astype(np.intp)
+    c1 = np.clip(np.ceil((grid.y_half_m - y + ey) / res), 0, width).astype(np.intp)
+    hit = (r0 < r1) & (c0 < c1)
+    if not hit.any():
+        return out
+    (x, y, half_l, half_w, c, s, r0, r1, c0, c1, t_idx, score) = (
+        a[hit] for a in (x, y, half_l, half_w, c, s, r0, r1, c0, c1, t_idx, score))
+    rows_max, cols_max = int((r1 - r0).max()), int((c1 - c0).max())
+    chunk = max(1, _RENDER_CHUNK // (rows_max * cols_max))
+    flat_out = out.reshape(-1)
+    for i in range(0, len(x), chunk):
+        j = slice(i, i + chunk)
+        rows = r0[j, None] + np.arange(rows_max)  # (N, R)
+        cols = c0[j, None] + np.arange(cols_max)  # (N, C)
+        px = grid.x_max_m - (rows + 0.5) * res - x[j, None]
+        py = grid.y_half_m - (cols + 0.5) * res - y[j, None]
+        cj, sj = c[j, None, None], s[j, None, None]
+        along = cj * px[:, :, None] + sj * py[:, None, :]
+        across = -sj * px[:, :, None] + cj * py[:, None, :]
+        inside = ((np.abs(along) <= half_l[j, None, None])
+                  & (np.abs(across) <= half_w[j, None, None])
+                  & (rows < r1[j, None])[:, :, None] & (cols < c1[j, None])[:, None, :])
+        n, r, q = np.nonzero(inside)
+        where = (t_idx[j][n] * height + rows[n, r]) * width + cols[n, q]
+        np.maximum.at(flat_out, where, score[j][n])
     return out
+
+
+_RENDER_CHUNK = 1 << 20
+"""Most padded window pixels :func:`render_occupancy` tests at once (bounds its memory)."""

@@ -186,11 +186,13 @@ class LearnedAgent(Agent):
 
     @torch.inference_mode()
     def forward(self, obs: np.ndarray, ego_state: tuple[float, float], *,
-                occupancy: bool = True) -> dict[str, Any]:
+                occupancy: bool = True, detection: bool = True) -> dict[str, Any]:
         """Model outputs for one observation ``(C, H, W)`` (batch of 1) and the ego's
         ``(speed [m/s], curvature [1/m])`` (used by models with ``plan_ego``);
-        ``occupancy=False`` skips the occupancy header (:meth:`SANMP.heads`). ``"backbone_s"``
-        is the measured wall time of stem, mask and blocks [s]."""
+        ``occupancy=False`` skips the occupancy header (:meth:`SANMP.heads`), ``detection=False``
+        the detection header (``"cls_logits"`` and ``"reg"`` are then None; the other outputs
+        are the same). ``"backbone_s"`` is the measured wall time of stem, mask and blocks
+        [s]."""
         obs = np.asarray(obs, dtype=np.float32)
         want = (self.config.in_channels, *self.config.grid.shape)
         if obs.shape != want:
@@ -203,7 +205,16 @@ class LearnedAgent(Agent):
         feats, mask, logits = self.model.features(x, blocks_runner=self.blocks_runner)
         backbone_s = time.perf_counter() - t0
         ego = torch.tensor([ego_state], dtype=torch.float32)
-        out = self.model.heads(feats, mask, logits, ego_state=ego, occupancy=occupancy)
+        if detection:
+            out = self.model.heads(feats, mask, logits, ego_state=ego, occupancy=occupancy)
+        else:  # SANMP.heads without its detection header
+            model = self.model
+            run_occupancy = occupancy and model.occupancy is not None
+            out = {"cls_logits": None, "reg": None,
+                   "cost_volume": model.planning(feats, ego if self.config.plan_ego else None,
+                                                 mask),
+                   "occupancy_logits": model.occupancy(feats) if run_occupancy else None,
+                   "attention_logits": logits, "mask": mask}
         return {**out, "backbone_s": backbone_s}
 
     def check_observation(self, obs_shape: tuple[int, ...], *, grid: Any = None,
@@ -242,8 +253,10 @@ class LearnedAgent(Agent):
                                    channel_names=info.get("channel_names"))
             self._checked = True
         ego = ego_motion(info)
-        # the occupancy header runs only where the cost adds its probabilities
-        out = self.forward(obs, ego, occupancy=self.forecast_cost.uses_probabilities)
+        # the occupancy header runs only where the cost adds its probabilities, the detection
+        # header only where it renders the forecast boxes
+        out = self.forward(obs, ego, occupancy=self.forecast_cost.uses_probabilities,
+                           detection=self.forecast_cost.weight > 0)
         learned = out["cost_volume"][0].float().numpy()  # (T, H, W)
         cv, occupancy, off_road = learned, None, None
         if self.forecast_cost.enabled or self.map_cost.enabled:
@@ -264,12 +277,16 @@ class LearnedAgent(Agent):
     def add_forecasts(self, cost_volume: np.ndarray, out: Mapping[str, Any],
                       spread: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``(cost volume with the forecasts, occupancy)`` (:class:`ForecastCost`): the
-        detection header's boxes at the plan times (t = 1 .. T) rendered into ``cost_volume``."""
-        if self._anchors is None:
-            self._anchors = anchor_boxes(self.config)
-        boxes, scores = decode_detections(out["cls_logits"][0].float().numpy(),
-                                          out["reg"][0].float().numpy(), self._anchors,
-                                          self.forecast_cost.score_threshold)
+        detection header's boxes at the plan times (t = 1 .. T) rendered into ``cost_volume``
+        (none decoded when the boxes' weight is 0: ``out`` may then lack the detections)."""
+        if self.forecast_cost.weight > 0:
+            if self._anchors is None:
+                self._anchors = anchor_boxes(self.config)
+            boxes, scores = decode_detections(out["cls_logits"][0].float().numpy(),
+                                              out["reg"][0].float().numpy(), self._anchors,
+                                              self.forecast_cost.score_threshold)
+        else:
+            boxes, scores = np.zeros((0, self.config.horizon + 1, 5)), np.zeros(0)
         probs = None
         if self.forecast_cost.uses_probabilities:
             probs = torch.sigmoid(out["occupancy_logits"][0].float()).numpy()

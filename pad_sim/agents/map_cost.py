@@ -77,11 +77,18 @@ def off_road_map(drivable: np.ndarray, grid: GridSpec, margin_m: float = 0.0,
                  threshold: float = 0.5) -> np.ndarray:
     """``(H, W)`` float, 1 at pixels off the drivable area (``drivable < threshold``) or whose
     centre is closer than ``margin_m`` to its edge, 0 elsewhere (module docstring). A raster
-    with no off-road pixel is all 0."""
+    with no off-road pixel is all 0.
+
+    A drivable pixel is at least one pixel from the nearest off-road one (the transform is
+    exactly 1.0 there), so a margin that does not reach past ``0.5 * resolution_m`` marks
+    no drivable pixel: the map is then the off-road pixels themselves, without the distance
+    transform (the driving planners' ``margin_m = 0``; the same map bit for bit)."""
     from scipy.ndimage import distance_transform_edt
 
     on = np.asarray(drivable, dtype=np.float64) >= threshold
     if on.all():
         return np.zeros(on.shape)
+    if not (1.0 - 0.5) * grid.resolution_m < margin_m:  # the nearest drivable pixel's edge_m
+        return (~on).astype(np.float64)
     edge_m = (distance_transform_edt(on) - 0.5) * grid.resolution_m  # negative: off-road
     return (edge_m < margin_m).astype(np.float64)
