@@ -5,12 +5,17 @@ at 3.0 s), so a video drawn only at plans would end 0.1 s early."""
 
 from __future__ import annotations
 
+import re
+import shutil
+import subprocess
+
 import numpy as np
 import pytest
 
 from pad_sim.agents import Plan, make_agent
 from pad_sim.bench import media
 from pad_sim.bench import runner as R
+from pad_sim.bench.board import build_board
 from pad_sim.bench.suite import load_suite
 from pad_sim.envs.frames import observe
 from pad_sim.episode_log import load
@@ -178,3 +183,42 @@ def test_parse_videos():
         R.parse_videos("some")
     with pytest.raises(ValueError, match=">= 0"):
         R.parse_videos(-1)
+
+
+def _chromium(url: str, tmp_path, budget_ms: int = 0) -> tuple[str, str]:
+    exe = shutil.which("chromium")
+    if exe is None:
+        pytest.skip("chromium is not installed (CI installs Debian's chromium: .ci/run)")
+    args = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+            "--disable-background-networking", "--disable-component-update",
+            f"--user-data-dir={tmp_path / 'chromium'}", "--enable-logging=stderr", "--v=0"]
+    if budget_ms:
+        args.append(f"--virtual-time-budget={budget_ms}")
+    proc = subprocess.run([*args, "--dump-dom", url], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc.stdout, "\n".join(x for x in proc.stderr.splitlines() if ":CONSOLE" in x)
+
+
+def test_the_boards_failure_video_ends_on_the_collision_in_chromium(run, tmp_path):
+    """The smoke run's board, in Chromium: the failure's episode page plays a video whose
+    duration Chromium reads as 3.2 s at 10 fps, so its last frame is step 31, the collision."""
+    out, _ = run
+    build_board(out)
+    s = stem("constant-velocity", 11)
+    page = out / "board" / "episodes" / f"{s}.html"
+    dom, console = _chromium(page.as_uri(), tmp_path)
+    assert console == "" and 'data-board-ready="1"' in dom, console
+    src = re.search(r'<video[^>]*src="([^"]+)"', dom)[1]
+    video = (page.parent / src).resolve()
+    assert video == (out / "videos" / f"{s}.mp4").resolve()
+    probe = tmp_path / "probe.html"
+    probe.write_text(
+        f'<video id="v" preload="metadata" src="{video.as_uri()}"></video><p id="o">none</p>'
+        "<script>const v = document.getElementById('v'), o = document.getElementById('o');"
+        "v.onloadedmetadata = () => { o.textContent = 'duration=' + v.duration; };"
+        "v.onerror = () => { o.textContent = 'error=' + v.error.code; };</script>")
+    dom, _ = _chromium(probe.as_uri(), tmp_path, budget_ms=5000)
+    duration = float(re.search(r'id="o">duration=([0-9.]+)<', dom)[1])
+    hit = first_onset(load(out / "episodes" / f"{s}.npz"), "collision")
+    assert duration == pytest.approx((hit + 1) / media.VIDEO_FPS)  # frames 0 .. 31, 3.1 s last
