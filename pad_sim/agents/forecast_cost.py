@@ -44,10 +44,38 @@ def slice_spread(cost_volume: np.ndarray) -> np.ndarray:
     """``(T,)``: each slice's cost spread, its 95th minus its 5th percentile (at least 1e-6):
     the unit of the penalties the planner adds to a learned cost volume (:class:`ForecastCost`,
     :class:`pad_sim.agents.map_cost.MapCost`), so that a weight means the same for every
-    model."""
-    cost = np.asarray(cost_volume, dtype=np.float64)
-    lo, hi = np.percentile(cost.reshape(len(cost), -1), [5.0, 95.0], axis=1)
+    model.
+
+    The percentiles are ``np.percentile``'s (``method="linear"``, in float64) bit for bit: for a
+    finite float32 / float64 volume they are read from each slice sorted
+    (:func:`_linear_percentiles`, several times faster than ``np.percentile``'s multi-``kth``
+    partition), anything else goes through ``np.percentile`` itself."""
+    cost = np.asarray(cost_volume)
+    rows = cost.reshape(len(cost), -1)
+    if rows.dtype in (np.float32, np.float64) and rows.shape[1] and np.isfinite(rows).all():
+        lo, hi = _linear_percentiles(rows, (5.0, 95.0))
+    else:
+        lo, hi = np.percentile(rows.astype(np.float64), [5.0, 95.0], axis=1)
     return np.maximum(hi - lo, 1e-6)
+
+
+def _linear_percentiles(rows: np.ndarray, percents: tuple[float, ...]) -> list[np.ndarray]:
+    """``np.percentile(rows.astype(float64), percents, axis=1)`` for finite ``(T, N)`` float
+    rows, as numpy computes it (virtual index ``(N - 1) q``, the two order statistics around
+    it, numpy's ``_lerp``), with the order statistics taken from one sort per row."""
+    n = rows.shape[1]
+    ordered = np.sort(rows, axis=1)  # float32 -> float64 keeps the order and the values
+    out = []
+    for q in np.true_divide(np.asarray(percents, dtype=np.float64), 100):
+        virtual = (n - 1) * q
+        below = np.floor(virtual)
+        t = virtual - below
+        i = int(below)
+        a = ordered[:, i].astype(np.float64)
+        b = ordered[:, min(i + 1, n - 1)].astype(np.float64)
+        diff = b - a
+        out.append(b - diff * (1 - t) if t >= 0.5 else a + diff * t)
+    return out
 
 
 @dataclass(frozen=True)
@@ -107,10 +135,12 @@ class ForecastCost:
         by (default: this cost volume's own, :func:`slice_spread`)."""
         cost = np.asarray(cost_volume, dtype=np.float64)
         s = slice_spread(cost) if spread is None else np.asarray(spread, dtype=np.float64)
-        added = np.zeros_like(cost)
+        # the terms are >= 0 (scores, probabilities), so starting from the first term instead
+        # of zeros + it is the same sum bit for bit
+        added = None
         if self.weight > 0:
-            added += self.weight * render_occupancy(boxes, scores, grid,
-                                                    self.margins_m(len(cost)))
+            added = self.weight * render_occupancy(boxes, scores, grid,
+                                                   self.margins_m(len(cost)))
         if self.uses_probabilities:
             if probabilities is None:
                 raise ValueError("ForecastCost: occupancy_weight > 0 needs the occupancy "
@@ -118,7 +148,14 @@ class ForecastCost:
             p = np.asarray(probabilities, dtype=np.float64)
             if p.shape != cost.shape:
                 raise ValueError(f"ForecastCost: probabilities {p.shape} must be {cost.shape}")
-            added += self.occupancy_weight * p
+            if added is None:
+                added = self.occupancy_weight * p
+            else:
+                added += self.occupancy_weight * p
+        if added is None:
+            added = np.zeros_like(cost)
+        elif added.shape != cost.shape:  # boxes of one step: broadcast over the volume
+            added = np.zeros_like(cost) + added
         out = cost + s.reshape(-1, 1, 1) * added
         occ = added / (self.weight if self.weight > 0 else 1.0)
         return out.astype(np.asarray(cost_volume).dtype), occ

@@ -200,7 +200,8 @@ class LearnedAgent(Agent):
         x = torch.from_numpy(np.ascontiguousarray(obs))[None]
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
-        self.model.eval()
+        if any(m.training for m in self.model.modules()):  # e.g. shared with a training loop
+            self.model.eval()  # (a no-op otherwise, but a recursive one: ~190 modules)
         t0 = time.perf_counter()
         feats, mask, logits = self.model.features(x, blocks_runner=self.blocks_runner)
         backbone_s = time.perf_counter() - t0
