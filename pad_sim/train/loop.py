@@ -289,13 +289,16 @@ def _rng_state(gen: torch.Generator, epoch_state: torch.Tensor,
 
 def diagnose(task: Task, frames: DiagnosticFrames | None) -> dict[str, float]:
     """The task's cost-volume diagnostics on ``frames`` (``val_diag_*`` keys; the model in eval
-    mode, no grad, fp32, back in train mode after)."""
+    mode, no grad, fp32, back in train mode after) and, for a model with a mask, its coverage
+    and each loss term's gradient on its logits (``val_mask_*``: :meth:`Task.mask_diagnostics`;
+    no parameter's ``.grad`` is touched)."""
     if frames is None:
         return {}
     model = task.model
     model.eval()
     with torch.no_grad():
         out = task.diagnostics(model, frames)
+    out.update(task.mask_diagnostics(model, frames))  # takes the gradients it needs
     model.train()
     return {f"val_{k}": v for k, v in out.items()}
 

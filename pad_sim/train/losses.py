@@ -534,10 +534,13 @@ def head_weights(
     return m[:, 0]
 
 
-def detection_losses(
+def detection_cell_losses(
     outputs: Mapping[str, Any], batch: Mapping[str, torch.Tensor], config: LossConfig
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Attention-reweighted ``(L_cls, L_reg)`` (module docstring)."""
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The detection losses per head cell before the reweighting: ``(l_cls (B, h, w), l_reg
+    (B, h, w), norm)``, BCE summed over anchors and SmoothL1 summed over the deltas and steps of
+    the positive anchors, and ``norm`` the number of positive anchors in the batch (at least 1)
+    that :func:`detection_losses` divides by."""
     cls_logits = outputs["cls_logits"].float()  # (B, A, h, w)
     reg = outputs["reg"].float()  # (B, A, T+1, 6, h, w)
     cls_t = batch["cls_target"].float()
@@ -551,12 +554,73 @@ def detection_losses(
     l_cls = F.binary_cross_entropy_with_logits(cls_logits, cls_t, reduction="none").sum(1)
     l_reg = F.smooth_l1_loss(reg, reg_t, reduction="none", beta=config.smooth_l1_beta).sum(3)
     l_reg = (l_reg * valid.float()).sum((1, 2))  # (B, h, w)
-    a = head_weights(
-        outputs.get("mask"), tuple(cls_logits.shape[-2:]), detach=config.detach_reweight
-    )
+    return l_cls, l_reg, cls_t.sum().clamp(min=1.0)
+
+
+def detection_losses(
+    outputs: Mapping[str, Any], batch: Mapping[str, torch.Tensor], config: LossConfig
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Attention-reweighted ``(L_cls, L_reg)`` (module docstring)."""
+    l_cls, l_reg, norm = detection_cell_losses(outputs, batch, config)
+    a = head_weights(outputs.get("mask"), tuple(l_cls.shape[-2:]), detach=config.detach_reweight)
     w = (config.gamma1 + config.gamma0) if a is None else config.gamma1 * a + config.gamma0
-    norm = cls_t.sum().clamp(min=1.0)
     return (w * l_cls).sum() / norm, (w * l_reg).sum() / norm
+
+
+MASK_TERMS = ("plan", "cls", "reg", "reweight", "sparsity")
+"""The loss terms whose push on the mask logits :func:`mask_loss_terms` separates."""
+
+
+def mask_loss_terms(
+    outputs: Mapping[str, Any],
+    batch: Mapping[str, torch.Tensor],
+    config: LossConfig,
+    *,
+    grid: GridSpec,
+) -> dict[str, torch.Tensor]:
+    """The weighted loss terms that reach the mask, one scalar per :data:`MASK_TERMS`, each
+    with its own path to the mask (``outputs["mask"]``, the straight-through mask of the
+    attention logits):
+
+    - ``plan``: ``lambda_plan * L_plan`` (through the gated features and the header's pooling);
+    - ``cls`` / ``reg``: ``lambda_cls * L_cls`` / ``lambda_reg * L_reg`` with the reweighting's
+      A held fixed (through the features only);
+    - ``reweight``: the direct path of the reweighting, ``gamma1 * sum_ij A_ij (lambda_cls
+      L_cls,ij + lambda_reg L_reg,ij) / norm`` with the per-cell losses held fixed: what the
+      gradient through A adds (``detach_reweight=False``; a run with ``detach_reweight=True``
+      trains without it);
+    - ``sparsity``: ``lambda_attention * L_A``.
+
+    ``cls + reg + reweight`` has the gradient of ``lambda_cls L_cls + lambda_reg L_reg`` with
+    the gradient through A on. Needs a model output with a mask (``ValueError`` otherwise)."""
+    mask = outputs.get("mask")
+    if mask is None:
+        raise ValueError("mask_loss_terms: the outputs have no mask")
+    l_plan = planning_loss(outputs["cost_volume"], batch["expert"], batch["negatives"],
+                           batch["violations"], grid, distance_weight=config.distance_weight)
+    l_cls, l_reg, norm = detection_cell_losses(outputs, batch, config)
+    a = head_weights(mask, tuple(l_cls.shape[-2:]), detach=False)
+    w_fixed = config.gamma1 * a.detach() + config.gamma0
+    per_cell = (config.lambda_cls * l_cls + config.lambda_reg * l_reg).detach()
+    return {
+        "plan": config.lambda_plan * l_plan,
+        "cls": config.lambda_cls * (w_fixed * l_cls).sum() / norm,
+        "reg": config.lambda_reg * (w_fixed * l_reg).sum() / norm,
+        "reweight": config.gamma1 * (a * per_cell).sum() / norm,
+        "sparsity": config.lambda_attention * mask.float().mean(),
+    }
+
+
+def gradient_stats(grad: torch.Tensor) -> tuple[float, float]:
+    """``(L2 norm, mean sign)`` of a gradient on the mask logits: the norm over every element,
+    and the mean of ``sign(grad)`` over the elements where it is not 0 (0.0 when none is).
+    A positive gradient is a push towards switching the cell off (gradient descent lowers the
+    logit), so a mean sign near +1 is a consistent push off, near -1 a consistent push on, near
+    0 no consistent direction."""
+    g = grad.detach().double()
+    nonzero = g != 0
+    sign = float(torch.sign(g[nonzero]).mean()) if bool(nonzero.any()) else 0.0
+    return float(torch.linalg.vector_norm(g)), sign
 
 
 def attention_loss(outputs: Mapping[str, Any]) -> torch.Tensor | None:

@@ -173,6 +173,156 @@ def cost_diagnostics(cost_with: np.ndarray, cost_without: np.ndarray, frames: An
     return out
 
 
+CORRIDOR_RADIUS_M = 1.5
+"""A cell is in the expert's path corridor when its centre is within this distance [m] of the
+expert's 3 s path (the polyline from the ego's origin through its future waypoints)."""
+CORRIDOR_FAR_M = 10.0
+"""``mask_corridor_far`` counts the corridor's cells whose centre is beyond this distance [m]
+from the ego (the far waypoints, which the planner scores on what the mask kept)."""
+
+
+def mask_cell_centres(grid: Any, shape: tuple[int, int]) -> np.ndarray:
+    """``(h, w, 2)`` ego-frame (x, y) [m] of the centres of a mask's cells, a mask of ``shape``
+    ``(h, w)`` over ``grid`` (a :class:`~pad_sim.grid.GridSpec`) whose cells are ``H / h`` x
+    ``W / w`` raster pixels (SA-NMP's masks: 2 x 2, 1 m at 0.5 m pixels)."""
+    h, w = shape
+    fr, fc = grid.height / h, grid.width / w
+    r, c = np.meshgrid(fr * (np.arange(h) + 0.5), fc * (np.arange(w) + 0.5), indexing="ij")
+    return grid.to_ego(np.stack([r, c], -1))
+
+
+def path_corridor(path_xy: np.ndarray, centres: np.ndarray, *, radius_m: float = CORRIDOR_RADIUS_M,
+                  min_range_m: float = 0.0) -> np.ndarray:
+    """Bool ``centres.shape[:-1]``: the cells whose centre lies within ``radius_m`` of the path
+    (the polyline from the ego's origin (0, 0) through ``path_xy`` ``(T, 2)``, ego frame; rows
+    that are not finite are dropped) and farther than ``min_range_m`` from the ego's origin."""
+    pts = np.asarray(path_xy, np.float64).reshape(-1, 2)
+    pts = np.concatenate([np.zeros((1, 2)), pts[np.isfinite(pts).all(1)]])
+    q = np.asarray(centres, np.float64).reshape(-1, 2)
+    a, b = pts[:-1], pts[1:]
+    if not len(a):
+        a, b = pts, pts
+    ab = b - a
+    den = np.maximum((ab**2).sum(1), 1e-12)
+    t = np.clip(((q[:, None] - a[None]) * ab[None]).sum(-1) / den[None], 0.0, 1.0)  # (Q, S)
+    d = np.linalg.norm(q[:, None] - (a[None] + t[..., None] * ab[None]), axis=-1).min(1)
+    out = (d <= radius_m) & (np.linalg.norm(q, axis=1) > min_range_m)
+    return out.reshape(np.shape(centres)[:-1])
+
+
+def box_region(boxes: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """Bool ``centres.shape[:-1]``: the cells whose centre lies inside any of ``boxes``
+    ``(..., 5)`` (x, y, heading, length, width; ego frame; rows that are not finite ignored)."""
+    q = np.asarray(centres, np.float64).reshape(-1, 2)
+    inside = np.zeros(len(q), bool)
+    for x, y, th, ln, wd in np.asarray(boxes, np.float64).reshape(-1, 5):
+        if not np.isfinite([x, y, th, ln, wd]).all():
+            continue
+        d = q - (x, y)
+        lon = d[:, 0] * np.cos(th) + d[:, 1] * np.sin(th)
+        lat = -d[:, 0] * np.sin(th) + d[:, 1] * np.cos(th)
+        inside |= (np.abs(lon) <= ln / 2) & (np.abs(lat) <= wd / 2)
+    return inside.reshape(np.shape(centres)[:-1])
+
+
+MASK_COVERAGE_KEYS = ("mask_corridor", "mask_corridor_far", "mask_actors_now",
+                      "mask_actors_future", "mask_sparsity")
+"""What :func:`mask_coverage` measures (logged at validation as ``val_<key>``)."""
+
+
+@dataclass(frozen=True)
+class CoverageRegions:
+    """One frame's regions on a mask's cells (bool ``(h, w)`` each; :func:`coverage_regions`)."""
+
+    corridor: np.ndarray
+    """Within :data:`CORRIDOR_RADIUS_M` of the expert's 3 s path."""
+    corridor_far: np.ndarray
+    """The same, beyond :data:`CORRIDOR_FAR_M` from the ego."""
+    actors_now: np.ndarray
+    """Inside an actor's current box."""
+    actors_future: np.ndarray
+    """Inside an actor's box at any of the 3 s future steps (where known)."""
+
+
+def coverage_regions(labels: Any, grid: Any, shape: tuple[int, int]) -> CoverageRegions:
+    """A frame's :class:`CoverageRegions` on a mask of ``shape`` over ``grid`` from its PAD-v0
+    ``labels`` (``expert_future`` (T, 3), ``actor_boxes`` (M, 5), ``actor_future_boxes``
+    (M, T, 5) where ``actor_future_valid``; ego frame)."""
+    centres = mask_cell_centres(grid, shape)
+    path = np.asarray(labels["expert_future"], np.float64)[:, :2]
+    fut = np.asarray(labels["actor_future_boxes"], np.float64).reshape(-1, 5)
+    ok = np.asarray(labels["actor_future_valid"], bool).reshape(-1)
+    return CoverageRegions(
+        corridor=path_corridor(path, centres),
+        corridor_far=path_corridor(path, centres, min_range_m=CORRIDOR_FAR_M),
+        actors_now=box_region(labels["actor_boxes"], centres),
+        actors_future=box_region(fut[ok] if len(ok) == len(fut) else fut[:0], centres))
+
+
+def mask_coverage(masks: Any, regions: Any) -> dict[str, float]:
+    """Coverage of a set of frames: ``masks`` (K of bool / {0, 1} ``(h, w)``; a cell is active
+    when > 0.5) and their :class:`CoverageRegions`. Each ``mask_<region>`` is the share of all
+    the frames' cells of that region that their mask keeps active (pooled over the frames; left
+    out when no frame has such a cell); ``mask_sparsity`` is the share of all cells inactive."""
+    masks = [np.asarray(m, np.float64).reshape(np.shape(m)[-2:]) > 0.5 for m in masks]
+    regions = list(regions)
+    if len(masks) != len(regions) or not masks:
+        raise ValueError(f"mask_coverage: {len(masks)} masks for {len(regions)} frames")
+    out: dict[str, float] = {}
+    for name in ("corridor", "corridor_far", "actors_now", "actors_future"):
+        kept = sum(int((m & getattr(r, name)).sum()) for m, r in zip(masks, regions, strict=True))
+        total = sum(int(getattr(r, name).sum()) for r in regions)
+        if total:
+            out[f"mask_{name}"] = kept / total
+    out["mask_sparsity"] = 1.0 - sum(int(m.sum()) for m in masks) / sum(m.size for m in masks)
+    return out
+
+
+def straight_through_outputs(model: nn.Module, raster: torch.Tensor,
+                             ego_state: torch.Tensor | None) -> dict[str, Any]:
+    """A learned-mask SANMP's outputs with the attention logits as a leaf that takes gradients
+    (``out["attention_logits"]``, requires_grad): the model's own modules as they are (call it
+    in eval mode: no Gumbel noise, no BatchNorm update), and the mask the straight-through
+    estimator of its Gumbel sigmoid without noise, ``(z >= 0) + sigmoid(z / temperature) -
+    stop_grad(...)``: in the forward pass exactly the eval mask, so the outputs equal
+    ``model(raster)``'s, and each loss's gradient on the logits is the one training's estimator
+    gives at noise 0. Neither the model's parameters' ``.grad`` nor its generator are touched."""
+    c = model.config
+    if c.mask != "learned" or c.backbone == "nmp":
+        raise ValueError(f"straight_through_outputs: the model has no learned mask ({c.mask!r})")
+    bb = model.backbone
+    x = bb.stem(raster)
+    logits = model.attention(x).detach().float().requires_grad_(True)
+    soft = torch.sigmoid(logits / c.temperature)
+    mask = ((logits >= 0).float() + (soft - soft.detach())).to(x.dtype)
+    return _cast_outputs(model.heads(bb.gated(x, mask), mask, logits, ego_state=ego_state))
+
+
+def mask_logit_gradients(model: nn.Module, batch: dict[str, torch.Tensor], loss_config: Any
+                         ) -> dict[str, float]:
+    """Each loss term's push on a learned mask's logits for one batch (a training batch's keys:
+    raster, ego_state, expert, negatives, violations and the detection targets):
+    ``mask_grad_<term>`` (L2 norm of ``d term / d logits`` over the batch) and
+    ``mask_grad_sign_<term>`` (its mean sign, +1 = all push off) for each term of
+    :func:`pad_sim.train.losses.mask_loss_terms` (:func:`pad_sim.train.losses.gradient_stats`),
+    with :func:`torch.autograd.grad` on the logits of :func:`straight_through_outputs`."""
+    from pad_sim.train import losses
+
+    with torch.enable_grad():
+        out = straight_through_outputs(model, batch["raster"].float(), batch.get("ego_state"))
+        terms = losses.mask_loss_terms(out, batch, loss_config, grid=model.config.grid)
+        logits = out["attention_logits"]
+        result: dict[str, float] = {}
+        names = list(terms)
+        for i, name in enumerate(names):
+            (g,) = torch.autograd.grad(terms[name], logits, retain_graph=i < len(names) - 1,
+                                       allow_unused=True)
+            norm, sign = losses.gradient_stats(torch.zeros_like(logits) if g is None else g)
+            result[f"mask_grad_{name}"] = norm
+            result[f"mask_grad_sign_{name}"] = sign
+    return result
+
+
 @dataclass
 class Task:
     """A trainable network with its per-frame targets, training step and validation metrics.
@@ -234,12 +384,20 @@ class Task:
         eval mode, no grad, fp32); ``{}`` for a network without a cost volume."""
         return {}
 
+    def mask_diagnostics(self, model: nn.Module, frames: Any) -> dict[str, float]:
+        """The mask's coverage and each loss term's push on its logits on the same fixed
+        validation frames (model in eval mode; it takes the gradients it needs itself);
+        ``{}`` for a network without a mask."""
+        return {}
+
 
 @dataclass
 class PlannerTask(Task):
     """An SANMP cost-volume planner (module docstring)."""
 
     _sampler: Any = None
+    _mask_frames: Any = None
+    """(frames key, their CoverageRegions, their loss batch) of :meth:`mask_diagnostics`."""
 
     @property
     def sampler(self) -> Any:
@@ -281,6 +439,51 @@ class PlannerTask(Task):
             diag.update({k.replace("diag_", "diag_occupancy_"): v
                          for k, v in cost_diagnostics(occupancy[0], occupancy[1], frames).items()})
         return diag
+
+    def mask_diagnostics(self, model: nn.Module, frames: Any) -> dict[str, float]:
+        """On the fixed validation frames, for a model with a mask: :func:`mask_coverage` of the
+        mask the model uses (``mask_corridor``, ``mask_corridor_far``, ``mask_actors_now``,
+        ``mask_actors_future``, ``mask_sparsity``) and, for a learned mask,
+        :func:`mask_logit_gradients` of the frames as one batch (``mask_grad_<term>``,
+        ``mask_grad_sign_<term>``; negatives drawn as the dataset draws them, seed ``(0, k)``
+        for frame k). The frames' labels and targets are built once per set of frames."""
+        c = self.model_config
+        if c.mask == "none" or c.backbone == "nmp" or frames is None or len(frames) == 0:
+            return {}
+        regions, batch = self._mask_frames_batch(frames)
+        with torch.no_grad():
+            out = self.forward(model, batch, autocast=False, channels_last=False)
+        if out.get("mask") is None:
+            return {}
+        result = mask_coverage(out["mask"][:, 0].cpu().numpy(), regions)
+        if c.mask == "learned":
+            result.update(mask_logit_gradients(model, batch, self.loss_config))
+        return result
+
+    def _mask_frames_batch(self, frames: Any) -> tuple[list[CoverageRegions], dict[str, Any]]:
+        if self._mask_frames is not None and self._mask_frames[0] == frames.frames:
+            return self._mask_frames[1], self._mask_frames[2]
+        from pad_sim.envs import frames as envframes
+        from pad_sim.train.dataset import collate, env_config_of, frame_negatives, load_log
+
+        lc, c = self.loss_config, self.model_config
+        regions, samples = [], []
+        for k, (path, step) in enumerate(frames.frames):
+            log = load_log(path)
+            obs, info = envframes.observe(log, step, env_config_of(log), envframes.FrameCache())
+            labels = info["labels"]
+            regions.append(coverage_regions(labels, c.grid, tuple(c.half_shape)))
+            neg = frame_negatives(info, labels, lc.num_negatives, (0, k), lc)
+            sample = {"raster": np.asarray(frames.raster[k], np.float32),
+                      "ego_state": np.asarray(frames.ego_state[k], np.float32),
+                      "expert": np.asarray(labels["expert_future"], np.float32),
+                      "negatives": neg["negatives"].astype(np.float32),
+                      "violations": neg["violations"].astype(np.float32)}
+            sample.update(self.targets(labels, obs, info))
+            samples.append(sample)
+        batch = collate(samples)
+        self._mask_frames = (frames.frames, regions, batch)
+        return regions, batch
 
 
 @dataclass

@@ -1,0 +1,256 @@
+"""Issue 30 item 2: the mask diagnostics of every training run. Known answers for the coverage
+measures on hand-built masks and paths, for the gradient statistics and for the per-term split of
+the gradient on the mask logits; a tiny sa-nmp training run writes the new keys to train.jsonl
+and TensorBoard, equal to the coverage computed directly from its checkpoint."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from train_fixtures import TINY_LOSS, TINY_MODEL
+
+from pad_sim.config import REPO_ROOT
+from pad_sim.grid import GridSpec
+from pad_sim.train import losses, tasks
+
+# 16 x 8 pixels of 0.5 m -> a mask of 8 x 4 cells of 1 m; cell centres x = 5.5 - i (i = 0..7),
+# y = 1.5 - j (j = 0..3)
+GRID = GridSpec(x_min_m=-2.0, x_max_m=6.0, y_half_m=2.0, resolution_m=0.5)
+SHAPE = (8, 4)
+XS = 5.5 - np.arange(8)
+YS = 1.5 - np.arange(4)
+
+
+def cells(pairs) -> np.ndarray:
+    """A bool (8, 4) mask with the cells whose centres are the given (x, y)."""
+    out = np.zeros(SHAPE, bool)
+    for x, y in pairs:
+        out[int(np.argmin(abs(XS - x))), int(np.argmin(abs(YS - y)))] = True
+    return out
+
+
+def test_cell_centres_are_the_centres_of_2x2_pixel_blocks():
+    c = tasks.mask_cell_centres(GRID, SHAPE)
+    assert c.shape == (8, 4, 2)
+    np.testing.assert_allclose(c[:, 0, 0], XS)
+    np.testing.assert_allclose(c[0, :, 1], YS)
+    np.testing.assert_allclose(c[3, 2], [2.5, -0.5])
+
+
+def test_path_corridor_of_a_straight_path():
+    c = tasks.mask_cell_centres(GRID, SHAPE)
+    path = np.array([[1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])  # with the origin: (0, 0) -> (3, 0)
+    got = tasks.path_corridor(path, c)
+    # alongside the segment every y (|y| <= 1.5, inclusive); past its ends only |y| = 0.5
+    # (hypot(0.5, 0.5) = 0.71; hypot(0.5, 1.5) = 1.58 and hypot(1.5, 0.5) = 1.58 are outside)
+    want = cells([(x, y) for x in (0.5, 1.5, 2.5) for y in YS]
+                 + [(x, y) for x in (3.5, -0.5) for y in (0.5, -0.5)])
+    np.testing.assert_array_equal(got, want)
+    assert got.sum() == 16
+    far = tasks.path_corridor(path, c, min_range_m=2.0)
+    want_far = cells([(2.5, y) for y in YS] + [(1.5, 1.5), (1.5, -1.5), (3.5, 0.5), (3.5, -0.5)])
+    np.testing.assert_array_equal(far, want_far)
+    # a non-finite waypoint is dropped; a 0.6 m corridor keeps the two centre columns alongside
+    # the segment only (past its ends the nearest centres are 0.71 m away)
+    nan_path = np.array([[1.0, 0.0], [np.nan, np.nan], [3.0, 0.0]])
+    np.testing.assert_array_equal(tasks.path_corridor(nan_path, c), want)
+    narrow = tasks.path_corridor(path, c, radius_m=0.6)
+    np.testing.assert_array_equal(narrow, cells([(x, y) for x in (2.5, 1.5, 0.5)
+                                                 for y in (0.5, -0.5)]))
+
+
+def test_path_corridor_of_a_turn_follows_the_second_segment():
+    c = tasks.mask_cell_centres(GRID, SHAPE)
+    # (0, 0) -> (2, 0) -> (2, 1.5): cells near the second leg, e.g. (2.5, 1.5) at 0.5 m
+    got = tasks.path_corridor(np.array([[2.0, 0.0], [2.0, 1.5]]), c, radius_m=0.75)
+    want = cells([(0.5, 0.5), (0.5, -0.5), (1.5, 0.5), (1.5, -0.5), (1.5, 1.5), (2.5, 0.5),
+                  (2.5, -0.5), (2.5, 1.5), (-0.5, 0.5), (-0.5, -0.5)])
+    np.testing.assert_array_equal(got, want)
+
+
+def test_box_region_heading_and_invalid_rows():
+    c = tasks.mask_cell_centres(GRID, SHAPE)
+    along_x = tasks.box_region(np.array([[2.0, 0.0, 0.0, 3.2, 1.2]]), c)
+    np.testing.assert_array_equal(along_x, cells([(x, y) for x in (0.5, 1.5, 2.5, 3.5)
+                                                  for y in (0.5, -0.5)]))
+    along_y = tasks.box_region(np.array([[2.0, 0.0, np.pi / 2, 3.2, 1.2],
+                                         [np.nan, 0.0, 0.0, 4.0, 2.0]]), c)
+    np.testing.assert_array_equal(along_y, cells([(x, y) for x in (1.5, 2.5) for y in YS]))
+    assert not tasks.box_region(np.zeros((0, 5)), c).any()
+
+
+def _labels():
+    return {
+        "expert_future": np.array([[1.0, 0.0, 0.0], [2.0, 0.0, 0.0], [3.0, 0.0, 0.0]]),
+        "actor_boxes": np.array([[2.0, 0.0, 0.0, 3.2, 1.2]]),
+        "actor_future_boxes": np.array([[[4.5, 1.5, 0.0, 0.8, 0.8], [5.5, 1.5, 0.0, 0.8, 0.8],
+                                         [-1.5, -1.5, 0.0, 0.8, 0.8]]]),
+        "actor_future_valid": np.array([[True, True, False]]),
+    }
+
+
+def test_coverage_regions_of_labels():
+    r = tasks.coverage_regions(_labels(), GRID, SHAPE)
+    assert r.corridor.sum() == 16
+    # beyond 10 m: nothing on this 8 m grid
+    assert not r.corridor_far.any()
+    assert r.actors_now.sum() == 8
+    # the future boxes of the valid steps only (the third, at (-1.5, -1.5), is not known)
+    np.testing.assert_array_equal(r.actors_future, cells([(4.5, 1.5), (5.5, 1.5)]))
+
+
+def test_mask_coverage_pools_cells_over_frames():
+    r = tasks.coverage_regions(_labels(), GRID, SHAPE)
+    keep = np.zeros(SHAPE)
+    keep[:, 1:3] = 1.0  # the two centre columns, y = +-0.5: half the cells
+    got = tasks.mask_coverage([keep], [r])
+    # corridor: 3 rows x 2 + the 4 end cells = 10 of 16; current box: all 8 kept; future: 0 of 2
+    assert got == {"mask_corridor": 10 / 16, "mask_actors_now": 1.0, "mask_actors_future": 0.0,
+                   "mask_sparsity": 0.5}
+    assert "mask_corridor_far" not in got  # no such cell in any frame
+    both = tasks.mask_coverage([keep, np.zeros(SHAPE)], [r, r])
+    assert both["mask_corridor"] == 10 / 32 and both["mask_sparsity"] == 0.75
+    with pytest.raises(ValueError, match="2 masks for 1 frames"):
+        tasks.mask_coverage([keep, keep], [r])
+
+
+def test_gradient_stats_known_answers():
+    assert losses.gradient_stats(torch.tensor([[1.0, -2.0], [0.0, 2.0]])) == (3.0,
+                                                                               pytest.approx(1 / 3))
+    assert losses.gradient_stats(torch.zeros(3)) == (0.0, 0.0)
+    assert losses.gradient_stats(-torch.ones(4)) == (2.0, -1.0)
+
+
+def _tiny_task_and_batch(tiny_logs, tmp_path, agent="sa-nmp"):
+    from pad_sim.train.dataset import FrameDataset, collate, raster_spec, split_logs
+    from pad_sim.train.loop import TrainArgs
+
+    args = TrainArgs(agent=agent, logs=str(tiny_logs), out=str(tmp_path / "run"), steps=1,
+                     batch_size=2, workers=0, val_every_nth_seed=5, model=TINY_MODEL,
+                     loss=TINY_LOSS)
+    paths, _ = split_logs(tiny_logs, 5)
+    torch.manual_seed(0)
+    task = tasks.build_task(args, raster_spec(paths))
+    ds = FrameDataset(paths, num_negatives=8, seed=0, targets=task.targets,
+                      loss_config=task.loss_config)
+    return task, collate([ds[i] for i in (1, 9, 14)])
+
+
+def test_straight_through_outputs_equal_the_eval_forward(tiny_logs, tmp_path):
+    task, batch = _tiny_task_and_batch(tiny_logs, tmp_path)
+    model = task.model.eval()
+    with torch.no_grad():
+        model.attention.out.bias.zero_()  # logits of either sign: part of the cells on
+        want = model(batch["raster"], ego_state=batch["ego_state"])
+    got = tasks.straight_through_outputs(model, batch["raster"], batch["ego_state"])
+    assert got["attention_logits"].requires_grad and got["attention_logits"].is_leaf
+    assert 0 < float(got["mask"].detach().mean()) < 1
+    for key in ("mask", "cost_volume", "cls_logits", "reg"):
+        torch.testing.assert_close(got[key], want[key].float(), rtol=0, atol=0)
+
+
+def test_the_terms_split_the_gradient_on_the_logits(tiny_logs, tmp_path):
+    """cls + reg + reweight has the gradient of the reweighted detection losses (gradient through
+    A on); the sparsity term's gradient is lambda_A / N * s (1 - s) / temperature per cell; the
+    keys of mask_logit_gradients; no parameter gets a .grad."""
+    import dataclasses
+
+    task, batch = _tiny_task_and_batch(tiny_logs, tmp_path)
+    model = task.model.eval()
+    with torch.no_grad():
+        model.attention.out.bias.zero_()
+    cfg = dataclasses.replace(task.loss_config, lambda_attention=0.7, gamma1=0.6, gamma0=0.4,
+                              lambda_reg=0.3, detach_reweight=False)
+    out = tasks.straight_through_outputs(model, batch["raster"], batch["ego_state"])
+    z = out["attention_logits"]
+    terms = losses.mask_loss_terms(out, batch, cfg, grid=task.model_config.grid)
+    assert tuple(terms) == losses.MASK_TERMS
+    grads = {k: torch.autograd.grad(v, z, retain_graph=True)[0] for k, v in terms.items()}
+    l_cls, l_reg = losses.detection_losses(out, batch, cfg)
+    (g_det,) = torch.autograd.grad(cfg.lambda_cls * l_cls + cfg.lambda_reg * l_reg, z,
+                                   retain_graph=True)
+    torch.testing.assert_close(grads["cls"] + grads["reg"] + grads["reweight"], g_det,
+                               rtol=1e-4, atol=1e-9)
+    assert float(grads["reweight"].abs().sum()) > 0
+    s = torch.sigmoid(z.detach() / task.model_config.temperature)
+    want = 0.7 / z.numel() * s * (1 - s) / task.model_config.temperature
+    torch.testing.assert_close(grads["sparsity"], want, rtol=1e-5, atol=1e-12)
+    # every sparsity gradient is positive: a push off everywhere
+    assert losses.gradient_stats(grads["sparsity"])[1] == 1.0
+    stats = tasks.mask_logit_gradients(model, batch, cfg)
+    assert set(stats) == {f"mask_grad{s}_{t}" for s in ("", "_sign") for t in losses.MASK_TERMS}
+    assert stats["mask_grad_sparsity"] == pytest.approx(float(torch.linalg.vector_norm(want)),
+                                                        rel=1e-5)
+    assert stats["mask_grad_sign_sparsity"] == 1.0
+    assert all(p.grad is None for p in model.parameters())
+
+
+def test_a_model_without_a_mask_has_no_mask_diagnostics(tiny_logs, tmp_path):
+    task, _ = _tiny_task_and_batch(tiny_logs, tmp_path, agent="dense")
+    assert task.mask_diagnostics(task.model, object()) == {}
+
+
+TINY = ["--batch-size", "2", "--workers", "0", "--threads", "1", "--val-batches", "1",
+        "--log-every", "1", "--no-progress", *sum((["--model", m] for m in TINY_MODEL), []),
+        *sum((["--loss", m] for m in TINY_LOSS), [])]
+
+
+def test_a_tiny_sa_nmp_run_logs_the_mask_diagnostics(tiny_logs, tmp_path):
+    """The entry point: val_mask_* in train.jsonl and TensorBoard at each validation, the
+    coverage equal to the coverage of last.pt's mask computed directly on the listed frames."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from pad_sim.agents.model_config import ModelConfig
+    from pad_sim.agents.sanmp import SANMP
+    from pad_sim.config import from_mapping
+    from pad_sim.envs import frames as F
+    from pad_sim.episode_log import load
+    from pad_sim.train.checkpoint import load_checkpoint
+    from pad_sim.train.dataset import env_config_of
+
+    out = tmp_path / "run"
+    r = subprocess.run(
+        [sys.executable, "-m", "pad_sim.train", "--agent", "sa-nmp", "--logs", str(tiny_logs),
+         "--out", str(out), "--steps", "3", "--val-every", "2", "--diag-frames", "3",
+         *TINY],
+        capture_output=True, text=True, cwd=REPO_ROOT, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    lines = [json.loads(x) for x in (out / "train.jsonl").read_text().splitlines()]
+    keys = {f"val_mask_grad{s}_{t}" for s in ("", "_sign") for t in losses.MASK_TERMS}
+    keys |= {"val_mask_corridor", "val_mask_actors_now", "val_mask_actors_future",
+             "val_mask_sparsity"}  # no corridor cell beyond 10 m on the tiny 24 m grid
+    validated = [x for x in lines if "val_loss" in x]
+    assert [x["step"] for x in validated] == [2, 3]
+    for line in validated:
+        assert keys <= set(line), keys - set(line)
+        assert all(np.isfinite(line[k]) for k in keys)
+        assert all(-1 <= line[f"val_mask_grad_sign_{t}"] <= 1 for t in losses.MASK_TERMS)
+        assert line["val_mask_grad_sparsity"] > 0 and line["val_mask_grad_sign_sparsity"] == 1
+    acc = EventAccumulator(str(out / "tb"))
+    acc.Reload()
+    assert [e.step for e in acc.Scalars("val/mask_corridor")] == [2, 3]
+    # directly: last.pt's eval mask on the listed frames, the same pooled coverage
+    ckpt = load_checkpoint(out / "last.pt")
+    model = SANMP(config=from_mapping(ModelConfig, ckpt["model_config"]))
+    model.load_state_dict(ckpt["model"])
+    model.eval()
+    masks, regions = [], []
+    for fr in json.loads((out / "diagnostic_frames.json").read_text()):
+        log = load(fr["log"])
+        obs, info = F.observe(log, fr["step"], env_config_of(log), F.FrameCache())
+        ego = torch.tensor([[info["ego_speed_mps"], info.get("ego_curvature_1pm", 0.0)]],
+                           dtype=torch.float32)
+        with torch.no_grad():
+            m = model(torch.from_numpy(np.asarray(obs, np.float32))[None], ego_state=ego)["mask"]
+        masks.append(m[0, 0].numpy())
+        regions.append(tasks.coverage_regions(info["labels"], model.config.grid,
+                                              model.config.half_shape))
+    direct = tasks.mask_coverage(masks, regions)
+    for key, value in direct.items():
+        assert lines[-1][f"val_{key}"] == pytest.approx(value, abs=1e-12), key
+    assert all(0 <= v <= 1 for v in direct.values())
