@@ -17,9 +17,11 @@ prints only and writes no file.
 ``--profile`` instead times the parts of a PAD step (:func:`profile_step`): highway-env's own
 traffic (``road.act``: IDM / MOBIL decisions; ``road.step``: kinematics and highway-env's
 collision checks) against PAD's work (the ego's tracking controller, the running log and
-events, LiDAR ray casting, the LiDAR and ego-history rasters, the map crop, the labels and the
-expert rollout with ``--privileged``), by timers on the real code path; episodes with and
-without the timers alternate, and the plain step's median stands beside the parts' sum.
+events, LiDAR ray casting, the LiDAR and ego-history rasters, the map crop, the labels and,
+with ``--privileged``, the expert rollout's copy of the road; the rollout's own traffic
+simulation, the expert's IDM included, is highway-env's and counted apart), by timers on the
+real code path; episodes with and without the timers alternate, and the plain step's median
+stands beside the parts' sum.
 """
 
 from __future__ import annotations
@@ -85,7 +87,7 @@ STEP_PARTS = {
     "road.act (IDM / MOBIL)": "highway-env", "road.step (kinematics, collisions)": "highway-env",
     "ego controller": "PAD", "log + events": "PAD", "LiDAR ray casting": "PAD",
     "LiDAR returns per box": "PAD", "LiDAR raster": "PAD", "ego-history raster": "PAD",
-    "map crop": "PAD", "labels": "PAD", "expert rollout (PAD's expert)": "PAD",
+    "map crop": "PAD", "labels": "PAD", "expert rollout (copy, setup)": "PAD",
     "expert rollout: road.act": "highway-env", "expert rollout: road.step": "highway-env",
     "rest": "PAD",
 }
@@ -104,7 +106,7 @@ class _Timers:
     def wrap(self, name: str, fn: Callable) -> Callable:
         def timed(*args, **kwargs):
             label = name
-            if name != "expert rollout (PAD's expert)" and any(
+            if name != "expert rollout (copy, setup)" and any(
                     e[0].startswith("expert rollout") for e in self._stack):
                 label = "expert rollout: " + name.split(" (")[0]
             self._stack.append([label, time.perf_counter(), 0.0])
@@ -136,7 +138,7 @@ def _attached(timers: _Timers) -> Iterator[None]:
         (frames, "ego_history", "ego-history raster"),
         (MapRaster, "crop", "map crop"),
         (frames, "frame_labels", "labels"),
-        (pad_env.PadEnv, "_expert_rollout", "expert rollout (PAD's expert)"),
+        (pad_env.PadEnv, "_expert_rollout", "expert rollout (copy, setup)"),
     ]
     saved = [(owner, attr, owner.__dict__[attr]) for owner, attr, _ in targets]
     for owner, attr, name in targets:

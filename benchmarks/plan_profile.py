@@ -2,6 +2,7 @@
 
     python benchmarks/plan_profile.py                       # the seven default agents
     python benchmarks/plan_profile.py --agent sa-nmp --repeats 5 --frames 2
+    python benchmarks/plan_profile.py --baseline d7ec2fb     # before / after in one run
 
 For each agent (default: ``dense``, ``sa-nmp``, ``nmp``, ``road-mask``, ``proximity-mask`` on their
 own cost and the planner specs ``dense-driving``, ``sa-nmp-driving``) it plans on the golden frame
@@ -21,14 +22,30 @@ adding up). Both timed and plain plans are checked to choose the same trajectory
 
 It prints a markdown table per frame set (median of ``--repeats`` rounds, ms) and writes the
 raw timings to ``--out`` (default ``results/plan_profile.json``, git-ignored): nothing else.
+
+``--baseline REV`` adds the same agents on the code of git revision ``REV`` of this checkout
+(``git archive`` into a temporary folder, removed at the end, imported side by side as the
+package ``pad_sim_base``), planned in the same rounds on the same frames (and checked to plan the
+same trajectories, cost volumes and candidate costs): a "before" table, an "after" table (the
+working tree) and a summary of the whole plans and their ratios (after to before; sa-nmp's to
+dense's; each driving spec's to its own cost's), each ratio the median of the per-round
+ratios.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
+import io
 import json
 import os
+import re
+import shutil
 import statistics
+import subprocess
+import sys
+import tarfile
+import tempfile
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator
@@ -41,11 +58,9 @@ import numpy as np
 import torch
 
 import pad_sim  # noqa: F401  (registers PAD-v0)
-import pad_sim.agents.forecast_cost as forecast_cost
-import pad_sim.agents.learned as learned
-import pad_sim.agents.map_cost as map_cost
 from pad_sim.agents import make_agent
 from pad_sim.bench.suite import load_suite
+from pad_sim.config import REPO_ROOT
 from pad_sim.conventions import PLAN_STEPS, PLAN_TIMES_S
 from pad_sim.diagnostics.golden_frame import frame
 
@@ -111,6 +126,11 @@ def attached(agent: Any, timers: Timers) -> Iterator[None]:
         if mod is not None:
             hook(mod, name)
     saved: list[tuple[Any, str, Any]] = []
+    # the agent's own package's modules (pad_sim, or a --baseline's pad_sim_base)
+    package = type(agent).__module__.split(".")[0]
+    learned_mod = sys.modules[f"{package}.agents.learned"]
+    forecast_mod = sys.modules[f"{package}.agents.forecast_cost"]
+    map_mod = sys.modules[f"{package}.agents.map_cost"]
 
     def patch(owner: Any, attr: str, name: str) -> None:
         saved.append((owner, attr, owner.__dict__.get(attr, _MISSING)))
@@ -120,14 +140,14 @@ def attached(agent: Any, timers: Timers) -> Iterator[None]:
         patch(agent, "blocks_runner", "gated blocks")
     if model.config.mask in ("road", "proximity", "vehicle"):
         patch(model, "static_mask", "mask net")
-    patch(learned, "decode_detections", "decode detections")
-    patch(learned, "slice_spread", "cost spread")
-    patch(forecast_cost.ForecastCost, "apply", "forecast term")
-    patch(forecast_cost, "render_occupancy", "forecast boxes")
-    patch(map_cost.MapCost, "apply", "map term (add)")
-    patch(map_cost, "off_road_map", "map term (off-road map)")
+    patch(learned_mod, "decode_detections", "decode detections")
+    patch(learned_mod, "slice_spread", "cost spread")
+    patch(forecast_mod.ForecastCost, "apply", "forecast term")
+    patch(forecast_mod, "render_occupancy", "forecast boxes")
+    patch(map_mod.MapCost, "apply", "map term (add)")
+    patch(map_mod, "off_road_map", "map term (off-road map)")
     patch(agent.sampler, "sample", "sampling")
-    patch(learned, "select", "scoring")
+    patch(learned_mod, "select", "scoring")
     try:
         yield
     finally:
@@ -141,6 +161,33 @@ def attached(agent: Any, timers: Timers) -> Iterator[None]:
 
 
 _MISSING = object()
+
+
+BASE_PACKAGE = "pad_sim_base"
+"""The name a ``--baseline`` revision's ``pad_sim`` is imported under."""
+
+
+def baseline_package(rev: str, root: Path) -> Any:
+    """The ``pad_sim`` package of git revision ``rev`` of this checkout, extracted into
+    ``root`` (with the data it reads: agents/, envs/, the golden data, pyproject.toml) and
+    imported as :data:`BASE_PACKAGE` (its own imports renamed to match)."""
+    tar = subprocess.run(["git", "-C", str(REPO_ROOT), "archive", rev, "pad_sim", "agents", "envs",
+                          "pyproject.toml"], capture_output=True, check=False)
+    if tar.returncode:
+        raise SystemExit(f"plan_profile: git archive {rev}: {tar.stderr.decode().strip()}")
+    with tarfile.open(fileobj=io.BytesIO(tar.stdout)) as t:
+        t.extractall(root, filter="data")
+    pkg = root / BASE_PACKAGE
+    (root / "pad_sim").rename(pkg)
+    word = re.compile(r"\bpad_sim\b")
+    for py in pkg.rglob("*.py"):
+        py.write_text(word.sub(BASE_PACKAGE, py.read_text()))
+    spec = importlib.util.spec_from_file_location(BASE_PACKAGE, pkg / "__init__.py",
+                                                  submodule_search_locations=[str(pkg)])
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[BASE_PACKAGE] = module
+    spec.loader.exec_module(module)
+    return importlib.import_module(f"{BASE_PACKAGE}.agents")
 
 
 def smoke_frames(count: int, seed: int = 0) -> list[tuple[np.ndarray, dict[str, Any]]]:
@@ -213,6 +260,33 @@ def table(result: dict[str, dict[str, list[float]]]) -> str:
     return "\n".join(lines)
 
 
+def summary(result: dict[str, dict[str, list[float]]], names: list[str], rev: str) -> str:
+    """Whole plans before (``rev``) and after, side by side, with the must-show ratios. Times
+    are medians over the rounds; ratios are medians of the per-round ratios (both plans of a
+    ratio ran in the same round, so the machine's load drifts out of them)."""
+    med = {a: statistics.median(r["plan"]) for a, r in result.items()}
+
+    def ratio(a: str, b: str) -> float:
+        return statistics.median(x / y for x, y in zip(result[a]["plan"], result[b]["plan"],
+                                                       strict=True))
+
+    lines = [f"| agent | before ({rev}) [ms] | after [ms] | after / before | before: ratio "
+             "| after: ratio |", "|---|---:|---:|---:|---|---|"]
+    for a in names:
+        ref = ("dense" if a == "sa-nmp" else a.removesuffix("-driving")
+               if a.endswith("-driving") else None)
+        cells = []
+        for key in (f"{rev}:{a}", a):
+            if ref is not None and ref in names and ref != a:
+                base = f"{rev}:{ref}" if key.startswith(f"{rev}:") else ref
+                cells.append(f"{ratio(key, base):.2f} of `{ref}`")
+            else:
+                cells.append("")
+        lines.append(f"| `{a}` | {med[f'{rev}:{a}']:.2f} | {med[a]:.2f} | "
+                     f"{ratio(a, f'{rev}:{a}'):.2f} | {cells[0]} | {cells[1]} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -223,26 +297,59 @@ def main(argv: list[str] | None = None) -> int:
                    help="smoke-episode frames besides the golden one (0: the golden frame only)")
     p.add_argument("--out", type=Path, default=Path("results") / "plan_profile.json",
                    help="where the raw timings go (JSON)")
+    p.add_argument("--baseline", metavar="REV", default=None,
+                   help="also plan with the same agents on git revision REV's code")
     args = p.parse_args(argv)
     if args.repeats < 1 or args.frames < 0:
         p.error("--repeats must be >= 1 and --frames >= 0")
     torch.set_num_threads(1)
-    agents = {a: make_agent(a) for a in (args.agent or AGENTS)}
+    names = list(args.agent or AGENTS)
+    agents = {a: make_agent(a) for a in names}
     sets = {"golden frame": [frame()]}
     if args.frames:
         sets[f"{args.frames} smoke-episode frames (mean per frame)"] = smoke_frames(args.frames)
+    tmp = None
+    if args.baseline:  # after the frames: they are the working tree's env's
+        tmp = Path(tempfile.mkdtemp(prefix="pad-plan-profile-"))
+        base = baseline_package(args.baseline, tmp)
+        agents.update({f"{args.baseline}:{a}": base.make_agent(a) for a in names})
     for agent in agents.values():  # warm up: allocations, the raster contract check
         for frames in sets.values():
             agent.reset(frames[0][1])
             for obs, info in frames:
                 agent.plan(obs, info)
+    if args.baseline:  # the optimisations must not change a plan: check it on every frame
+        for a in names:
+            for frames in sets.values():
+                for obs, info in frames:
+                    new, old = agents[a].plan(obs, info), agents[f"{args.baseline}:{a}"].plan(
+                        obs, info)
+                    for field in ("trajectory", "cost_volume", "candidate_costs"):
+                        if not np.array_equal(getattr(new, field), getattr(old, field)):
+                            raise AssertionError(f"{a}: {field} differs from {args.baseline}'s")
+        print(f"checked: every agent's trajectory, cost volume and candidate costs equal "
+              f"{args.baseline}'s on every frame")
     load = os.getloadavg()
     raw = {}
-    for label, frames in sets.items():
-        result = profile(agents, frames, args.repeats)
-        raw[label] = {a: dict(r) for a, r in result.items()}
-        print(f"\n### {label}: median of {args.repeats} rounds, 1 torch thread\n")
-        print(table(result))
+    try:
+        for label, frames in sets.items():
+            result = profile(agents, frames, args.repeats)
+            raw[label] = {a: dict(r) for a, r in result.items()}
+            head = f"\n### {label}: median of {args.repeats} rounds, 1 torch thread"
+            if not args.baseline:
+                print(head + "\n")
+                print(table(result))
+                continue
+            for tag, keys in ((f"before ({args.baseline})", [f"{args.baseline}:{a}"
+                                                            for a in names]),
+                              ("after (working tree)", names)):
+                print(f"{head}, {tag}\n")
+                print(table({k.split(":")[-1]: result[k] for k in keys}))
+            print(f"{head}, whole plans\n")
+            print(summary(result, names, args.baseline))
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
     after = os.getloadavg()
     print(f"\nload average (1 min) before / after: {load[0]:.2f} / {after[0]:.2f}")
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -71,7 +71,7 @@ def test_env_step_profile_tiny():
     rows = _table(p.stdout, "| part |")
     assert rows["road.act (IDM / MOBIL)"][0] == "highway-env"
     assert rows["LiDAR ray casting"][0] == "PAD"
-    assert float(rows["expert rollout (PAD's expert)"][1]) > 0  # privileged: the rollout ran
+    assert float(rows["expert rollout (copy, setup)"][1]) > 0  # privileged: the rollout ran
     assert float(rows["expert rollout: road.act"][1]) > 0  # its traffic counted apart
     assert float(rows["**whole step, plain**"][1].strip("*")) > 0
     assert "6 IDM vehicles, privileged, median of 2 steps" in p.stdout
