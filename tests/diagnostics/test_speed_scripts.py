@@ -8,6 +8,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from pad_sim.config import REPO_ROOT
 
 BENCH = REPO_ROOT / "benchmarks"
@@ -85,3 +87,23 @@ def test_backend_throughput_table_per_worker_count():
                                                      [" process ", " 2 "]]
     assert rows[1].split("|")[-2].strip() == "1.00"  # inline over itself
     assert p.stdout.strip().splitlines()[-1].startswith("process_over_inline_throughput: ")
+
+
+def test_plan_profile_against_a_baseline_revision(tmp_path):
+    """--baseline HEAD: the committed code side by side with the working tree, checked to plan
+    the same, with the before / after tables and the summary of ratios."""
+    if subprocess.run(["git", "-C", str(REPO_ROOT), "rev-parse", "HEAD"], capture_output=True,
+                      check=False).returncode:
+        pytest.skip("not a git checkout")
+    p = _run([str(BENCH / "plan_profile.py"), "--agent", "sa-nmp", "--agent", "sa-nmp-driving",
+              "--repeats", "2", "--frames", "0", "--baseline", "HEAD", "--out",
+              str(tmp_path / "p.json")])
+    assert "checked: every agent's trajectory, cost volume and candidate costs equal HEAD's" \
+        in p.stdout
+    assert _table(p.stdout, "### golden frame: median of 2 rounds, 1 torch thread, before (HEAD)")
+    rows = _table(p.stdout, "### golden frame: median of 2 rounds, 1 torch thread, whole plans")
+    assert list(rows) == ["agent", "`sa-nmp`", "`sa-nmp-driving`"]
+    assert rows["`sa-nmp-driving`"][-1].endswith(" of `sa-nmp`")
+    assert rows["`sa-nmp`"][-1] == ""  # its reference, dense, is not in the run
+    assert set(json.loads((tmp_path / "p.json").read_text())["timings_ms"]["golden frame"]) == {
+        "sa-nmp", "sa-nmp-driving", "HEAD:sa-nmp", "HEAD:sa-nmp-driving"}
