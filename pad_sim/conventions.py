@@ -25,6 +25,21 @@ ACTION_HIGH = np.array([150.0, 60.0, 2 * np.pi], dtype=np.float32)
 accepts (:func:`pad_sim.envs.pad_env.validate_action`) and agents' plans are checked against
 (:meth:`pad_sim.agents.base.Agent.act`). Headings are unwrapped angles from the planning
 instant: a tight turn at low speed passes pi within 3 s, never a full turn each way."""
+
+
+def outside_action_space(plan: np.ndarray) -> str | None:
+    """What puts a finite ``(T, 3)`` plan outside the action space's bounds, e.g. ``"waypoint 3
+    x = 1e+06 m is outside the action space [-20, 150] m"`` (the first such waypoint); None when
+    it is inside. The one check of the env's actions and of agents' plans."""
+    out = (plan < ACTION_LOW) | (plan > ACTION_HIGH)
+    if not out.any():
+        return None
+    t, k = np.argwhere(out)[0]
+    name, unit = (("x", "m"), ("y", "m"), ("heading", "rad"))[k]
+    return (f"waypoint {t} {name} = {plan[t, k]:g} {unit} is outside the action space "
+            f"[{ACTION_LOW[k]:g}, {ACTION_HIGH[k]:g}] {unit}")
+
+
 LIDAR_SWEEPS = 10
 """T': past LiDAR sweeps in an observation."""
 

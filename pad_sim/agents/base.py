@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from pad_sim.conventions import ACTION_HIGH, ACTION_LOW, PLAN_STEPS
+from pad_sim.conventions import PLAN_STEPS, outside_action_space
 
 __all__ = ["Agent", "Plan"]
 
@@ -89,9 +89,5 @@ def check_trajectory(traj: np.ndarray, agent: str) -> None:
     if bad.any():
         t, k = np.argwhere(bad)[0]
         raise ValueError(f"{where}: waypoint {t} has a non-finite {'xyh'[k]} ({traj[t, k]})")
-    out = (traj < ACTION_LOW) | (traj > ACTION_HIGH)
-    if out.any():
-        t, k = np.argwhere(out)[0]
-        name, unit = (("x", "m"), ("y", "m"), ("heading", "rad"))[k]
-        raise ValueError(f"{where}: waypoint {t} {name} = {traj[t, k]:g} {unit} is outside the "
-                         f"action space [{ACTION_LOW[k]:g}, {ACTION_HIGH[k]:g}] {unit}")
+    if (why := outside_action_space(traj)) is not None:
+        raise ValueError(f"{where}: {why}")

@@ -38,7 +38,15 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from pad_sim.conventions import ACTION_HIGH, ACTION_LOW, PLAN_DT_S, PLAN_STEPS, STATE_DIM, State
+from pad_sim.conventions import (
+    ACTION_HIGH,
+    ACTION_LOW,
+    PLAN_DT_S,
+    PLAN_STEPS,
+    STATE_DIM,
+    State,
+    outside_action_space,
+)
 from pad_sim.envs import bridge, scenarios
 from pad_sim.envs.config import EgoPerturbation, config_from_dict, make_config
 from pad_sim.envs.events import EV, EventChecker
@@ -79,12 +87,8 @@ def validate_action(action: Any) -> np.ndarray:
         rows = sorted(set(np.argwhere(bad)[:, 0].tolist()))
         kind = "NaN" if np.isnan(a).any() else "infinite"
         raise ValueError(f"PAD-v0 action has {kind} values in waypoint(s) {rows}")
-    out = (a < ACTION_LOW) | (a > ACTION_HIGH)
-    if out.any():
-        t, k = np.argwhere(out)[0]
-        name, unit = (("x", "m"), ("y", "m"), ("heading", "rad"))[k]
-        raise ValueError(f"PAD-v0 action: waypoint {t} {name} = {a[t, k]:g} {unit} is outside "
-                         f"the action space [{ACTION_LOW[k]:g}, {ACTION_HIGH[k]:g}] {unit}")
+    if (why := outside_action_space(a)) is not None:
+        raise ValueError(f"PAD-v0 action: {why}")
     return a
 
 
