@@ -19,6 +19,7 @@ import numpy as np
 
 from pad_sim.bench.metrics import bootstrap_ci
 from pad_sim.bench.records import read_records
+from pad_sim.diagnostics.common import emit_table
 
 ROWS = (  # mode, metric, header, digits
     ("open", "l2_3s", "open: L2 at 3 s [m]", 2),
@@ -79,10 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=None, help="also write the table here")
     args = ap.parse_args(argv)
     text = table(read_records(args.before), read_records(args.after))
-    print(text)
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
+    emit_table(text, args.out)
     return 0
 
 

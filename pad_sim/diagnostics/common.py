@@ -57,3 +57,11 @@ def write_jsonl(path: str | Path, rows: Iterable[dict[str, Any]]) -> Path:
     path.write_text("".join(json.dumps(r) + "\n" for r in rows))
     return path
 
+
+def emit_table(text: str, out: str | Path | None = None) -> None:
+    """Print a diagnostic's table and, when ``out`` is given, write it there too."""
+    print(text)
+    if out is not None:
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text + "\n")

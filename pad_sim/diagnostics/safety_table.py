@@ -27,6 +27,7 @@ import numpy as np
 
 from pad_sim.bench.metrics import bootstrap_ci
 from pad_sim.bench.records import read_records
+from pad_sim.diagnostics.common import emit_table
 
 COLUMNS = (  # metric, header, digits
     ("collision_at_fault", "at-fault collision", 3),
@@ -128,10 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     records = read_records(args.records)
     text = (paired_table(records, args.paired) if args.paired
             else table(records, args.agent, per_family=args.per_family))
-    print(text)
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
+    emit_table(text, args.out)
     return 0
 
 
