@@ -115,6 +115,9 @@ register_agent("expert", "pad_sim.agents.reference:ExpertAgent",
                description="the yielding IDM/MOBIL expert's plan (privileged)")
 register_agent("constant-velocity", "pad_sim.agents.reference:ConstantVelocityAgent",
                description="keeps its speed and heading")
+register_agent("pdm-closed", "pad_sim.agents.pdm_closed:PdmClosedAgent",
+               description="PDM-Closed on PAD: samples trajectories, scores them on the current "
+                           "boxes and the map, cars at constant speed along their lanes")
 register_agent("privileged-cost", "pad_sim.agents.oracle:PrivilegedCostAgent",
                description="samples trajectories, scores them on ground-truth costs "
                            "(PDM-Closed-like, privileged)")
