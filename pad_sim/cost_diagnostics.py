@@ -14,6 +14,9 @@ A learned cost volume can imitate the expert's path while ignoring other vehicle
 - :func:`actor_sensitivity`: how much the cost at the actors' boxes rises when the actors are
   in the input, against the same frame with every other vehicle deleted, in standard deviations
   of the road cells' cost.
+- :func:`phase_pattern` / :func:`lattice_ratio`: the fixed 4 x 4-pixel lattice a header's
+  strided transposed convolutions print on the cost (issue 29), and its strength against the
+  slice's own spread.
 
 Frames: the raster grid of :mod:`pad_sim.grid` (ego frame, ISO); boxes ``[x, y, heading, length,
 width]`` in the ego frame at the cost volume's time steps.
@@ -25,8 +28,8 @@ import numpy as np
 
 from pad_sim.grid import GridSpec
 
-__all__ = ["actor_percentile", "actor_sensitivity", "box_cells", "offroad_percentile",
-           "seen_actor_percentile"]
+__all__ = ["actor_percentile", "actor_sensitivity", "box_cells", "lattice_ratio",
+           "offroad_percentile", "phase_pattern", "seen_actor_percentile"]
 
 
 def box_cells(boxes: np.ndarray, grid: GridSpec) -> np.ndarray:
@@ -121,3 +124,35 @@ def actor_sensitivity(cost_with: np.ndarray, cost_without: np.ndarray, actors: n
     sd = float(cost_with[free].std())
     rise = float((cost_with[actors] - cost_without[actors]).mean())
     return rise / sd if sd > 0 else float("nan")
+
+
+def phase_pattern(cost_slice: np.ndarray, period: int = 4) -> np.ndarray:
+    """``(period, period)``: the fixed lattice in a cost slice ``(H, W)``. Each ``period x
+    period`` block has its own mean subtracted; the residuals are then averaged over every block
+    at each pixel phase (row mod ``period``, column mod ``period``). A cost with no lattice
+    averages to about 0 at every phase; strided transposed convolutions (one set of weights per
+    output phase) leave the same pattern in every block. Rows / columns beyond the last whole
+    block are left out."""
+    c = np.asarray(cost_slice, dtype=np.float64)
+    if c.ndim != 2 or not isinstance(period, int) or period < 2:
+        raise ValueError(f"phase_pattern: need an (H, W) slice and an int period >= 2, got "
+                         f"shape {c.shape}, period {period!r}")
+    h, w = (c.shape[0] // period) * period, (c.shape[1] // period) * period
+    if not h or not w or not np.isfinite(c[:h, :w]).all():
+        raise ValueError(f"phase_pattern: the slice {c.shape} must hold at least one finite "
+                         f"{period}x{period} block")
+    blocks = c[:h, :w].reshape(h // period, period, w // period, period)
+    residual = blocks - blocks.mean(axis=(1, 3), keepdims=True)
+    return residual.mean(axis=(0, 2))
+
+
+def lattice_ratio(cost_slice: np.ndarray, period: int = 4) -> float:
+    """The lattice's strength in a cost slice: the standard deviation of its
+    :func:`phase_pattern` over the standard deviation of the slice itself (over the same whole
+    blocks). 0 for a cost without a fixed lattice; issue 29 measured 0.29-0.30 for the v7
+    agents' 3 s slice on unseen frames. A constant slice has no lattice: 0."""
+    c = np.asarray(cost_slice, dtype=np.float64)
+    pattern = phase_pattern(c, period)
+    h, w = (c.shape[0] // period) * period, (c.shape[1] // period) * period
+    spread = float(c[:h, :w].std())
+    return float(pattern.std() / spread) if spread > 0 else 0.0

@@ -17,7 +17,9 @@ from pad_sim.cost_diagnostics import (
     actor_percentile,
     actor_sensitivity,
     box_cells,
+    lattice_ratio,
     offroad_percentile,
+    phase_pattern,
     seen_actor_percentile,
 )
 from pad_sim.diagnostics import cost as script
@@ -216,3 +218,41 @@ def test_forecast_coverage_script_on_a_recorded_log(tmp_path):
     again = subprocess.run([*coverage, "--records", str(out)], capture_output=True,
                            text=True, timeout=600)
     assert again.returncode == 0 and again.stdout == p.stdout
+
+
+# --- the lattice metric (issue 29) ---------------------------------------------------------------
+
+def test_phase_pattern_recovers_a_tiled_lattice_exactly():
+    rng = np.random.default_rng(3)
+    pattern = rng.normal(size=(4, 4))
+    pattern -= pattern.mean()
+    tiled = np.tile(pattern, (40, 24))  # 160 x 96, the PAD grid
+    np.testing.assert_allclose(phase_pattern(tiled), pattern, atol=1e-12)
+    assert lattice_ratio(tiled) == pytest.approx(1.0)
+    # on top of a smooth cost, the pattern's strength against the slice's spread
+    bowl = 0.01 * np.add.outer((np.arange(160) - 80.0) ** 2, (np.arange(96) - 48.0) ** 2)
+    ratio = lattice_ratio(bowl + tiled)
+    assert ratio == pytest.approx(phase_pattern(bowl + tiled).std() / (bowl + tiled).std())
+    assert 0.0 < ratio < 0.1
+
+
+def test_lattice_ratio_of_a_ramp_and_a_constant():
+    # a ramp a * row leaves a * (phase - 1.5) in every block: std a * sqrt(1.25) over the 16
+    # phases, against the ramp's own std; the metric's floor for a smooth gradient
+    a, rows = 0.7, 160
+    ramp = a * np.repeat(np.arange(rows, dtype=float)[:, None], 96, axis=1)
+    expected = a * np.sqrt(1.25) / ramp.std()
+    assert lattice_ratio(ramp) == pytest.approx(expected)
+    assert lattice_ratio(ramp) < 0.05
+    assert lattice_ratio(np.full((16, 16), 5.0)) == 0.0
+
+
+def test_lattice_metric_rejects_bad_slices():
+    with pytest.raises(ValueError, match="phase_pattern"):
+        phase_pattern(np.zeros((2, 3, 4)))
+    with pytest.raises(ValueError, match="phase_pattern"):
+        phase_pattern(np.zeros((3, 3)))  # no whole 4 x 4 block
+    with pytest.raises(ValueError, match="phase_pattern"):
+        phase_pattern(np.full((8, 8), np.nan))
+    with pytest.raises(ValueError, match="phase_pattern"):
+        phase_pattern(np.zeros((8, 8)), period=1)

@@ -40,7 +40,8 @@ class DetectionHeader(nn.Module):
 
 
 class PlanningHeader(nn.Module):
-    """Features ``(B, Fc, H/4, W/4)`` -> cost volume ``(B, T, H, W)``: conv, 2 deconvs, conv.
+    """Features ``(B, Fc, H/4, W/4)`` -> cost volume ``(B, T, H, W)``: conv, 2 deconvs (or 2
+    resize-convolutions, ``upsample="resize"``), conv.
 
     With ``cell_xy`` (the ego-frame position of every 1/4-res cell, ``(h, w, 2)`` [m]) the trunk
     output gains two terms before the deconvs, each a two-layer 1x1 MLP: one of the cell's
@@ -67,13 +68,14 @@ class PlanningHeader(nn.Module):
         curvature_scale_m: float = 10.0,
         offset_scale_m: float = 8.0,
         scene_pool: str = "all",
+        upsample: str = "deconv",
     ) -> None:
         super().__init__()
         if scene_pool not in SCENE_POOLS:
             raise ValueError(f"PlanningHeader: scene_pool must be one of {SCENE_POOLS}, got "
                              f"{scene_pool!r}")
         self.scene_pool = scene_pool
-        self.net = _upsampling_net(in_channels, width, horizon)
+        self.net = _upsampling_net(in_channels, width, horizon, upsample)
         self.position = self.scene = self.ego = None
         if ego_state and cell_xy is None:
             raise ValueError("PlanningHeader: ego_state needs cell_xy")
@@ -157,10 +159,24 @@ class PlanningHeader(nn.Module):
         ], 1)
 
 
-def _upsampling_net(in_channels: int, width: int, out_channels: int) -> nn.Sequential:
+def _upsampling_net(in_channels: int, width: int, out_channels: int,
+                    upsample: str = "deconv") -> nn.Sequential:
     """1/4-res features ``(B, in, h, w)`` -> full-res maps ``(B, out, 4h, 4w)``: conv, two 2x
-    deconvs, conv (the planning and occupancy headers' trunk)."""
+    upsamplings, conv (the planning and occupancy headers' trunk). ``upsample``: ``"deconv"``,
+    2x2 stride-2 transposed convolutions; ``"resize"``, :class:`ResizeConv` (no per-phase
+    weights, so no fixed lattice). The two share no parameter names, so loading one's weights
+    into the other keeps only the first conv and the rest starts fresh."""
     w2, w4 = max(width // 2, 1), max(width // 4, 1)
+    if upsample == "resize":
+        return nn.Sequential(
+            ConvBNReLU(in_channels=in_channels, out_channels=width),
+            ResizeConv(in_channels=width, out_channels=w2),
+            ResizeConv(in_channels=w2, out_channels=w4),
+            nn.Conv2d(w4, out_channels, 3, padding=1),
+        )
+    if upsample != "deconv":
+        raise ValueError(f"_upsampling_net: upsample must be 'deconv' or 'resize', got "
+                         f"{upsample!r}")
     return nn.Sequential(
         ConvBNReLU(in_channels=in_channels, out_channels=width),
         nn.ConvTranspose2d(width, w2, 2, stride=2, bias=False),
@@ -171,6 +187,21 @@ def _upsampling_net(in_channels: int, width: int, out_channels: int) -> nn.Seque
         nn.ReLU(inplace=True),
         nn.Conv2d(w4, out_channels, 3, padding=1),
     )
+
+
+class ResizeConv(nn.Module):
+    """``relu(BN(conv3x3(bilinear_2x(x))))``: a 2x upsampling whose weights are shared by every
+    output pixel (resize-convolution, Odena et al., "Deconvolution and Checkerboard Artifacts",
+    2016), where a 2x2 stride-2 transposed convolution has one set per output phase."""
+
+    def __init__(self, *, in_channels: int, out_channels: int) -> None:
+        super().__init__()
+        self.conv = nn.Conv2d(in_channels, out_channels, 3, padding=1, bias=False)
+        self.bn = nn.BatchNorm2d(out_channels)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        up = F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=False)
+        return F.relu(self.bn(self.conv(up)))
 
 
 class DilatedResidual(nn.Module):

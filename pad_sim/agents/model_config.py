@@ -19,6 +19,8 @@ BOX_DIM = 6
 """Regression targets per box per step: [dx, dy, log w, log h, sin, cos]."""
 SCENE_POOLS = ("all", "mask", "none")
 """``ModelConfig.plan_scene_pool``: where the planning header's pooled scene features come from."""
+UPSAMPLES = ("deconv", "resize")
+"""``ModelConfig.plan_upsample``: how the planning header goes from 1/4 to full resolution."""
 NEW_MODEL_DEFAULTS = {"plan_scene_pool": "mask"}
 """ModelConfig values every newly trained model gets (``pad_sim.train.tasks.model_config_for``)
 where the dataclass default must differ: a stored config (a card's ``[model]``, a checkpoint's
@@ -100,6 +102,15 @@ class ModelConfig:
     speed, the curvature and the cell's offsets from the constant-velocity poses at t = 1..T
     (see :meth:`pad_sim.agents.headers.PlanningHeader.ego_features`). Needs
     ``plan_context``."""
+
+    plan_upsample: str = "deconv"
+    """How the planning header upsamples its 1/4-res features to the cost volume's resolution,
+    one of ``UPSAMPLES``: ``"deconv"``, two 2x2 stride-2 transposed convolutions (the paper's
+    "2 deconvs"; every output pixel phase gets weights of its own, which prints a fixed 4 x
+    4-pixel lattice on the cost: :func:`pad_sim.cost_diagnostics.lattice_ratio`; a stored
+    config without the key means it); ``"resize"``, two bilinear 2x resizes each followed by a
+    3x3 convolution (resize-convolution, Odena et al. 2016), whose weights are the same at every
+    phase."""
 
     occupancy_head: bool = False
     """Also learn where the other vehicles will be: an
@@ -197,6 +208,9 @@ class ModelConfig:
                 raise ValueError(f"ModelConfig.{name} must be an int >= 0, got {v!r}")
             if v and not self.occupancy_head:
                 raise ValueError(f"ModelConfig.{name} = {v} needs occupancy_head=True")
+        if self.plan_upsample not in UPSAMPLES:
+            raise ValueError(f"ModelConfig.plan_upsample must be one of {UPSAMPLES}, got "
+                             f"{self.plan_upsample!r}")
         if self.plan_scene_pool not in SCENE_POOLS:
             raise ValueError(f"ModelConfig.plan_scene_pool must be one of {SCENE_POOLS}, got "
                              f"{self.plan_scene_pool!r}")

@@ -178,6 +178,7 @@ class SANMP(nn.Module):
             curvature_scale_m=c.plan_curvature_scale_m,
             offset_scale_m=c.plan_offset_scale_m,
             scene_pool=c.plan_scene_pool,
+            upsample=c.plan_upsample,
         )
         self.occupancy = (OccupancyHeader(in_channels=c.feature_width,
                                           width=c.occupancy_width or c.head_width,

@@ -515,3 +515,42 @@ def test_freeze_except_trains_only_the_named_header_and_keeps_the_rest_at_infere
         model.freeze_except(["occupancy", "backbon"])
     with pytest.raises(ValueError, match="nothing"):
         model.freeze_except([])
+
+
+@pytest.mark.parametrize("upsample", ["deconv", "resize"])
+def test_planning_header_lattice_from_a_uniform_scene(upsample: str) -> None:
+    """Features equal at every 1/4-res cell: the transposed convolutions give each output pixel
+    phase its own weights, so the cost is exactly 4-periodic and not flat (a lattice ratio near
+    1); resize-convolution shares its weights across phases, so away from the zero-padded border
+    the cost is flat (no lattice)."""
+    from pad_sim.cost_diagnostics import lattice_ratio
+
+    torch.manual_seed(0)
+    header = PlanningHeader(in_channels=8, width=16, horizon=2, upsample=upsample).eval()
+    with torch.no_grad():
+        for m in header.modules():  # BN statistics off their identity start
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.5, 0.5)
+                m.running_var.uniform_(0.5, 1.5)
+        cost = header(torch.ones(1, 8, 20, 20))[0, -1].numpy()  # (80, 80)
+    inner = cost[16:-16, 16:-16]  # beyond the zero-padded border's reach (about 11 pixels)
+    if upsample == "deconv":
+        np.testing.assert_allclose(inner, np.tile(inner[:4, :4], (12, 12)), rtol=1e-5, atol=1e-6)
+        assert inner.std() > 1e-4
+        assert lattice_ratio(inner) > 0.9
+    else:
+        np.testing.assert_allclose(inner, inner[0, 0], rtol=1e-5, atol=1e-6)
+
+
+def test_plan_upsample_config_and_state_dict_keys() -> None:
+    with pytest.raises(ValueError, match="plan_upsample"):
+        tiny_config(plan_upsample="nearest")
+    assert ModelConfig(in_channels=3, num_map_channels=1).plan_upsample == "deconv"
+    deconv = SANMP(config=tiny_config()).state_dict()
+    resize = SANMP(config=tiny_config(plan_upsample="resize")).state_dict()
+    # the two upsamplings share the first conv and the context terms, and no other name, so a
+    # deconv card initialises a resize header's first conv only (no shape clash on load)
+    shared = {k for k in deconv.keys() & resize.keys() if k.startswith("planning.")}
+    assert shared and all(k.startswith(("planning.net.0.", "planning.position.",
+                                        "planning.scene.", "planning.ego.")) for k in shared)
+    assert all(deconv[k].shape == resize[k].shape for k in deconv.keys() & resize.keys())

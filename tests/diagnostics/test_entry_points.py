@@ -30,7 +30,7 @@ def _run(cmd: list[str], timeout: int = 300) -> subprocess.CompletedProcess:
 def test_the_diagnostics_are_the_documented_ones():
     assert DIAGNOSTICS == ["before_after", "cost", "expert_safety", "failure_taxonomy",
                            "forecast_coverage", "forecast_errors", "forecast_sweep",
-                           "mask_coverage", "mask_gradients", "open_loop_checkpoints",
+                           "lattice", "mask_coverage", "mask_gradients", "open_loop_checkpoints",
                            "oracle_wrong_way", "safety_table"]
     for name in DIAGNOSTICS:  # the package docstring lists each one
         assert f"pad_sim.diagnostics.{name}`" in pad_sim.diagnostics.__doc__, name
