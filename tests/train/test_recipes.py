@@ -48,7 +48,9 @@ def _touch(path: str, also: str = "") -> list[str]:
 
 
 def _recipe(tmp_path: Path, stages: list[dict]) -> Path:
-    lines = ['[vars]\nruns = "runs"\n']
+    # an absolute runs folder: the CLI (main) runs a recipe from the checkout's root, and its
+    # timing.txt must land in tmp_path, not in the checkout
+    lines = [f'[vars]\nruns = {_toml(str(tmp_path / "runs"))}\n']
     for st in stages:
         lines.append("[[stage]]")
         for k, v in st.items():
