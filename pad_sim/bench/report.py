@@ -510,6 +510,14 @@ PAIRED = (
 )
 """(mode, record metric, heading, digits) of :func:`paired_differences`."""
 REFERENCE_AGENT = "constant-velocity"
+RULE_BASED_REFERENCE_AGENT = "pdm-closed"
+REFERENCE_AGENTS = (REFERENCE_AGENT, RULE_BASED_REFERENCE_AGENT)
+"""The references every agent is paired against, each in its own report section when its
+records are in the run: the naive baseline and the non-privileged rule-based planner
+(PDM-Closed's recipe, :mod:`pad_sim.agents.pdm_closed`). A later reference's section leaves out
+the earlier references (their pair is in the earlier section, with the sign flipped)."""
+REFERENCE_TITLES = {REFERENCE_AGENT: "the naive baseline",
+                    RULE_BASED_REFERENCE_AGENT: "the rule-based reference"}
 PAPER_REFERENCE_AGENT = "sa-nmp"
 """The paper's comparison: the report also pairs every other learned agent against it."""
 
@@ -570,6 +578,25 @@ def paired_table(diffs: list[dict[str, Any]], *, reference: str = REFERENCE_AGEN
                          f"{d['diff_ci_high']:+.{digits}f}] ({d['pairs']}){verdict}")
         out.append("| " + " | ".join(cells) + " |")
     return "\n".join(out)
+
+
+def paired_sections(records: list[dict[str, Any]]) -> list[str]:
+    """The report's "Paired against" sections, one per reference of :data:`REFERENCE_AGENTS`
+    with pairs in ``records`` (a reference's section leaves out the references before it)."""
+    lines: list[str] = []
+    for k, ref in enumerate(REFERENCE_AGENTS):
+        diffs = [d for d in paired_differences(records, reference=ref)
+                 if d["agent"] not in REFERENCE_AGENTS[:k]]
+        if not diffs:
+            continue
+        lines += [
+            f"## Paired against `{ref}` ({REFERENCE_TITLES[ref]})", "",
+            "Per-episode differences on the same logs / seeds (agent minus "
+            f"`{ref}`; negative is better), mean [paired bootstrap 95% CI] "
+            "(pairs). **better**: the whole interval is below zero; worse: above.", "",
+            paired_table(diffs, reference=ref), "",
+        ]
+    return lines
 
 
 IDENTITY_IGNORED = frozenset({"traffic_divergence_mean_m", "traffic_divergence_max_m",
@@ -769,17 +796,9 @@ def write_report(records: list[dict], rows: list[dict], out: Path, *,
         "closed-nonreactive only). `failures`: episodes that crashed or timed out.", "",
         "## Agents side by side", "", side_by_side_table(rows), "",
     ]
-    diffs = paired_differences(records)
-    if diffs:
-        lines += [
-            f"## Paired against `{REFERENCE_AGENT}`", "",
-            "Per-episode differences on the same logs / seeds (agent minus "
-            f"`{REFERENCE_AGENT}`; negative is better), mean [paired bootstrap 95% CI] "
-            "(pairs). **better**: the whole interval is below zero; worse: above.", "",
-            paired_table(diffs), "",
-        ]
+    lines += paired_sections(records)
     paper = [d for d in paired_differences(records, reference=PAPER_REFERENCE_AGENT)
-             if d["agent"] != REFERENCE_AGENT]
+             if d["agent"] not in REFERENCE_AGENTS]
     if paper:
         lines += [
             f"## Paired against `{PAPER_REFERENCE_AGENT}` (the paper's comparison)", "",

@@ -1,5 +1,5 @@
-"""End to end on the real PAD-v0 with the smoke suite: the CLI in a subprocess, resume after
-kill -9, and Ctrl-C (no traceback, the records kept, the resume command printed and working)."""
+"""End to end on the real PAD-v0 with the smoke suite: the CLI in a subprocess (pdm-closed too),
+resume after kill -9, and Ctrl-C (no traceback, the records kept, the resume command printed and working)."""
 
 from __future__ import annotations
 
@@ -57,6 +57,21 @@ def test_cli_smoke(tmp_path):
         weights["dense-map"]["weights_sha256"]}
     assert (out / "report.md").exists() and (out / "rates.png").exists()
     assert (out / "logs" / "highway-0.npz").exists()
+
+
+def test_cli_smoke_pdm_closed(tmp_path):
+    out = tmp_path / "run"
+    p = cli("--agent", "pdm-closed", "--agent", "constant-velocity", "--suite", "smoke",
+            "--episodes", "1", "--mode", "closed-reactive", "--mode", "closed-nonreactive",
+            "--out", str(out), "--no-progress", "--no-board")
+    _, stderr = p.communicate(timeout=300)
+    assert p.returncode == 0, stderr
+    records = [r for r in read_records(out / "records.jsonl") if r["agent"] == "pdm-closed"]
+    assert {r["mode"] for r in records} == {"closed-reactive", "closed-nonreactive"}
+    assert all(r["status"] == "ok" and r["metrics"]["progress_ratio"] > 0.5 for r in records)
+    text = (out / "report.md").read_text()
+    section = text.split("## Paired against `constant-velocity`")[1].split("## ")[0]
+    assert "| `pdm-closed` |" in section
 
 
 def test_resume_after_kill_9(tmp_path):

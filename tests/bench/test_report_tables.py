@@ -1,7 +1,7 @@
 """The report's tables with known answers: intervals on every rate (at fault and progress
 included), the sample-size warning, the side-by-side at-fault column, the compact terminal
-summary, the line relating a run to the README's table and the open-vs-closed plot's real
-reason for an undefined rank correlation."""
+summary, the line relating a run to the README's table, the open-vs-closed plot's real
+reason for an undefined rank correlation and the pairing against the rule-based reference."""
 
 from __future__ import annotations
 
@@ -174,3 +174,35 @@ def test_open_vs_closed_gives_the_real_reason(tmp_path, monkeypatch):
         "every closed-reactive score is 0.5"
     two = report.open_vs_closed(rows[:4])
     assert two["why_collision"] == "2 agent(s) have both; a rank correlation needs 3"
+
+
+def test_paired_against_the_rule_based_reference_when_it_runs(tmp_path):
+    cv, pdm = "constant-velocity", "pdm-closed"
+    records = [  # closed-reactive at fault: cv on all 3 seeds, pdm-closed on none, a on 0 and 1
+        *(closed(cv, s, 1.0, 0.5) for s in range(3)),
+        *(closed(pdm, s, 0.0, 1.0) for s in range(3)),
+        *(closed("a", s, 1.0 if s < 2 else 0.0, 1.0) for s in range(3)),
+        # closed-nonreactive: a never collides, pdm-closed always: -1 on both pairs
+        *(rec(pdm, "closed-nonreactive", s, collision=1.0) for s in range(2)),
+        *(rec("a", "closed-nonreactive", s, collision=0.0) for s in range(2)),
+    ]
+    diffs = {(d["agent"], d["mode"]): d for d in report.paired_differences(records, reference=pdm)}
+    assert set(diffs) == {(cv, "closed-reactive"), ("a", "closed-reactive"),
+                          ("a", "closed-nonreactive")}
+    r = diffs[("a", "closed-reactive")]  # a minus pdm-closed: 1, 1, 0
+    assert r["pairs"] == 3 and r["diff"] == pytest.approx(2 / 3)
+    assert 0.0 <= r["diff_ci_low"] <= r["diff"] <= r["diff_ci_high"] <= 1.0
+    assert (diffs[(cv, "closed-reactive")]["diff"], diffs[("a", "closed-nonreactive")]["diff"]) \
+        == (1.0, -1.0)
+    text = report.write_report(records, report.summarise(records), tmp_path).read_text()
+    ours = text.split(f"## Paired against `{pdm}` (the rule-based reference)")[1].split("## ")[0]
+    assert "| `a` | - | -1.000 [-1.000, -1.000] (2) **better** | +0.667 [" in ours
+    assert f"`{cv}`" not in ours.split("|---")[1]  # its pair is in the section before
+    theirs = text.split(f"## Paired against `{cv}` (the naive baseline)")[1].split("## ")[0]
+    assert f"| `{pdm}` | - | - | -1.000 [-1.000, -1.000] (3) **better** |" in theirs
+    assert "| `a` | - | - | -0.333 [" in theirs
+    # without pdm-closed's records there is no such section
+    only = [x for x in records if x["agent"] != pdm]
+    assert "rule-based reference" not in report.write_report(
+        only, report.summarise(only), tmp_path / "b").read_text()
+    assert report.REFERENCE_AGENTS == (cv, pdm)
