@@ -1,5 +1,6 @@
 """End to end on the real PAD-v0 with the smoke suite: the CLI in a subprocess (pdm-closed too),
-resume after kill -9, and Ctrl-C (no traceback, the records kept, the resume command printed and working)."""
+resume after kill -9, and Ctrl-C (no traceback, the records kept, the resume command printed and
+working)."""
 
 from __future__ import annotations
 
