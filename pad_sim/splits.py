@@ -3,8 +3,11 @@
 - ``TRAIN``: expert logs for training (``1000`` and up; the shipped data are 1000-1039).
 - ``DEV``: every checkpoint choice, sweep, ablation and diagnosis (``500 - 999``; the ``dev``
   suite is 500-509 of each family).
-- ``TEST``: reported numbers only (``100 - 499``: the ``main`` suite is 100-109 of each family,
+- ``TEST``: reported numbers only (``100 - 399``: the ``main`` suite is 100-109 of each family,
   the ``test`` suite 200-224, which no tuning ever looks at).
+- ``FINAL``: the release's endpoints (``400 - 499``: the ``final`` suite is 400-424 of each
+  family). Run it ONCE per release, after every choice of that release is fixed; never use it
+  for a choice (no tuning, selection, diagnosis or rerun because of what it showed).
 - ``DEMO``: ``0 - 99``, the quick ``default``, ``smoke`` and ``highway`` suites (examples, CI
   and the expert-vs-constant-velocity sanity check; never tuned on).
 
@@ -15,13 +18,15 @@ range holds for every family.
 from __future__ import annotations
 
 DEMO = range(0, 100)
-TEST = range(100, 500)
+TEST = range(100, 400)
+FINAL = range(400, 500)
 DEV = range(500, 1000)
 TRAIN = range(1000, 100_000)
 
-SPLITS: dict[str, range] = {"demo": DEMO, "test": TEST, "dev": DEV, "train": TRAIN}
+SPLITS: dict[str, range] = {"demo": DEMO, "test": TEST, "final": FINAL, "dev": DEV,
+                            "train": TRAIN}
 SUITE_SPLIT: dict[str, str] = {"smoke": "demo", "default": "demo", "highway": "demo",
-                               "main": "test", "test": "test", "dev": "dev"}
+                               "main": "test", "test": "test", "final": "final", "dev": "dev"}
 """The split each shipped suite (benchmarks/<name>.toml) draws its seeds from."""
 
 

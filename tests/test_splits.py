@@ -1,4 +1,5 @@
-"""The seed protocol: splits disjoint, every shipped suite inside its split, training data too."""
+"""The seed protocol: splits disjoint, every shipped suite inside its split (the once-per-release
+`final` suite in FINAL), training data too."""
 
 from __future__ import annotations
 
@@ -9,14 +10,16 @@ import pytest
 
 from pad_sim.bench.suite import SUITES_DIR, load_suite
 from pad_sim.config import REPO_ROOT
-from pad_sim.splits import SPLITS, SUITE_SPLIT, TRAIN, split_of
+from pad_sim.splits import FINAL, SPLITS, SUITE_SPLIT, TEST, TRAIN, split_of
 
 
 def test_splits_are_disjoint_and_named():
     for (a, ra), (b, rb) in itertools.combinations(SPLITS.items(), 2):
         assert not set(ra) & set(rb), (a, b)
     assert split_of(0) == "demo" and split_of(105) == "test" and split_of(500) == "dev"
-    assert split_of(1000) == "train"
+    assert split_of(1000) == "train" and split_of(399) == "test" and split_of(400) == "final"
+    assert split_of(499) == "final" and (TEST.start, TEST.stop) == (100, 400)
+    assert (FINAL.start, FINAL.stop) == (400, 500)
     with pytest.raises(ValueError, match="no split"):
         split_of(-1)
 
@@ -48,3 +51,16 @@ def test_shipped_training_data_are_train_seeds():
         assert all(s in TRAIN for r in ranges for s in r), (path.name, ranges)
     dense = tomllib.loads((REPO_ROOT / "agents" / "dense.toml").read_text())["training"]
     assert "1040:1290" in dense["data_command"] and "1040:1390" in dense["data_seeds"]  # v3
+
+
+def test_the_final_suite_is_25_seeds_per_family_all_in_final():
+    final = load_suite("final")
+    assert SUITE_SPLIT["final"] == "final"
+    assert {spec.family for spec in final.scenarios} == {"highway", "merge", "roundabout",
+                                                        "intersection"}
+    for spec in final.scenarios:
+        assert final.seeds(spec) == list(range(400, 425)), spec.name
+        assert all(split_of(s) == "final" and s in FINAL for s in final.seeds(spec))
+    others = {s for name in SUITE_SPLIT if name != "final"
+              for spec in load_suite(name).scenarios for s in load_suite(name).seeds(spec)}
+    assert not others & set(FINAL)  # no other suite touches the final seeds
