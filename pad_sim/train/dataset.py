@@ -1,11 +1,18 @@
-"""Expert logs -> training samples, rasterised on the fly (the logs are the dataset).
+"""Expert and DAgger logs -> training samples, rasterised on the fly (the logs are the dataset).
 
 A *frame* is a planning step of an expert :class:`~pad_sim.episode_log.EpisodeLog` (every
-``plan_every``-th simulation step) whose full 3 s expert future is in the log. ``FrameDataset``
-turns frame ``i`` into a sample in the DataLoader worker that asks for it:
+``plan_every``-th simulation step) whose full 3 s expert future is in the log. A DAgger log
+(``python -m pad_sim.train.dagger``: a learned planner drove, ``meta["dagger"]``) is read the
+same way but for its planning label: its frames are the planning steps its sidecar
+``<stem>.dagger.npz`` labels (:func:`dagger_labels`: ``keep`` and a finite plan), and a frame's
+``expert`` (and ``labels["expert_future"]``, which the targets and diagnostics see) is the
+privileged expert's plan from that state, not the log's own ego future; frames without a label
+are not used. ``FrameDataset`` turns frame ``i`` into a sample in the DataLoader worker that asks
+for it:
 
 - ``raster``      ``(C, H, W)`` float32, ``pad_sim.envs.frames.observe`` (LiDAR sweeps + map);
-- ``expert``      ``(T, 3)`` float32, the expert's future (x, y, heading), ego frame at the frame;
+- ``expert``      ``(T, 3)`` float32, the expert's future (x, y, heading), ego frame at the frame
+  (of a DAgger log: the sidecar's expert plan);
 - ``ego_state``   ``(2,)`` float32, the ego's speed [m/s] and curvature [1/m] at the frame (the
   planning header's ``ego_state`` input; the same ``info`` values the benchmark plans with);
 - ``ego_motion``  ``(2,)`` float64, the same values unrounded (:func:`pad_sim.sampler.ego_motion`):
@@ -22,14 +29,17 @@ turns frame ``i`` into a sample in the DataLoader worker that asks for it:
 - detection / forecasting targets from the frame labels (the task's ``targets`` function,
   ``pad_sim.train.losses.detection_targets`` for the planners).
 
-Logs are split by seed (:func:`split_logs`), so no episode contributes to both sides. Logs in which
-the expert collided or went off road (any ``collision`` / ``off_road`` event) are excluded.
+Logs are split by seed (:func:`split_logs`; one folder or several, e.g. the expert logs and DAgger
+rounds), so no episode contributes to both sides. Expert logs in which the expert collided or
+went off road (any ``collision`` / ``off_road`` event) are excluded; DAgger logs are kept whatever
+the planner did (their frames before the event are labelled).
 Every log of a dataset must have the same raster contract (:func:`raster_spec`: channel names and
 grid), which the trained model records in its config and agent card.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,7 +50,11 @@ import torch
 from torch.utils.data import Dataset
 
 from pad_sim.conventions import PLAN_DT_S, PLAN_STEPS
-from pad_sim.episode_log import EpisodeLog, load
+from pad_sim.episode_log import EpisodeLog, LogError, load
+
+SIDECAR_SUFFIX = ".dagger.npz"
+"""A DAgger log ``<stem>.npz``'s labels are in ``<stem>.dagger.npz`` beside it (not a log: the
+folder search skips it)."""
 
 TargetFn = Callable[[dict[str, Any], np.ndarray, dict[str, Any]], dict[str, np.ndarray]]
 """``targets(labels, obs, info) -> {name: array}`` for one frame (numpy, fixed shapes)."""
@@ -75,6 +89,74 @@ def log_seed(log: EpisodeLog) -> int:
     return int(log.meta["seed"])
 
 
+def is_dagger(log: EpisodeLog) -> bool:
+    """True for a DAgger log (``meta["dagger"]``: a learned planner drove; labels in a sidecar)."""
+    return isinstance(log.meta.get("dagger"), dict)
+
+
+def is_sidecar(path: str | Path) -> bool:
+    return str(path).endswith(SIDECAR_SUFFIX)
+
+
+def sidecar_path(log_path: str | Path) -> Path:
+    """``<stem>.dagger.npz`` beside the log ``<stem>.npz``."""
+    p = Path(log_path)
+    if p.suffix != ".npz" or is_sidecar(p):
+        raise ValueError(f"{p} is not a log path (<stem>.npz)")
+    return p.with_name(p.name[: -len(".npz")] + SIDECAR_SUFFIX)
+
+
+def read_sidecar(path: str | Path) -> dict[str, Any]:
+    """A DAgger sidecar's arrays (``steps`` ``(F,)`` int64, ``expert_plan`` ``(F, T, 3)``,
+    ``keep`` ``(F,)`` bool, ``info_expert_plan`` ``(F, T, 3)``) and its ``meta`` (a dict);
+    :class:`~pad_sim.episode_log.LogError` naming the file if it is missing, unreadable or its
+    arrays disagree."""
+    p = Path(path)
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+        need = ("steps", "expert_plan", "keep", "meta")
+        if any(k not in data for k in need):
+            raise LogError(f"{p}: DAgger sidecar lacks {[k for k in need if k not in data]}")
+        data["meta"] = json.loads(data["meta"].tobytes().decode())
+    except FileNotFoundError:
+        raise LogError(f"{p}: DAgger sidecar missing (re-run the DAgger command: it records "
+                       "the episode again)") from None
+    except LogError:
+        raise
+    except Exception as e:  # noqa: BLE001 - any unreadable file is a bad sidecar
+        raise LogError(f"{p}: unreadable DAgger sidecar ({type(e).__name__}: {e})") from None
+    n = len(data["steps"])
+    if data["expert_plan"].shape != (n, PLAN_STEPS, 3) or data["keep"].shape != (n,):
+        raise LogError(f"{p}: DAgger sidecar arrays disagree: steps {data['steps'].shape}, "
+                       f"expert_plan {data['expert_plan'].shape}, keep {data['keep'].shape}")
+    return data
+
+
+def dagger_labels(path: str | Path, log: EpisodeLog | None = None) -> dict[int, np.ndarray]:
+    """``{simulation step: expert plan (T, 3) float64}`` of the DAgger log at ``path``: the
+    sidecar's planning steps with ``keep`` and a finite plan, the frames the dataset uses.
+    ``LogError`` if the sidecar is missing or does not fit the log (a step past its end)."""
+    log = load_log(path) if log is None else log
+    side = read_sidecar(sidecar_path(path))
+    steps = side["steps"].astype(np.int64)
+    if len(steps) and (steps.min() < 0 or steps.max() >= log.num_steps):
+        raise LogError(f"{sidecar_path(path)}: steps outside its log's {log.num_steps} steps")
+    ok = side["keep"].astype(bool) & np.isfinite(side["expert_plan"]).all(axis=(1, 2))
+    return {int(s): np.asarray(side["expert_plan"][k], np.float64)
+            for k, s in enumerate(steps) if ok[k]}
+
+
+def episode_key(log: EpisodeLog) -> tuple[Any, ...]:
+    """What makes a log one episode: scenario and seed for an expert log; for a DAgger log also
+    its traffic mode, round and agent (the same seed driven again is another episode)."""
+    key: tuple[Any, ...] = (str(log.meta.get("scenario")), log_seed(log))
+    if is_dagger(log):
+        d = log.meta["dagger"]
+        key += ("dagger", d.get("traffic"), d.get("round"), d.get("agent"))
+    return key
+
+
 def expert_collided(log: EpisodeLog) -> bool:
     """True if the ego (the expert) overlapped another vehicle, or left the road, at any step of
     the log: such a log is not a demonstration to imitate."""
@@ -85,40 +167,60 @@ def expert_collided(log: EpisodeLog) -> bool:
                 or np.nan_to_num(log.event("off_road")).any())
 
 
+def log_paths(folder: str | Path | Sequence[str | Path]) -> list[Path]:
+    """The log files ``folder`` names, sorted: a folder's ``*.npz`` (searched recursively, DAgger
+    sidecars left out), a file itself, or a list of folders and files (e.g. the expert logs and
+    DAgger rounds). ``ValueError`` naming a folder or file that does not exist."""
+    items = [folder] if isinstance(folder, str | Path) else list(folder)
+    if not items:
+        raise ValueError("no log folder given")
+    paths: set[Path] = set()
+    for item in items:
+        root = Path(item)
+        if root.is_dir():
+            paths.update(p for p in root.rglob("*.npz") if not is_sidecar(p))
+        elif root.is_file() and not is_sidecar(root):
+            paths.add(root)
+        elif isinstance(folder, str | Path) or not root.exists():
+            raise ValueError(f"log folder {root} does not exist (record expert logs with "
+                             "python -m pad_sim.envs.record --scenario NAME --seeds 0:20 --out "
+                             f"{root}, DAgger logs with python -m pad_sim.train.dagger)")
+    return sorted(paths)
+
+
 def split_logs(
     folder: str | Path | Sequence[str | Path], val_every_nth_seed: int
 ) -> tuple[list[Path], list[Path]]:
     """Sorted ``(train, val)`` log paths: a log whose ``seed % n == n - 1`` is validation.
 
-    ``folder`` is a folder of ``*.npz`` logs (searched recursively) or a list of files. Logs where
-    the expert collided are dropped. Raises ``ValueError`` if no usable log is found, or if two
-    logs are the same episode (scenario and seed): a copy would be trained (or validated) on
+    ``folder`` is a folder of ``*.npz`` logs (searched recursively), or a list of folders and
+    files (:func:`log_paths`): expert logs and DAgger rounds train together. Expert logs where
+    the expert collided are dropped; DAgger logs are kept (:func:`is_dagger`), and one whose
+    sidecar is missing is an error. Raises ``ValueError`` if no usable log is found, or if two
+    logs are the same episode (:func:`episode_key`): a copy would be trained (or validated) on
     twice.
     """
-    if isinstance(folder, str | Path):
-        root = Path(folder)
-        if not root.is_dir():
-            raise ValueError(f"expert log folder {root} does not exist (record logs with "
-                             "python -m pad_sim.envs.record --scenario NAME --seeds 0:20 --out "
-                             f"{root})")
-        paths = sorted(root.rglob("*.npz"))
-    else:
-        paths = sorted(Path(p) for p in folder)
+    paths = log_paths(folder)
     train: list[Path] = []
     val: list[Path] = []
-    seen: dict[tuple[str, int], Path] = {}
+    seen: dict[tuple[Any, ...], Path] = {}
     for p in paths:
         log = load_log(p)
-        episode = (str(log.meta.get("scenario")), log_seed(log))
+        episode = episode_key(log)
         if episode in seen:
             raise ValueError(f"{seen[episode]} and {p} are the same episode ({episode[0]} seed "
                              f"{episode[1]}): remove one")
         seen[episode] = p
-        if expert_collided(log):
+        if is_dagger(log):
+            if not sidecar_path(p).is_file():
+                raise ValueError(f"{p} is a DAgger log without its labels {sidecar_path(p)} "
+                                 "(re-run the DAgger command to record the episode again)")
+        elif expert_collided(log):
             continue
         (val if log_seed(log) % val_every_nth_seed == val_every_nth_seed - 1 else train).append(p)
     if not train and not val:
-        raise ValueError(f"{folder}: no usable expert logs (.npz without an expert collision)")
+        raise ValueError(f"{folder}: no usable logs (.npz expert logs without an expert "
+                         "collision, or DAgger logs)")
     return train, val
 
 
@@ -128,7 +230,8 @@ def horizon_steps(log: EpisodeLog) -> int:
 
 
 def frame_steps(log: EpisodeLog) -> np.ndarray:
-    """Planning steps of ``log`` whose whole expert future (3 s) is logged, ``(F,)`` int64."""
+    """Planning steps of an expert ``log`` whose whole expert future (3 s) is logged, ``(F,)``
+    int64 (a DAgger log's frames are its labelled steps instead, :func:`dagger_labels`)."""
     every = int(log.meta.get("plan_every", 5))
     h = horizon_steps(log)
     steps = np.arange(0, log.num_steps - h, every)
@@ -198,9 +301,16 @@ class FrameDataset(Dataset):
         self.with_negatives = with_negatives
         self.loss_config = loss_config
         index: list[tuple[int, int]] = []
+        self.labels: dict[int, dict[int, np.ndarray]] = {}
+        """Per DAgger log (its index in ``paths``): ``{step: expert plan}``
+        (:func:`dagger_labels`)."""
         for li, p in enumerate(self.paths):
             log = load_log(p)
-            index.extend((li, int(s)) for s in frame_steps(log))
+            if is_dagger(log):
+                self.labels[li] = dagger_labels(p, log)
+                index.extend((li, s) for s in sorted(self.labels[li]))
+            else:
+                index.extend((li, int(s)) for s in frame_steps(log))
         if max_frames and len(index) > max_frames:
             # an even spread over the logs, not the first few
             keep = np.linspace(0, len(index) - 1, max_frames).round().astype(int)
@@ -235,6 +345,11 @@ class FrameDataset(Dataset):
         log, cfg, cache = self._log(li)
         obs, info = frames.observe(log, step, cfg, cache)
         labels = info["labels"]
+        if li in self.labels:  # DAgger: the privileged expert's plan from this state
+            from pad_sim.envs.labels import Labels
+
+            labels = Labels(dict(labels, expert_future=self.labels[li][step]))
+            info = dict(info, labels=labels)
         expert = np.asarray(labels["expert_future"], dtype=np.float32)
         if expert.shape != (PLAN_STEPS, 3) or not np.isfinite(expert).all():
             raise ValueError(f"{self.paths[li]} step {step}: expert future unknown or mis-shaped")

@@ -75,8 +75,11 @@ class TrainArgs:
     out: str
     """Run folder: last.pt (checkpoint), train.jsonl (metrics), tb/ (TensorBoard; tag
     train/<key> or val/<key> for each metric), diagnostic_frames.json."""
-    logs: str = field(default="data/logs", metadata={"aliases": ("--expert-logs",)})
-    """Folder of expert EpisodeLog .npz files (python -m pad_sim.envs.record ...). Under torchrun
+    logs: tuple[str, ...] = field(default=("data/logs",),
+                                  metadata={"aliases": ("--expert-logs",)})
+    """Folder of EpisodeLog .npz files, searched recursively: expert logs (python -m
+    pad_sim.envs.record ...) and DAgger rounds (python -m pad_sim.train.dagger ...). Repeat it to
+    train on several folders at once (--logs data/logs-v4 --logs data/dagger/r1). Under torchrun
     (Python 3.11) spell it --expert-logs: torchrun's own parser takes --logs for --logs-specs."""
     init: str | None = None
     """Checkpoint to fine-tune from (e.g. runs/dense/last.pt), or agent weights whose verified
@@ -147,6 +150,12 @@ class TrainArgs:
     """TensorBoard scalars in <out>/tb (rank 0)."""
 
     def __post_init__(self) -> None:
+        if isinstance(self.logs, str | Path):  # one folder (the old spelling, old checkpoints)
+            object.__setattr__(self, "logs", (str(self.logs),))
+        else:
+            object.__setattr__(self, "logs", tuple(str(p) for p in self.logs))
+        if not self.logs:
+            raise ValueError("TrainArgs.logs: name at least one log folder")
         if self.agent not in AGENTS:
             raise ValueError(f"TrainArgs.agent: unknown agent {self.agent!r}; choose from {AGENTS}")
         for name in ("steps", "batch_size", "checkpoint_every", "log_every", "val_every_nth_seed"):
@@ -447,9 +456,10 @@ def _setup(args: TrainArgs, d: Dist) -> _Run:
     if d.main:
         out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(args.seed)  # model init; identical on every rank (DDP also broadcasts)
-    train_logs, val_logs = split_logs(args.logs, args.val_every_nth_seed)
+    train_logs, val_logs = split_logs(list(args.logs), args.val_every_nth_seed)
     if not train_logs:
-        raise ValueError(f"{args.logs}: no training logs (all {len(val_logs)} are validation)")
+        raise ValueError(f"{', '.join(args.logs)}: no training logs (all {len(val_logs)} are "
+                         "validation)")
     spec: RasterSpec = raster_spec(train_logs + val_logs)
     task = tasks.build_task(args, spec)
     bf16 = {"on": True, "off": False}.get(args.bf16, task.fast_paths[0] and cpu_has_native_bf16())
@@ -547,8 +557,8 @@ def _loaders(run: _Run, data_gen: torch.Generator):
     train_loader = DataLoader(train_ds, sampler=sampler, drop_last=True, **loader_kwargs)
     if len(train_loader) == 0:
         raise ValueError(
-            f"{args.logs}: {len(train_ds)} training frames per process is fewer than one batch of "
-            f"{args.batch_size}"
+            f"{', '.join(args.logs)}: {len(train_ds)} training frames per process is fewer than "
+            f"one batch of {args.batch_size}"
         )
     val_loader = None
     if val_ds is not None and len(val_ds) > 0:
