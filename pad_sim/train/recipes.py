@@ -7,7 +7,10 @@ name mapped to its stage) or a stage name; then only what it needs of the group 
 prints every stage and whether it is done; ``restore`` is the helper a stage calls to copy files
 out of git history (:func:`restore`).
 
-A recipe holds ``[vars]``, ``[targets.<group>]`` and ``[[stage]]`` tables. A stage has a
+A recipe holds ``[vars]``, ``[targets.<group>]`` and ``[[stage]]`` tables, and optionally
+``include = [{recipe = "FILE", groups = ["record"]}]`` (before the tables): the stages of those
+groups of another recipe, expanded with that recipe's variables (``--set`` reaches them too),
+so two chains share one definition of, e.g., their expert logs. A stage has a
 ``name``, a ``group``, a ``command`` (an argument list; a leading ``python`` is this interpreter),
 an ``output`` (the path it creates), and optionally ``inputs`` (paths that must exist before it
 starts), ``depends_on`` (stage names) and ``log`` (the file its stdout and stderr go to; for a
@@ -216,15 +219,18 @@ def load_recipe(path: str | Path = DEFAULT_RECIPE, overrides: Mapping[str, str] 
         data = tomllib.loads(path.read_text())
     except (OSError, tomllib.TOMLDecodeError) as e:
         raise RecipeError(f"{path}: {e}") from None
-    unknown = sorted(set(data) - {"vars", "targets", "stage"})
+    unknown = sorted(set(data) - {"include", "vars", "targets", "stage"})
     if unknown:
-        raise RecipeError(f"{path}: unknown key(s) {unknown}; valid: ['stage', 'targets', 'vars']")
+        raise RecipeError(f"{path}: unknown key(s) {unknown}; valid: "
+                          "['include', 'stage', 'targets', 'vars']")
     variables = dict(data.get("vars", {}))
+    stages, targets, shared = _included(path, data.get("include", []), overrides or {}, root)
     for k, v in (overrides or {}).items():
-        if k not in variables:
-            raise RecipeError(f"{path}: --set {k}: no such variable; valid: {sorted(variables)}")
-        variables[k] = v
-    stages: dict[str, Stage] = {}
+        if k not in variables and k not in shared:
+            raise RecipeError(f"{path}: --set {k}: no such variable; valid: "
+                              f"{sorted(set(variables) | shared)}")
+        if k in variables:
+            variables[k] = v
     for i, raw in enumerate(data.get("stage", [])):
         where = f"{path} stage {raw.get('name', i)!r}"
         bad = sorted(set(raw) - _STAGE_KEYS)
@@ -246,10 +252,45 @@ def load_recipe(path: str | Path = DEFAULT_RECIPE, overrides: Mapping[str, str] 
         if st.name in stages:
             raise RecipeError(f"{where}: duplicate stage name")
         stages[st.name] = st
-    recipe = Recipe(stages=stages, vars=variables, targets=dict(data.get("targets", {})),
-                    root=Path(root))
+    for group, names in data.get("targets", {}).items():
+        targets.setdefault(group, {}).update(names)
+    recipe = Recipe(stages=stages, vars=variables, targets=targets, root=Path(root))
     _check_graph(recipe, path)
     return recipe
+
+
+def _included(path: Path, includes: Any, overrides: Mapping[str, str], root: str | Path
+              ) -> tuple[dict[str, Stage], dict[str, dict[str, str]], set[str]]:
+    """The stages and targets that ``include = [{recipe = "FILE", groups = [...]}]`` takes from
+    other recipes (FILE relative to ``path``'s folder; each expanded with its own variables and
+    the ``overrides`` it defines), and the names of those variables (``--set`` may set them)."""
+    stages: dict[str, Stage] = {}
+    targets: dict[str, dict[str, str]] = {}
+    shared: set[str] = set()
+    if not isinstance(includes, list):
+        raise RecipeError(f"{path}: include must be a list of {{recipe, groups}} tables")
+    for inc in includes:
+        if not isinstance(inc, dict) or set(inc) != {"recipe", "groups"}:
+            raise RecipeError(f"{path}: each include needs exactly the keys 'recipe' and "
+                              f"'groups', got {inc!r}")
+        other = path.parent / inc["recipe"]
+        try:
+            names = set(tomllib.loads(other.read_text()).get("vars", {}))
+        except (OSError, tomllib.TOMLDecodeError) as e:
+            raise RecipeError(f"{path}: include {inc['recipe']!r}: {e}") from None
+        sub = load_recipe(other, {k: v for k, v in overrides.items() if k in names}, root)
+        missing = sorted(set(inc["groups"]) - set(sub.groups))
+        if missing:
+            raise RecipeError(f"{path}: include {inc['recipe']!r} has no group {missing}; its "
+                              f"groups: {sub.groups}")
+        for name, st in sub.stages.items():
+            if st.group in inc["groups"]:
+                stages[name] = st
+        for group in inc["groups"]:
+            if group in sub.targets:
+                targets.setdefault(group, {}).update(sub.targets[group])
+        shared |= names
+    return stages, targets, shared
 
 
 def _expand(text: Any, variables: Mapping[str, Any], where: str, depth: int = 0) -> str:
