@@ -262,24 +262,47 @@ def test_a_folder_of_another_round_is_refused(run_dir, tmp_path):
     assert "dagger round: 2 in the file, 3 in this command" in r.stderr
 
 
-def test_training_reads_expert_and_dagger_folders_at_once(run_dir, tiny_logs, tmp_path):
+@pytest.fixture(scope="module")
+def trained(run_dir, tiny_logs, tmp_path_factory) -> dict:
+    """One optimisation step of the tiny dense network on the expert and DAgger folders at
+    once, from the command line's arguments."""
     from pad_sim.cli_args import parse
     from pad_sim.train.loop import TrainArgs, train
 
-    args = parse(TrainArgs, ["--agent", "dense", "--out", str(tmp_path / "run"),
+    out = tmp_path_factory.mktemp("train") / "run"
+    args = parse(TrainArgs, ["--agent", "dense", "--out", str(out),
                              "--logs", str(tiny_logs), "--logs", str(run_dir),
                              "--steps", "1", "--batch-size", "2", "--workers", "0",
                              "--val-batches", "1", "--no-progress", "--diag-frames", "0",
                              *sum((["--model", m] for m in TINY_MODEL), []),
                              *sum((["--loss", m] for m in TINY_LOSS), [])])
     assert args.logs == (str(tiny_logs), str(run_dir))
-    summary = train(args)
-    assert summary["step"] == 1
-    names = sorted(Path(p).name for p in summary["train_logs"])
+    return train(args)
+
+
+def test_training_reads_expert_and_dagger_folders_at_once(trained):
+    assert trained["step"] == 1
+    names = sorted(Path(p).name for p in trained["train_logs"])
     assert names.count(f"{SCENARIO}_{SEEDS[0]:05d}.npz") == 2  # reactive and non-reactive
     # 4 synthetic expert logs of 60 steps (each 6 frames with a 3 s future) + 4 DAgger logs of
     # 6 labelled frames
-    assert summary["train_frames"] == 4 * 6 + 4 * 6
+    assert trained["train_frames"] == 4 * 6 + 4 * 6
+
+
+def test_a_training_checkpoint_drives_the_next_round(trained, tmp_path):
+    ckpt = Path(trained["checkpoint"])
+    ref = dagger.AgentRef("dense", str(ckpt))
+    out = tmp_path / "r2"
+    [s] = dagger.record(ref, [SCENARIO], ["reactive"], [SEEDS[0]], out, round_=3,
+                        overrides={**OVERRIDES, "duration_s": 1})
+    assert (s["episodes"], s["frames"], s["round"]) == (1, 2, 3)
+    import hashlib
+
+    meta = load(out / "reactive" / f"{SCENARIO}_{SEEDS[0]:05d}.npz").meta["dagger"]
+    assert meta["agent"] == f"dense+{ckpt.as_posix()}"
+    assert meta["weights"]["weights_sha256"] == hashlib.sha256(ckpt.read_bytes()).hexdigest()
+    with pytest.raises(ValueError, match="needs a learned --agent"):
+        dagger.AgentRef("constant-velocity", str(ckpt)).build()
 
 
 def test_one_logs_folder_is_still_one_string_or_flag(tmp_path):
