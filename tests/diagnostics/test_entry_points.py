@@ -28,7 +28,8 @@ def _run(cmd: list[str], timeout: int = 300) -> subprocess.CompletedProcess:
 
 
 def test_the_diagnostics_are_the_documented_ones():
-    assert DIAGNOSTICS == ["before_after", "cost", "expert_safety", "failure_taxonomy",
+    assert DIAGNOSTICS == ["before_after", "cost", "detection_ap", "expert_safety",
+                           "failure_taxonomy",
                            "forecast_coverage", "forecast_errors", "forecast_sweep",
                            "lattice", "mask_coverage", "mask_gradients", "open_loop_checkpoints",
                            "oracle_wrong_way", "safety_table"]
