@@ -417,11 +417,13 @@ def record(ref: AgentRef, scenarios: Sequence[str], traffic: Sequence[str], seed
         raise ValueError(f"--workers must be an integer >= 1, got {workers!r}")
     tasks = plan_tasks(ref, scenarios, traffic, seeds, out, round_, dict(overrides or {}))
     out = Path(out)
+    stems = {(t.traffic, t.stem.name) for t in tasks}
     for t in sorted(set(traffic)):
         folder = out / t
         folder.mkdir(parents=True, exist_ok=True)
-        for stale in folder.glob(".*.part"):  # what a killed run left
-            stale.unlink(missing_ok=True)
+        for stale in folder.glob(".*.part"):  # what a killed run of these episodes left, e.g.
+            if (t, stale.name[1:].split(".")[0]) in stems:  # .merge_05000.dagger.npz.<pid>.part
+                stale.unlink(missing_ok=True)
     for task in tasks:  # refuse a folder of another round or agent before driving anything
         path = log_path(task)
         if path.exists():
