@@ -9,9 +9,12 @@ in PAD the ego frame), as :func:`pad_sim.geometry.box_corners` reads them.
 - :func:`rotated_nms`: greedy non-maximum suppression by descending score;
 - :func:`centres_in_mask`: which box centres lie in the active cells of a boolean mask over a
   :class:`~pad_sim.grid.GridSpec` (any cell size that divides the grid, e.g. the half-resolution
-  attention mask), and :func:`filter_frame` which keeps, of a frame's predictions and ground
-  truth, those whose centre does (the paper's *Attended Region*; an all-true mask gives the
-  *Full* grid);
+  attention mask); a region of the grid (the paper's *Attended Region*; an all-true mask gives
+  the *Full* grid) is scored either by :func:`region_frame`, COCO's rule for a subset of the
+  objects (the cars outside are ignored, with the predictions that match them, and an
+  unmatched prediction is a false positive only inside), or by :func:`filter_frame`, a hard cut
+  of the cars and the predictions by their centres (which counts a box straddling the edge as
+  a miss or a false positive);
 - :func:`match_frame` and :func:`average_precision`: each frame's predictions, by descending
   score, claim the unmatched ground-truth box of highest IoU if it reaches the threshold (each
   ground-truth box matched once; a prediction that finds none is a false positive), then the
@@ -130,48 +133,84 @@ def centres_in_mask(boxes: np.ndarray, mask: np.ndarray, grid: GridSpec) -> np.n
     return out
 
 
+def _flags(flags: np.ndarray | None, n: int, name: str) -> np.ndarray:
+    if flags is None:
+        return np.zeros(n, dtype=bool)
+    arr = np.asarray(flags)
+    if arr.dtype != bool or arr.shape != (n,):
+        raise ValueError(f"{name} must be ({n},) bool, one per box, got {arr.dtype} {arr.shape}")
+    return arr
+
+
 @dataclass(frozen=True)
 class Frame:
     """One frame's predictions ``(K, 5)`` with their scores ``(K,)`` and its ground-truth boxes
-    ``(N, 5)``."""
+    ``(N, 5)``; optionally which ground-truth boxes are *ignored* (``gt_ignore`` ``(N,)``: not
+    counted, and a prediction matching one is neither a true nor a false positive) and which
+    predictions are *outside* (``pred_outside`` ``(K,)``: not a false positive when they match
+    nothing), COCO's rule for scoring a subset of the objects (:func:`region_frame`)."""
 
     boxes: np.ndarray
     scores: np.ndarray
     gt: np.ndarray
+    gt_ignore: np.ndarray | None = None
+    pred_outside: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "boxes", _boxes(self.boxes, "Frame.boxes"))
         object.__setattr__(self, "scores",
                            _scores(self.scores, len(self.boxes), "Frame.scores"))
         object.__setattr__(self, "gt", _boxes(self.gt, "Frame.gt"))
+        object.__setattr__(self, "gt_ignore",
+                           _flags(self.gt_ignore, len(self.gt), "Frame.gt_ignore"))
+        object.__setattr__(self, "pred_outside",
+                           _flags(self.pred_outside, len(self.boxes), "Frame.pred_outside"))
 
 
 def filter_frame(frame: Frame, mask: np.ndarray, grid: GridSpec) -> Frame:
     """The frame with only the predictions and the ground-truth boxes whose centre lies in
-    ``mask``'s active cells (:func:`centres_in_mask`)."""
+    ``mask``'s active cells (:func:`centres_in_mask`): a hard cut, where a car inside whose box
+    is predicted with its centre just outside is a miss, and the reverse a false positive (the
+    boundary counts twice; :func:`region_frame` does not)."""
     keep = centres_in_mask(frame.boxes, mask, grid)
     keep_gt = centres_in_mask(frame.gt, mask, grid)
-    return Frame(frame.boxes[keep], frame.scores[keep], frame.gt[keep_gt])
+    return Frame(frame.boxes[keep], frame.scores[keep], frame.gt[keep_gt],
+                 frame.gt_ignore[keep_gt], frame.pred_outside[keep])
+
+
+def region_frame(frame: Frame, mask: np.ndarray, grid: GridSpec) -> Frame:
+    """The frame scored on the cars whose centre lies in ``mask``'s active cells
+    (:func:`centres_in_mask`), by COCO's rule for a subset of the objects (its area ranges):
+    the other cars are ignored (a prediction that matches one counts neither way), and a
+    prediction that matches no car is a false positive only when its own centre is inside."""
+    return Frame(frame.boxes, frame.scores, frame.gt,
+                 frame.gt_ignore | ~centres_in_mask(frame.gt, mask, grid),
+                 frame.pred_outside | ~centres_in_mask(frame.boxes, mask, grid))
 
 
 def match_frame(frame: Frame, iou_threshold: float) -> tuple[np.ndarray, np.ndarray]:
-    """``(scores, tp)`` of the frame's predictions in descending score order (ties: the earlier
-    index first): ``tp[k]`` is True when prediction k, in that order, claims the still
-    unmatched ground-truth box of highest IoU and that IoU reaches ``iou_threshold``."""
+    """``(scores, tp)`` of the frame's counted predictions in descending score order (ties: the
+    earlier index first). Each prediction in that order claims the still unmatched,
+    not-ignored ground-truth box of highest IoU if that reaches ``iou_threshold`` (a true
+    positive); failing that the unmatched ignored box of highest IoU if it does (not counted);
+    failing that it is a false positive, or not counted when it lies outside
+    (``frame.pred_outside``)."""
     if not 0.0 < iou_threshold <= 1.0:
         raise ValueError(f"match_frame: iou_threshold must be in (0, 1], got {iou_threshold}")
     order = np.argsort(-frame.scores, kind="stable")
     iou = box_iou(frame.boxes[order], frame.gt)
     free = np.ones(len(frame.gt), dtype=bool)
     tp = np.zeros(len(order), dtype=bool)
+    counted = ~frame.pred_outside[order]
     for k in range(len(order)):
-        if not free.any():
-            break
-        cand = np.where(free, iou[k], -1.0)
-        g = int(np.argmax(cand))
-        if cand[g] >= iou_threshold:
-            tp[k], free[g] = True, False
-    return frame.scores[order], tp
+        for pool in (~frame.gt_ignore, frame.gt_ignore):
+            cand = np.where(free & pool, iou[k], -1.0)
+            g = int(np.argmax(cand)) if len(cand) else 0
+            if len(cand) and cand[g] >= iou_threshold:
+                free[g] = False
+                tp[k], counted[k] = not frame.gt_ignore[g], not frame.gt_ignore[g]
+                break
+    return frame.scores[order][counted], tp[counted]
 
 
 @dataclass(frozen=True)
@@ -215,7 +254,7 @@ def average_precision(frames: Sequence[Frame], iou_threshold: float) -> APResult
         s, tp = match_frame(frame, iou_threshold)
         scores.append(s)
         tps.append(tp)
-        n_gt += len(frame.gt)
+        n_gt += int((~frame.gt_ignore).sum())
     s = np.concatenate(scores) if scores else np.zeros(0)
     tp = np.concatenate(tps) if tps else np.zeros(0, dtype=bool)
     order = np.argsort(-s, kind="stable")

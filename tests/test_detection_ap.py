@@ -16,6 +16,7 @@ from pad_sim.detection_ap import (
     filter_frame,
     interpolated_ap,
     match_frame,
+    region_frame,
     rotated_nms,
 )
 from pad_sim.grid import GridSpec
@@ -226,3 +227,43 @@ def test_region_filtering_changes_the_ap_by_hand():
     assert inside.gt.tolist() == gt[:1].tolist() and list(inside.scores) == [0.9, 0.7]
     # region: FP, TP with one GT -> precision 1/2 at recall 1: AP 1/2
     assert average_precision([inside], 0.5).ap == pytest.approx(0.5)
+
+
+def test_the_region_rule_ignores_the_cars_outside_by_hand():
+    mask = np.zeros((4, 2), dtype=bool)
+    mask[0, :] = True  # the region: x in [2, 4]
+    size = [1.0, 0.8]
+    gt = np.array([[2.2, 1.0, 0, *size],     # A, inside (just)
+                   [-3.0, 1.0, 0, *size],    # B, outside
+                   [1.8, -1.0, 0, *size]])   # C, outside (just)
+    boxes = np.array([[-3.0, -1.5, 0, *size],  # 0.95: matches nothing, outside
+                      [1.9, 1.0, 0, *size],    # 0.9: on A (IoU 0.56 / 1.04), centre outside
+                      [-3.0, 1.0, 0, *size],   # 0.8: on B
+                      [2.1, -1.0, 0, *size],   # 0.7: on C (IoU 0.56 / 1.04), centre inside
+                      [3.5, -1.0, 0, *size]])  # 0.6: matches nothing, inside
+    assert box_iou(boxes[1:2], gt[:1])[0, 0] == pytest.approx(0.56 / 1.04)
+    frame = Frame(boxes, np.array([0.95, 0.9, 0.8, 0.7, 0.6]), gt)
+    # the full grid: FP, TP, TP, TP, FP over 3 cars -> the envelope is 3/4 at each recall step
+    assert average_precision([frame], 0.5).ap == pytest.approx(3 / 4)
+    # the region (COCO's rule): only A counts; the boxes on B and C are not counted, nor the
+    # unmatched one outside: TP (the box on A, centre outside), FP (inside) -> AP 1
+    inside = region_frame(frame, mask, GRID)
+    assert list(inside.gt_ignore) == [False, True, True]
+    assert list(inside.pred_outside) == [True, True, True, False, False]
+    scores, tp = match_frame(inside, 0.5)
+    assert list(scores) == [0.9, 0.6] and list(tp) == [True, False]
+    res = average_precision([inside], 0.5)
+    assert (res.ap, res.n_gt, res.n_pred, res.n_tp) == (pytest.approx(1.0), 1, 2, 1)
+    # the hard cut keeps A and the two boxes centred inside, neither on A: AP 0
+    cut = filter_frame(frame, mask, GRID)
+    assert cut.gt.tolist() == gt[:1].tolist() and list(cut.scores) == [0.7, 0.6]
+    assert average_precision([cut], 0.5).ap == 0.0
+    # at IoU 0.7 the boxes on A and C miss: the one outside is not counted, the one inside
+    # (on C) is then a false positive
+    assert average_precision([inside], 0.7).ap == 0.0
+    assert match_frame(inside, 0.7)[0].tolist() == [0.7, 0.6]
+    # an all-true mask ignores nothing
+    everywhere = region_frame(frame, np.ones((1, 1), bool), GRID)
+    assert not everywhere.gt_ignore.any() and not everywhere.pred_outside.any()
+    with pytest.raises(ValueError, match="gt_ignore"):
+        Frame(boxes, frame.scores, gt, gt_ignore=np.zeros(2, bool))

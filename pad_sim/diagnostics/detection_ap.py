@@ -2,8 +2,8 @@
 attended region.
 
     python -m pad_sim.diagnostics.detection_ap --logs DIR --agent dense --agent sa-nmp \\
-        [--region-agent sa-nmp] [--every 4] [--score-threshold 0.05] [--nms-iou 0.1] \\
-        [--out ap.jsonl]
+        [--region-agent sa-nmp] [--region-rule ignore] [--every 4] [--score-threshold 0.05] \\
+        [--nms-iou 0.1] [--out ap.jsonl]
 
 For every ``--every``-th scored planning frame of each expert log under ``--logs`` (the
 benchmark's open-loop frames, :func:`pad_sim.diagnostics.common.log_frames`; judge on **dev**
@@ -24,6 +24,14 @@ each car matched once, all-point interpolation) is given at IoU 0.3 / 0.5 / 0.7
   that every agent, dense or masked, is scored on the same cars and cells, as the paper scores
   its dense model with the learned model's mask.
 
+A car is in a region when its centre is (:func:`pad_sim.detection_ap.centres_in_mask`).
+``--region-rule ignore`` (the default) scores the region by COCO's rule for a subset of the
+objects (:func:`pad_sim.detection_ap.region_frame`): the cars outside are ignored, with the
+boxes that match them, and a box matching no car is a false positive only when its centre is
+inside; ``--region-rule cut`` keeps only the cars and the boxes centred inside
+(:func:`pad_sim.detection_ap.filter_frame`), so a car inside whose box is centred just outside
+is a miss, and the reverse a false positive: on a fragmented mask that edge dominates.
+
 Prints one table over all frames and, for logs of several scenario families, one per family;
 ``--out`` writes one JSON record per agent, family (and ``"all"``), region and IoU (first a
 header record with the provenance of the agents).
@@ -41,7 +49,13 @@ import numpy as np
 from pad_sim.agents import agent_label, agent_provenance, make_agent
 from pad_sim.agents.boxes import anchor_boxes
 from pad_sim.agents.forecast_cost import decode_detections
-from pad_sim.detection_ap import Frame, average_precision, filter_frame, rotated_nms
+from pad_sim.detection_ap import (
+    Frame,
+    average_precision,
+    filter_frame,
+    region_frame,
+    rotated_nms,
+)
 from pad_sim.diagnostics.common import add_threads_argument, log_frames, set_threads
 from pad_sim.episode_log import load
 from pad_sim.sampler import ego_motion
@@ -77,7 +91,8 @@ def ground_truth(info: dict) -> np.ndarray:
 
 def _table(title: str, results: dict, names: list[str]) -> str:
     head = " | ".join(f"{region} @{t:g}" for region in REGIONS for t in IOU_THRESHOLDS)
-    lines = [title, f"| agent | {head} | cars: full | attended | boxes: full | attended |",
+    lines = [title, f"| agent | {head} | cars: full | attended | boxes counted "
+             f"@{IOU_THRESHOLDS[0]:g}: full | attended |",
              "|---|" + "---|" * (len(REGIONS) * len(IOU_THRESHOLDS) + 4)]
     for name in names:
         res = results[name]
@@ -97,6 +112,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="a learned agent to score (repeatable)")
     ap.add_argument("--region-agent", default="sa-nmp",
                     help="the agent whose mask is the attended region (default sa-nmp)")
+    ap.add_argument("--region-rule", choices=("ignore", "cut"), default="ignore",
+                    help="ignore the cars outside a region and the boxes on them (COCO's rule, "
+                         "default), or cut cars and boxes by their centres")
     ap.add_argument("--every", type=int, default=4, help="every N-th scored planning frame")
     ap.add_argument("--score-threshold", type=float, default=0.05,
                     help="decode the boxes scoring at least this (default 0.05)")
@@ -130,6 +148,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{args.region_agent}'s {grid}", file=sys.stderr)
             return 2
     everywhere = np.ones((1, 1), dtype=bool)
+    score_region = region_frame if args.region_rule == "ignore" else filter_frame
     frames: dict[str, dict[str, dict[str, list[Frame]]]] = {}  # family -> agent -> region
     n_frames = 0
     for i, path in enumerate(paths):
@@ -151,8 +170,8 @@ def main(argv: list[str] | None = None) -> int:
                 boxes, scores, _ = dets[name]
                 frame = Frame(boxes, scores, gt)
                 per = frames.setdefault(family, {}).setdefault(name, {r: [] for r in REGIONS})
-                per["full"].append(filter_frame(frame, everywhere, grid))
-                per["attended"].append(filter_frame(frame, region, grid))
+                per["full"].append(score_region(frame, everywhere, grid))
+                per["attended"].append(score_region(frame, region, grid))
     if not n_frames:
         print("detection_ap: the logs have no scored planning frame", file=sys.stderr)
         return 2
@@ -161,8 +180,9 @@ def main(argv: list[str] | None = None) -> int:
     results = {g: {name: {r: {t: average_precision(by[name][r], t) for t in IOU_THRESHOLDS}
                           for r in REGIONS} for name in names} for g, by in groups.items()}
     print(_table(f"Detection AP (%) over {n_frames} frames, attended region = the "
-                 f"{args.region_agent} mask, boxes: t = 0 after NMS (score >= "
-                 f"{args.score_threshold:g}, NMS IoU {args.nms_iou:g})", results["all"], names))
+                 f"{args.region_agent} mask (rule: {args.region_rule}), boxes: t = 0 after "
+                 f"NMS (score >= {args.score_threshold:g}, NMS IoU {args.nms_iou:g})",
+                 results["all"], names))
     for family in sorted(frames) if len(frames) > 1 else ():
         print()
         print(_table(f"{family} ({len(frames[family][names[0]]['full'])} frames)",
@@ -171,6 +191,7 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
         head = {"kind": "header", "agents": names, "region_agent": args.region_agent,
+                "region_rule": args.region_rule,
                 "logs": str(args.logs), "every": args.every, "frames": n_frames,
                 "score_threshold": args.score_threshold, "nms_iou": args.nms_iou,
                 "interpolation": "all-point",

@@ -41,6 +41,7 @@ def test_detection_ap_on_the_golden_log(tmp_path):
     assert [r.split("`")[1] for r in rows] == ["dense", "sa-nmp"]
     head, *records = [json.loads(line) for line in out.read_text().splitlines()]
     assert head["kind"] == "header" and head["region_agent"] == "sa-nmp"
+    assert head["region_rule"] == "ignore"
     assert head["frames"] == len(frames) and set(head["provenance"]) == {"dense", "sa-nmp"}
     assert {r["family"] for r in records} == {"roundabout", "all"}  # one family, and all
     assert [{k: v for k, v in r.items() if k != "family"} for r in records
@@ -58,13 +59,23 @@ def test_detection_ap_on_the_golden_log(tmp_path):
             assert full["n_gt"] == on_grid > 0
             # the same attended cars for both agents (the sa-nmp mask), fewer than on the grid
             assert att["n_gt"] == by["sa-nmp", "attended", t]["n_gt"] < on_grid
-            assert att["n_pred"] <= full["n_pred"]
             for r in (full, att):
                 assert 0 <= r["n_tp"] <= min(r["n_gt"], r["n_pred"])
                 assert math.isnan(r["ap"]) or 0.0 <= r["ap"] <= 1.0
         # a stricter IoU never finds more cars
         tps = [by[agent, "full", t]["n_tp"] for t in IOU_THRESHOLDS]
         assert tps == sorted(tps, reverse=True) and tps[0] > 0
+    # the hard cut scores the same cars, with only the boxes centred inside
+    cut = tmp_path / "cut.jsonl"
+    p = _run("--logs", str(logs), "--agent", "sa-nmp", "--every", str(EVERY), "--region-rule",
+             "cut", "--out", str(cut))
+    assert p.returncode == 0, p.stderr[-2000:]
+    head, *records = [json.loads(line) for line in cut.read_text().splitlines()]
+    assert head["region_rule"] == "cut"
+    for r in records:
+        assert r["n_gt"] == by["sa-nmp", r["region"], r["iou"]]["n_gt"]
+        if r["region"] == "attended":
+            assert r["n_pred"] < by["sa-nmp", "full", r["iou"]]["n_pred"]
 
 
 def test_detection_ap_refuses_a_region_without_a_mask_and_no_agent(tmp_path):
