@@ -248,21 +248,26 @@ def interpolated_ap(precision: np.ndarray, recall: np.ndarray) -> float:
 def average_precision(frames: Sequence[Frame], iou_threshold: float) -> APResult:
     """AP at ``iou_threshold`` of the predictions of all ``frames`` against their ground truth
     (matched per frame, :func:`match_frame`; ranked together by score, ties in frame order)."""
-    scores, tps = [], []
-    n_gt = 0
-    for frame in frames:
-        s, tp = match_frame(frame, iou_threshold)
-        scores.append(s)
-        tps.append(tp)
-        n_gt += int((~frame.gt_ignore).sum())
-    s = np.concatenate(scores) if scores else np.zeros(0)
-    tp = np.concatenate(tps) if tps else np.zeros(0, dtype=bool)
+    return pooled_ap([match_frame(f, iou_threshold) for f in frames],
+                     [int((~f.gt_ignore).sum()) for f in frames])
+
+
+def pooled_ap(matches: Sequence[tuple[np.ndarray, np.ndarray]], n_gt: Sequence[int]
+              ) -> APResult:
+    """AP of frames already matched: ``matches`` the ``(scores, tp)`` of each frame
+    (:func:`match_frame`) and ``n_gt`` its counted ground-truth boxes; ranked together by
+    score, ties in frame order (a bootstrap over frames resamples these)."""
+    if len(matches) != len(n_gt):
+        raise ValueError(f"pooled_ap: {len(matches)} frames' matches but {len(n_gt)} counts")
+    s = np.concatenate([m[0] for m in matches]) if len(matches) else np.zeros(0)
+    tp = np.concatenate([m[1] for m in matches]) if len(matches) else np.zeros(0, dtype=bool)
+    total = int(np.sum(n_gt))
     order = np.argsort(-s, kind="stable")
     tp = tp[order]
     cum_tp = np.cumsum(tp)
     precision = cum_tp / np.arange(1, len(tp) + 1)
-    if n_gt == 0:
+    if total == 0:
         return APResult(float("nan"), 0, len(tp), 0, precision, np.zeros(len(tp)))
-    recall = cum_tp / n_gt
+    recall = cum_tp / total
     n_tp = int(cum_tp[-1]) if len(tp) else 0
-    return APResult(interpolated_ap(precision, recall), n_gt, len(tp), n_tp, precision, recall)
+    return APResult(interpolated_ap(precision, recall), total, len(tp), n_tp, precision, recall)

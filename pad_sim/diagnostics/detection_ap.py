@@ -53,6 +53,8 @@ from pad_sim.detection_ap import (
     Frame,
     average_precision,
     filter_frame,
+    match_frame,
+    pooled_ap,
     region_frame,
     rotated_nms,
 )
@@ -104,6 +106,69 @@ def _table(title: str, results: dict, names: list[str]) -> str:
     return "\n".join(lines)
 
 
+def _joined(matches: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """One log's frames' ``(scores, tp)`` as one."""
+    return (np.concatenate([np.zeros(0)] + [m[0] for m in matches]),
+            np.concatenate([np.zeros(0, dtype=bool)] + [m[1] for m in matches]))
+
+
+def bootstrap_differences(logs: list[dict[str, dict[str, list[Frame]]]], names: list[str],
+                          reference: str, reps: int, rng: np.random.Generator
+                          ) -> list[dict[str, object]]:
+    """The AP differences with percentile 95% CIs from ``reps`` resamples of the logs (with
+    replacement; a log's frames stay together, as they are not independent): per agent,
+    attended minus full at each IoU (``"attended-full"``), and, when ``reference`` is scored,
+    each other agent minus it in each region (``"minus-reference"``), paired (the same logs)."""
+    matched = {(name, r, t): [_joined([match_frame(f, t) for f in log[name][r]]) for log in logs]
+               for name in names for r in REGIONS for t in IOU_THRESHOLDS}
+    n_gt = {r: [sum(int((~f.gt_ignore).sum()) for f in log[names[0]][r]) for log in logs]
+            for r in REGIONS}
+
+    def ap(key, idx):
+        return pooled_ap([matched[key][i] for i in idx], [n_gt[key[1]][i] for i in idx]).ap
+
+    every = np.arange(len(logs))
+    draws = rng.integers(0, len(logs), size=(reps, len(logs)))
+    pairs = [(name, "attended-full", t, (name, "attended", t), (name, "full", t))
+             for name in names for t in IOU_THRESHOLDS]
+    if reference in names:
+        pairs += [(name, "minus-reference", f"{r} @{t:g}", (name, r, t), (reference, r, t))
+                  for name in names if name != reference for r in REGIONS
+                  for t in IOU_THRESHOLDS]
+    out = []
+    for name, kind, column, a, b in pairs:
+        boot = np.array([ap(a, idx) - ap(b, idx) for idx in draws])
+        lo, hi = np.nanpercentile(boot, [2.5, 97.5]) if np.isfinite(boot).any() else (np.nan,) * 2
+        out.append({"agent": name, "comparison": kind, "column": column,
+                    "reference": reference if kind == "minus-reference" else None,
+                    "difference": ap(a, every) - ap(b, every), "ci95": [float(lo), float(hi)],
+                    "resamples": reps})
+    return out
+
+
+def _diff_table(diffs: list[dict[str, object]], n_logs: int, reps: int) -> str:
+    def cell(d):
+        lo, hi = d["ci95"]
+        return f"{100 * d['difference']:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}]"
+
+    lines = []
+    for kind, title in (("attended-full", "attended minus full"),
+                        ("minus-reference", "each agent minus the region agent")):
+        rows = [d for d in diffs if d["comparison"] == kind]
+        if not rows:
+            continue
+        columns = list(dict.fromkeys(d["column"] for d in rows))
+        lines += [f"AP difference (points), {title}, 95% CI over {reps} resamples of the "
+                  f"{n_logs} logs", "| agent | " + " | ".join(
+                      f"@{c:g}" if isinstance(c, float) else c for c in columns) + " |",
+                  "|---|" + "---|" * len(columns)]
+        for name in dict.fromkeys(d["agent"] for d in rows):
+            lines.append(f"| `{name}` | " + " | ".join(
+                cell(d) for d in rows if d["agent"] == name) + " |")
+        lines.append("")
+    return "\n".join(lines).rstrip()
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pad_sim.diagnostics.detection_ap",
                                  description=__doc__.split("\n")[0])
@@ -120,6 +185,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="decode the boxes scoring at least this (default 0.05)")
     ap.add_argument("--nms-iou", type=float, default=0.1,
                     help="rotated NMS drops a box overlapping a higher one by more (default 0.1)")
+    ap.add_argument("--bootstrap", type=int, default=1000,
+                    help="resamples of the logs for the differences' 95%% CIs (0: none)")
+    ap.add_argument("--seed", type=int, default=0, help="the bootstrap's seed")
     ap.add_argument("--out", default=None, help="write the AP records here (JSONL)")
     add_threads_argument(ap)
     args = ap.parse_args(argv)
@@ -150,12 +218,14 @@ def main(argv: list[str] | None = None) -> int:
     everywhere = np.ones((1, 1), dtype=bool)
     score_region = region_frame if args.region_rule == "ignore" else filter_frame
     frames: dict[str, dict[str, dict[str, list[Frame]]]] = {}  # family -> agent -> region
+    logs: list[dict[str, dict[str, list[Frame]]]] = []  # per log: agent -> region -> frames
     n_frames = 0
     for i, path in enumerate(paths):
         print(f"[detection_ap] log {i + 1}/{len(paths)}: {path.name}", file=sys.stderr,
               flush=True)
         log = load(path)
         family = str(log.meta.get("scenario"))
+        logs.append({name: {r: [] for r in REGIONS} for name in names})
         for _, obs, info in log_frames(log, max(1, args.every), empty=False):
             gt = ground_truth(info)
             dets = {name: detections_now(agent, obs, info, args.score_threshold, args.nms_iou)
@@ -170,8 +240,10 @@ def main(argv: list[str] | None = None) -> int:
                 boxes, scores, _ = dets[name]
                 frame = Frame(boxes, scores, gt)
                 per = frames.setdefault(family, {}).setdefault(name, {r: [] for r in REGIONS})
-                per["full"].append(score_region(frame, everywhere, grid))
-                per["attended"].append(score_region(frame, region, grid))
+                for r, cells in (("full", everywhere), ("attended", region)):
+                    scored = score_region(frame, cells, grid)
+                    per[r].append(scored)
+                    logs[-1][name][r].append(scored)
     if not n_frames:
         print("detection_ap: the logs have no scored planning frame", file=sys.stderr)
         return 2
@@ -183,6 +255,12 @@ def main(argv: list[str] | None = None) -> int:
                  f"{args.region_agent} mask (rule: {args.region_rule}), boxes: t = 0 after "
                  f"NMS (score >= {args.score_threshold:g}, NMS IoU {args.nms_iou:g})",
                  results["all"], names))
+    diffs = []
+    if args.bootstrap > 0:
+        diffs = bootstrap_differences(logs, names, args.region_agent, args.bootstrap,
+                                      np.random.default_rng(args.seed))
+        print()
+        print(_diff_table(diffs, len(logs), args.bootstrap))
     for family in sorted(frames) if len(frames) > 1 else ():
         print()
         print(_table(f"{family} ({len(frames[family][names[0]]['full'])} frames)",
@@ -201,6 +279,7 @@ def main(argv: list[str] | None = None) -> int:
                     "n_pred": res.n_pred, "n_tp": res.n_tp}
                    for g, by in results.items() for name in names for r in REGIONS
                    for t, res in by[name][r].items()]
+        records += [{"kind": "difference", **d} for d in diffs]
         out.write_text("".join(json.dumps(r, default=str) + "\n" for r in [head, *records]))
     return 0
 

@@ -10,6 +10,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from pad_sim.config import REPO_ROOT
 from pad_sim.detection_ap import centres_in_mask
@@ -33,21 +34,23 @@ def test_detection_ap_on_the_golden_log(tmp_path):
     shutil.copy(LOG, logs / LOG.name)
     out = tmp_path / "ap.jsonl"
     p = _run("--logs", str(logs), "--agent", "dense", "--agent", "sa-nmp", "--every",
-             str(EVERY), "--out", str(out))
+             str(EVERY), "--bootstrap", "50", "--out", str(out))
     assert p.returncode == 0, p.stderr[-2000:]
     frames = log_frames(load(LOG), EVERY, empty=False)
     assert f"over {len(frames)} frames" in p.stdout
-    rows = [line for line in p.stdout.splitlines() if line.startswith("| `")]
+    first = p.stdout.split("\n\n")[0]  # the AP table, then the differences
+    rows = [line for line in first.splitlines() if line.startswith("| `")]
     assert [r.split("`")[1] for r in rows] == ["dense", "sa-nmp"]
     head, *records = [json.loads(line) for line in out.read_text().splitlines()]
     assert head["kind"] == "header" and head["region_agent"] == "sa-nmp"
     assert head["region_rule"] == "ignore"
     assert head["frames"] == len(frames) and set(head["provenance"]) == {"dense", "sa-nmp"}
-    assert {r["family"] for r in records} == {"roundabout", "all"}  # one family, and all
+    assert {r.get("family") for r in records if r["kind"] == "ap"} == {"roundabout", "all"}
     assert [{k: v for k, v in r.items() if k != "family"} for r in records
-            if r["family"] == "all"] == [{k: v for k, v in r.items() if k != "family"}
-                                         for r in records if r["family"] == "roundabout"]
-    records = [r for r in records if r["family"] == "all"]
+            if r.get("family") == "all"] == [{k: v for k, v in r.items() if k != "family"}
+                                             for r in records if r.get("family") == "roundabout"]
+    diffs = [r for r in records if r["kind"] == "difference"]
+    records = [r for r in records if r["kind"] == "ap" and r["family"] == "all"]
     assert len(records) == 2 * 2 * len(IOU_THRESHOLDS)  # agents x regions x IoUs
     # the full grid's cars are the labelled cars with their centre on the raster
     on_grid = sum(int(centres_in_mask(ground_truth(info), np.ones((1, 1), bool),
@@ -65,13 +68,27 @@ def test_detection_ap_on_the_golden_log(tmp_path):
         # a stricter IoU never finds more cars
         tps = [by[agent, "full", t]["n_tp"] for t in IOU_THRESHOLDS]
         assert tps == sorted(tps, reverse=True) and tps[0] > 0
+    # the differences: attended minus full per agent, dense minus sa-nmp per column, each the
+    # difference of the two APs above, with an ordered CI
+    assert "attended minus full" in p.stdout and "minus the region agent" in p.stdout
+    assert len(diffs) == 2 * len(IOU_THRESHOLDS) + 2 * len(IOU_THRESHOLDS)
+    for d in diffs:
+        if d["comparison"] == "attended-full":
+            want = by[d["agent"], "attended", d["column"]]["ap"] - \
+                by[d["agent"], "full", d["column"]]["ap"]
+        else:
+            assert d["agent"] == "dense" and d["reference"] == "sa-nmp"
+            region, t = d["column"].split(" @")
+            want = by["dense", region, float(t)]["ap"] - by["sa-nmp", region, float(t)]["ap"]
+        assert d["difference"] == pytest.approx(want) and d["resamples"] == 50
+        assert d["ci95"][0] <= d["ci95"][1]
     # the hard cut scores the same cars, with only the boxes centred inside
     cut = tmp_path / "cut.jsonl"
     p = _run("--logs", str(logs), "--agent", "sa-nmp", "--every", str(EVERY), "--region-rule",
-             "cut", "--out", str(cut))
+             "cut", "--bootstrap", "0", "--out", str(cut))
     assert p.returncode == 0, p.stderr[-2000:]
     head, *records = [json.loads(line) for line in cut.read_text().splitlines()]
-    assert head["region_rule"] == "cut"
+    assert head["region_rule"] == "cut" and {r["kind"] for r in records} == {"ap"}
     for r in records:
         assert r["n_gt"] == by["sa-nmp", r["region"], r["iou"]]["n_gt"]
         if r["region"] == "attended":
