@@ -7,10 +7,14 @@ in one run (interleaved, one torch thread, medians over repeats):
 - ``fp32``: forward + loss + backward + Adam step, as ``--bf16 off``;
 - ``bf16``: the same under CPU bf16 autocast, as ``--bf16 on``;
 - ``sample``: one ``FrameDataset`` sample (raster, labels, negatives and their violation flags),
-  logs already loaded, what ``--workers 0`` adds per sample.
+  logs already loaded, what ``--workers 0`` adds per sample;
+- ``cached``: the same sample read back from a ``--frame-cache``
+  (:mod:`pad_sim.train.frame_cache`, in a temporary folder), as every run after the first reads
+  it; each is checked equal to the sample made.
 
 It prints whether the CPU has native bf16 (``pad_sim.train.loop.cpu_has_native_bf16``, what
-``--bf16 auto`` follows) and, last, ``bf16_over_fp32: <ratio>`` (above 1: autocast is slower).
+``--bf16 auto`` follows), ``cached_over_made: <ratio>`` and, last, ``bf16_over_fp32: <ratio>``
+(above 1: autocast is slower).
 
     python benchmarks/train_step_speed.py --logs LOGS [--agent dense] [--repeats 5]
 
@@ -21,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import tempfile
 import time
 from pathlib import Path
 
@@ -66,20 +71,33 @@ def main(argv: list[str] | None = None) -> int:
         return time.perf_counter() - t
 
     step(False), step(True)  # warm-up
-    times: dict[str, list[float]] = {"fp32": [], "bf16": [], "sample": []}
+    times: dict[str, list[float]] = {"fp32": [], "bf16": [], "sample": [], "cached": []}
+    scratch = tempfile.TemporaryDirectory()
+    cached = FrameDataset(logs, num_negatives=args.negatives, seed=0, targets=task.targets,
+                          loss_config=task.loss_config, with_negatives=task.needs_negatives,
+                          cache=scratch.name)
     for r in range(args.repeats):
         for mode in (("fp32", "bf16") if r % 2 == 0 else ("bf16", "fp32")):
             times[mode].append(step(mode == "bf16"))
         for i in picks[args.batch_size * (r + 1): args.batch_size * (r + 2)]:
             t = time.perf_counter()
-            ds[int(i)]
+            made = ds[int(i)]
             times["sample"].append(time.perf_counter() - t)
+            cached[int(i)]  # a miss: made and written
+            t = time.perf_counter()
+            read = cached[int(i)]
+            times["cached"].append(time.perf_counter() - t)
+            if any(not np.array_equal(made[k], read[k]) for k in made):
+                raise SystemExit(f"sample {int(i)}: the cached sample differs from the made one")
+    scratch.cleanup()
     med = {k: statistics.median(v) for k, v in times.items()}
     print(f"agent {args.agent}, batch {args.batch_size}, {args.negatives} negatives, "
           f"channels_last {cl}, native bf16: {cpu_has_native_bf16()}")
     print(f"fp32 step   {med['fp32']:.3f} s (median of {args.repeats})")
     print(f"bf16 step   {med['bf16']:.3f} s")
     print(f"one sample  {med['sample']:.3f} s (x{args.batch_size} per step with --workers 0)")
+    print(f"cached      {med['cached']:.4f} s (the same sample from --frame-cache)")
+    print(f"cached_over_made: {med['cached'] / med['sample']:.3f}")
     print(f"bf16_over_fp32: {med['bf16'] / med['fp32']:.2f}")
     return 0
 

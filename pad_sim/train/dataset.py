@@ -293,8 +293,16 @@ class FrameDataset(Dataset):
         max_frames: int = 0,
         with_negatives: bool = True,
         loss_config: Any = None,
+        cache: str | Path | None = None,
     ) -> None:
         self.paths = [Path(p) for p in logs]
+        self.cache = None
+        """The :class:`~pad_sim.train.frame_cache.SampleCache` samples are read from and
+        written to (``cache``, a folder; None: every sample is made)."""
+        if cache is not None:
+            from pad_sim.train.frame_cache import SampleCache
+
+            self.cache = SampleCache(cache)
         self.num_negatives = int(num_negatives)
         self.seed = int(seed)
         self.targets = targets
@@ -342,6 +350,14 @@ class FrameDataset(Dataset):
         from pad_sim.sampler import ego_motion
 
         li, step = self.index[i]
+        key = self._cache_key(li, step, i)
+        if key is not None and (hit := self.cache.load(key)) is not None:
+            obs, labels, names, arrays = hit
+            sample = {"raster": obs, **arrays, "index": np.int64(i)}
+            if self.targets is not None:  # the targets read the labels and channel names only
+                sample.update(self.targets(labels, obs, {"labels": labels,
+                                                         "channel_names": names}))
+            return sample
         log, cfg, cache = self._log(li)
         obs, info = frames.observe(log, step, cfg, cache)
         labels = info["labels"]
@@ -366,9 +382,23 @@ class FrameDataset(Dataset):
             sample["negatives"] = neg["negatives"].astype(np.float32)
             sample["violations"] = neg["violations"].astype(np.float32)
             sample["negative_kind"] = neg["kind"]
+        if key is not None:
+            self.cache.save(key, sample["raster"], labels, tuple(info["channel_names"]),
+                            {k: v for k, v in sample.items() if k not in ("raster", "index")})
         if self.targets is not None:
             sample.update(self.targets(labels, obs, info))
         return sample
+
+    def _cache_key(self, li: int, step: int, i: int) -> str | None:
+        if self.cache is None:
+            return None
+        from pad_sim.train import losses
+
+        return self.cache.key(
+            self.paths[li], step, seed=self.seed, index=i,
+            num_negatives=self.num_negatives if self.with_negatives else 0,
+            loss_config=self.loss_config or losses.LossConfig(),
+            label_file=sidecar_path(self.paths[li]) if li in self.labels else None)
 
 
 def sample_negatives(info: dict[str, Any], n: int, seed: tuple[int, int]) -> np.ndarray:

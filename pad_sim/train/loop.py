@@ -124,6 +124,10 @@ class TrainArgs:
     (not needed when ``--init`` is a vehicle-mask card: its segmentation net is in the card)."""
     max_train_frames: int = 0
     """Use at most this many training frames (0 = all); for smoke tests."""
+    frame_cache: str | None = None
+    """A folder of cached training samples (pad_sim.train.frame_cache): each sample made is
+    written there and read back, bit for bit, by every later run on the same logs, seed and
+    negatives (the six agents of a recipe, the training seeds of a study). None: no cache."""
     val_batches: int = 8
     """Validation batches per evaluation (0 = no validation), drawn evenly from every validation
     log; ``python -m pad_sim.train.export --evaluate`` scores the whole validation split."""
@@ -540,7 +544,7 @@ def _loaders(run: _Run, data_gen: torch.Generator):
     args, d, task = run.args, run.d, run.task
     ds_kwargs = dict(num_negatives=task.loss_config.num_negatives, seed=args.seed,
                      targets=task.targets, loss_config=task.loss_config,
-                     with_negatives=task.needs_negatives)
+                     with_negatives=task.needs_negatives, cache=args.frame_cache)
     train_ds = FrameDataset(run.train_logs, max_frames=args.max_train_frames, **ds_kwargs)
     val_ds = (FrameDataset(run.val_logs, max_frames=args.val_batches * args.batch_size * d.world,
                            **ds_kwargs) if run.val_logs and args.val_batches else None)
