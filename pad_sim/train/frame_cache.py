@@ -17,6 +17,10 @@ the others read it.
 - **Lossless:** every raster channel whose values are 0 / 1 is bit-packed, and any other
   channel is stored as indices into its own sorted values (``ego_history`` has 11). The raster
   read back equals the one made, bit for bit (tested).
+- **Filling it first:** ``python -m pad_sim.train.frame_cache --summary S.json --fill-workers
+  2 TRAINING FLAGS...`` makes every training and validation sample of the run those flags
+  describe (``python -m pad_sim.train``'s own flags, ``--frame-cache`` among them), in parallel,
+  and writes a summary last. Every agent's run after it is then compute-bound.
 - **Files:** one ``.npz`` per sample under ``DIR/<key[:2]>/<key>.npz``, written to a temporary
   name and renamed, so two runs that share a cache never read a half-written file. A file that
   fails to load is made again and overwritten. The labels are pickled: a cache is this
@@ -25,10 +29,13 @@ the others read it.
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import io
+import json
 import os
 import pickle
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -136,3 +143,34 @@ class SampleCache:
         tmp = p.with_name(f"{p.name}.{os.getpid()}.tmp")
         tmp.write_bytes(buf.getvalue())
         os.replace(tmp, p)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m pad_sim.train.frame_cache", allow_abbrev=False,
+        description="Fill a --frame-cache with every sample of the run the training flags "
+                    "describe (the flags of python -m pad_sim.train, after these options).")
+    ap.add_argument("--summary", required=True, help="write the summary JSON here, last")
+    ap.add_argument("--fill-workers", type=int, default=2, help="loader processes (0: inline)")
+    known, rest = ap.parse_known_args(argv)
+    from pad_sim.cli_args import parse
+    from pad_sim.train.loop import TrainArgs, fill_frame_cache
+
+    args = parse(TrainArgs, rest, prog="python -m pad_sim.train.frame_cache ... TRAINING FLAGS")
+    try:
+        summary = fill_frame_cache(args, known.fill_workers)
+    except ValueError as e:
+        print(f"frame_cache: {e}", file=sys.stderr)
+        return 2
+    out = Path(known.summary)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(json.dumps(summary, indent=2))
+    os.replace(tmp, out)
+    print(f"[frame-cache] {summary['frames']} frames, {summary['made']} made, "
+          f"{summary['wall_s']:.0f} s", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -538,9 +538,9 @@ def _start_batches(run: _Run, train_loader: DataLoader, data_gen: torch.Generato
         noise.set_state(rng["attention"])
 
 
-def _loaders(run: _Run, data_gen: torch.Generator):
-    """``(train_ds, train_loader, val_ds, val_loader)``; validation frames are spread evenly over
-    every validation log (not the first few logs' frames)."""
+def _datasets(run: _Run) -> tuple[FrameDataset, FrameDataset | None]:
+    """``(train_ds, val_ds)`` of a run; validation frames are spread evenly over every
+    validation log (not the first few logs' frames)."""
     args, d, task = run.args, run.d, run.task
     ds_kwargs = dict(num_negatives=task.loss_config.num_negatives, seed=args.seed,
                      targets=task.targets, loss_config=task.loss_config,
@@ -548,6 +548,49 @@ def _loaders(run: _Run, data_gen: torch.Generator):
     train_ds = FrameDataset(run.train_logs, max_frames=args.max_train_frames, **ds_kwargs)
     val_ds = (FrameDataset(run.val_logs, max_frames=args.val_batches * args.batch_size * d.world,
                            **ds_kwargs) if run.val_logs and args.val_batches else None)
+    return train_ds, val_ds
+
+
+def fill_frame_cache(args: TrainArgs, workers: int = 1) -> dict[str, Any]:
+    """Make every training and validation sample of the run ``args`` describes into its
+    ``--frame-cache`` (``workers`` loader processes, 0: in this one; samples already there are
+    read, not made), so
+    that every run after it reads them (``python -m pad_sim.train.frame_cache``). Returns a
+    summary: frames, how many were made, wall time."""
+    if not args.frame_cache:
+        raise ValueError("fill_frame_cache: the training arguments name no --frame-cache")
+    run = _setup(args, Dist())
+    datasets = [ds for ds in _datasets(run) if ds is not None]
+    before = sum(1 for _ in Path(args.frame_cache).rglob("*.npz"))
+    t0 = time.perf_counter()
+    for ds in datasets:
+        loader = DataLoader(_Made(ds), batch_size=None, num_workers=workers)
+        for k, _ in enumerate(loader, 1):
+            if args.progress and k % 500 == 0:
+                print(f"[frame-cache] {k}/{len(ds)}", file=sys.stderr)
+    after = sum(1 for _ in Path(args.frame_cache).rglob("*.npz"))
+    return {"frames": sum(len(ds) for ds in datasets), "made": after - before,
+            "cache": str(args.frame_cache), "wall_s": time.perf_counter() - t0}
+
+
+class _Made(torch.utils.data.Dataset):
+    """A dataset's samples made (and cached) in a loader worker; only a 0 comes back."""
+
+    def __init__(self, ds: FrameDataset) -> None:
+        self.ds = ds
+
+    def __len__(self) -> int:
+        return len(self.ds)
+
+    def __getitem__(self, i: int) -> int:
+        self.ds[i]
+        return 0
+
+
+def _loaders(run: _Run, data_gen: torch.Generator):
+    """``(train_ds, train_loader, val_ds, val_loader)`` (:func:`_datasets`)."""
+    args, d = run.args, run.d
+    train_ds, val_ds = _datasets(run)
     if d.world > 1:
         sampler = DistributedSampler(train_ds, num_replicas=d.world, rank=d.rank,
                                      shuffle=True, seed=args.seed, drop_last=True)

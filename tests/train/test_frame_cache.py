@@ -114,3 +114,36 @@ def test_training_with_the_cache_is_training_without_it(tiny_logs, tmp_path):
     assert run("fill", str(tmp_path / "c")) == plain
     assert list((tmp_path / "c").rglob("*.npz"))
     assert run("read", str(tmp_path / "c")) == plain
+
+
+def test_fill_makes_every_sample_a_run_reads(tiny_logs, tmp_path):
+    """python -m pad_sim.train.frame_cache makes every training and validation sample of the
+    run its flags describe (two loader processes); that run then makes none of its own."""
+    import subprocess
+    import sys
+
+    from train_fixtures import TINY_LOSS, TINY_MODEL
+
+    from pad_sim.train.loop import TrainArgs, train
+
+    cache, summary = tmp_path / "cache", tmp_path / "fill.json"
+    flags = ["--agent", "dense", "--logs", str(tiny_logs), "--out", str(tmp_path / "fill"),
+             "--steps", "2", "--batch-size", "2", "--val-batches", "1", "--seed", "4",
+             "--frame-cache", str(cache), *sum((["--model", m] for m in TINY_MODEL), []),
+             *sum((["--loss", m] for m in TINY_LOSS), [])]
+    p = subprocess.run([sys.executable, "-m", "pad_sim.train.frame_cache", "--summary",
+                        str(summary), "--fill-workers", "2", *flags],
+                       capture_output=True, text=True, timeout=300, check=False)
+    assert p.returncode == 0, p.stderr[-2000:]
+    filled = json.loads(summary.read_text())
+    files = sorted(cache.rglob("*.npz"))
+    assert filled["made"] == filled["frames"] == len(files) > 0
+    train(TrainArgs(agent="dense", logs=str(tiny_logs), out=str(tmp_path / "run"), steps=2,
+                    batch_size=2, val_batches=1, seed=4, progress=False, model=TINY_MODEL,
+                    loss=TINY_LOSS, frame_cache=str(cache)))
+    assert sorted(cache.rglob("*.npz")) == files  # every sample it drew was there
+    bad = subprocess.run([sys.executable, "-m", "pad_sim.train.frame_cache", "--summary",
+                          str(summary), "--agent", "dense", "--logs", str(tiny_logs), "--out",
+                          str(tmp_path / "x")], capture_output=True, text=True, timeout=300,
+                         check=False)
+    assert bad.returncode == 2 and "no --frame-cache" in bad.stderr
