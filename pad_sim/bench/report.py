@@ -38,6 +38,7 @@ from scipy.stats import spearmanr
 from pad_sim import provenance
 from pad_sim.bench import media, sanity
 from pad_sim.bench import metrics as M
+from pad_sim.bench.paired_tests import exact_tests_lines
 from pad_sim.bench.records import MODES, clean, sorted_records
 
 SUMMARY_FILE = "summary.json"
@@ -808,6 +809,8 @@ def write_report(records: list[dict], rows: list[dict], out: Path, *,
             f"`{PAPER_REFERENCE_AGENT}` is better (above).", "",
             paired_table(paper, reference=PAPER_REFERENCE_AGENT), "",
         ]
+    lines += exact_tests_lines(records, references=REFERENCE_AGENTS,
+                               paper=PAPER_REFERENCE_AGENT)
     lines += [
         "## All scenarios", "", markdown_table(rows, scenario="all"), "",
         "## Per scenario family", "", markdown_table(
