@@ -55,7 +55,7 @@ def exact_paired_tests(records: Iterable[dict[str, Any]], *, references: Sequenc
     """One row per (comparison, event of :data:`EVENTS`) with pairs: agent, reference, mode,
     metric, pairs, agent_only, reference_only (discordant counts), p (exact McNemar), p_holm
     (Holm over every row), detectable (the smallest rate difference found at 80% power; nan
-    when there is no discordance or too few pairs)."""
+    when there is no discordance, or too few discordant pairs for any split to reach alpha)."""
     ok = {(r["agent"], r["mode"], r["scenario"], int(r["seed"])): r
           for r in sorted_records(records) if r["status"] == "ok"}
     agents = list(dict.fromkeys(a for a, *_ in ok))
@@ -113,7 +113,7 @@ def exact_tests_lines(records: list[dict[str, Any]], *, references: Sequence[str
         f"Exact McNemar test on the discordant pairs; Holm's adjustment over all {len(rows)} "
         f"tests in this table (family-wise alpha {ALPHA}). *detectable*: the smallest "
         "difference in rates this many pairs with this discordance find at 80% power (`-`: "
-        "no discordant pair). A row that is not significant and has a large detectable "
+        "no discordant pair, or too few for the exact test ever to reach the alpha). A row that is not significant and has a large detectable "
         "difference cannot tell the agents apart.", "",
         exact_tests_table(rows), "",
     ]
