@@ -113,7 +113,8 @@ def exact_tests_lines(records: list[dict[str, Any]], *, references: Sequence[str
         f"Exact McNemar test on the discordant pairs; Holm's adjustment over all {len(rows)} "
         f"tests in this table (family-wise alpha {ALPHA}). *detectable*: the smallest "
         "difference in rates this many pairs with this discordance find at 80% power (`-`: "
-        "no discordant pair, or too few for the exact test ever to reach the alpha). A row that is not significant and has a large detectable "
-        "difference cannot tell the agents apart.", "",
+        "no discordant pair, or too few for the exact test ever to reach the alpha). A row "
+        "that is not significant and has a large detectable difference cannot tell the agents "
+        "apart.", "",
         exact_tests_table(rows), "",
     ]
