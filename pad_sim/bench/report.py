@@ -40,6 +40,7 @@ from pad_sim.bench import media, sanity
 from pad_sim.bench import metrics as M
 from pad_sim.bench.paired_tests import exact_tests_lines
 from pad_sim.bench.records import MODES, clean, sorted_records
+from pad_sim.mask_coverage import MASK_COVERAGE_KEYS
 
 SUMMARY_FILE = "summary.json"
 REPORT_FILE = "report.md"
@@ -581,6 +582,47 @@ def paired_table(diffs: list[dict[str, Any]], *, reference: str = REFERENCE_AGEN
     return "\n".join(out)
 
 
+def mask_coverage_rows(records: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per masked agent, its open-loop records' mask coverage
+    (:data:`pad_sim.mask_coverage.MASK_COVERAGE_KEYS`), each averaged over the logs that have it,
+    weighted by the log's frames; ``logs`` counts them. Agents without a mask have none."""
+    sums: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    weights: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    logs: dict[str, int] = defaultdict(int)
+    for r in sorted_records(records):
+        if r["mode"] != "open" or r["status"] != "ok" or "mask_sparsity" not in r["metrics"]:
+            continue
+        logs[r["agent"]] += 1
+        w = float(r["metrics"].get("frames") or 0.0)
+        for k in MASK_COVERAGE_KEYS:
+            v = _num(r["metrics"].get(k))
+            if math.isfinite(v) and w > 0:
+                sums[r["agent"]][k].append(v * w)
+                weights[r["agent"]][k].append(w)
+    return [{"agent": a, "logs": n,
+             **{k: (sum(sums[a][k]) / sum(weights[a][k]) if weights[a][k] else math.nan)
+                for k in MASK_COVERAGE_KEYS}} for a, n in logs.items()]
+
+
+def mask_coverage_lines(records: Iterable[dict[str, Any]]) -> list[str]:
+    """The report's mask coverage section (nothing when no masked agent ran open loop)."""
+    rows = mask_coverage_rows(records)
+    if not rows:
+        return []
+    out = ["## What the masks keep (open loop)", "",
+           "Share of the cells a masked agent's mask keeps active, per region, over the open-loop "
+           "frames (each log's share pooled over its cells, then averaged over logs by frames): "
+           "the expert's 3 s path corridor (cells within 1.5 m of it; *far*: beyond 10 m), and "
+           "the other cars' current and future boxes. Sparsity: the share of all cells off "
+           "(`pad_sim.mask_coverage`).", "",
+           "| agent | logs | " + " | ".join(MASK_COVERAGE_KEYS) + " |",
+           "|---|---|" + "---|" * len(MASK_COVERAGE_KEYS)]
+    for r in rows:
+        out.append(f"| `{r['agent']}` | {r['logs']} | " + " | ".join(
+            "-" if math.isnan(r[k]) else f"{r[k]:.3f}" for k in MASK_COVERAGE_KEYS) + " |")
+    return out + [""]
+
+
 def paired_sections(records: list[dict[str, Any]]) -> list[str]:
     """The report's "Paired against" sections, one per reference of :data:`REFERENCE_AGENTS`
     with pairs in ``records`` (a reference's section leaves out the references before it)."""
@@ -811,6 +853,7 @@ def write_report(records: list[dict], rows: list[dict], out: Path, *,
         ]
     lines += exact_tests_lines(records, references=REFERENCE_AGENTS,
                                paper=PAPER_REFERENCE_AGENT)
+    lines += mask_coverage_lines(records)
     lines += [
         "## All scenarios", "", markdown_table(rows, scenario="all"), "",
         "## Per scenario family", "", markdown_table(

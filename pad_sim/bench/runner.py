@@ -6,6 +6,9 @@ every mode, so the modes compare row by row. Modes:
 - ``open``: every scored planning frame of the expert log of (scenario, seed): the agent plans on
   :func:`pad_sim.envs.frames.observe` of the log frame and the plan is scored against what the
   logged vehicles did (:data:`pad_sim.bench.metrics.OPEN_LOOP_METRICS`). One record per log.
+  A masked agent's record also has its mask's coverage over the log's frames
+  (:func:`pad_sim.mask_coverage.mask_coverage`: ``mask_corridor``, ``mask_corridor_far``,
+  ``mask_actors_now``, ``mask_actors_future``, ``mask_sparsity``).
 - ``closed-nonreactive``: the agent drives; every other vehicle replays the same expert log.
 - ``closed-reactive``: the agent drives among highway-env's reactive drivers.
 
@@ -72,6 +75,7 @@ from pad_sim.bench.suite import Suite
 from pad_sim.config import cache_dir
 from pad_sim.envs.recorder import record_episode
 from pad_sim.episode_log import EpisodeLog, LogError, load
+from pad_sim.mask_coverage import coverage_regions, mask_coverage
 from pad_sim.provenance import resume_conflicts
 
 LOGS_DIR = "logs"
@@ -308,7 +312,7 @@ def open_loop_metrics(log: EpisodeLog, cfg, agent, *, every: int = 1,
 
     geometry = M.MapIndex.build(log)
     cache = FrameCache()  # one per log
-    frames = []
+    frames, masks, regions = [], [], []
     for i, step in enumerate(M.open_loop_steps(log)[::every]):
         obs, info = observe(log, int(step), cfg, cache)
         if agent.privileged and "expert_plan" not in info:
@@ -319,7 +323,14 @@ def open_loop_metrics(log: EpisodeLog, cfg, agent, *, every: int = 1,
         if after_plan is not None:
             after_plan(plan)
         frames.append(M.open_loop_frame(log, int(step), plan.trajectory, geometry))
-    return M.open_loop_log_metrics(frames)
+        if plan.attention is not None:  # what the mask kept of the expert's path and the cars
+            masks.append(plan.attention)
+            regions.append(coverage_regions(info["labels"], info["grid"],
+                                            tuple(np.shape(plan.attention))))
+    out = M.open_loop_log_metrics(frames)
+    if masks:
+        out.update(mask_coverage(masks, regions))
+    return out
 
 
 def _closed_loop(task: EpisodeTask, agent, meter: _AgentMeter):

@@ -7,8 +7,8 @@ For every ``--every``-th scored planning frame of each expert log under ``--logs
 benchmark's open-loop frames, :func:`pad_sim.diagnostics.common.log_frames`; judge on **dev**
 or **test** logs, never tune on test: ``pad_sim.splits``), the agent's network runs in eval mode
 on the frame's raster and its mask (the learned mask, or a static one) is measured against the
-frame's labels with :func:`pad_sim.train.tasks.coverage_regions` and
-:func:`pad_sim.train.tasks.mask_coverage`, the measures every training run logs at validation:
+frame's labels with :func:`pad_sim.mask_coverage.coverage_regions` and
+:func:`pad_sim.mask_coverage.mask_coverage`, the measures every training run logs at validation:
 
 - ``mask_corridor``: the share of the cells within 1.5 m of the expert's 3 s path that the mask
   keeps active; ``mask_corridor_far``: the same for those beyond 10 m from the ego;
@@ -34,8 +34,8 @@ import torch
 from pad_sim.agents import agent_provenance, make_agent
 from pad_sim.diagnostics.common import add_threads_argument, log_frames, set_threads
 from pad_sim.episode_log import load
+from pad_sim.mask_coverage import MASK_COVERAGE_KEYS, coverage_regions, mask_coverage
 from pad_sim.sampler import ego_motion
-from pad_sim.train.tasks import MASK_COVERAGE_KEYS, coverage_regions, mask_coverage
 
 
 def frame_masks(agent, log, every: int) -> list[tuple[int, np.ndarray, object]]:

@@ -14,6 +14,7 @@ import pytest
 import torch
 from train_fixtures import TINY_LOSS, TINY_MODEL
 
+from pad_sim import mask_coverage as mc
 from pad_sim.config import REPO_ROOT
 from pad_sim.grid import GridSpec
 from pad_sim.train import losses, tasks
@@ -35,7 +36,7 @@ def cells(pairs) -> np.ndarray:
 
 
 def test_cell_centres_are_the_centres_of_2x2_pixel_blocks():
-    c = tasks.mask_cell_centres(GRID, SHAPE)
+    c = mc.mask_cell_centres(GRID, SHAPE)
     assert c.shape == (8, 4, 2)
     np.testing.assert_allclose(c[:, 0, 0], XS)
     np.testing.assert_allclose(c[0, :, 1], YS)
@@ -43,45 +44,45 @@ def test_cell_centres_are_the_centres_of_2x2_pixel_blocks():
 
 
 def test_path_corridor_of_a_straight_path():
-    c = tasks.mask_cell_centres(GRID, SHAPE)
+    c = mc.mask_cell_centres(GRID, SHAPE)
     path = np.array([[1.0, 0.0], [2.0, 0.0], [3.0, 0.0]])  # with the origin: (0, 0) -> (3, 0)
-    got = tasks.path_corridor(path, c)
+    got = mc.path_corridor(path, c)
     # alongside the segment every y (|y| <= 1.5, inclusive); past its ends only |y| = 0.5
     # (hypot(0.5, 0.5) = 0.71; hypot(0.5, 1.5) = 1.58 and hypot(1.5, 0.5) = 1.58 are outside)
     want = cells([(x, y) for x in (0.5, 1.5, 2.5) for y in YS]
                  + [(x, y) for x in (3.5, -0.5) for y in (0.5, -0.5)])
     np.testing.assert_array_equal(got, want)
     assert got.sum() == 16
-    far = tasks.path_corridor(path, c, min_range_m=2.0)
+    far = mc.path_corridor(path, c, min_range_m=2.0)
     want_far = cells([(2.5, y) for y in YS] + [(1.5, 1.5), (1.5, -1.5), (3.5, 0.5), (3.5, -0.5)])
     np.testing.assert_array_equal(far, want_far)
     # a non-finite waypoint is dropped; a 0.6 m corridor keeps the two centre columns alongside
     # the segment only (past its ends the nearest centres are 0.71 m away)
     nan_path = np.array([[1.0, 0.0], [np.nan, np.nan], [3.0, 0.0]])
-    np.testing.assert_array_equal(tasks.path_corridor(nan_path, c), want)
-    narrow = tasks.path_corridor(path, c, radius_m=0.6)
+    np.testing.assert_array_equal(mc.path_corridor(nan_path, c), want)
+    narrow = mc.path_corridor(path, c, radius_m=0.6)
     np.testing.assert_array_equal(narrow, cells([(x, y) for x in (2.5, 1.5, 0.5)
                                                  for y in (0.5, -0.5)]))
 
 
 def test_path_corridor_of_a_turn_follows_the_second_segment():
-    c = tasks.mask_cell_centres(GRID, SHAPE)
+    c = mc.mask_cell_centres(GRID, SHAPE)
     # (0, 0) -> (2, 0) -> (2, 1.5): cells near the second leg, e.g. (2.5, 1.5) at 0.5 m
-    got = tasks.path_corridor(np.array([[2.0, 0.0], [2.0, 1.5]]), c, radius_m=0.75)
+    got = mc.path_corridor(np.array([[2.0, 0.0], [2.0, 1.5]]), c, radius_m=0.75)
     want = cells([(0.5, 0.5), (0.5, -0.5), (1.5, 0.5), (1.5, -0.5), (1.5, 1.5), (2.5, 0.5),
                   (2.5, -0.5), (2.5, 1.5), (-0.5, 0.5), (-0.5, -0.5)])
     np.testing.assert_array_equal(got, want)
 
 
 def test_box_region_heading_and_invalid_rows():
-    c = tasks.mask_cell_centres(GRID, SHAPE)
-    along_x = tasks.box_region(np.array([[2.0, 0.0, 0.0, 3.2, 1.2]]), c)
+    c = mc.mask_cell_centres(GRID, SHAPE)
+    along_x = mc.box_region(np.array([[2.0, 0.0, 0.0, 3.2, 1.2]]), c)
     np.testing.assert_array_equal(along_x, cells([(x, y) for x in (0.5, 1.5, 2.5, 3.5)
                                                   for y in (0.5, -0.5)]))
-    along_y = tasks.box_region(np.array([[2.0, 0.0, np.pi / 2, 3.2, 1.2],
+    along_y = mc.box_region(np.array([[2.0, 0.0, np.pi / 2, 3.2, 1.2],
                                          [np.nan, 0.0, 0.0, 4.0, 2.0]]), c)
     np.testing.assert_array_equal(along_y, cells([(x, y) for x in (1.5, 2.5) for y in YS]))
-    assert not tasks.box_region(np.zeros((0, 5)), c).any()
+    assert not mc.box_region(np.zeros((0, 5)), c).any()
 
 
 def _labels():
@@ -95,7 +96,7 @@ def _labels():
 
 
 def test_coverage_regions_of_labels():
-    r = tasks.coverage_regions(_labels(), GRID, SHAPE)
+    r = mc.coverage_regions(_labels(), GRID, SHAPE)
     assert r.corridor.sum() == 16
     # beyond 10 m: nothing on this 8 m grid
     assert not r.corridor_far.any()
@@ -105,18 +106,18 @@ def test_coverage_regions_of_labels():
 
 
 def test_mask_coverage_pools_cells_over_frames():
-    r = tasks.coverage_regions(_labels(), GRID, SHAPE)
+    r = mc.coverage_regions(_labels(), GRID, SHAPE)
     keep = np.zeros(SHAPE)
     keep[:, 1:3] = 1.0  # the two centre columns, y = +-0.5: half the cells
-    got = tasks.mask_coverage([keep], [r])
+    got = mc.mask_coverage([keep], [r])
     # corridor: 3 rows x 2 + the 4 end cells = 10 of 16; current box: all 8 kept; future: 0 of 2
     assert got == {"mask_corridor": 10 / 16, "mask_actors_now": 1.0, "mask_actors_future": 0.0,
                    "mask_sparsity": 0.5}
     assert "mask_corridor_far" not in got  # no such cell in any frame
-    both = tasks.mask_coverage([keep, np.zeros(SHAPE)], [r, r])
+    both = mc.mask_coverage([keep, np.zeros(SHAPE)], [r, r])
     assert both["mask_corridor"] == 10 / 32 and both["mask_sparsity"] == 0.75
     with pytest.raises(ValueError, match="2 masks for 1 frames"):
-        tasks.mask_coverage([keep, keep], [r])
+        mc.mask_coverage([keep, keep], [r])
 
 
 def test_gradient_stats_known_answers():
@@ -248,9 +249,9 @@ def test_a_tiny_sa_nmp_run_logs_the_mask_diagnostics(tiny_logs, tmp_path):
         with torch.no_grad():
             m = model(torch.from_numpy(np.asarray(obs, np.float32))[None], ego_state=ego)["mask"]
         masks.append(m[0, 0].numpy())
-        regions.append(tasks.coverage_regions(info["labels"], model.config.grid,
+        regions.append(mc.coverage_regions(info["labels"], model.config.grid,
                                               model.config.half_shape))
-    direct = tasks.mask_coverage(masks, regions)
+    direct = mc.mask_coverage(masks, regions)
     for key, value in direct.items():
         assert lines[-1][f"val_{key}"] == pytest.approx(value, abs=1e-12), key
     assert all(0 <= v <= 1 for v in direct.values())
