@@ -108,7 +108,9 @@ def evaluate_checkpoint(path: str | Path, *, logs: str | None = None, batches: i
     args = from_mapping(TrainArgs, cfg)
     _, val = split_logs(args.logs, args.val_every_nth_seed)
     if not val:
-        raise ValueError(f"{args.logs}: no validation logs")
+        named = [args.logs] if isinstance(args.logs, str | Path) else list(args.logs)
+        raise ValueError(f"{', '.join(map(str, named))}: no validation logs (seeds with seed % "
+                         f"{args.val_every_nth_seed} == {args.val_every_nth_seed - 1})")
     task = tasks.build_task(args, raster_spec(val))
     restore_model(task.model, ckpt["model"], path)
     ds = FrameDataset(val, num_negatives=task.loss_config.num_negatives, seed=args.seed,
