@@ -24,8 +24,11 @@ highway-env's drivers steer; straight on along its heading off the lanes).
 The privileged planner adds a second future for actors whose observed speed fell by more than
 ``OracleConfig.braking_mps2`` per second since the previous plan (``braking_actors``: tracking
 of observed speeds, no privilege). ``pdm-closed`` leaves it off (``braking=False``): PDM-Closed's
-constant velocity. The measurement behind that choice (dev suite, both closed modes):
-docs/planning-layer.md, "pdm-closed: the non-privileged reference".
+constant velocity, because dev did not show otherwise: on the dev merges 500-509 (reactive
+traffic, where the branch was introduced for pile-ups) and highways 500-504 (reactive) braking
+on and off give the same collisions (one, not at fault, in both), none at fault, no off-road
+and progress within 0.001 in each episode (docs/planning-layer.md, "pdm-closed: the
+non-privileged reference").
 """
 
 from __future__ import annotations
