@@ -387,31 +387,62 @@ class PadEnv(gym.Env):
 
     def _expert_rollout(self) -> np.ndarray:
         """The expert's plan: its 3 s rollout on a copy of the nearby road, ego frame."""
-        sc, cfg = self._scenario, self.cfg
-        road, ego = sc.road, sc.ego
+        ego = self._scenario.ego
+        near = [v for v in self._scenario.road.vehicles
+                if np.linalg.norm(v.position - ego.position) < EXPERT_RADIUS_M]
+        sim = self._road_copy(near)
+        i = near.index(ego)
+        expert = self._make_expert(sim, sim.vehicles[i])
+        sim.vehicles[i] = expert
+        return self._roll_out(sim, expert)
+
+    def replayed_expert_rollout(self) -> np.ndarray:
+        """The expert's 3 s plan from the ego's current state in a non-reactive env, ``(T, 3)``
+        ego frame: :meth:`_expert_rollout` with the other vehicles on their logged paths (a
+        :class:`~pad_sim.envs.replay.ReplayTraffic` on the copy, synced at every simulation
+        step as the env syncs its own) instead of highway-env drivers. ``info["expert_plan"]``
+        of a non-reactive env is the logged ego's future instead, which is the wrong label once
+        a planner has left the log (``python -m pad_sim.train.dagger``)."""
+        if self._scenario is None or self._replay_log is None:
+            raise ValueError("replayed_expert_rollout: needs a reset PAD-v0 env with "
+                             "traffic='nonreactive'")
+        sim = self._road_copy([self._scenario.ego])  # the others come from the log
+        expert = self._make_expert(sim, sim.vehicles[0])
+        traffic = ReplayTraffic(self._replay_log, sim, expert)
+        step = int(self._step)
+        traffic.sync(step)
+        return self._roll_out(sim, expert, lambda k: traffic.sync(step + k))
+
+    def _road_copy(self, vehicles: list) -> Any:
+        """A deep copy of the road holding only ``vehicles`` (the network and its lanes shared,
+        no objects), for a rollout that must not touch the env's own road."""
+        road = self._scenario.road
         memo: dict[int, Any] = {id(road.network): road.network}
         for lane in road.network.lanes_list():
             memo[id(lane)] = lane
-        for lst in (road.objects,):
-            memo[id(lst)] = []
-        near = [v for v in road.vehicles
-                if np.linalg.norm(v.position - ego.position) < EXPERT_RADIUS_M]
+        memo[id(road.objects)] = []
         all_vehicles = road.vehicles
         try:
-            road.vehicles = near
-            sim = copy.deepcopy(road, memo)
+            road.vehicles = vehicles
+            return copy.deepcopy(road, memo)
         finally:
             road.vehicles = all_vehicles
-        i = near.index(ego)
-        ego_c = sim.vehicles[i]
-        expert = self._make_expert(sim, ego_c)
-        sim.vehicles[i] = expert
+
+    def _roll_out(self, sim, expert, after_step=None) -> np.ndarray:
+        """Drive ``expert`` on the road copy ``sim`` for the plan's 3 s and return its poses at
+        the plan times in the ego frame (``after_step(k)`` runs after simulation step k, e.g.
+        to replay the logged traffic). The expert's decision state at the next planning
+        instant is kept in ``ego.expert_memory``, so consecutive plans are one expert's
+        consecutive decisions."""
+        ego, cfg = self._scenario.ego, self.cfg
         dt = cfg.sim_dt_s
         stride = int(round(PLAN_DT_S / dt))
         poses = np.empty((PLAN_STEPS, 3))
         for k in range(1, PLAN_STEPS * stride + 1):
             sim.act()
             sim.step(dt)
+            if after_step is not None:
+                after_step(k)
             if k == cfg.plan_every:  # decision state at the next planning instant
                 ego.expert_memory = copy.copy(expert)
                 ego.expert_memory.__dict__ = copy.deepcopy(

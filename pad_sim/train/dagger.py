@@ -43,7 +43,6 @@ sidecar's label (docs/data.md, DAgger).
 from __future__ import annotations
 
 import argparse
-import copy
 import hashlib
 import json
 import os
@@ -63,15 +62,12 @@ from pad_sim.agents import (
     make_agent,
     resolve_planner,
 )
-from pad_sim.conventions import PLAN_DT_S, PLAN_STEPS, State
-from pad_sim.envs import bridge
+from pad_sim.conventions import PLAN_STEPS
 from pad_sim.envs.config import SCENARIOS, TRAFFIC_MODES, make_config
 from pad_sim.envs.events import EV
 from pad_sim.envs.pad_env import ROAD_BUILDING_KEYS, PadEnv
 from pad_sim.envs.recorder import parse_seeds, parse_set, record_episode
-from pad_sim.envs.replay import ReplayTraffic
 from pad_sim.episode_log import EpisodeLog, LogError, load
-from pad_sim.geometry import poses_to_ego
 from pad_sim.parallel import run_tasks
 from pad_sim.splits import TRAIN, split_of
 from pad_sim.train.dataset import SIDECAR_SUFFIX, read_sidecar, sidecar_path
@@ -85,47 +81,12 @@ done (provenance, the code state, is recorded but not compared)."""
 
 # --- labels -----------------------------------------------------------------------------------
 def replay_expert_plan(env: PadEnv) -> np.ndarray:
-    """The expert's 3 s plan from the ego's current state in a non-reactive ``env``, ``(T, 3)``
-    ego frame: :meth:`PadEnv._expert_rollout` with the other vehicles on their logged paths
-    (a :class:`~pad_sim.envs.replay.ReplayTraffic` on the copy, synced at every simulation step
-    as the env syncs its own) instead of highway-env drivers. Like the reactive rollout it keeps
-    the expert's decision state (``ego.expert_memory``) of the next planning instant, so the
-    labels of an episode are one expert's consecutive decisions."""
-    sc, cfg, log = env._scenario, env.cfg, env._replay_log
-    if sc is None or log is None:
-        raise ValueError("replay_expert_plan: needs a reset PAD-v0 env with traffic='nonreactive'")
-    road, ego = sc.road, sc.ego
-    memo: dict[int, Any] = {id(road.network): road.network}
-    for lane in road.network.lanes_list():
-        memo[id(lane)] = lane
-    memo[id(road.objects)] = []
-    all_vehicles = road.vehicles
-    try:
-        road.vehicles = [ego]  # the others come from the log
-        sim = copy.deepcopy(road, memo)
-    finally:
-        road.vehicles = all_vehicles
-    expert = env._make_expert(sim, sim.vehicles[0])
-    traffic = ReplayTraffic(log, sim, expert)
-    step = int(env._step)
-    traffic.sync(step)
-    dt = cfg.sim_dt_s
-    stride = int(round(PLAN_DT_S / dt))
-    poses = np.empty((PLAN_STEPS, 3))
-    for k in range(1, PLAN_STEPS * stride + 1):
-        sim.act()
-        sim.step(dt)
-        traffic.sync(step + k)
-        if k == cfg.plan_every:  # decision state at the next planning instant
-            ego.expert_memory = copy.copy(expert)
-            ego.expert_memory.__dict__ = copy.deepcopy(
-                {a: b for a, b in expert.__dict__.items()
-                 if a not in ("road", "lane", "position")})
-        if k % stride == 0:
-            xy, h = bridge.from_highway(expert.position, expert.heading)
-            poses[k // stride - 1] = (xy[0], xy[1], h)
-    st = bridge.vehicle_state(ego)
-    return poses_to_ego(poses, st[[State.X, State.Y]], float(st[State.HEADING]))
+    """The label of a non-reactive state: the expert's 3 s plan from the ego's current state
+    with the other vehicles on their logged paths (:meth:`PadEnv.replayed_expert_rollout`).
+    Like the reactive rollout it keeps the expert's decision state (``ego.expert_memory``) of
+    the next planning instant, so the labels of an episode are one expert's consecutive
+    decisions."""
+    return env.unwrapped.replayed_expert_rollout()
 
 
 # --- the agent --------------------------------------------------------------------------------
