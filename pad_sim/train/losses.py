@@ -52,6 +52,7 @@ from pad_sim.agents.model_config import ModelConfig
 from pad_sim.geometry import box_corners, boxes_overlap
 from pad_sim.grid import GridSpec
 from pad_sim.map_checks import MapChecks, box_violations
+from pad_sim.mask_coverage import box_region, mask_cell_centres
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -263,16 +264,7 @@ def vehicle_seg_targets(labels: Mapping[str, Any], grid: GridSpec) -> np.ndarray
     """``(1, H/2, W/2)`` float32 vehicle occupancy for VehicleSegNet: a 1/2-res cell is 1 if its
     centre lies inside any actor's current box (``labels["actor_boxes"]``, ego frame)."""
     h, w = grid.height // 2, grid.width // 2
-    r, c = np.meshgrid(2 * np.arange(h) + 1.0, 2 * np.arange(w) + 1.0, indexing="ij")
-    xy = grid.to_ego(np.stack([r, c], -1)).reshape(-1, 2)
-    occ = np.zeros(len(xy), bool)
-    for x, y, th, ln, wd in np.asarray(labels["actor_boxes"], np.float64).reshape(-1, 5):
-        if not np.isfinite([x, y, th, ln, wd]).all():
-            continue
-        d = xy - (x, y)
-        lon = d[:, 0] * np.cos(th) + d[:, 1] * np.sin(th)
-        lat = -d[:, 0] * np.sin(th) + d[:, 1] * np.cos(th)
-        occ |= (np.abs(lon) <= ln / 2) & (np.abs(lat) <= wd / 2)
+    occ = box_region(labels["actor_boxes"], mask_cell_centres(grid, (h, w)))
     return occ.reshape(1, h, w).astype(np.float32)
 
 
