@@ -18,9 +18,10 @@ active-tile fraction to measure the break-even used by ``SparseBackbone``
 (:data:`pad_sim.agents.sparse.BREAK_EVEN_ACTIVE_TILE_FRACTION`).
 
 Masks: synthetic clustered masks (Gaussian blobs around random centres, the top pixels kept
-to hit the sparsity exactly, like a learned attention mask), and the real learned masks of a
-trained SA-NMP when ``agents/sa-nmp.toml`` and its weights exist (skipped with a message
-otherwise).
+to hit the sparsity exactly, like a learned attention mask), a tile-granular mask at 95%
+(whole tiles, 5% of them on, as ``ModelConfig.attention_tile`` masks are: the
+``tile_mask_speedup_at_95`` line), and the real learned masks of a trained SA-NMP when
+``agents/sa-nmp.toml`` and its weights exist (skipped with a message otherwise).
 
     python benchmarks/sparse_speed.py                       # the full sweep
     python benchmarks/sparse_speed.py --quick --out DIR     # fewer masks and repeats
@@ -392,6 +393,10 @@ def main(argv: list[str] | None = None) -> float:
         masks = [clustered_mask(h, w, s, rng) for _ in range(n_masks)]
         rows.append(measure("clustered", masks, blocks, args, repeats, c))
         print_row(rows[-1])
+    # a tile-granular mask (ModelConfig.attention_tile = the tile): 95% sparse is 5% of tiles
+    tiled95 = measure("tile-95", [tile_mask(h, w, args.tile, 0.05, rng) for _ in range(n_masks)],
+                      blocks, args, repeats, c)
+    print_row(tiled95)
     masks, lblocks, msg = learned_masks(h, w, 4 * n_masks)
     print(f"learned masks: {msg}")
     learned = None
@@ -424,6 +429,7 @@ def main(argv: list[str] | None = None) -> float:
     plot(rows, learned, (fracs, ratios, be), out, title)
     print(f"wrote {out}")
     at95 = next(r for r in rows if abs(r.sparsity - 0.95) < 1e-3)
+    print(f"tile_mask_speedup_at_95: {tiled95.speedup:.2f}")
     print(f"backbone_speedup_at_95: {at95.speedup:.2f}")
     return at95.speedup
 

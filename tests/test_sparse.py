@@ -337,6 +337,7 @@ def test_benchmark_smoke(tmp_path):
     assert last.startswith("backbone_speedup_at_95: ")
     assert float(last.split(": ")[1]) > 0
     assert "break_even_active_tile_fraction:" in res.stdout
+    assert float(res.stdout.split("tile_mask_speedup_at_95: ")[1].split()[0]) > 0
     assert [p.name for p in out.iterdir()] == ["sparse_speed.png"]
     assert (out / "sparse_speed.png").stat().st_size > 1000
     assert (tracked.stat().st_mtime_ns if tracked.exists() else None) == before

@@ -60,6 +60,7 @@ def gumbel_sigmoid(
     generator: torch.Generator | None = None,
     training: bool,
     noise_scale: float = 1.0,
+    tile: int = 1,
 ) -> torch.Tensor:
     """Binary attention from logits ``z`` (any shape), see the module docstring.
 
@@ -67,6 +68,10 @@ def gumbel_sigmoid(
     exactly 0.0 / 1.0, gradient of ``sigmoid((alpha0 - alpha1) / K)``); ``hard=False`` returns
     the soft relaxation itself. training=False: the deterministic threshold ``z >= 0``.
     ``noise_scale`` multiplies the Gumbel noise (see the module docstring; 0 = no noise).
+    ``tile > 1`` draws one noise pair per ``tile x tile`` block of the last two dimensions and
+    spreads it over the block (:func:`expand_tiles`): with logits constant on each block (a
+    tile mask's expanded logits) every cell of a block gets the same decision, and the block's
+    gradient is the sum of its cells'.
     The result has the logits' dtype (0/1 are exact in bf16); the arithmetic runs in float32.
     """
     if not temperature > 0:
@@ -76,7 +81,14 @@ def gumbel_sigmoid(
     if not training:
         return (logits >= 0).to(logits.dtype)
     z = logits.float()
-    g0, g1 = gumbel_noise(z.shape, generator=generator, device=z.device)
+    shape = z.shape
+    if tile != 1:
+        if z.ndim < 2 or shape[-2] % tile or shape[-1] % tile:
+            raise ValueError(f"gumbel_sigmoid: tile {tile} must divide the logits' last two "
+                             f"dimensions, got shape {tuple(shape)}")
+        shape = (*shape[:-2], shape[-2] // tile, shape[-1] // tile)
+    g0, g1 = gumbel_noise(shape, generator=generator, device=z.device)
+    g0, g1 = expand_tiles(g0, tile), expand_tiles(g1, tile)
     alpha0 = F.logsigmoid(z) + noise_scale * g0
     alpha1 = F.logsigmoid(-z) + noise_scale * g1
     soft = torch.sigmoid((alpha0 - alpha1) / temperature)
@@ -87,17 +99,35 @@ def gumbel_sigmoid(
     return (binary + (soft - soft.detach())).to(logits.dtype)
 
 
+def expand_tiles(x: torch.Tensor, tile: int) -> torch.Tensor:
+    """``(B, C, h, w)`` -> ``(B, C, h * tile, w * tile)``: each value repeated over its
+    ``tile x tile`` block (nearest upsampling; the gradient of a block sums into its value)."""
+    if tile == 1:
+        return x
+    return x.repeat_interleave(tile, dim=-2).repeat_interleave(tile, dim=-1)
+
+
 class AttentionUNet(nn.Module):
-    """Small U-Net: two down / up stages with skip connections, one logit per input location.
+    """Small U-Net: two down / up stages with skip connections, one logit per input location,
+    or per ``tile x tile`` block of locations.
 
     Input ``(B, in_channels, H, W)`` (SA-NMP feeds the stem features at 1/2 raster resolution);
-    output ``(B, 1, H, W)`` logits. H and W must be divisible by 4. The last layer's bias starts
-    at ``init_logit`` (positive: the mask starts mostly on, so fine-tuning from dense weights
-    begins near the dense model and the sparsity loss switches locations off).
+    output ``(B, 1, H / tile, W / tile)`` logits: with ``tile = 1`` one per location (the
+    paper's mask), otherwise the mean of the per-location logits over each block, so that the
+    mask sampled from them switches whole blocks (``ModelConfig.attention_tile``; expand the
+    block mask with :func:`expand_tiles`). H and W must be divisible by 4 and by ``tile``. The
+    last layer's bias starts at ``init_logit`` (positive: the mask starts mostly on, so
+    fine-tuning from dense weights begins near the dense model and the sparsity loss switches
+    locations off).
     """
 
-    def __init__(self, *, in_channels: int, width: int = 16, init_logit: float = 2.0) -> None:
+    def __init__(
+        self, *, in_channels: int, width: int = 16, init_logit: float = 2.0, tile: int = 1
+    ) -> None:
         super().__init__()
+        if not isinstance(tile, int) or isinstance(tile, bool) or tile < 1:
+            raise ValueError(f"AttentionUNet: tile must be a positive int, got {tile!r}")
+        self.tile = tile
         w = width
         self.enc1 = ConvBNReLU(in_channels=in_channels, out_channels=w)  # H
         self.enc2 = ConvBNReLU(in_channels=w, out_channels=2 * w)  # H/2
@@ -111,9 +141,13 @@ class AttentionUNet(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.shape[-2] % 4 or x.shape[-1] % 4:
             raise ValueError(f"AttentionUNet needs H, W divisible by 4, got {tuple(x.shape[-2:])}")
+        if x.shape[-2] % self.tile or x.shape[-1] % self.tile:
+            raise ValueError(f"AttentionUNet(tile={self.tile}) needs H, W divisible by the tile, "
+                             f"got {tuple(x.shape[-2:])}")
         e1 = self.enc1(x)  # (B, w, H, W)
         e2 = self.enc2(F.max_pool2d(e1, 2))  # (B, 2w, H/2, W/2)
         m = self.mid(F.max_pool2d(e2, 2))  # (B, 2w, H/4, W/4)
         d2 = self.dec2(torch.cat([F.interpolate(m, scale_factor=2, mode="nearest"), e2], 1))
         d1 = self.dec1(torch.cat([F.interpolate(d2, scale_factor=2, mode="nearest"), e1], 1))
-        return self.out(d1)  # (B, 1, H, W)
+        logits = self.out(d1)  # (B, 1, H, W)
+        return F.avg_pool2d(logits, self.tile) if self.tile > 1 else logits

@@ -64,6 +64,13 @@ class ModelConfig:
     """U-Net base width (its FLOPs are reported separately from the backbone's)."""
     attention_init_logit: float = 2.0
     """Initial bias of the attention logit (sigmoid(2) = 0.88: starts mostly on)."""
+    attention_tile: int = 1
+    """Granularity of the learned mask, in 1/2-resolution cells: 1, one Gumbel-sigmoid decision
+    per cell (the paper's mask; a stored config without the key means it); ``t > 1``, one per
+    ``t x t`` block (the mean of its cells' logits), so the mask switches whole blocks. At 4,
+    the block-sparse runner's tile (:mod:`pad_sim.agents.sparse`), the active tiles are exactly
+    the attended share, so the backbone's time follows the mask's sparsity (issue 31; a stated
+    deviation: docs/paper_deviations.md). The half-resolution grid must divide by it."""
     num_anchors: int = 2
     """Anchor headings k * pi / num_anchors, k = 0 .. num_anchors - 1."""
     anchor_length_m: float = 4.5
@@ -148,6 +155,7 @@ class ModelConfig:
             "feature_width",
             "head_width",
             "attention_width",
+            "attention_tile",
             "num_anchors",
             "horizon",
             "vehicle_seg_width",
@@ -208,6 +216,13 @@ class ModelConfig:
                 raise ValueError(f"ModelConfig.{name} must be an int >= 0, got {v!r}")
             if v and not self.occupancy_head:
                 raise ValueError(f"ModelConfig.{name} = {v} needs occupancy_head=True")
+        h2, w2 = self.half_shape
+        if h2 % self.attention_tile or w2 % self.attention_tile:
+            raise ValueError(f"ModelConfig.attention_tile={self.attention_tile} must divide the "
+                             f"1/2-resolution grid {h2}x{w2}")
+        if self.attention_tile > 1 and self.mask != "learned":
+            raise ValueError(f"ModelConfig.attention_tile={self.attention_tile} needs "
+                             f"mask='learned', got {self.mask!r}")
         if self.plan_upsample not in UPSAMPLES:
             raise ValueError(f"ModelConfig.plan_upsample must be one of {UPSAMPLES}, got "
                              f"{self.plan_upsample!r}")

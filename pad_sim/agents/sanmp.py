@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pad_sim.agents.attention import AttentionUNet, gumbel_sigmoid
+from pad_sim.agents.attention import AttentionUNet, expand_tiles, gumbel_sigmoid
 from pad_sim.agents.blocks import CrossScaleBlock
 from pad_sim.agents.boxes import head_cell_centres
 from pad_sim.agents.headers import DetectionHeader, OccupancyHeader, PlanningHeader
@@ -144,7 +144,8 @@ class SANMP(nn.Module):
             self.backbone = CrossScaleBackbone(config=c)
         self.attention = (
             AttentionUNet(
-                in_channels=c.width, width=c.attention_width, init_logit=c.attention_init_logit
+                in_channels=c.width, width=c.attention_width, init_logit=c.attention_init_logit,
+                tile=c.attention_tile,
             )
             if c.mask == "learned"
             else None
@@ -273,10 +274,12 @@ class SANMP(nn.Module):
         logits = None
         if c.mask == "learned":
             assert self.attention is not None
-            logits = self.attention(x)
+            # attention_tile > 1: one logit and one noise draw per tile, over all its cells
+            logits = expand_tiles(self.attention(x), c.attention_tile)
             mask = gumbel_sigmoid(
                 logits, temperature=c.temperature, generator=self.generator,
                 training=self.attention.training, noise_scale=self.attention_noise,
+                tile=c.attention_tile,
             ).to(x.dtype)
         elif c.mask == "none":
             mask = None

@@ -41,6 +41,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from pad_sim.agents.attention import expand_tiles
 from pad_sim.config import from_mapping, merge, to_dict
 from pad_sim.conventions import PLAN_STEPS
 from pad_sim.mask_coverage import (
@@ -186,16 +187,22 @@ def straight_through_outputs(model: nn.Module, raster: torch.Tensor,
     estimator of its Gumbel sigmoid without noise, ``(z >= 0) + sigmoid(z / temperature) -
     stop_grad(...)``: in the forward pass exactly the eval mask, so the outputs equal
     ``model(raster)``'s, and each loss's gradient on the logits is the one training's estimator
-    gives at noise 0. Neither the model's parameters' ``.grad`` nor its generator are touched."""
+    gives at noise 0. Neither the model's parameters' ``.grad`` nor its generator are touched.
+    With a tile mask (``attention_tile > 1``) the leaf is the U-Net's output, one logit per
+    tile (the decisions' own logits), and ``out["attention_logits"]`` is its spread over the
+    cells (:func:`~pad_sim.agents.attention.expand_tiles`) as ``model(raster)`` returns it;
+    ``out["tile_logits"]`` is the leaf."""
     c = model.config
     if c.mask != "learned" or c.backbone == "nmp":
         raise ValueError(f"straight_through_outputs: the model has no learned mask ({c.mask!r})")
     bb = model.backbone
     x = bb.stem(raster)
-    logits = model.attention(x).detach().float().requires_grad_(True)
+    leaf = model.attention(x).detach().float().requires_grad_(True)
+    logits = expand_tiles(leaf, c.attention_tile)
     soft = torch.sigmoid(logits / c.temperature)
     mask = ((logits >= 0).float() + (soft - soft.detach())).to(x.dtype)
-    return _cast_outputs(model.heads(bb.gated(x, mask), mask, logits, ego_state=ego_state))
+    out = _cast_outputs(model.heads(bb.gated(x, mask), mask, logits, ego_state=ego_state))
+    return {**out, "tile_logits": leaf}
 
 
 def mask_logit_gradients(model: nn.Module, batch: dict[str, torch.Tensor], loss_config: Any
@@ -211,7 +218,7 @@ def mask_logit_gradients(model: nn.Module, batch: dict[str, torch.Tensor], loss_
     with torch.enable_grad():
         out = straight_through_outputs(model, batch["raster"].float(), batch.get("ego_state"))
         terms = losses.mask_loss_terms(out, batch, loss_config, grid=model.config.grid)
-        logits = out["attention_logits"]
+        logits = out["tile_logits"]  # per cell, or per tile for a tile mask
         result: dict[str, float] = {}
         names = list(terms)
         for i, name in enumerate(names):

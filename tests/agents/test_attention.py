@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from pad_sim.agents.attention import AttentionUNet, gumbel_noise, gumbel_sigmoid
+from pad_sim.agents.attention import AttentionUNet, expand_tiles, gumbel_noise, gumbel_sigmoid
 
 
 def test_forward_is_exactly_binary() -> None:
@@ -102,3 +102,50 @@ def test_unet_shape_and_initial_bias() -> None:
     assert out.shape == (2, 1, 16, 12)
     with pytest.raises(ValueError, match="divisible by 4"):
         net(torch.zeros(1, 8, 18, 12))
+
+
+def test_tile_noise_is_the_tile_level_draw_spread_over_each_block() -> None:
+    # a parity with the independent path: sample a (2, 1, 3, 5) tile-level mask with the same
+    # generator seed, then repeat each decision over its 4 x 4 block
+    zt = torch.randn(2, 1, 3, 5, generator=torch.Generator().manual_seed(5)) * 2
+    z = zt.repeat_interleave(4, -2).repeat_interleave(4, -1).requires_grad_(True)
+    a = gumbel_sigmoid(z, temperature=0.7, generator=torch.Generator().manual_seed(6),
+                       training=True, tile=4)
+    at = gumbel_sigmoid(zt, temperature=0.7, generator=torch.Generator().manual_seed(6),
+                        training=True)
+    assert torch.equal(a.detach(), expand_tiles(at, 4))
+    assert 0 < a.detach().mean() < 1  # both decisions occur: the test can tell them apart
+
+
+def test_tile_gradient_is_the_sum_of_its_cells() -> None:
+    zt = (torch.randn(1, 1, 2, 3, generator=torch.Generator().manual_seed(7)) * 2)
+    w = torch.randn(1, 1, 8, 12, generator=torch.Generator().manual_seed(8))
+    zt1 = zt.clone().requires_grad_(True)
+    a = gumbel_sigmoid(expand_tiles(zt1, 4), temperature=1.5, training=True, tile=4,
+                       generator=torch.Generator().manual_seed(9))
+    (a * w).sum().backward()
+    # the relaxation's derivative at the tile's logit and noise, times its cells' upstream sum
+    g0, g1 = gumbel_noise(zt.shape, generator=torch.Generator().manual_seed(9))
+    soft = torch.sigmoid((torch.nn.functional.logsigmoid(zt) - torch.nn.functional.logsigmoid(-zt)
+                          + g0 - g1) / 1.5)
+    block_sum = torch.nn.functional.avg_pool2d(w, 4) * 16
+    torch.testing.assert_close(zt1.grad, soft * (1 - soft) / 1.5 * block_sum)
+
+
+def test_tile_must_divide_the_logits() -> None:
+    with pytest.raises(ValueError, match="tile 4 must divide"):
+        gumbel_sigmoid(torch.zeros(1, 1, 6, 8), temperature=1.0, training=True, tile=4)
+    with pytest.raises(ValueError, match="positive int"):
+        AttentionUNet(in_channels=3, width=4, tile=0)
+
+
+def test_tile_unet_logits_are_the_block_means_of_the_cell_logits() -> None:
+    torch.manual_seed(10)
+    cell = AttentionUNet(in_channels=3, width=4).eval()
+    tiled = AttentionUNet(in_channels=3, width=4, tile=4).eval()
+    tiled.load_state_dict(cell.state_dict())  # the same weights: tile adds no parameter
+    x = torch.randn(2, 3, 16, 24)
+    zc, zt = cell(x), tiled(x)
+    assert zt.shape == (2, 1, 4, 6)
+    torch.testing.assert_close(zt[0, 0, 1, 2], zc[0, 0, 4:8, 8:12].mean())
+    torch.testing.assert_close(zt, torch.nn.functional.avg_pool2d(zc, 4))

@@ -204,10 +204,11 @@ def test_strict_card_validation(tmp_path: Path) -> None:
             parse_card({**base, old: {"weight": 2.0}})
 
 
-@pytest.mark.parametrize("mask", ["learned", "proximity", "road"])
-def test_block_sparse_inference_gives_the_dense_masked_outputs(mask: str) -> None:
+@pytest.mark.parametrize(("mask", "tile"), [("learned", 1), ("learned", 4), ("proximity", 1),
+                                           ("road", 1)])
+def test_block_sparse_inference_gives_the_dense_masked_outputs(mask: str, tile: int) -> None:
     torch.manual_seed(1)
-    model = SANMP(config=tiny_config(mask=mask))
+    model = SANMP(config=tiny_config(mask=mask, attention_tile=tile))
     sparse = LearnedAgent(model=model, config=model.config, sampler_config=SMALL)
     dense = LearnedAgent(model=model, config=model.config, sampler_config=SMALL, sparse=False)
     assert sparse.blocks_runner is not None and dense.blocks_runner is None

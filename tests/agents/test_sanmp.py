@@ -554,3 +554,51 @@ def test_plan_upsample_config_and_state_dict_keys() -> None:
     assert shared and all(k.startswith(("planning.net.0.", "planning.position.",
                                         "planning.scene.", "planning.ego.")) for k in shared)
     assert all(deconv[k].shape == resize[k].shape for k in deconv.keys() & resize.keys())
+
+
+@pytest.mark.parametrize("training", [True, False])
+def test_tile_mask_switches_whole_tiles_and_its_active_tiles_are_its_attended_share(
+    training: bool,
+) -> None:
+    from pad_sim.agents.sparse import active_tile_fraction
+
+    torch.manual_seed(11)
+    model = SANMP(config=tiny_config(attention_tile=4, attention_init_logit=0.0)).train(training)
+    model.generator = torch.Generator().manual_seed(12)
+    x = torch.rand(3, 7, 32, 32)
+    with torch.no_grad():  # centre the tile logits on 0 so that both decisions occur in eval
+        model.attention.out.weight.normal_(0.0, 3.0)
+        model.attention.out.bias -= model.eval()(x)["attention_logits"].median()
+    model.train(training)
+    out = model(x)
+    mask, logits = out["mask"], out["attention_logits"]
+    assert mask.shape == logits.shape == (3, 1, 16, 16)
+    blocks = mask.unfold(-2, 4, 4).unfold(-1, 4, 4)  # (3, 1, 4, 4, 4, 4): tiles x cells
+    assert torch.equal(blocks.amin((-2, -1)), blocks.amax((-2, -1)))  # constant on each tile
+    assert 0 < mask.mean() < 1
+    assert active_tile_fraction(mask) == pytest.approx(float(mask.mean()), abs=1e-6)
+    if not training:
+        assert torch.equal(mask, (logits >= 0).float())
+
+
+def test_tile_mask_logits_get_the_planning_gradient() -> None:
+    model = SANMP(config=tiny_config(attention_tile=4)).train()
+    model.generator = torch.Generator().manual_seed(0)
+    out = model(torch.rand(2, 7, 32, 32))
+    g = torch.autograd.grad(out["cost_volume"].mean(), out["attention_logits"],
+                            retain_graph=True)[0]
+    assert torch.isfinite(g).all() and g.abs().sum() > 0  # the expanded logits are upstream
+
+
+def test_attention_tile_is_checked_and_a_stored_config_means_the_cell_mask() -> None:
+    with pytest.raises(ValueError, match="attention_tile=3 must divide"):
+        tiny_config(attention_tile=3)
+    with pytest.raises(ValueError, match="needs mask='learned'"):
+        tiny_config(mask="road", attention_tile=4)
+    with pytest.raises(ValueError, match="attention_tile must be a positive int"):
+        tiny_config(attention_tile=0)
+    stored = to_dict(tiny_config())
+    del stored["attention_tile"]
+    assert from_mapping(ModelConfig, stored).attention_tile == 1
+    assert SANMP(config=tiny_config(attention_tile=4)).state_dict().keys() == SANMP(
+        config=tiny_config()).state_dict().keys()

@@ -127,12 +127,12 @@ def test_gradient_stats_known_answers():
     assert losses.gradient_stats(-torch.ones(4)) == (2.0, -1.0)
 
 
-def _tiny_task_and_batch(tiny_logs, tmp_path, agent="sa-nmp"):
+def _tiny_task_and_batch(tiny_logs, tmp_path, agent="sa-nmp", model=()):
     from pad_sim.train.dataset import FrameDataset, collate, raster_spec, split_logs
     from pad_sim.train.loop import TrainArgs
 
     args = TrainArgs(agent=agent, logs=str(tiny_logs), out=str(tmp_path / "run"), steps=1,
-                     batch_size=2, workers=0, val_every_nth_seed=5, model=TINY_MODEL,
+                     batch_size=2, workers=0, val_every_nth_seed=5, model=TINY_MODEL + model,
                      loss=TINY_LOSS)
     paths, _ = split_logs(tiny_logs, 5)
     torch.manual_seed(0)
@@ -153,6 +153,34 @@ def test_straight_through_outputs_equal_the_eval_forward(tiny_logs, tmp_path):
     assert 0 < float(got["mask"].detach().mean()) < 1
     for key in ("mask", "cost_volume", "cls_logits", "reg"):
         torch.testing.assert_close(got[key], want[key].float(), rtol=0, atol=0)
+
+
+def test_a_tile_masks_gradients_are_on_its_tile_logits(tiny_logs, tmp_path):
+    """attention_tile=4: the outputs are the eval forward's, the leaf holds one logit per 4 x 4
+    tile, and the sparsity term's push on a tile is its 16 cells' (16 lambda_A / N s (1 - s) / K,
+    N the cells)."""
+    import dataclasses
+
+    task, batch = _tiny_task_and_batch(tiny_logs, tmp_path, model=("attention_tile=4",))
+    model = task.model.eval()
+    with torch.no_grad():
+        model.attention.out.bias.zero_()
+        want = model(batch["raster"], ego_state=batch["ego_state"])
+    got = tasks.straight_through_outputs(model, batch["raster"], batch["ego_state"])
+    zt = got["tile_logits"]
+    assert zt.is_leaf and zt.shape[-2:] == (got["mask"].shape[-2] // 4, got["mask"].shape[-1] // 4)
+    for key in ("mask", "attention_logits", "cost_volume", "cls_logits", "reg"):
+        torch.testing.assert_close(got[key].detach(), want[key].float(), rtol=0, atol=0)
+    cfg = dataclasses.replace(task.loss_config, lambda_attention=0.7)
+    terms = losses.mask_loss_terms(got, batch, cfg, grid=task.model_config.grid)
+    (g,) = torch.autograd.grad(terms["sparsity"], zt)
+    s = torch.sigmoid(zt.detach() / task.model_config.temperature)
+    n_cells = got["mask"].numel()
+    torch.testing.assert_close(g, 16 * 0.7 / n_cells * s * (1 - s) / task.model_config.temperature,
+                               rtol=1e-5, atol=1e-12)
+    stats = tasks.mask_logit_gradients(model, batch, cfg)
+    assert stats["mask_grad_sparsity"] == pytest.approx(float(torch.linalg.vector_norm(g)),
+                                                        rel=1e-5)
 
 
 def test_the_terms_split_the_gradient_on_the_logits(tiny_logs, tmp_path):

@@ -21,7 +21,8 @@ TINY = {"seed_start": "1059", "seed_mid": "1060", "seed_stop": "1061",
 """One 6 s log per family and part (1059: validation, seed % 20 == 19; 1060: training), two
 steps per run: the whole chain in a few minutes."""
 MASK_FLAGS = {"sa-nmp": {"attention_init_logit=0.0", "--attention-noise-end", "0.0",
-                         "lambda_attention=4.0", "detach_reweight=true"},
+                         "lambda_attention=4.0", "detach_reweight=true",
+                         "attention_tile=4"},
               "vehicle-mask": {"--seg-checkpoint", "vehicle_dilation_px=3"},
               "proximity-mask": {"proximity_radius_m=3.8"}}
 """What may differ between the agents' commands: the settings that define each mask."""
