@@ -133,6 +133,17 @@ def read_sidecar(path: str | Path) -> dict[str, Any]:
     return data
 
 
+def with_dagger_label(path: str | Path, log: EpisodeLog, step: int, labels: Any) -> Any:
+    """A frame's ``labels`` with ``expert_future`` the privileged expert's plan from that state
+    when ``log`` is a DAgger log (its sidecar, :func:`dagger_labels`; ``KeyError`` for a step
+    the sidecar does not label), the labels as they are for an expert log."""
+    if not is_dagger(log):
+        return labels
+    from pad_sim.envs.labels import Labels
+
+    return Labels(dict(labels, expert_future=dagger_labels(path, log)[step]))
+
+
 def dagger_labels(path: str | Path, log: EpisodeLog | None = None) -> dict[int, np.ndarray]:
     """``{simulation step: expert plan (T, 3) float64}`` of the DAgger log at ``path``: the
     sidecar's planning steps with ``keep`` and a finite plan, the frames the dataset uses.

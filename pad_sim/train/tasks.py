@@ -371,14 +371,21 @@ class PlannerTask(Task):
         if self._mask_frames is not None and self._mask_frames[0] == frames.frames:
             return self._mask_frames[1], self._mask_frames[2]
         from pad_sim.envs import frames as envframes
-        from pad_sim.train.dataset import collate, env_config_of, frame_negatives, load_log
+        from pad_sim.train.dataset import (
+            collate,
+            env_config_of,
+            frame_negatives,
+            load_log,
+            with_dagger_label,
+        )
 
         lc, c = self.loss_config, self.model_config
         regions, samples = [], []
         for k, (path, step) in enumerate(frames.frames):
             log = load_log(path)
             obs, info = envframes.observe(log, step, env_config_of(log), envframes.FrameCache())
-            labels = info["labels"]
+            labels = with_dagger_label(path, log, step, info["labels"])  # the training label
+            info = dict(info, labels=labels)
             regions.append(coverage_regions(labels, c.grid, tuple(c.half_shape)))
             neg = frame_negatives(info, labels, lc.num_negatives, (0, k), lc)
             sample = {"raster": np.asarray(frames.raster[k], np.float32),

@@ -175,6 +175,27 @@ def test_the_dataset_uses_the_sidecar_plan_as_label(run_dir):
         assert np.isnan(own).any() == (step > 0) and np.isfinite(sample["expert"]).all()
 
 
+def test_the_mask_diagnostics_score_dagger_frames_against_the_sidecar_plan(run_dir, tmp_path):
+    """The corridor coverage and the gradient probe of a DAgger validation frame use the
+    expert's plan from that state (the training label), not the log's own ego future."""
+    from pad_sim.train import tasks
+    from pad_sim.train.dataset import diagnostic_frames, raster_spec
+    from pad_sim.train.loop import TrainArgs
+
+    train, _ = split_logs(run_dir, 5)
+    args = TrainArgs(agent="sa-nmp", logs=str(run_dir), out=str(tmp_path / "run"), steps=1,
+                     batch_size=2, workers=0, model=TINY_MODEL, loss=TINY_LOSS)
+    task = tasks.build_task(args, raster_spec(train))
+    diag = diagnostic_frames(FrameDataset(train, num_negatives=1, seed=0, with_negatives=False),
+                             4)
+    _, batch = task._mask_frames_batch(diag)
+    for k, (path, step) in enumerate(diag.frames):
+        side = read_sidecar(sidecar_path(path))
+        plan = side["expert_plan"][side["steps"].tolist().index(step)]
+        np.testing.assert_array_equal(batch["expert"][k].numpy(), plan.astype(np.float32))
+    assert any(step > 0 for _, step in diag.frames)  # frames whose own future is unknown
+
+
 def test_frames_without_a_label_are_not_used(run_dir, tmp_path):
     out = _copy(run_dir, tmp_path)
     path = out / "reactive" / f"{SCENARIO}_{SEEDS[0]:05d}.npz"
