@@ -64,7 +64,8 @@ class LearnedSpec:
     """(bf16 autocast, channels_last) when training with ``auto``: on for the networks whose
     steps they make faster (the measurement: docs/training.md)."""
     description: str
-    """One line: the agent's description (``--help``, README, the agent card's)."""
+    """One line: what the agent is (``--help``, README, the card a recipe exports); how it was
+    trained is the card's ``[training]``, not this line."""
     task: str = "planner"
     """Training task kind (:data:`pad_sim.train.tasks.TASKS`): planner, attention (Gumbel noise
     annealed per step) or segmentation."""
@@ -81,26 +82,23 @@ class LearnedSpec:
 _CROSS = ("backbone", "cross-scale")
 LEARNED: dict[str, LearnedSpec] = {s.name: s for s in (
     LearnedSpec(name="dense", model=(("mask", "none"), _CROSS), fast_paths=(True, True),
-                description="SA-NMP backbone without a mask (dense pre-training of every masked "
-                            "variant)"),
+                description="SA-NMP backbone without a mask (dense)"),
     LearnedSpec(name="nmp", model=(("mask", "none"), ("backbone", "nmp")), fast_paths=(True, True),
                 description="the original NMP backbone (5 blocks, multi-scale concatenation at "
                             "1/4), CPU-sized"),
     LearnedSpec(name="road-mask", model=(("mask", "road"), _CROSS), fast_paths=(False, False),
-                description="SA-NMP backbone gated by the drivable-area mask, fine-tuned from "
-                            "dense"),
+                description="SA-NMP backbone gated by the drivable-area mask"),
     LearnedSpec(name="vehicle-mask", model=(("mask", "vehicle"), _CROSS),
                 fast_paths=(False, False), needs_seg_checkpoint=True,
                 description="SA-NMP backbone gated by a vehicle mask (dilated 3 m) from a "
-                            "separately trained LiDAR segmentation net, fine-tuned from dense"),
+                            "separately trained LiDAR segmentation net"),
     LearnedSpec(name="sa-nmp", model=(("mask", "learned"), _CROSS), fast_paths=(False, False),
                 task="attention",
-                description="SA-NMP: learned Gumbel-sigmoid attention gating the backbone, "
-                            "fine-tuned from dense"),
+                description="SA-NMP: learned Gumbel-sigmoid attention gating the backbone"),
     LearnedSpec(name="proximity-mask", model=(("mask", "proximity"), _CROSS),
                 fast_paths=(False, False),
                 description="SA-NMP backbone gated by a disc around the ego sized to SA-NMP's "
-                            "sparsity, fine-tuned from dense"),
+                            "sparsity"),
     LearnedSpec(name="vehicle-seg", model=(("mask", "none"),), fast_paths=(False, True),
                 shipped=False, task="segmentation",
                 description="vehicle occupancy segmentation from the LiDAR channels (the mask "
