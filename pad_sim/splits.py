@@ -6,7 +6,7 @@
 - ``TEST``: reported numbers only (``100 - 399``: the ``main`` suite is 100-109 of each family,
   the ``test`` suite 200-224, which no tuning ever looks at).
 - ``FINAL``: the release's endpoints (``400 - 499``: the ``final`` suite is 400-424 of each
-  family). Run it ONCE per release, after every choice of that release is fixed; never use it
+  family; ``final-study``, all 100 per family, is the attention study's pre-registered final). Run it ONCE per release, after every choice of that release is fixed; never use it
   for a choice (no tuning, selection, diagnosis or rerun because of what it showed).
 - ``DEMO``: ``0 - 99``, the quick ``default``, ``smoke`` and ``highway`` suites (examples, CI
   and the expert-vs-constant-velocity sanity check; never tuned on).
@@ -26,7 +26,8 @@ TRAIN = range(1000, 100_000)
 SPLITS: dict[str, range] = {"demo": DEMO, "test": TEST, "final": FINAL, "dev": DEV,
                             "train": TRAIN}
 SUITE_SPLIT: dict[str, str] = {"smoke": "demo", "default": "demo", "highway": "demo",
-                               "main": "test", "test": "test", "final": "final", "dev": "dev"}
+                               "main": "test", "test": "test", "final": "final",
+                               "final-study": "final", "dev": "dev"}
 """The split each shipped suite (benchmarks/<name>.toml) draws its seeds from."""
 
 

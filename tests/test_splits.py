@@ -61,6 +61,9 @@ def test_the_final_suite_is_25_seeds_per_family_all_in_final():
     for spec in final.scenarios:
         assert final.seeds(spec) == list(range(400, 425)), spec.name
         assert all(split_of(s) == "final" and s in FINAL for s in final.seeds(spec))
-    others = {s for name in SUITE_SPLIT if name != "final"
+    study = load_suite("final-study")  # the attention study's pre-registered final: all of it
+    for spec in study.scenarios:
+        assert study.seeds(spec) == list(FINAL), spec.name
+    others = {s for name in SUITE_SPLIT if SUITE_SPLIT[name] != "final"
               for spec in load_suite(name).scenarios for s in load_suite(name).seeds(spec)}
-    assert not others & set(FINAL)  # no other suite touches the final seeds
+    assert not others & set(FINAL)  # no suite of another split touches the final seeds
