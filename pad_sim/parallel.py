@@ -116,6 +116,7 @@ def _worker_main(conn) -> None:
     ignored (inherited from :class:`_Worker`'s start, set again here): Ctrl-C is the parent's
     to handle, which then kills or stops this worker."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by _Worker's start
     while True:
         try:
             msg = conn.recv()
@@ -136,15 +137,25 @@ class _Worker:
     def __init__(self, ctx) -> None:
         self.conn, child = ctx.Pipe(duplex=True)
         self.proc = ctx.Process(target=_worker_main, args=(child,), daemon=True)
-        # the spawned interpreter inherits an ignored SIGINT, so a Ctrl-C during its start-up
-        # (imports) cannot print a traceback either; only the main thread may set handlers
-        main = threading.current_thread() is threading.main_thread()
-        old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        # SIGINT is blocked while the worker starts: the spawned interpreter inherits the
+        # blocked signal, so a Ctrl-C during its start-up (imports) cannot print a traceback
+        # there (_worker_main then ignores it), and one reaching this process meanwhile stays
+        # pending and raises KeyboardInterrupt here once unblocked. Ignoring it instead (SIG_IGN)
+        # lost a Ctrl-C that arrived while a worker started.
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:
             self.proc.start()
-        finally:
-            if main:
-                signal.signal(signal.SIGINT, old)
+        except BaseException:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+            raise
+        try:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a pending Ctrl-C raises here
+        except KeyboardInterrupt:
+            self.proc.kill()
+            self.proc.join(5)
+            child.close()
+            self.conn.close()
+            raise
         child.close()
         self.index: int | None = None
         self.deadline = float("inf")

@@ -6,8 +6,9 @@
 - ``TEST``: reported numbers only (``100 - 399``: the ``main`` suite is 100-109 of each family,
   the ``test`` suite 200-224, which no tuning ever looks at).
 - ``FINAL``: the release's endpoints (``400 - 499``: the ``final`` suite is 400-424 of each
-  family; ``final-study``, all 100 per family, is the attention study's pre-registered final). Run it ONCE per release, after every choice of that release is fixed; never use it
-  for a choice (no tuning, selection, diagnosis or rerun because of what it showed).
+  family; ``final-study``, all 100 per family, is the attention study's pre-registered final).
+  Run it ONCE per release, after every choice of that release is fixed; never use it for a
+  choice (no tuning, selection, diagnosis or rerun because of what it showed).
 - ``DEMO``: ``0 - 99``, the quick ``default``, ``smoke`` and ``highway`` suites (examples, CI
   and the expert-vs-constant-velocity sanity check; never tuned on).
 

@@ -74,3 +74,37 @@ def test_timeout_messages_name_what_timed_out(module, noun):
     run(misbehaving_task, ["hang"], backend="inline", timeout_s=0.5,
         on_result=lambda i, result, error: out.setdefault(i, (result, error)))
     assert out == {0: (None, f"timeout: {noun} ran past 0.5 s")}
+
+
+def test_a_ctrl_c_while_a_worker_starts_is_not_lost(monkeypatch):
+    """A SIGINT that reaches the parent while a process worker starts raises KeyboardInterrupt
+    once the start is done (it used to be ignored there), the worker is gone, and a worker that
+    starts normally ignores SIGINT and runs tasks with SIGINT unblocked."""
+    import multiprocessing as mp
+    import signal
+
+    from pad_sim import parallel
+
+    ctx = mp.get_context("spawn")
+    start = ctx.Process.start
+
+    def start_and_interrupt(self):
+        os.kill(os.getpid(), signal.SIGINT)  # a Ctrl-C in the middle of the start
+        start(self)
+
+    monkeypatch.setattr(ctx.Process, "start", start_and_interrupt)
+    before = set(mp.active_children())
+    with pytest.raises(KeyboardInterrupt):
+        parallel._Worker(ctx)
+    assert set(mp.active_children()) == before  # killed and reaped
+    assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, [])
+    monkeypatch.setattr(ctx.Process, "start", start)
+    out = collect(child_signal_state, [0], backend="process", workers=1)
+    assert out == {0: ({"ignored": True, "blocked": False}, None)}
+
+
+def child_signal_state(_task) -> dict:
+    import signal
+
+    return {"ignored": signal.getsignal(signal.SIGINT) is signal.SIG_IGN,
+            "blocked": signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, [])}
