@@ -461,6 +461,9 @@ def main(argv: list[str] | None = None) -> None:
                    help="EnvConfig override (JSON value), e.g. --set duration_s=20")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--no-progress", action="store_true", help="no progress lines")
+    p.add_argument("--summary", type=Path, default=None,
+                   help="also write every scenario's and mode's summary into this JSON file, "
+                        "last and only when every episode is done (a recipe stage's output)")
     args = p.parse_args(argv)
     names = args.scenario or ["all"]
     scenarios = list(SCENARIOS) if "all" in names else names
@@ -496,6 +499,8 @@ def main(argv: list[str] | None = None) -> None:
     if failures:
         print(failures, file=sys.stderr)
         sys.exit(1)
+    if args.summary is not None:
+        _write_json(args.summary, {"agent": label, "round": args.round, "summaries": summaries})
 
 
 if __name__ == "__main__":

@@ -50,7 +50,7 @@ def _run(cmd: list[str]) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("dagger")
-    r = _run([*CMD, "--out", str(out)])
+    r = _run([*CMD, "--out", str(out), "--summary", str(out / "round.json")])
     assert r.returncode == 0, r.stderr
     return out
 
@@ -109,6 +109,11 @@ def test_the_run_writes_logs_sidecars_and_summaries(run_dir):
         assert summary["collisions"] == 0 and summary["off_road_exits"] == 0
         assert summary["agent"] == "constant-velocity" and summary["round"] == 2
         assert summary["wall_s"] > 0
+    whole = json.loads((run_dir / "round.json").read_text())  # --summary: all of them, last
+    assert (whole["agent"], whole["round"]) == ("constant-velocity", 2)
+    assert sorted(whole["summaries"], key=lambda x: x["traffic"]) == [
+        json.loads((run_dir / f"dagger_{SCENARIO}_{t}.json").read_text())
+        for t in ("nonreactive", "reactive")]
 
 
 @pytest.mark.parametrize("traffic", ["reactive", "nonreactive"])
