@@ -63,7 +63,7 @@ DEFAULT_RECIPE = Path(__file__).with_name("recipes.toml")
 TRAIN_PREFIX = ("python", "-m", "pad_sim.train")
 """A stage whose command starts with these three items is a training run: part of the cards'
 command chain (``python -m pad_sim.train.export`` is not)."""
-_TOKEN = re.compile(r"\{([a-z_]+)(?::([A-Za-z0-9_.-]+))?\}")
+_TOKEN = re.compile(r"\{([a-z_][a-z0-9_]*)(?::([A-Za-z0-9_.-]+))?\}")
 _STAGE_KEYS = {"name", "group", "command", "output", "inputs", "depends_on", "log"}
 
 

@@ -220,6 +220,11 @@ def test_named_targets_need_their_group_and_unknown_names_are_refused(tmp_path):
                               "depends_on": ["b"]}])
     with pytest.raises(RecipeError, match="unknown stage 'b'"):
         load_recipe(bad)
+    # a variable name with a digit is a variable too: never left in the command as it is
+    bad = _recipe(tmp_path, [{"name": "a", "group": "g", "command": ["x", "{round2}"],
+                              "output": "o"}])
+    with pytest.raises(RecipeError, match=r"unknown variable \{round2\}"):
+        load_recipe(bad)
 
 
 def test_chain_puts_an_init_cards_recorded_chain_first(tmp_path):

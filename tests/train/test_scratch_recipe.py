@@ -17,9 +17,14 @@ from pad_sim.train.recipes import RecipeError, load_recipe, run
 
 SCRATCH = "pad_sim/train/scratch.toml"
 TINY = {"seed_start": "1059", "seed_mid": "1060", "seed_stop": "1061",
-        "duration": "duration_s=6", "steps": "2", "seg_steps": "2", "evaluate_frames": "4"}
+        "duration": "duration_s=6", "steps": "2", "seg_steps": "2", "evaluate_frames": "4",
+        "dagger_one_seeds": "5000:5001", "dagger_two_seeds": "5001:5002",
+        "dagger_scenarios": "highway", "dagger_duration": "duration_s=6", "dagger_workers": "1",
+        "dagger_steps": "2"}
 """One 6 s log per family and part (1059: validation, seed % 20 == 19; 1060: training), two
-steps per run: the whole chain in a few minutes."""
+steps per run; one 6 s highway episode per DAgger round and traffic mode: the whole chain in a
+few minutes."""
+GROUPS = ("record", "train", "export", "dagger", "export-dagger")
 MASK_FLAGS = {"sa-nmp": {"attention_init_logit=0.0", "--attention-noise-end", "0.0",
                          "lambda_attention=4.0", "detach_reweight=true",
                          "attention_tile=4"},
@@ -44,7 +49,7 @@ def _flags(cmd: list[str], agent: str) -> set[str]:
 def test_the_scratch_chain_trains_every_agent_from_random_initialisation(tmp_path):
     recipe = load_recipe(SCRATCH, TINY, root=tmp_path)
     assert set(recipe.targets["train"]) == {*SHIPPED_LEARNED, "vehicle-seg"}
-    for group in ("record", "train", "export"):
+    for group in GROUPS[:3]:
         run(recipe, group, jobs=2, echo=lambda *_: None)
     obs, info = golden_frame.frame()
     flags = {}
@@ -64,9 +69,31 @@ def test_the_scratch_chain_trains_every_agent_from_random_initialisation(tmp_pat
         assert np.isfinite(plan.trajectory).all()
     # equal roles, equal training: every agent's command is the same but for its mask
     assert all(f == flags["dense"] for f in flags.values()), flags
+    # DAgger: round 1 driven by v7 dense, round 2 by the chain's dense; every agent fine-tuned
+    # from its own run on the expert logs and both rounds, exported as v9
+    import json
+
+    for group in GROUPS[3:]:
+        run(recipe, group, jobs=2, echo=lambda *_: None)
+    for k, agent in ((1, "dense@v7"), (2, "dense+runs/agents-v8/dense/last.pt")):
+        whole = json.loads((tmp_path / f"data/dagger/r{k}/round.json").read_text())
+        assert whole["round"] == k and whole["agent"] == agent
+        assert {x["traffic"] for x in whole["summaries"]} == {"reactive", "nonreactive"}
+    fine = {}
+    for name in SHIPPED_LEARNED:
+        card = tmp_path / "agents" / f"{name}.toml"
+        assert (tmp_path / "agents" / name / "v9.pt").is_file()
+        *before, scratch, own = _commands(card)
+        assert scratch[4] == name and own[4] == name
+        assert own[own.index("--init") + 1] == f"runs/agents-v8/{name}/last.pt"
+        assert own[own.index("--steps") + 1] == "2"
+        assert {own[i + 1] for i, a in enumerate(own) if a == "--logs"} == {
+            "data/logs-v4", "data/dagger/r1", "data/dagger/r2"}
+        fine[name] = _flags([a for a in own if a != f"runs/agents-v8/{name}/last.pt"], name)
+        assert np.isfinite(make_agent(name, card=card).plan(obs, info).trajectory).all()
+    assert all(f == fine["dense"] for f in fine.values()), fine
     # everything is done: a second run starts nothing
-    assert [run(recipe, g, jobs=2, echo=lambda *_: None) for g in ("record", "train", "export")
-            ] == [[], [], []]
+    assert [run(recipe, g, jobs=2, echo=lambda *_: None) for g in GROUPS] == [[]] * len(GROUPS)
 
 
 def test_the_scratch_recipe_includes_the_expert_logs_and_passes_overrides_on(tmp_path):
