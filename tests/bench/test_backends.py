@@ -94,8 +94,13 @@ def test_a_ctrl_c_while_a_worker_starts_is_not_lost(monkeypatch):
 
     monkeypatch.setattr(ctx.Process, "start", start_and_interrupt)
     before = set(mp.active_children())
-    with pytest.raises(KeyboardInterrupt):
-        parallel._Worker(ctx)
+    # Python's own handler, also where pytest runs as a shell's background job (SIGINT ignored)
+    handler = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            parallel._Worker(ctx)
+    finally:
+        signal.signal(signal.SIGINT, handler)
     assert set(mp.active_children()) == before  # killed and reaped
     assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, [])
     monkeypatch.setattr(ctx.Process, "start", start)

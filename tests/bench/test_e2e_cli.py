@@ -21,9 +21,16 @@ from pad_sim.config import REPO_ROOT
 SMOKE = load_suite("smoke")
 
 
+def _default_sigint() -> None:
+    # a shell's background job (`pytest ... &`) ignores SIGINT, and an ignored SIGINT is
+    # inherited: the CLI would never see the test's Ctrl-C
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def cli(*args: str, **kw) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "pad_sim.bench", *args], cwd=REPO_ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint, **kw)
 
 
 def test_cli_smoke(tmp_path):
