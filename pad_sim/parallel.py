@@ -113,8 +113,8 @@ def _run_inline(fn, tasks, timeout_s, on_result, task_name) -> None:
 # --- process --------------------------------------------------------------------------------
 def _worker_main(conn) -> None:
     """Worker loop: receive (fn, task), send ("ok", result) or ("error", message). SIGINT is
-    ignored (inherited from :class:`_Worker`'s start, set again here): Ctrl-C is the parent's
-    to handle, which then kills or stops this worker."""
+    ignored here (and blocked until then, inherited from :class:`_Worker`'s start): Ctrl-C is
+    the parent's to handle, which then kills or stops this worker."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # blocked by _Worker's start
     while True:
