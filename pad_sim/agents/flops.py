@@ -28,6 +28,7 @@ Convention (one, used by every agent and every benchmark record):
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -175,3 +176,74 @@ def sparsity(mask: torch.Tensor | None) -> float:
     if mask is None:
         return 0.0
     return 1.0 - float(torch.as_tensor(mask).float().mean())
+
+
+def planning_header_flops(model: nn.Module) -> float:
+    """FLOPs per sample of the planning header (the one header an own-cost plan runs), counted
+    with FlopCounterMode on zero features (same 2-per-MAC convention); the same for every mask,
+    since the header runs on every 1/4-resolution cell."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    cfg = model.config
+    p = next(model.parameters())
+    feats = torch.zeros(1, cfg.feature_width, *cfg.head_shape, dtype=p.dtype, device=p.device)
+    ego = torch.zeros(1, 2, dtype=p.dtype, device=p.device) if cfg.plan_ego else None
+    was_training = model.planning.training
+    try:
+        model.planning.eval()
+        with torch.no_grad(), FlopCounterMode(display=False) as fc:
+            model.planning(feats, ego, None)
+    finally:
+        model.planning.train(was_training)
+    return float(fc.get_total_flops())
+
+
+@dataclass(frozen=True)
+class DenseCandidate:
+    """A dense cross-scale model of reduced width or depth, and its FLOPs per own-cost plan."""
+
+    kind: str
+    """``"width"`` (``width`` and ``branch_width`` reduced together, depth kept) or ``"depth"``."""
+    width: int
+    branch_width: int
+    depth: int
+    gflops: float
+    """Backbone + planning header GFLOPs per plan (dense: no mask net)."""
+
+    @property
+    def model_flags(self) -> list[str]:
+        """The ``--model`` flags that build it (``python -m pad_sim.train``)."""
+        return [f"--model width={self.width}", f"--model branch_width={self.branch_width}",
+                f"--model depth={self.depth}"]
+
+
+def dense_candidates(config: Any) -> list[DenseCandidate]:
+    """The reduced dense models of issue 30's equal-compute controls, from ``config`` (a
+    ModelConfig; its mask is replaced by none): every ``width`` from 4 up to the config's
+    with ``branch_width = width * config.branch_width / config.width`` (halves rounded up, at
+    least 1) at the config's depth, and every ``depth`` from 0 up to the config's at its width."""
+    import dataclasses
+
+    from pad_sim.agents.sanmp import SANMP
+
+    base = dataclasses.replace(config, mask="none", attention_tile=1)
+    ratio = base.branch_width / base.width
+    shapes = [("width", w, max(1, int(w * ratio + 0.5)), base.depth)  # halves round up
+              for w in range(4, base.width + 1)]
+    shapes += [("depth", base.width, base.branch_width, d) for d in range(0, base.depth + 1)]
+    out = []
+    for kind, w, bw, d in shapes:
+        model = SANMP(config=dataclasses.replace(base, width=w, branch_width=bw, depth=d))
+        total = dense_backbone_flops(model) + planning_header_flops(model)
+        out.append(DenseCandidate(kind=kind, width=w, branch_width=bw, depth=d,
+                                  gflops=total / 1e9))
+    return out
+
+
+def nearest_dense(candidates: list[DenseCandidate], target_gflops: float, kind: str
+                  ) -> DenseCandidate:
+    """The candidate of ``kind`` whose GFLOPs are nearest ``target_gflops`` (ties: the larger)."""
+    pool = [c for c in candidates if c.kind == kind]
+    if not pool:
+        raise ValueError(f"nearest_dense: no candidate of kind {kind!r}")
+    return min(pool, key=lambda c: (abs(c.gflops - target_gflops), -c.gflops))
