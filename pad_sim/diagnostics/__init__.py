@@ -17,6 +17,8 @@ unless told to):
 - :mod:`~pad_sim.diagnostics.failure_taxonomy`: a closed-loop run's failures, classified;
 - :mod:`~pad_sim.diagnostics.mask_coverage`: what a masked agent's attention covers on logs;
 - :mod:`~pad_sim.diagnostics.mask_gradients`: each loss term's push on the mask logits;
+- :mod:`~pad_sim.diagnostics.matched_compute`: the reduced-width and reduced-depth dense
+  models at an agent's GFLOPs per plan (the attention study's equal-compute controls);
 - :mod:`~pad_sim.diagnostics.lattice`: the fixed pixel lattice in an agent's learned cost;
 - :mod:`~pad_sim.diagnostics.detection_ap`: BEV detection AP, full grid and attended region.
 

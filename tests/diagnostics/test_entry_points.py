@@ -31,7 +31,8 @@ def test_the_diagnostics_are_the_documented_ones():
     assert DIAGNOSTICS == ["before_after", "cost", "detection_ap", "expert_safety",
                            "failure_taxonomy",
                            "forecast_coverage", "forecast_errors", "forecast_sweep",
-                           "lattice", "mask_coverage", "mask_gradients", "open_loop_checkpoints",
+                           "lattice", "mask_coverage", "mask_gradients", "matched_compute",
+                           "open_loop_checkpoints",
                            "oracle_wrong_way", "safety_table"]
     for name in DIAGNOSTICS:  # the package docstring lists each one
         assert f"pad_sim.diagnostics.{name}`" in pad_sim.diagnostics.__doc__, name
