@@ -64,6 +64,12 @@ class LossConfig:
     lambda_reg: float = 0.5
     lambda_attention: float = 0.05
     """Weight of the mean-attention sparsity loss (only for mask="learned")."""
+    attention_target: float = 0.0
+    """The attended share the sparsity loss pushes down to: ``L_A = max(0, mean(A) - target)``
+    per batch (:func:`sparsity_term`), so nothing pushes the mask off once it attends no more
+    than ``target``; 0 = the paper's ``L_A = mean(A)``, a push off at every share. A deviation
+    (docs/paper_deviations.md): from random initialisation the plain mean emptied the mask
+    (99.4% sparse by step 700, the scratch chain's first sa-nmp run)."""
     gamma1: float = 0.9
     """Weight of attended locations in the detection losses."""
     gamma0: float = 0.1
@@ -150,6 +156,10 @@ class LossConfig:
         if not (isinstance(self.actor_cost_sweep, int) and self.actor_cost_sweep >= 0):
             raise ValueError("LossConfig.actor_cost_sweep must be an integer >= 0, got "
                              f"{self.actor_cost_sweep!r}")
+        if not (isinstance(self.attention_target, int | float)
+                and 0 <= self.attention_target < 1):
+            raise ValueError("LossConfig.attention_target must be in [0, 1), got "
+                             f"{self.attention_target!r}")
         for name in ("hard_negative_share", "near_actor_share"):
             if getattr(self, name) > 1:
                 raise ValueError(f"LossConfig.{name} must be in [0, 1], got {getattr(self, name)}")
@@ -599,7 +609,7 @@ def mask_loss_terms(
         "cls": config.lambda_cls * (w_fixed * l_cls).sum() / norm,
         "reg": config.lambda_reg * (w_fixed * l_reg).sum() / norm,
         "reweight": config.gamma1 * (a * per_cell).sum() / norm,
-        "sparsity": config.lambda_attention * mask.float().mean(),
+        "sparsity": config.lambda_attention * sparsity_term(mask.float().mean(), config),
     }
 
 
@@ -613,6 +623,14 @@ def gradient_stats(grad: torch.Tensor) -> tuple[float, float]:
     nonzero = g != 0
     sign = float(torch.sign(g[nonzero]).mean()) if bool(nonzero.any()) else 0.0
     return float(torch.linalg.vector_norm(g)), sign
+
+
+def sparsity_term(mean_attention: torch.Tensor, config: LossConfig) -> torch.Tensor:
+    """``L_A`` from the mask's mean: the mean itself (``attention_target = 0``, the paper's), or
+    only what exceeds ``attention_target`` (zero, and no gradient, at or below it)."""
+    if config.attention_target > 0:
+        return torch.clamp(mean_attention - config.attention_target, min=0.0)
+    return mean_attention
 
 
 def attention_loss(outputs: Mapping[str, Any]) -> torch.Tensor | None:
@@ -710,7 +728,7 @@ def total_loss(
     loss = config.lambda_plan * l_plan + config.lambda_cls * l_cls + config.lambda_reg * l_reg
     l_att = attention_loss(outputs)
     if l_att is not None:
-        loss = loss + config.lambda_attention * l_att
+        loss = loss + config.lambda_attention * sparsity_term(l_att, config)
     mask = outputs.get("mask")
     zero = torch.zeros((), device=loss.device)
     l_actor = l_offroad = zero

@@ -237,6 +237,32 @@ def test_attention_loss_only_for_learned_masks() -> None:
     assert float(parts["attention"]) == 0.0
 
 
+@pytest.mark.parametrize("share", [0.03, 0.2])
+def test_attention_target_pushes_only_above_its_share(share: float) -> None:
+    """L_A = max(0, mean(A) - target): the paper's push off above the target, none below it."""
+    from pad_sim.train.losses import sparsity_term
+
+    plain, target = LossConfig(), LossConfig(attention_target=0.05)
+    a = torch.tensor(share, requires_grad=True)
+    want = max(0.0, share - 0.05)
+    got = sparsity_term(a, target)
+    assert float(got) == pytest.approx(want)
+    (g,) = torch.autograd.grad(got, a)
+    assert float(g) == (1.0 if share > 0.05 else 0.0)
+    assert sparsity_term(a, plain) is a  # the paper's mean, unchanged
+    # through the model: with every cell off the target's term is 0, the paper's term is not
+    cfg = tiny_config(attention_init_logit=-20.0)
+    out = SANMP(config=cfg).train()(torch.rand(2, 7, 32, 32))
+    batch = _batch(cfg)
+    loss_t, _ = total_loss(out, batch, LossConfig(attention_target=0.05, lambda_attention=7.0),
+                           grid=cfg.grid)
+    loss_0, _ = total_loss(out, batch, LossConfig(attention_target=0.05, lambda_attention=0.0),
+                           grid=cfg.grid)
+    assert float(out["mask"].mean()) == 0.0 and float(loss_t) == pytest.approx(float(loss_0))
+    with pytest.raises(ValueError, match="attention_target must be in"):
+        LossConfig(attention_target=1.0)
+
+
 def test_config_and_input_validation() -> None:
     with pytest.raises(ValueError, match="lambda_plan"):
         LossConfig(lambda_plan=-1.0)
