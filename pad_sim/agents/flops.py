@@ -150,8 +150,6 @@ def dense_backbone_flops(model: nn.Module) -> float:
 def mask_net_flops(model: nn.Module) -> float:
     """FLOPs per sample of the network producing the mask (attention U-Net or VehicleSegNet;
     0 for dense / road / proximity), counted with FlopCounterMode (same 2-per-MAC convention)."""
-    from torch.utils.flop_counter import FlopCounterMode
-
     cfg = model.config
     net = model.attention if model.attention is not None else model.vehicle_net
     if net is None:
@@ -161,11 +159,19 @@ def mask_net_flops(model: nn.Module) -> float:
         x = torch.zeros(1, cfg.width, *cfg.half_shape, dtype=p.dtype, device=p.device)
     else:
         x = torch.zeros(1, cfg.lidar_channels, *cfg.grid.shape, dtype=p.dtype, device=p.device)
+    return _counted_flops(net, x)
+
+
+def _counted_flops(net: nn.Module, *inputs: Any) -> float:
+    """FlopCounterMode's FLOPs of ``net(*inputs)`` in eval mode without grad (its training mode
+    restored after)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
     was_training = net.training
     try:
         net.eval()
         with torch.no_grad(), FlopCounterMode(display=False) as fc:
-            net(x)
+            net(*inputs)
     finally:
         net.train(was_training)
     return float(fc.get_total_flops())
@@ -182,20 +188,11 @@ def planning_header_flops(model: nn.Module) -> float:
     """FLOPs per sample of the planning header (the one header an own-cost plan runs), counted
     with FlopCounterMode on zero features (same 2-per-MAC convention); the same for every mask,
     since the header runs on every 1/4-resolution cell."""
-    from torch.utils.flop_counter import FlopCounterMode
-
     cfg = model.config
     p = next(model.parameters())
     feats = torch.zeros(1, cfg.feature_width, *cfg.head_shape, dtype=p.dtype, device=p.device)
     ego = torch.zeros(1, 2, dtype=p.dtype, device=p.device) if cfg.plan_ego else None
-    was_training = model.planning.training
-    try:
-        model.planning.eval()
-        with torch.no_grad(), FlopCounterMode(display=False) as fc:
-            model.planning(feats, ego, None)
-    finally:
-        model.planning.train(was_training)
-    return float(fc.get_total_flops())
+    return _counted_flops(model.planning, feats, ego, None)
 
 
 @dataclass(frozen=True)
