@@ -124,7 +124,7 @@ def _weights(network: str, version: int | None) -> dict[str, Any]:
 def agent_weights(agent: str | PlannerSpec, card: str | Path | None = None) -> dict[str, Any]:
     """``{"weights_sha256", "weights_version"}`` of the weights ``agent`` loads, from its card
     (read without torch; None for both without weights); with ``card`` (a card outside
-    ``agents/``) that card's, and ``card`` names its path."""
+    ``agents/``, or the spec's own ``card``) that card's, and ``card`` names its path."""
     if card is not None:
         data = load_toml(card)
         return {"card": str(card), "weights_sha256": data.get("sha256"),
@@ -132,6 +132,8 @@ def agent_weights(agent: str | PlannerSpec, card: str | Path | None = None) -> d
     _, spec = resolve_planner(agent)
     if spec is None:
         return dict(NO_WEIGHTS)
+    if spec.card is not None:
+        return agent_weights(agent, spec.card)
     return _weights(spec.network, spec.version)
 
 

@@ -338,12 +338,18 @@ def make_learned(
     """The learned agent ``name`` (a :data:`~pad_sim.agents.registry.LEARNED` entry) planning
     as ``spec`` says (None: the paper's planner, the learned cost alone; the agent is named
     after the spec): on the weights of the spec's version (:func:`pad_sim.agents.cards.card_path`),
-    of ``card``, or of an in-memory ``model`` (``config`` defaults to ``model.config``)."""
+    of ``card`` (or the spec's own ``card``), or of an in-memory ``model`` (``config`` defaults
+    to ``model.config``)."""
     if name not in EXPECTED:
         raise ValueError(f"{name!r} is not a learned agent ({sorted(EXPECTED)})")
     if spec is not None and spec.network != name:
         raise ValueError(f"planner spec {spec.name!r} runs {spec.network!r}, not {name!r}")
     version = spec.version if spec is not None else None
+    if spec is not None and spec.card is not None:
+        if card is not None and Path(card).resolve() != Path(spec.card):
+            raise ValueError(f"planner spec {spec.name!r} runs the card {spec.card}; "
+                             f"card={card} names another")
+        card = spec.card
     if card is not None and version is not None:
         raise ValueError(f"give card= or a spec with a version ({spec.name!r}), not both")
     terms = {"name": spec.name if spec is not None else name,

@@ -7,6 +7,7 @@ learned cost alone). It is frozen and typed, built in Python or read from TOML::
     name = "sa-nmp-driving"         # * the planner's name: records and reports key on it
     network = "sa-nmp"              # * a learned agent (pad_sim.agents.registry.SHIPPED_LEARNED)
     version = 7                     #   its weights' version (absent: the shipped weights)
+    card = "runs/s1/sa-nmp.toml"    #   or an agent card outside agents/ (relative: to this file)
     description = "..."             #   one line
     [forecast]                      #   pad_sim.agents.forecast_cost.ForecastCost fields (strict);
     weight = 10.0                   #   absent: off
@@ -41,7 +42,7 @@ __all__ = ["PLANNERS_DIR", "PlannerSpec", "default_spec", "load_planner_spec",
 PLANNERS_DIR = Path(__file__).resolve().parent.parent / "planners"
 """The named specs shipped with the package (``pad_sim/planners/<name>.toml``)."""
 _NAME = re.compile(r"[a-z0-9][a-z0-9._-]*(@v[1-9][0-9]*)?")
-_KEYS = ("name", "network", "version", "description", "forecast", "map")
+_KEYS = ("name", "network", "version", "card", "description", "forecast", "map")
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,10 @@ class PlannerSpec:
     version: int | None = None
     """Weights version (None: the shipped weights; an older one loads from git history,
     :mod:`pad_sim.agents.cards`)."""
+    card: str | None = None
+    """An agent card outside ``agents/`` whose weights it runs instead (a training seed of a
+    study, a candidate before it ships): an absolute path once read from a file. Not with
+    ``version``."""
     forecast: ForecastCost = field(default_factory=ForecastCost)
     """The network's own forecasts added to its cost (weight 0: off)."""
     map: MapCost = field(default_factory=MapCost)
@@ -73,6 +78,13 @@ class PlannerSpec:
                                          or isinstance(self.version, bool) or self.version < 1):
             raise ValueError(f"planner spec {self.name!r}: version must be an int >= 1, "
                              f"got {self.version!r}")
+        if self.card is not None:
+            if not isinstance(self.card, str) or not self.card:
+                raise ValueError(f"planner spec {self.name!r}: card must be a path, "
+                                 f"got {self.card!r}")
+            if self.version is not None:
+                raise ValueError(f"planner spec {self.name!r}: give a version or a card, "
+                                 "not both")
         if not isinstance(self.forecast, ForecastCost) or not isinstance(self.map, MapCost):
             raise ValueError(f"planner spec {self.name!r}: forecast must be a ForecastCost and "
                              "map a MapCost")
@@ -86,6 +98,9 @@ class PlannerSpec:
         """This spec on weights ``version``, named ``NAME@vK`` (None: unchanged)."""
         if version is None:
             return self
+        if self.card is not None:
+            raise ValueError(f"planner spec {self.name!r} runs the card {self.card}: it has "
+                             f"no weights version {version}")
         return dataclasses.replace(self, name=f"{self.name.split('@')[0]}@v{version}",
                                    version=version)
 
@@ -95,14 +110,19 @@ class PlannerSpec:
         out: dict[str, Any] = {"name": self.name, "network": self.network}
         if self.version is not None:
             out["version"] = self.version
+        if self.card is not None:
+            out["card"] = self.card
         out["description"] = self.description
         out["forecast"] = dataclasses.asdict(self.forecast)
         out["map"] = dataclasses.asdict(self.map)
         return out
 
 
-def spec_from_mapping(data: Mapping[str, Any], where: str = "planner spec") -> PlannerSpec:
-    """Strictly validate a spec mapping (the TOML's content, or a record's ``planner``)."""
+def spec_from_mapping(data: Mapping[str, Any], where: str = "planner spec",
+                      base: str | Path | None = None) -> PlannerSpec:
+    """Strictly validate a spec mapping (the TOML's content, or a record's ``planner``); a
+    relative ``card`` is read from ``base`` (the spec file's folder; None: the working
+    directory) and stored absolute, so that a worker process or a record finds the same file."""
     if not isinstance(data, Mapping):
         raise ValueError(f"{where}: expected a table, got {type(data).__name__}")
     unknown = sorted(set(data) - set(_KEYS))
@@ -111,9 +131,12 @@ def spec_from_mapping(data: Mapping[str, Any], where: str = "planner spec") -> P
     missing = [k for k in ("name", "network") if k not in data]
     if missing:
         raise ValueError(f"{where}: missing key(s) {missing}")
+    card = data.get("card")
+    if isinstance(card, str) and card:
+        card = str((Path(base) if base is not None else Path.cwd()).joinpath(card).resolve())
     try:
         return PlannerSpec(
-            name=data["name"], network=data["network"], version=data.get("version"),
+            name=data["name"], network=data["network"], version=data.get("version"), card=card,
             description=str(data.get("description", "")),
             forecast=from_mapping(ForecastCost, data.get("forecast", {}), f"{where} [forecast]"),
             map=from_mapping(MapCost, data.get("map", {}), f"{where} [map]"))
@@ -127,7 +150,7 @@ def load_planner_spec(path: str | Path) -> PlannerSpec:
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"planner spec file not found: {path}")
-    return spec_from_mapping(load_toml(path), str(path))
+    return spec_from_mapping(load_toml(path), str(path), base=path.parent)
 
 
 def planner_spec_names() -> list[str]:

@@ -5,11 +5,14 @@ PlannerSpec and ``NAME@vK``."""
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import re
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from pad_sim.agents import (
     PlannerSpec,
@@ -218,3 +221,50 @@ def test_without_history_an_archived_version_says_which_commit(tmp_path, monkeyp
         make_agent("dense@v2")
     assert agent_weights("dense@v2") == {"weights_sha256": None, "weights_version": None}
     assert not factory._WEIGHTS  # an answer out of reach is not remembered
+
+
+def test_a_spec_runs_a_card_outside_agents(tmp_path, monkeypatch):
+    """A training seed's or a candidate's card (outside agents/) runs through a spec file: the
+    card's own weights, named in the agent's provenance, and the same after the round trip a
+    benchmark job makes through the spec's dict (what a worker process is given)."""
+    from pad_sim.agents.cards import AGENTS_DIR, load_card
+    from pad_sim.bench.runner import _agent_of, plan_jobs
+    from pad_sim.bench.suite import load_suite
+
+    shipped = AGENTS_DIR / "dense.toml"
+    card = load_card(shipped)
+    (tmp_path / "cards" / "dense").mkdir(parents=True)
+    shutil.copy(shipped, tmp_path / "cards" / "dense.toml")
+    shutil.copy(AGENTS_DIR / card.weights, tmp_path / "cards" / card.weights)
+    (tmp_path / "specs").mkdir()
+    path = _write(tmp_path / "specs" / "dense-s1.toml",
+                  {"name": "dense-s1", "network": "dense", "card": "../cards/dense.toml"})
+    monkeypatch.chdir(tmp_path / "specs")  # the card is read from the spec file's folder ...
+    spec = load_planner_spec(path)
+    monkeypatch.chdir(tmp_path)  # ... whatever the working directory is later
+    assert spec.card == str((tmp_path / "cards" / "dense.toml").resolve())
+    assert spec_from_mapping(spec.to_dict()) == spec
+    weights = agent_weights(str(path))
+    assert weights == {"card": spec.card, "weights_sha256": card.sha256,
+                       "weights_version": card.version}
+    agent, shipped_agent = make_agent(str(path)), make_agent("dense")
+    assert agent.name == "dense-s1"
+    obs, info = _obs_info(agent)
+    np.testing.assert_array_equal(agent.act(obs, info).trajectory,
+                                  shipped_agent.act(obs, info).trajectory)
+    job = plan_jobs([str(path)], ["closed-reactive"], load_suite("smoke"))[0]
+    assert job.agent == "dense-s1" and _agent_of(job) == spec
+    # a card whose weights differ from the shipped ones plans with its own
+    state = {k: v * 0 for k, v in make_agent("dense").model.state_dict().items()}
+    torch.save(state, tmp_path / "cards" / card.weights)
+    text = (tmp_path / "cards" / "dense.toml").read_text().replace(
+        card.sha256, hashlib.sha256((tmp_path / "cards" / card.weights).read_bytes()).hexdigest())
+    (tmp_path / "cards" / "dense.toml").write_text(text)
+    zeroed = make_agent(str(path))
+    assert all(not v.any() for v in zeroed.model.state_dict().values() if v.is_floating_point())
+    with pytest.raises(ValueError, match="a version or a card, not both"):
+        PlannerSpec(name="x", network="dense", version=7, card=spec.card)
+    with pytest.raises(ValueError, match="no weights version 4"):
+        spec.with_version(4)
+    with pytest.raises(ValueError, match="card must be a path"):
+        PlannerSpec(name="x", network="dense", card="")
