@@ -87,7 +87,10 @@ def evaluate_checkpoint(path: str | Path, *, logs: str | None = None, batches: i
     training logs (or ``logs``), with the current :meth:`pad_sim.train.tasks.Task.evaluate`;
     ``batches=0``: the whole validation split. ``frames > 0``: only that many frames, evenly
     spaced over the split (every family and log, not the first logs' frames), and the result
-    holds ``val_frames``."""
+    holds ``val_frames``. A run that trained with ``--frame-cache`` reads its validation samples
+    from that cache when the folder is there, and adds the ones it lacks, as training does (the
+    samples it would make, bit for bit: :mod:`pad_sim.train.frame_cache`); a folder that is not
+    there is not created."""
     import numpy as np
     from torch.utils.data import DataLoader, Subset
 
@@ -115,7 +118,9 @@ def evaluate_checkpoint(path: str | Path, *, logs: str | None = None, batches: i
     restore_model(task.model, ckpt["model"], path)
     ds = FrameDataset(val, num_negatives=task.loss_config.num_negatives, seed=args.seed,
                       targets=task.targets, loss_config=task.loss_config,
-                      with_negatives=task.needs_negatives)
+                      with_negatives=task.needs_negatives,
+                      cache=args.frame_cache if args.frame_cache and Path(args.frame_cache).is_dir()
+                      else None)
     if 0 < frames < len(ds):
         ds = Subset(ds, np.linspace(0, len(ds) - 1, frames).round().astype(int).tolist())
     loader = DataLoader(ds, batch_size=batch_size, collate_fn=collate)

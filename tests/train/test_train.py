@@ -200,6 +200,32 @@ def test_non_finite_loss_stops_with_the_step_and_part(tiny_logs, tmp_path, monke
     assert load_checkpoint(tmp_path / "run" / "last.pt")["step"] == 2  # last good state kept
 
 
+def test_export_evaluation_reads_the_runs_sample_cache(tiny_logs, tmp_path, monkeypatch):
+    """--evaluate reads the validation samples the run's --frame-cache holds (the same
+    metrics as making them), and never creates a cache folder that is not there."""
+    from pad_sim.train.export import evaluate_checkpoint
+    from pad_sim.train.frame_cache import SampleCache
+
+    cache, run = tmp_path / "cache", tmp_path / "run"
+    train(_args(tiny_logs, run, steps=1, frame_cache=str(cache)))
+    assert sorted(cache.rglob("*.npz"))  # the run wrote the samples it made
+    first = evaluate_checkpoint(run / "last.pt")  # makes the validation samples it lacked
+    files = sorted(cache.rglob("*.npz"))
+    hits, saves = [], []
+    load, save = SampleCache.load, SampleCache.save
+    monkeypatch.setattr(SampleCache, "load", lambda self, key: hits.append(key) or load(self, key))
+    monkeypatch.setattr(SampleCache, "save",
+                        lambda self, key, *a, **k: saves.append(key) or save(self, key, *a, **k))
+    cached = evaluate_checkpoint(run / "last.pt")
+    assert hits and not saves and sorted(cache.rglob("*.npz")) == files and cached == first
+    moved = tmp_path / "elsewhere"
+    cache.rename(moved)  # the run's cache is not on this machine: samples are made
+    hits.clear()
+    made = evaluate_checkpoint(run / "last.pt")
+    assert not hits and not cache.exists()
+    assert made == cached
+
+
 def test_torchrun_two_processes_produce_a_checkpoint(tiny_logs, tmp_path):
     out = tmp_path / "ddp"
     r = _run([sys.executable, "-m", "torch.distributed.run", "--standalone",
