@@ -70,6 +70,12 @@ class LossConfig:
     than ``target``; 0 = the paper's ``L_A = mean(A)``, a push off at every share. A deviation
     (docs/paper_deviations.md): from random initialisation the plain mean emptied the mask
     (99.4% sparse by step 700, the scratch chain's first sa-nmp run)."""
+    attention_two_sided: bool = False
+    """With ``attention_target > 0``: ``L_A = |mean(A) - target|``, a push back on as well when
+    the mask attends less than ``target`` (DynConv's budget loss is two-sided too, Verelst &
+    Tuytelaars 2020). A deviation (docs/paper_deviations.md): with the one-sided target the
+    scratch chain's second sa-nmp run still emptied its mask once the Gumbel noise had
+    annealed away (train_sparsity 0.985 -> 1.000 between steps 7,250 and 9,000)."""
     gamma1: float = 0.9
     """Weight of attended locations in the detection losses."""
     gamma0: float = 0.1
@@ -160,6 +166,11 @@ class LossConfig:
                 and 0 <= self.attention_target < 1):
             raise ValueError("LossConfig.attention_target must be in [0, 1), got "
                              f"{self.attention_target!r}")
+        if not isinstance(self.attention_two_sided, bool):
+            raise ValueError("LossConfig.attention_two_sided must be a bool, got "
+                             f"{self.attention_two_sided!r}")
+        if self.attention_two_sided and self.attention_target == 0:
+            raise ValueError("LossConfig.attention_two_sided needs an attention_target > 0")
         for name in ("hard_negative_share", "near_actor_share"):
             if getattr(self, name) > 1:
                 raise ValueError(f"LossConfig.{name} must be in [0, 1], got {getattr(self, name)}")
@@ -626,9 +637,12 @@ def gradient_stats(grad: torch.Tensor) -> tuple[float, float]:
 
 
 def sparsity_term(mean_attention: torch.Tensor, config: LossConfig) -> torch.Tensor:
-    """``L_A`` from the mask's mean: the mean itself (``attention_target = 0``, the paper's), or
-    only what exceeds ``attention_target`` (zero, and no gradient, at or below it)."""
+    """``L_A`` from the mask's mean: the mean itself (``attention_target = 0``, the paper's), only
+    what exceeds ``attention_target`` (zero, and no gradient, at or below it), or with
+    ``attention_two_sided`` the distance from it either way."""
     if config.attention_target > 0:
+        if config.attention_two_sided:
+            return torch.abs(mean_attention - config.attention_target)
         return torch.clamp(mean_attention - config.attention_target, min=0.0)
     return mean_attention
 

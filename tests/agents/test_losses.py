@@ -263,6 +263,34 @@ def test_attention_target_pushes_only_above_its_share(share: float) -> None:
         LossConfig(attention_target=1.0)
 
 
+@pytest.mark.parametrize("share", [0.0, 0.03, 0.2])
+def test_a_two_sided_target_pushes_back_on_below_its_share(share: float) -> None:
+    """L_A = |mean(A) - target|: off above the target as the one-sided term does, on below it;
+    through the model, an empty mask gets a push on at every cell (negative logit gradients)."""
+    from pad_sim.train.losses import sparsity_term
+
+    cfg_l = LossConfig(attention_target=0.05, attention_two_sided=True)
+    a = torch.tensor(share, requires_grad=True)
+    got = sparsity_term(a, cfg_l)
+    assert float(got) == pytest.approx(abs(share - 0.05))
+    (g,) = torch.autograd.grad(got, a)
+    assert float(g) == (1.0 if share > 0.05 else -1.0)
+    one_sided = sparsity_term(a, LossConfig(attention_target=0.05))
+    if share > 0.05:
+        assert float(one_sided) == pytest.approx(float(got))
+    cfg = tiny_config(attention_init_logit=-8.0)
+    model = SANMP(config=cfg).train()
+    out = model(torch.rand(2, 7, 32, 32))
+    logits = out["attention_logits"]
+    term = sparsity_term(out["mask"].float().mean(), cfg_l)
+    (grad,) = torch.autograd.grad(term, logits)
+    assert float(out["mask"].mean()) < 0.05 and (grad < 0).all()
+    with pytest.raises(ValueError, match="two_sided needs an attention_target"):
+        LossConfig(attention_two_sided=True)
+    with pytest.raises(ValueError, match="two_sided must be a bool"):
+        LossConfig(attention_target=0.05, attention_two_sided=1)
+
+
 def test_config_and_input_validation() -> None:
     with pytest.raises(ValueError, match="lambda_plan"):
         LossConfig(lambda_plan=-1.0)

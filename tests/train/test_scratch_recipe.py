@@ -27,7 +27,8 @@ few minutes."""
 GROUPS = ("record", "train", "export", "dagger", "export-dagger")
 MASK_FLAGS = {"sa-nmp": {"attention_init_logit=0.0", "--attention-noise-end", "0.0",
                          "lambda_attention=4.0", "detach_reweight=true",
-                         "attention_tile=4", "attention_target=0.05"},
+                         "attention_tile=4", "attention_target=0.05",
+                         "attention_two_sided=true"},
               "vehicle-mask": {"--seg-checkpoint", "vehicle_dilation_px=3"},
               "proximity-mask": {"proximity_radius_m=3.8"}}
 """What may differ between the agents' commands: the settings that define each mask."""
