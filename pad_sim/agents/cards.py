@@ -5,7 +5,10 @@ A learned agent ships as a card ``agents/<name>.toml`` and its weights ``agents/
 :func:`pad_sim.config.data_dir`). Only the current version ships. Older versions stay in git
 history at :data:`ARCHIVE_COMMIT`: inside a checkout that holds it, :func:`card_path` copies the
 card and weights of ``NAME@vK`` from there into the cache (``<cache>/archive/<commit>/``,
-:func:`pad_sim.config.cache_dir`); elsewhere it says which commit to check out.
+:func:`pad_sim.config.cache_dir`); elsewhere it says which commit to check out. A version
+exported *beside* the shipped one (``python -m pad_sim.train.export --beside``, for weights
+measured and not shipped) lives at the commit that added it: :data:`ARCHIVES` names each
+version's commit.
 This module does not import torch.
 
 Agent card schema (TOML; written by ``pad_sim.train.export``). Unknown keys anywhere
@@ -67,17 +70,21 @@ from pad_sim.agents.registry import LEARNED, SHIPPED_LEARNED
 from pad_sim.config import REPO_ROOT, cache_dir, data_dir, from_mapping, load_toml
 from pad_sim.sampler import SamplerConfig
 
-__all__ = ["ARCHIVE_COMMIT", "ARCHIVED_VERSIONS", "AgentCard", "CardError", "TrainingRecord",
-           "archive_reachable", "card_info", "card_path", "current_version", "load_card",
-           "parse_card", "sha256_of", "train_hint"]
+__all__ = ["ARCHIVES", "ARCHIVE_COMMIT", "ARCHIVED_VERSIONS", "AgentCard", "CardError",
+           "TrainingRecord", "archive_reachable", "card_info", "card_path", "current_version",
+           "load_card", "parse_card", "sha256_of", "train_hint"]
 
 AGENTS_DIR = data_dir("agents")
 """Cards and weights of the shipped agents."""
 ARCHIVE_COMMIT = "79a8ef47e9d850dc668d453791edcf6a3a981da0"
 """The last commit whose tree holds every earlier weights version (``agents/<name>/v<k>.toml``
 and ``.pt``), every superseded result folder and the frozen recipes."""
-ARCHIVED_VERSIONS: tuple[int, ...] = (1, 2, 3, 4, 6)
-"""The versions of every learned agent that live in git history at :data:`ARCHIVE_COMMIT`."""
+ARCHIVES: dict[int, str] = {1: ARCHIVE_COMMIT, 2: ARCHIVE_COMMIT, 3: ARCHIVE_COMMIT,
+                            4: ARCHIVE_COMMIT, 6: ARCHIVE_COMMIT}
+"""Each archived version of every learned agent -> the commit whose tree holds its card and
+weights (``agents/<name>/v<k>.toml`` and ``.pt``)."""
+ARCHIVED_VERSIONS: tuple[int, ...] = tuple(sorted(ARCHIVES))
+"""The versions of every learned agent that live in git history (:data:`ARCHIVES`)."""
 NOT_KEPT: dict[int, str] = {
     5: "the occupancy header fine-tuned with the v4 network failed its dev rule; v6 is the "
        "header alone over the frozen v4 network (docs/archive.md)",
@@ -273,28 +280,30 @@ def archive_reachable(commit: str = ARCHIVE_COMMIT, root: str | Path = REPO_ROOT
 
 
 def _archive_hint(name: str, version: int) -> str:
+    commit = ARCHIVES.get(version, ARCHIVE_COMMIT)
     return (f"version {version} of {name!r} is not shipped; it lives in git history at commit "
-            f"{ARCHIVE_COMMIT} (agents/{name}/v{version}.toml and .pt): run from a pad-sim "
+            f"{commit} (agents/{name}/v{version}.toml and .pt): run from a pad-sim "
             f"checkout that holds that commit and NAME@vK loads it from there, or "
-            f"`git checkout {ARCHIVE_COMMIT[:12]}` and use it as the current tree did")
+            f"`git checkout {commit[:12]}` and use it as the current tree did")
 
 
 def archived_card(name: str, version: int, cache: str | Path | None = None) -> Path:
     """The card of archived ``version`` of ``name``, copied with its weights out of git history
-    (:data:`ARCHIVE_COMMIT`) into ``<cache>/archive/<commit>/<name>/`` on first use; the
-    weights' sha256 is checked at load time (:func:`pad_sim.agents.learned.load_weights`).
+    (the version's commit, :data:`ARCHIVES`) into ``<cache>/archive/<commit>/<name>/`` on first
+    use; the weights' sha256 is checked at load time (:func:`pad_sim.agents.learned.load_weights`).
     A :class:`CardError` saying which commit to check out when history is not reachable."""
-    folder = cache_dir(cache) / "archive" / ARCHIVE_COMMIT[:12] / name
+    commit = ARCHIVES.get(version, ARCHIVE_COMMIT)
+    folder = cache_dir(cache) / "archive" / commit[:12] / name
     card = folder / f"v{version}.toml"
     weights = folder / f"v{version}.pt"
     if card.is_file() and weights.is_file():
         return card
-    if not archive_reachable():
+    if not archive_reachable(commit):
         raise CardError(_archive_hint(name, version))
     folder.mkdir(parents=True, exist_ok=True)
     for path in (card, weights):
         blob = subprocess.run(
-            ["git", "-C", str(REPO_ROOT), "show", f"{ARCHIVE_COMMIT}:agents/{name}/{path.name}"],
+            ["git", "-C", str(REPO_ROOT), "show", f"{commit}:agents/{name}/{path.name}"],
             check=False, capture_output=True, timeout=120)
         if blob.returncode != 0:
             raise CardError(f"{_archive_hint(name, version)}; git show failed: "
@@ -314,11 +323,11 @@ def card_path(name: str, version: int | None = None, agents_dir: str | Path | No
     current = agents_dir / f"{name}.toml"
     if version is None or version == current_version(name, agents_dir):
         return current
-    if int(version) in ARCHIVED_VERSIONS and name in SHIPPED_LEARNED:
+    if int(version) in ARCHIVES and name in SHIPPED_LEARNED:
         return archived_card(name, int(version), cache)
     why = f" (v{int(version)} was not kept: {NOT_KEPT[int(version)]})" \
         if int(version) in NOT_KEPT else ""
-    have = [*ARCHIVED_VERSIONS, current_version(name, agents_dir)]
+    have = sorted({*ARCHIVES, current_version(name, agents_dir) or 0} - {0})
     raise ValueError(f"agent {name!r} has no version {version}{why}; versions: "
                      f"{[v for v in have if v is not None]}")
 

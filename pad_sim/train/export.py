@@ -198,6 +198,13 @@ class ExportArgs:
     card's metrics then hold val_frames."""
     version: int = 0
     """The version to write (0: one more than the newest there is)."""
+    beside: bool = False
+    """Write the version beside the shipped one instead of shipping it: its card goes to
+    ``<out_dir>/<name>/v<k>.toml`` (weights ``v<k>.pt`` beside it, an archived version's
+    layout) and the shipped card ``<out_dir>/<name>.toml`` is left as it is. Commit it, remove
+    it from the tree in the next commit, and name the first commit in
+    :data:`pad_sim.agents.cards.ARCHIVES`: ``NAME@vK`` then loads it from git history
+    (docs/provenance_and_releases.md)."""
 
     def __post_init__(self) -> None:
         if not self.name or "/" in self.name:
@@ -211,7 +218,8 @@ class ExportArgs:
 def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
            metrics: dict[str, float] | None = None) -> tuple[Path, Path]:
     """Write version ``k`` (``args.version``, else the next one): ``<out_dir>/<name>/v<k>.pt``
-    (state dict only), then its card ``<out_dir>/<name>.toml``. Returns the weights and the
+    (state dict only), then its card ``<out_dir>/<name>.toml`` (with ``args.beside``:
+    ``<out_dir>/<name>/v<k>.toml``, the shipped card untouched). Returns the weights and the
     card. An existing weights file is never replaced.
 
     ``metrics`` (e.g. from :func:`evaluate_checkpoint`) replace the checkpoint's last ``val_*``.
@@ -221,8 +229,10 @@ def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
     if not train_command and args.commands_file:
         train_command = command_chain(args.checkpoint, args.commands_file)
     out_dir = Path(args.out_dir)
-    version = args.version or max((*ARCHIVED_VERSIONS, current_version(args.name, out_dir) or 0)
-                                  ) + 1
+    beside = sorted(int(p.stem[1:]) for p in (out_dir / args.name).glob("v*.toml")
+                    if p.stem[1:].isdigit()) if (out_dir / args.name).is_dir() else []
+    version = args.version or max((*ARCHIVED_VERSIONS, *beside,
+                                   current_version(args.name, out_dir) or 0)) + 1
     (out_dir / args.name).mkdir(parents=True, exist_ok=True)
     state = {
         k: (v.half() if args.half and v.is_floating_point() else v).contiguous()
@@ -246,7 +256,7 @@ def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
         "agent": ckpt["agent"],
         "description": args.description or None,
         "version": version,
-        "weights": f"{args.name}/{weights.name}",
+        "weights": weights.name if args.beside else f"{args.name}/{weights.name}",
         "sha256": sha256_of(weights),
         "model": ckpt["model_config"],
         "training": {
@@ -268,7 +278,8 @@ def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
         card.update(extra)
     header = (f"# Agent card for {args.name!r} v{version}, written by pad_sim.train.export from "
               f"{Path(args.checkpoint).as_posix()}\n")
-    path = out_dir / f"{args.name}.toml"
+    path = (out_dir / args.name / f"v{version}.toml" if args.beside
+            else out_dir / f"{args.name}.toml")
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(header + to_toml(card))
     os.replace(tmp, path)

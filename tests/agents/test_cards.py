@@ -116,3 +116,25 @@ def test_an_archived_version_is_copied_out_of_history_into_the_cache(cache, monk
     # a second use reads the cache, without git
     monkeypatch.setattr(cards, "archive_reachable", lambda *a, **k: False)
     assert archived_card("sa-nmp", 4) == path
+
+
+@needs_history
+def test_each_archived_version_is_read_at_its_own_commit(cache, monkeypatch, tmp_path):
+    """ARCHIVES maps a version to the commit that holds it (a version exported beside the
+    shipped one lives at the commit that added it): the copy comes from that commit, into that
+    commit's cache folder, and the hint names it."""
+    head = subprocess.run(["git", "-C", str(REPO_ROOT), "rev-parse", "HEAD"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    # v7 is in HEAD's tree as the shipped card's weights; as an archived version it is found at
+    # ARCHIVE_COMMIT (whose tree has agents/<name>/v7.toml), once ARCHIVES names it
+    monkeypatch.setitem(cards.ARCHIVES, 7, ARCHIVE_COMMIT)
+    empty = tmp_path / "agents"  # no shipped card: v7 is not the current version here
+    empty.mkdir()
+    path = card_path("dense", 7, empty)
+    assert path == cache / "archive" / ARCHIVE_COMMIT[:12] / "dense" / "v7.toml"
+    assert load_card(path).sha256 == load_card(AGENTS_DIR / "dense.toml").sha256
+    monkeypatch.setitem(cards.ARCHIVES, 8, head)  # a version at a commit without its files
+    with pytest.raises(CardError, match=rf"version 8 of 'dense' is not shipped; it lives in git "
+                                        rf"history at commit {head}.*git show failed"):
+        card_path("dense", 8, empty)
+    assert not (cache / "archive" / head[:12] / "dense" / "v8.toml").exists()

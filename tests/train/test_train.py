@@ -318,6 +318,15 @@ def test_export_writes_weights_and_a_verifiable_card(tiny_logs, tmp_path):
     assert make_learned(name="road-mask", card=card_path).forecast_cost == ForecastCost()
     model = load_weights(load_card(card_path), card_path)
     assert model.config.mask == "road"
+    # --beside: the next version in the archive layout, the shipped card (v8) untouched
+    shipped = card_path.read_bytes()
+    w9, c9 = export(args=ExportArgs(**common, beside=True))
+    assert (w9, c9) == (agents / "road-mask" / "v9.pt", agents / "road-mask" / "v9.toml")
+    assert card_path.read_bytes() == shipped and current_version("road-mask", agents) == 8
+    assert load_card(c9).weights == "v9.pt" and load_card(c9).sha256 == sha256_of(w9)
+    assert make_learned(name="road-mask", card=c9).model.config.mask == "road"
+    w10, c10 = export(args=ExportArgs(**common, beside=True))  # beside ones count as versions
+    assert c10 == agents / "road-mask" / "v10.toml" and load_card(c10).version == 10
     weights8.write_bytes(weights8.read_bytes()[:-10])
     with pytest.raises(CardError, match="sha256"):
         load_weights(load_card(card_path), card_path)
