@@ -70,9 +70,9 @@ from pad_sim.agents.registry import LEARNED, SHIPPED_LEARNED
 from pad_sim.config import REPO_ROOT, cache_dir, data_dir, from_mapping, load_toml
 from pad_sim.sampler import SamplerConfig
 
-__all__ = ["ARCHIVES", "ARCHIVE_COMMIT", "ARCHIVED_VERSIONS", "AgentCard", "CardError",
-           "TrainingRecord", "archive_reachable", "card_info", "card_path", "current_version",
-           "load_card", "parse_card", "sha256_of", "train_hint"]
+__all__ = ["ARCHIVES", "ARCHIVE_COMMIT", "ARCHIVED_ONLY", "ARCHIVED_VERSIONS", "AgentCard",
+           "CardError", "TrainingRecord", "archive_reachable", "archived_versions", "card_info",
+           "card_path", "current_version", "load_card", "parse_card", "sha256_of", "train_hint"]
 
 AGENTS_DIR = data_dir("agents")
 """Cards and weights of the shipped agents."""
@@ -80,11 +80,22 @@ ARCHIVE_COMMIT = "79a8ef47e9d850dc668d453791edcf6a3a981da0"
 """The last commit whose tree holds every earlier weights version (``agents/<name>/v<k>.toml``
 and ``.pt``), every superseded result folder and the frozen recipes."""
 ARCHIVES: dict[int, str] = {1: ARCHIVE_COMMIT, 2: ARCHIVE_COMMIT, 3: ARCHIVE_COMMIT,
-                            4: ARCHIVE_COMMIT, 6: ARCHIVE_COMMIT}
+                            4: ARCHIVE_COMMIT, 6: ARCHIVE_COMMIT,
+                            # dense only (ARCHIVED_ONLY; docs/weights-v8.md, decision 1)
+                            8: "533e08948c2d5771bda8c42cdefae8f7f81df55d"}
 """Each archived version of every learned agent -> the commit whose tree holds its card and
 weights (``agents/<name>/v<k>.toml`` and ``.pt``)."""
+ARCHIVED_ONLY: dict[int, frozenset[str]] = {8: frozenset({"dense"})}
+"""Archived versions that hold only some agents (a version exported beside the shipped one for
+some of them) -> those agents; every other archived version holds every shipped learned agent."""
 ARCHIVED_VERSIONS: tuple[int, ...] = tuple(sorted(ARCHIVES))
-"""The versions of every learned agent that live in git history (:data:`ARCHIVES`)."""
+"""The versions that live in git history (:data:`ARCHIVES`), of every agent or some
+(:data:`ARCHIVED_ONLY`; :func:`archived_versions` gives one agent's)."""
+
+
+def archived_versions(name: str) -> tuple[int, ...]:
+    """The versions of learned agent ``name`` that live in git history."""
+    return tuple(v for v in sorted(ARCHIVES) if name in ARCHIVED_ONLY.get(v, SHIPPED_LEARNED))
 NOT_KEPT: dict[int, str] = {
     5: "the occupancy header fine-tuned with the v4 network failed its dev rule; v6 is the "
        "header alone over the frozen v4 network (docs/archive.md)",
@@ -323,11 +334,11 @@ def card_path(name: str, version: int | None = None, agents_dir: str | Path | No
     current = agents_dir / f"{name}.toml"
     if version is None or version == current_version(name, agents_dir):
         return current
-    if int(version) in ARCHIVES and name in SHIPPED_LEARNED:
+    if int(version) in archived_versions(name):
         return archived_card(name, int(version), cache)
     why = f" (v{int(version)} was not kept: {NOT_KEPT[int(version)]})" \
         if int(version) in NOT_KEPT else ""
-    have = sorted({*ARCHIVES, current_version(name, agents_dir) or 0} - {0})
+    have = sorted({*archived_versions(name), current_version(name, agents_dir) or 0} - {0})
     raise ValueError(f"agent {name!r} has no version {version}{why}; versions: "
                      f"{[v for v in have if v is not None]}")
 

@@ -4,8 +4,8 @@ Writes the weights ``agents/<name>/v<k>.pt`` and the card ``agents/<name>.toml``
 ``weights = "<name>/v<k>.pt"``), with ``k`` one more than the newest version there is (the
 shipped card's and the archived ones, :mod:`pad_sim.agents.cards`) or ``--version K``. A weights
 file is never overwritten; the previous version's stay in git history, where
-``make_agent("NAME@vK")`` finds them once :data:`pad_sim.agents.cards.ARCHIVED_VERSIONS` and
-``ARCHIVE_COMMIT`` name them.
+``make_agent("NAME@vK")`` finds them once :data:`pad_sim.agents.cards.ARCHIVES` names the commit
+that holds them.
 
 ``python -m pad_sim.train.export --checkpoint runs/sa-nmp/last.pt --name sa-nmp
 --data-command "python -m pad_sim.envs.record ..." --train-command "python -m pad_sim.train ..."``
@@ -30,7 +30,7 @@ from typing import Any
 
 import torch
 
-from pad_sim.agents.cards import ARCHIVED_VERSIONS, current_version, load_card, sha256_of
+from pad_sim.agents.cards import archived_versions, current_version, load_card, sha256_of
 from pad_sim.config import data_dir
 from pad_sim.provenance import run_provenance
 from pad_sim.train.checkpoint import load_checkpoint
@@ -231,7 +231,7 @@ def export(args: ExportArgs, *, extra: dict[str, Any] | None = None,
     out_dir = Path(args.out_dir)
     beside = sorted(int(p.stem[1:]) for p in (out_dir / args.name).glob("v*.toml")
                     if p.stem[1:].isdigit()) if (out_dir / args.name).is_dir() else []
-    version = args.version or max((*ARCHIVED_VERSIONS, *beside,
+    version = args.version or max((*archived_versions(args.name), *beside,
                                    current_version(args.name, out_dir) or 0)) + 1
     (out_dir / args.name).mkdir(parents=True, exist_ok=True)
     state = {

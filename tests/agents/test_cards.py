@@ -18,6 +18,7 @@ from pad_sim.agents.cards import (
     CardError,
     archive_reachable,
     archived_card,
+    archived_versions,
     card_info,
     card_path,
     current_version,
@@ -75,10 +76,17 @@ def test_current_version_reads_the_card(tmp_path):
 
 
 def test_versions_are_archived_not_kept_or_current():
-    assert ARCHIVED_VERSIONS == (1, 2, 3, 4, 6) and set(NOT_KEPT) == {5}
-    assert sorted([*ARCHIVED_VERSIONS, *NOT_KEPT, CURRENT]) == list(range(1, CURRENT + 1))
+    assert ARCHIVED_VERSIONS == (1, 2, 3, 4, 6, 8) and set(NOT_KEPT) == {5}
+    # below the shipped version each one is archived or was not kept; above it, a version
+    # exported beside the shipped one, for the agents that have it
+    older = [v for v in ARCHIVED_VERSIONS if v < CURRENT]
+    assert sorted([*older, *NOT_KEPT, CURRENT]) == list(range(1, CURRENT + 1))
+    assert archived_versions("dense") == (1, 2, 3, 4, 6, 8)
+    assert archived_versions("sa-nmp") == (1, 2, 3, 4, 6)
     with pytest.raises(ValueError, match=r"no version 99; versions: \[1, 2, 3, 4, 6, 7\]"):
         card_path("sa-nmp", 99)
+    with pytest.raises(ValueError, match=r"no version 8; versions: \[1, 2, 3, 4, 6, 7\]"):
+        card_path("sa-nmp", 8)  # v8 was exported beside v7 for dense only
     with pytest.raises(ValueError, match="v5 was not kept: the occupancy header"):
         card_path("dense", 5)
     assert card_info("expert") is None and card_info("sa-nmp", 99) is None
@@ -133,8 +141,15 @@ def test_each_archived_version_is_read_at_its_own_commit(cache, monkeypatch, tmp
     path = card_path("dense", 7, empty)
     assert path == cache / "archive" / ARCHIVE_COMMIT[:12] / "dense" / "v7.toml"
     assert load_card(path).sha256 == load_card(AGENTS_DIR / "dense.toml").sha256
-    monkeypatch.setitem(cards.ARCHIVES, 8, head)  # a version at a commit without its files
-    with pytest.raises(CardError, match=rf"version 8 of 'dense' is not shipped; it lives in git "
+    # v8 of dense was exported beside v7 and lives at its own commit, not at ARCHIVE_COMMIT
+    path = card_path("dense", 8)
+    assert path == cache / "archive" / cards.ARCHIVES[8][:12] / "dense" / "v8.toml"
+    card = load_card(path)
+    assert card.version == 8 and card.weights == "v8.pt" and card.model.plan_upsample == "resize"
+    assert card.sha256 == "ad9adec4b83aa6d31969076cfeb23ad505d7bd35e42d29a2726569feebdd344f"
+    assert sha256_of(path.parent / "v8.pt") == card.sha256
+    monkeypatch.setitem(cards.ARCHIVES, 9, head)  # a version at a commit without its files
+    with pytest.raises(CardError, match=rf"version 9 of 'dense' is not shipped; it lives in git "
                                         rf"history at commit {head}.*git show failed"):
-        card_path("dense", 8, empty)
-    assert not (cache / "archive" / head[:12] / "dense" / "v8.toml").exists()
+        card_path("dense", 9, empty)
+    assert not (cache / "archive" / head[:12] / "dense" / "v9.toml").exists()

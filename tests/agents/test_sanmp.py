@@ -15,8 +15,9 @@ from pad_sim.agents.boxes import anchor_boxes, decode_boxes, encode_boxes, head_
 from pad_sim.agents.cards import (
     AGENTS_DIR,
     ARCHIVE_COMMIT,
-    ARCHIVED_VERSIONS,
+    ARCHIVES,
     archive_reachable,
+    archived_versions,
     load_card,
     parse_card,
 )
@@ -420,8 +421,8 @@ def test_archived_cards_read_the_scene_pool_they_were_trained_with() -> None:
     if not archive_reachable():
         pytest.skip(f"commit {ARCHIVE_COMMIT} (the archived cards) is not in this checkout")
     for name in SHIPPED_LEARNED:
-        for version in ARCHIVED_VERSIONS:
-            where = f"{ARCHIVE_COMMIT}:agents/{name}/v{version}.toml"
+        for version in archived_versions(name):
+            where = f"{ARCHIVES[version]}:agents/{name}/v{version}.toml"
             text = subprocess.run(["git", "-C", str(REPO_ROOT), "show", where], check=True,
                                   capture_output=True, text=True, timeout=60).stdout
             card = parse_card(tomllib.loads(text), where)
