@@ -438,8 +438,7 @@ def frame_negatives(info: dict[str, Any], labels: dict[str, Any], n: int, seed: 
     cfg = loss_config or losses.LossConfig()
     pool_n = cfg.negative_pool_factor * int(n)
     pool = sample_negatives(info, pool_n, seed)
-    flags = losses.violation_flags(pool, labels, cfg)
-    near = losses.actor_distances(pool, labels)
+    flags, near = losses.flags_and_distances(pool, labels, cfg)
     # a stream of its own, (seed, i, 3), so the pool is exactly sample_negatives(seed)'s
     rng = np.random.default_rng((*seed, 3))
     idx, kind = losses.choose_negatives(flags, near, int(n), cfg, rng)

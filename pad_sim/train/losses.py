@@ -395,6 +395,14 @@ def violation_flags(
     ``"lane"`` and ``"drivable"`` are :func:`pad_sim.map_checks.box_violations` (the definition
     the events and the open-loop metrics use), on the frame's ego-frame polylines.
     """
+    return flags_and_distances(negatives, labels, config)[0]
+
+
+def flags_and_distances(
+    negatives: np.ndarray, labels: Mapping[str, Any], config: LossConfig | None = None
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """``(violation_flags(...), actor_distances(...))`` of the same trajectories, from one
+    computation of the centre distances to the actors (what a frame's negatives need)."""
     cfg = config or LossConfig()
     trajs = np.asarray(negatives, np.float64)
     if trajs.ndim != 3 or trajs.shape[-1] != 3:
@@ -407,25 +415,40 @@ def violation_flags(
     drivable, lane = box_violations(corners, checks)  # (N, T) each
 
     collision = np.zeros((n, t), bool)
+    near = np.full(n, np.inf)
+    actors = _actor_centre_d2(trajs, labels)
+    if actors is not None:
+        f, ok, d2 = actors
+        near = np.sqrt(np.where(ok[None], d2, np.inf).min((1, 2)))
+        ac = box_corners(f[..., 0], f[..., 1], f[..., 2], f[..., 3], f[..., 4])  # (M, T, 4, 2)
+        # candidates: bounding circles intersect, then the exact separating-axis test
+        r_e = 0.5 * np.hypot(cfg.ego_length_m, cfg.ego_width_m)
+        r_a = 0.5 * np.hypot(f[..., 3], f[..., 4])  # (M, T)
+        ni, mi, ti = np.nonzero((d2 <= (r_e + r_a[None]) ** 2) & ok[None])
+        if len(ni):
+            hit = boxes_overlap(corners[ni, ti], ac[mi, ti])
+            collision[ni[hit], ti[hit]] = True
+    return {"lane": lane, "drivable": drivable, "collision": collision}, near
+
+
+def _actor_centre_d2(trajs: np.ndarray, labels: Mapping[str, Any]
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The actors' future boxes ``f (M, T, 5)`` (zeros where unknown), where they are known
+    ``ok (M, T)``, and the squared centre distances ``(N, M, T)`` of the trajectories ``(N, T,
+    3)`` to them; None when no actor box is known."""
+    t = trajs.shape[1]
     fut = np.asarray(labels.get("actor_future_boxes", np.zeros((0, t, 5))), np.float64)
-    if fut.size:
-        fut = fut.reshape(-1, fut.shape[-2], 5)
-        if fut.shape[1] != t:
-            raise ValueError(f"labels have {fut.shape[1]} future steps, negatives {t}")
-        ok = np.asarray(labels["actor_future_valid"], bool).reshape(fut.shape[:2])
-        ok &= np.isfinite(fut).all(-1)
-        if ok.any():
-            f = np.where(ok[..., None], fut, 0.0)
-            ac = box_corners(f[..., 0], f[..., 1], f[..., 2], f[..., 3], f[..., 4])  # (M, T, 4, 2)
-            # candidates: bounding circles intersect, then the exact separating-axis test
-            r_e = 0.5 * np.hypot(cfg.ego_length_m, cfg.ego_width_m)
-            r_a = 0.5 * np.hypot(f[..., 3], f[..., 4])  # (M, T)
-            d2 = ((trajs[:, None, :, :2] - f[None, ..., :2]) ** 2).sum(-1)  # (N, M, T)
-            ni, mi, ti = np.nonzero((d2 <= (r_e + r_a[None]) ** 2) & ok[None])
-            if len(ni):
-                hit = boxes_overlap(corners[ni, ti], ac[mi, ti])
-                collision[ni[hit], ti[hit]] = True
-    return {"lane": lane, "drivable": drivable, "collision": collision}
+    if not fut.size:
+        return None
+    fut = fut.reshape(-1, fut.shape[-2], 5)
+    if fut.shape[1] != t:
+        raise ValueError(f"labels have {fut.shape[1]} future steps, trajectories {t}")
+    ok = np.asarray(labels["actor_future_valid"], bool).reshape(fut.shape[:2])
+    ok &= np.isfinite(fut).all(-1)
+    if not ok.any():
+        return None
+    f = np.where(ok[..., None], fut, 0.0)
+    return f, ok, ((trajs[:, None, :, :2] - f[None, ..., :2]) ** 2).sum(-1)
 
 
 def violations(
@@ -465,20 +488,15 @@ class NegativeKind(IntEnum):
 def actor_distances(trajs: np.ndarray, labels: Mapping[str, Any]) -> np.ndarray:
     """``(N,)`` the smallest centre distance [m] of each trajectory ``(N, T, 3)`` (ego frame) to
     an actor's future box at the same step (``actor_future_boxes`` where
-    ``actor_future_valid``); inf where no actor is known."""
+    ``actor_future_valid``); inf where no actor is known. The square root of the smallest
+    squared distance: the same number as the smallest distance, bit for bit (the root is
+    monotonic and correctly rounded)."""
     trajs = np.asarray(trajs, np.float64)
-    n, t = trajs.shape[:2]
-    fut = np.asarray(labels.get("actor_future_boxes", np.zeros((0, t, 5))), np.float64)
-    if not fut.size:
-        return np.full(n, np.inf)
-    fut = fut.reshape(-1, fut.shape[-2], 5)
-    if fut.shape[1] != t:
-        raise ValueError(f"labels have {fut.shape[1]} future steps, trajectories {t}")
-    ok = np.asarray(labels["actor_future_valid"], bool).reshape(fut.shape[:2])
-    ok &= np.isfinite(fut).all(-1)
-    d = np.linalg.norm(trajs[:, None, :, :2] - np.where(ok[..., None], fut, 0.0)[None, ..., :2],
-                       axis=-1)  # (N, M, T)
-    return np.where(ok[None], d, np.inf).min((1, 2)) if ok.any() else np.full(n, np.inf)
+    actors = _actor_centre_d2(trajs, labels)
+    if actors is None:
+        return np.full(trajs.shape[0], np.inf)
+    _, ok, d2 = actors
+    return np.sqrt(np.where(ok[None], d2, np.inf).min((1, 2)))
 
 
 def choose_negatives(

@@ -13,8 +13,10 @@ from pad_sim.agents.sanmp import SANMP
 from pad_sim.cost_volume import waypoint_costs
 from pad_sim.train.losses import (
     LossConfig,
+    actor_distances,
     detection_losses,
     detection_targets,
+    flags_and_distances,
     frame_detection_targets,
     lookup_costs,
     planning_loss,
@@ -176,6 +178,38 @@ def test_violations_hand_built() -> None:
     assert f["drivable"][1].tolist() == [False] + [True] * 5 and not f["drivable"][0].any()
     v = violations(np.stack([straight, left]), labels, LossConfig(violation_collision=5.0))
     assert v[0].tolist() == [0, 0, 0, 0, 0, 5.0] and v[1, 1] == 2.0
+
+
+def test_actor_distances_hand_built_and_shared_with_the_flags() -> None:
+    """The smallest centre distance per trajectory, bit for bit the norm's minimum (it is the
+    root of the smallest squared distance); unknown actor steps never count; no actor: inf.
+    flags_and_distances gives violation_flags' flags and these distances from one pass."""
+    rng = np.random.default_rng(3)
+    trajs = rng.normal(0.0, 10.0, (50, T, 3))
+    fut = np.concatenate([rng.normal(0.0, 10.0, (7, T, 2)), np.zeros((7, T, 1)),
+                          np.full((7, T, 1), 4.5), np.full((7, T, 1), 2.0)], -1)
+    valid = rng.random((7, T)) > 0.3
+    fut[~valid] = np.nan  # unknown steps may be anything
+    labels = {"actor_future_boxes": fut, "actor_future_valid": valid}
+    d = np.linalg.norm(trajs[:, None, :, :2] - np.where(valid[..., None], fut, 0.0)[None, ..., :2],
+                       axis=-1)
+    want = np.where(valid[None], d, np.inf).min((1, 2))
+    assert np.array_equal(actor_distances(trajs, labels), want)
+    flags, near = flags_and_distances(trajs, labels)
+    assert np.array_equal(near, want)
+    for key, value in violation_flags(trajs, labels).items():
+        assert np.array_equal(flags[key], value), key
+    # one trajectory, one actor 3-4-5 m away at the last step only
+    one = np.zeros((1, T, 3))
+    box = np.zeros((1, T, 5))
+    box[0, -1] = (3.0, 4.0, 0.0, 4.5, 2.0)
+    only_last = np.zeros((1, T), bool)
+    only_last[0, -1] = True
+    assert actor_distances(one, {"actor_future_boxes": box,
+                                 "actor_future_valid": only_last}).tolist() == [5.0]
+    assert actor_distances(one, {"actor_future_boxes": box,
+                                 "actor_future_valid": np.zeros((1, T), bool)}).tolist() == [np.inf]
+    assert actor_distances(one, {}).tolist() == [np.inf]
 
 
 def test_vehicle_seg_targets() -> None:
