@@ -11,6 +11,10 @@
 - :func:`mcnemar_detectable_difference`: the smallest difference in rates that the exact test
   detects with the given power, for a number of paired episodes and a discordance rate. This is
   what a design can tell apart.
+- :func:`paired_bootstrap_means`: the resampled means of paired differences over seed pairs and
+  episodes (each episode weighted, e.g. by its frames), for non-inferiority tests and intervals.
+- :func:`spearman_permutation_test`: Spearman's rho of two rankings and its exact one-sided
+  permutation p-value (every permutation, for up to 9 items).
 
 Pure functions over arrays (numpy and scipy; no torch).
 """
@@ -24,7 +28,7 @@ import numpy as np
 from scipy import stats
 
 __all__ = ["discordant", "hierarchical_bootstrap_ci", "holm", "mcnemar_detectable_difference",
-           "mcnemar_exact"]
+           "mcnemar_exact", "paired_bootstrap_means", "spearman_permutation_test"]
 
 
 def discordant(a: Sequence[bool] | np.ndarray, b: Sequence[bool] | np.ndarray
@@ -113,3 +117,73 @@ def mcnemar_detectable_difference(n_pairs: int, discordance: float, *, alpha: fl
         if float(stats.binom.pmf(np.arange(d + 1), d, q)[reject].sum()) >= power:
             return float((2 * q - 1) * d / n_pairs)
     return math.nan
+
+
+def paired_bootstrap_means(
+    diffs_by_pair: Sequence[Sequence[float] | np.ndarray],
+    weights_by_pair: Sequence[Sequence[float] | np.ndarray] | None = None, *,
+    n_boot: int = 10_000, seed: int = 0,
+) -> tuple[float, np.ndarray]:
+    """``(estimate, resampled estimates (n_boot,))`` of the weighted mean of paired differences
+    pooled over seed pairs: ``diffs_by_pair[k]`` holds one difference per episode of seed pair
+    ``k`` (planner A's seed k minus planner B's seed k, episode by episode), ``weights_by_pair``
+    its weights (an episode's frames, so the estimate is the mean over frames; default 1). Each
+    resample draws the seed pairs with replacement, then each drawn pair's episodes with
+    replacement (keeping an episode's weight and pairing), and pools what it drew. A generator
+    seeded with ``seed``: the same numbers every time."""
+    diffs = [np.asarray(d, dtype=np.float64) for d in diffs_by_pair]
+    weights = ([np.ones_like(d) for d in diffs] if weights_by_pair is None
+               else [np.asarray(w, dtype=np.float64) for w in weights_by_pair])
+    if not diffs or len(weights) != len(diffs) or any(
+            d.ndim != 1 or not len(d) or d.shape != w.shape or not np.isfinite(d).all()
+            or not np.isfinite(w).all() or (w < 0).any() or w.sum() <= 0
+            for d, w in zip(diffs, weights, strict=True)):
+        raise ValueError("paired_bootstrap_means: need at least one seed pair, each a non-empty "
+                         "1-D array of finite differences with as many finite weights >= 0 "
+                         "(not all 0)")
+    if n_boot < 1:
+        raise ValueError(f"paired_bootstrap_means: n_boot must be >= 1, got {n_boot}")
+    estimate = float(sum((d * w).sum() for d, w in zip(diffs, weights, strict=True))
+                     / sum(w.sum() for w in weights))
+    rng = np.random.default_rng(seed)
+    k = len(diffs)
+    pairs = rng.integers(0, k, size=(n_boot, k))
+    num = np.zeros(n_boot)
+    den = np.zeros(n_boot)
+    for j in range(k):  # every draw of pair j resamples its episodes afresh
+        d, w = diffs[j], weights[j]
+        times = (pairs == j).sum(1)  # how often each resample drew pair j
+        for r in range(1, int(times.max(initial=0)) + 1):
+            rows = np.nonzero(times >= r)[0]
+            idx = rng.integers(0, len(d), size=(len(rows), len(d)))
+            num[rows] += (d[idx] * w[idx]).sum(1)
+            den[rows] += w[idx].sum(1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        boots = np.where(den > 0, num / np.where(den > 0, den, 1.0), estimate)
+    return estimate, boots
+
+
+def spearman_permutation_test(x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray
+                              ) -> tuple[float, float]:
+    """``(rho, p)``: Spearman's rank correlation of ``x`` and ``y`` (average ranks for ties) and
+    the exact one-sided p-value for agreement: the share of all ``n!`` orderings of ``y``'s ranks
+    whose rho is at least the observed one (the observed ordering counts, so p >= 1 / n!).
+    For 3 - 9 items."""
+    a, b = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    if a.ndim != 1 or a.shape != b.shape or not 3 <= len(a) <= 9 or not (
+            np.isfinite(a).all() and np.isfinite(b).all()):
+        raise ValueError(f"spearman_permutation_test: need two equal 1-D arrays of 3 - 9 finite "
+                         f"values, got {a.shape} and {b.shape}")
+    ra, rb = stats.rankdata(a), stats.rankdata(b)
+    if ra.std() == 0 or rb.std() == 0:
+        raise ValueError("spearman_permutation_test: a ranking with every value tied has no rho")
+
+    def rho(r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
+        c1, c2 = r1 - r1.mean(), r2 - r2.mean(-1, keepdims=True)
+        return (c2 @ c1) / np.sqrt((c1 @ c1) * (c2 * c2).sum(-1))
+
+    from itertools import permutations
+    perms = rb[np.array(list(permutations(range(len(rb)))))]
+    observed = float(rho(ra, rb[None])[0])
+    every = rho(ra, perms)
+    return observed, float(np.mean(every >= observed - 1e-12))

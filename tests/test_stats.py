@@ -15,6 +15,8 @@ from pad_sim.stats import (
     holm,
     mcnemar_detectable_difference,
     mcnemar_exact,
+    paired_bootstrap_means,
+    spearman_permutation_test,
 )
 
 
@@ -91,3 +93,62 @@ def test_detectable_difference_matches_a_simulation():
     # more pairs detect smaller differences; a tiny design detects nothing
     assert mcnemar_detectable_difference(400, disc) < diff
     assert math.isnan(mcnemar_detectable_difference(10, 0.2))
+
+
+def test_paired_bootstrap_means_known_answers():
+    # constant differences: every resample is that constant
+    est, boots = paired_bootstrap_means([np.full(20, 0.05)] * 3, n_boot=200)
+    assert est == pytest.approx(0.05) and np.allclose(boots, 0.05)
+    # the estimate is the weighted mean over every episode of every pair (frames as weights)
+    est, _ = paired_bootstrap_means([[1.0, 3.0], [0.0]], [[1.0, 3.0], [4.0]], n_boot=10)
+    assert est == pytest.approx((1 * 1 + 3 * 3 + 0 * 4) / 8)
+    # deterministic for a seed, different for another
+    a = paired_bootstrap_means([[0.0, 1.0, 2.0]] * 2, n_boot=50, seed=1)[1]
+    assert np.array_equal(a, paired_bootstrap_means([[0.0, 1.0, 2.0]] * 2, n_boot=50, seed=1)[1])
+    assert not np.array_equal(a, paired_bootstrap_means([[0.0, 1.0, 2.0]] * 2, n_boot=50,
+                                                        seed=2)[1])
+    with pytest.raises(ValueError, match="seed pair"):
+        paired_bootstrap_means([[0.0, np.nan]])
+    with pytest.raises(ValueError, match="seed pair"):
+        paired_bootstrap_means([[0.0, 1.0]], [[1.0]])
+
+
+def test_paired_bootstrap_covers_a_mean_shared_by_seeds_and_episodes():
+    """Data with a spread between training seeds and between episodes, around a known mean:
+    the 95% interval covers it in about 95% of 300 simulated studies (binomial 3-sigma band),
+    a 50% interval in about half."""
+    rng = np.random.default_rng(0)
+    hits95 = hits50 = 0
+    runs = 300
+    for _ in range(runs):
+        seeds = rng.normal(0.0, 0.05, 8)  # the seed effect, 8 seed pairs
+        d = [s + rng.normal(0.0, 0.3, 40) for s in seeds]
+        _, boots = paired_bootstrap_means(d, n_boot=400, seed=int(rng.integers(1 << 30)))
+        lo, hi = np.quantile(boots, [0.025, 0.975])
+        hits95 += lo <= 0.0 <= hi
+        lo, hi = np.quantile(boots, [0.25, 0.75])
+        hits50 += lo <= 0.0 <= hi
+    band = 3 * math.sqrt(0.95 * 0.05 / runs)
+    # the percentile bootstrap over 8 clusters runs a little narrow: allow it one band lower
+    assert 0.95 - 2 * band <= hits95 / runs <= 0.95 + band
+    assert abs(hits50 / runs - 0.5) <= 3 * math.sqrt(0.25 / runs) + 0.05
+
+
+def test_spearman_permutation_test_exact():
+    same = list(range(8))
+    rho, p = spearman_permutation_test(same, same)
+    assert rho == pytest.approx(1.0) and p == pytest.approx(1 / math.factorial(8))
+    rho, p = spearman_permutation_test(same, same[::-1])
+    assert rho == pytest.approx(-1.0) and p == 1.0
+    # three items: rho of (0, 1, 2) vs (0, 2, 1) is 0.5; orderings with rho >= 0.5: the identity
+    # and the two adjacent swaps, 3 of 6
+    rho, p = spearman_permutation_test([1.0, 2.0, 3.0], [1.0, 3.0, 2.0])
+    assert rho == pytest.approx(0.5) and p == pytest.approx(3 / 6)
+    # ties take average ranks, as scipy's spearmanr
+    from scipy import stats as st
+    x, y = [0.1, 0.2, 0.2, 0.5, 0.9], [3.0, 1.0, 2.0, 2.0, 7.0]
+    assert spearman_permutation_test(x, y)[0] == pytest.approx(st.spearmanr(x, y).statistic)
+    with pytest.raises(ValueError, match="3 - 9"):
+        spearman_permutation_test([1, 2], [1, 2])
+    with pytest.raises(ValueError, match="tied"):
+        spearman_permutation_test([1, 1, 1], [1, 2, 3])
