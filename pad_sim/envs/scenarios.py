@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from highway_env.road.lane import AbstractLane, CircularLane, LineType, SineLane, StraightLane
-from highway_env.road.regulation import RegulatedRoad
 from highway_env.road.road import LaneIndex, Road, RoadNetwork
 from highway_env.vehicle.behavior import AggressiveVehicle, DefensiveVehicle, IDMVehicle
 from highway_env.vehicle.controller import ControlledVehicle
@@ -29,6 +28,7 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from pad_sim.envs.config import EnvConfig
 from pad_sim.envs.expert_driver import YieldingIDMVehicle
+from pad_sim.envs.road import PadRegulatedRoad, PadRoad
 
 DRIVER_NAMES = ("idm", "aggressive", "defensive")
 _DRIVER_BASES = {
@@ -154,7 +154,7 @@ def _highway_network(lanes_count: int, length_m: float) -> RoadNetwork:
 
 
 def _highway(cfg: EnvConfig, rng: np.random.Generator, with_traffic: bool) -> Scenario:
-    road = Road(network=_highway_network(cfg.lanes_count, cfg.road_length_m), np_random=rng)
+    road = PadRoad(network=_highway_network(cfg.lanes_count, cfg.road_length_m), np_random=rng)
     ref = Vehicle.create_random(road, speed=cfg.ego_speed_mps, lane_id=None, spacing=2)
     ego = EgoVehicle(road, ref.position, ref.heading, ref.speed)
     ego.route = [ego.lane_index]
@@ -207,7 +207,7 @@ def _merge_network() -> RoadNetwork:
 def _merge(cfg: EnvConfig, rng: np.random.Generator, with_traffic: bool) -> Scenario:
     # The obstacle highway-env puts at the end of the ramp is left out: the ramp's end is the
     # end of the drivable area, which PAD's off-road event covers.
-    road = Road(network=_merge_network(), np_random=rng)
+    road = PadRoad(network=_merge_network(), np_random=rng)
     ego_lane = ("a", "b", 1)
     ego = EgoVehicle(road, road.network.get_lane(ego_lane).position(30.0, 0.0),
                      speed=cfg.ego_speed_mps)
@@ -300,7 +300,7 @@ def _roundabout_network() -> RoadNetwork:
 
 
 def _roundabout(cfg: EnvConfig, rng: np.random.Generator, with_traffic: bool) -> Scenario:
-    road = Road(network=_roundabout_network(), np_random=rng)
+    road = PadRoad(network=_roundabout_network(), np_random=rng)
     position_deviation = 2.0
     speed_deviation = 2.0
     ego_lane = road.network.get_lane(("ser", "ses", 0))
@@ -427,7 +427,7 @@ def _clear_intersection(sc: Scenario) -> None:
 
 
 def _intersection(cfg: EnvConfig, rng: np.random.Generator, with_traffic: bool) -> Scenario:
-    road = RegulatedRoad(network=_intersection_network(), np_random=rng)
+    road = PadRegulatedRoad(network=_intersection_network(), np_random=rng)
     drivers = family_drivers("intersection")
     sc = Scenario("intersection", road, None, [], 0.0, drivers, cfg)  # type: ignore[arg-type]
     n_vehicles = cfg.vehicles_count

@@ -79,6 +79,16 @@ def test_env_step_profile_tiny():
     assert "6 IDM vehicles, privileged, median of 2 steps" in p.stdout
 
 
+def test_traffic_act_prints_both_roads_and_the_ratios():
+    p = _run([str(BENCH / "traffic_act.py"), "--vehicles", "6", "--rounds", "2", "--steps", "2"])
+    assert "6 vehicles, 2 rounds x 2 steps" in p.stdout
+    for kind in ("plain", "pad"):
+        assert any(line.split()[:2] == [kind, "road.act"] for line in p.stdout.splitlines())
+    ratios = dict(line.split(": ") for line in p.stdout.splitlines() if "_over_" in line)
+    assert set(ratios) == {"act_pad_over_plain", "step_pad_over_plain"}
+    assert all(float(v) > 0 for v in ratios.values())
+
+
 def test_backend_throughput_table_per_worker_count():
     p = _run([str(BENCH / "backend_throughput.py"), "--quick", "--episodes", "1", "--workers",
               "1", "--workers", "2"])
