@@ -24,6 +24,8 @@ width]`` in the ego frame at the cost volume's time steps.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from pad_sim.grid import GridSpec
@@ -34,20 +36,33 @@ __all__ = ["actor_percentile", "actor_sensitivity", "box_cells", "lattice_ratio"
 
 def box_cells(boxes: np.ndarray, grid: GridSpec) -> np.ndarray:
     """bool ``(T, H, W)``: pixel centres inside any of the boxes ``(A, T, 5)`` at each step
-    (non-finite boxes are skipped)."""
+    (non-finite boxes are skipped).
+
+    Each box is tested only on the pixels of its window: the rows and columns whose centres can
+    lie within its circumscribed circle, padded by a pixel. The test is the same arithmetic on
+    the same pixel centres as over the whole grid, so the cells are the same, bit for bit; a
+    box costs its window instead of the grid (a car's window is about 1% of it)."""
     boxes = np.asarray(boxes, dtype=np.float64)
     if boxes.ndim != 3 or boxes.shape[-1] != 5:
         raise ValueError(f"box_cells: boxes must be (A, T, 5), got {boxes.shape}")
     xy = grid.pixel_centres()  # (H, W, 2)
+    height, width_px = grid.shape
+    res = grid.resolution_m
     out = np.zeros((boxes.shape[1], *grid.shape), dtype=bool)
+    finite = np.isfinite(boxes).all(-1)  # (A, T)
     for t in range(boxes.shape[1]):
-        for x, y, h, length, width in boxes[:, t]:
-            if not np.isfinite([x, y, h, length, width]).all():
-                continue
-            d = xy - (x, y)
+        for x, y, h, length, width in boxes[finite[:, t], t]:
+            reach = 0.5 * math.hypot(length, width) + res
+            r0 = max(int(math.floor((grid.x_max_m - x - reach) / res)), 0)
+            r1 = min(int(math.ceil((grid.x_max_m - x + reach) / res)) + 1, height)
+            c0 = max(int(math.floor((grid.y_half_m - y - reach) / res)), 0)
+            c1 = min(int(math.ceil((grid.y_half_m - y + reach) / res)) + 1, width_px)
+            if r0 >= r1 or c0 >= c1:
+                continue  # the box is off the grid
+            d = xy[r0:r1, c0:c1] - (x, y)
             c, s = np.cos(h), np.sin(h)
-            out[t] |= ((np.abs(c * d[..., 0] + s * d[..., 1]) <= 0.5 * length)
-                       & (np.abs(-s * d[..., 0] + c * d[..., 1]) <= 0.5 * width))
+            out[t, r0:r1, c0:c1] |= ((np.abs(c * d[..., 0] + s * d[..., 1]) <= 0.5 * length)
+                                     & (np.abs(-s * d[..., 0] + c * d[..., 1]) <= 0.5 * width))
     return out
 
 

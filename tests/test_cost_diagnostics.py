@@ -56,6 +56,41 @@ def test_box_cells_are_the_box():
         box_cells(np.zeros((2, 5)), GRID)
 
 
+def _box_cells_whole_grid(boxes: np.ndarray, grid: GridSpec) -> np.ndarray:
+    """The definition, tested on every pixel of the grid (box_cells' windows must equal it)."""
+    xy = grid.pixel_centres()
+    out = np.zeros((boxes.shape[1], *grid.shape), dtype=bool)
+    for t in range(boxes.shape[1]):
+        for x, y, h, length, width in boxes[:, t]:
+            if not np.isfinite([x, y, h, length, width]).all():
+                continue
+            d = xy - (x, y)
+            c, s = np.cos(h), np.sin(h)
+            out[t] |= ((np.abs(c * d[..., 0] + s * d[..., 1]) <= 0.5 * length)
+                       & (np.abs(-s * d[..., 0] + c * d[..., 1]) <= 0.5 * width))
+    return out
+
+
+@pytest.mark.parametrize("grid", [GRID, GridSpec()])
+def test_box_cells_windows_equal_the_whole_grid_test(grid):
+    """Random boxes of every size and heading, inside, across the edge and off the grid, some on
+    pixel-centre boundaries, some not finite: the same cells, bit for bit."""
+    rng = np.random.default_rng(7)
+    n, t = 60, 6
+    boxes = np.stack([rng.uniform(grid.x_min_m - 12, grid.x_max_m + 12, (n, t)),
+                      rng.uniform(-grid.y_half_m - 12, grid.y_half_m + 12, (n, t)),
+                      rng.uniform(-np.pi, np.pi, (n, t)),
+                      rng.uniform(0.0, 20.0, (n, t)), rng.uniform(0.0, 6.0, (n, t))], -1)
+    boxes[:5, :, 2] = 0.0  # axis-aligned boxes whose edges fall on pixel centres
+    boxes[:5, :, :2] = np.round(boxes[:5, :, :2] * 2) / 2 + 0.25
+    boxes[:5, :, 3:] = 2.0
+    boxes[5, 0] = (0.0, 0.0, 0.3, 500.0, 3.0)  # longer than the grid
+    boxes[6, 1, 0] = np.nan
+    boxes[7, 2, 3] = np.inf
+    got = box_cells(boxes, grid)
+    assert got.any() and np.array_equal(got, _box_cells_whole_grid(boxes, grid))
+
+
 def test_percentiles_know_the_answer():
     road, cells = _scene()
     rng = np.random.default_rng(0)
