@@ -343,6 +343,13 @@ def analyse(manifest: Manifest, *, n_boot: int = N_BOOT, seed: int = BOOT_SEED
             result["missing"].append(f"{k} needs {a} and {b}")
             continue
         n = min(len(data[a]), len(data[b]))
+        part = "open" if k.startswith("T1") else "final-reactive"
+        if not all(s[part] for s in data[a][:n] + data[b][:n]):
+            suite = manifest.open_suite if part == "open" else manifest.closed_suite
+            result["missing"].append(f"{k} needs {a}'s and {b}'s "
+                                     f"{'open-loop' if part == 'open' else 'reactive'} records "
+                                     f"on {suite} at every seed")
+            continue
         if k.startswith("T1"):
             result["tests"][k] = t1([s["open"] for s in data[a][:n]],
                                     [s["open"] for s in data[b][:n]], n_boot=n_boot, seed=seed)

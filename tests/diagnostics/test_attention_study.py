@@ -141,6 +141,15 @@ def test_a_partial_study_reports_what_it_can_and_gives_no_verdict(tmp_path):
     assert any("absent" in m for m in result["missing"])
     text = S.report(result, S.load_manifest(tmp_path / "study.toml"))
     assert "no verdict" in text and "| T1a | - | not run |" in text
+    # a configuration without its primary-suite runs yet: that test is missing, not an error
+    recs = [r for r in _records("road-mask", 2.1, set()) if r["config"]["suite"] == "test"]
+    (path,) = _write(tmp_path, "road-test-only", [recs])
+    manifest = S.load_manifest(tmp_path / "study.toml")
+    manifest.configurations["road-mask"] = ((tmp_path / path,),)
+    result = S.analyse(manifest, n_boot=50)
+    assert "T2a" not in result["tests"]
+    assert any(m.startswith("T2a needs sa-nmp's and road-mask's reactive records on "
+                            "final-study") for m in result["missing"])
 
 
 def test_unpaired_or_unfinished_episodes_are_errors(tmp_path):
