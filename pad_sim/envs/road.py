@@ -1,4 +1,5 @@
-"""highway-env's roads with the neighbour search of one ``act`` computed once per lane.
+"""highway-env's roads, with the same traffic for less work: the neighbour search of one ``act``
+computed once per lane, and the collision checks of ``step`` only where they can fire.
 
 ``Road.act`` asks every vehicle for its decision; each IDM / MOBIL decision asks
 ``Road.neighbour_vehicles`` for the vehicles ahead and behind on one or more lanes, and each such
@@ -11,8 +12,12 @@ table. The answer is highway-env's, object for object: the same comparisons on t
 in the same order (``tests/envs/test_road.py`` checks every query of whole episodes against
 ``Road.neighbour_vehicles``, and whole episodes against plain roads, bit for bit). Outside
 ``act``, and with highway-env's ``neighbour_vehicles_connected_lanes`` option, the queries are
-highway-env's own. Tied to highway-env 1.12.1's ``neighbour_vehicles`` (pinned in
-``pyproject.toml``).
+highway-env's own.
+
+In ``step`` the same roads skip the collision checks of pairs too far apart for highway-env's own
+pre-check to let them through (:meth:`_ExactShortcuts.step`); every other pair is checked by
+highway-env's ``handle_collisions``, in its order. Tied to highway-env 1.12.1's
+``neighbour_vehicles`` and ``Road.step`` (pinned in ``pyproject.toml``).
 """
 
 from __future__ import annotations
@@ -24,17 +29,25 @@ from highway_env.road.regulation import RegulatedRoad
 from highway_env.road.road import LaneIndex, Road
 from highway_env.vehicle.objects import Landmark
 
-__all__ = ["PadRegulatedRoad", "PadRoad"]
+__all__ = ["MIN_USERS", "PadRegulatedRoad", "PadRoad"]
+
+MIN_USERS = 10
+"""Below this many road users (vehicles and objects) the shortcuts cost more than they save
+(an intersection's 6 cars: ``act`` 0.68 against 0.52 ms; a roundabout's 11: 1.69 against 1.97
+ms; docs/speed.md), so ``act`` and ``step`` run highway-env's loops as they are. Either way the
+traffic is the same."""
 
 
-class _OneProjectionPerAct:
+class _ExactShortcuts:
     """The mixin: while ``act`` runs, ``neighbour_vehicles`` reads a per-lane table of every
-    road user's longitudinal coordinate and whether it is on the lane."""
+    road user's longitudinal coordinate and whether it is on the lane; ``step`` checks only the
+    pairs that can collide."""
 
     _lane_tables: dict[int, tuple[Any, ...]] | None = None
 
     def act(self) -> None:
-        self._lane_tables = {}
+        few = len(self.vehicles) + len(self.objects) < MIN_USERS  # type: ignore[attr-defined]
+        self._lane_tables = None if few else {}
         try:
             super().act()  # type: ignore[misc]
         finally:
@@ -86,10 +99,38 @@ class _OneProjectionPerAct:
         return v_front, v_rear
 
 
-class PadRoad(_OneProjectionPerAct, Road):
-    """highway-env's ``Road`` with one projection per lane and ``act``."""
+    def step(self, dt: float) -> None:
+        """highway-env's ``Road.step``: every vehicle's dynamics, then the collision check of
+        every pair (``handle_collisions``, in the same order). A pair is checked only if its
+        centres are close enough for the check's own first test (highway-env's "spherical
+        pre-check": centre distance within the half diagonals plus the first vehicle's travel
+        in ``dt``) to let it through; all distances in one array, with a margin, so every pair
+        the pre-check would pass is checked. The pairs left out are those the check would have
+        left untouched."""
+        vehicles = self.vehicles  # type: ignore[attr-defined]
+        for vehicle in vehicles:
+            vehicle.step(dt)
+        n = len(vehicles)
+        near = np.ones((n, n), dtype=bool)  # few users: every pair, as highway-env does
+        if n + len(self.objects) >= MIN_USERS:  # type: ignore[attr-defined]
+            pos = np.array([v.position for v in vehicles], dtype=np.float64)
+            diag = np.array([v.diagonal for v in vehicles], dtype=np.float64)
+            speed = np.array([v.speed for v in vehicles], dtype=np.float64)
+            dist = np.sqrt(((pos[None, :] - pos[:, None]) ** 2).sum(-1))  # [i, j]: |p_j - p_i|
+            reach = (diag[:, None] + diag[None, :]) / 2 + speed[:, None] * dt
+            near = dist <= reach * (1.0 + 1e-9) + 1e-9
+        for i, vehicle in enumerate(vehicles):
+            for j in np.nonzero(near[i, i + 1:])[0]:
+                vehicle.handle_collisions(vehicles[i + 1 + j], dt)
+            for other in self.objects:  # type: ignore[attr-defined]
+                vehicle.handle_collisions(other, dt)
 
 
-class PadRegulatedRoad(_OneProjectionPerAct, RegulatedRoad):
-    """highway-env's ``RegulatedRoad`` (the intersection's priorities) with one projection per
-    lane and ``act``."""
+class PadRoad(_ExactShortcuts, Road):
+    """highway-env's ``Road`` with one projection per lane and ``act``, and the pairwise
+    collision check only on pairs close enough for it."""
+
+
+class PadRegulatedRoad(RegulatedRoad, PadRoad):
+    """highway-env's ``RegulatedRoad`` (the intersection's priorities) on :class:`PadRoad`: its
+    ``step`` enforces the priorities, then runs :class:`PadRoad`'s."""
