@@ -404,15 +404,19 @@ class YieldingIDMVehicle(IDMVehicle):
         k0 = int(np.searchsorted(sigma, 0.0))
         if k0 >= sigma.size:
             return times
-        ds = np.diff(sigma[k0:])
-        v = np.minimum(v_lim[k0:].astype(float), np.inf)
+        ds_m = np.diff(sigma[k0:])
+        # the two sweeps on Python floats (the same operations as on numpy scalars, bit for
+        # bit, at half the cost of indexing arrays element by element)
+        ds = ds_m.tolist()
+        v = np.minimum(v_lim[k0:].astype(float), np.inf).tolist()
         v[0] = max(self.speed, 0.0)
-        for k in range(ds.size):  # forward: acceleration bound
+        for k in range(len(ds)):  # forward: acceleration bound
             v[k + 1] = min(v[k + 1], math.sqrt(v[k] ** 2 + 2 * accel * ds[k]))
-        for k in range(ds.size - 1, 0, -1):  # backward: braking bound (not the current speed)
+        for k in range(len(ds) - 1, 0, -1):  # backward: braking bound (not the current speed)
             v[k] = min(v[k], math.sqrt(v[k + 1] ** 2 + 2 * decel * ds[k]))
-        mean_v = np.maximum(0.5 * (v[:-1] + v[1:]), 1e-3)
-        times[k0 + 1:] = np.cumsum(ds / mean_v)
+        speeds = np.array(v, dtype=np.float64)
+        mean_v = np.maximum(0.5 * (speeds[:-1] + speeds[1:]), 1e-3)
+        times[k0 + 1:] = np.cumsum(ds_m / mean_v)
         times[:k0] = 0.0
         return times
 

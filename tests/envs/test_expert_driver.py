@@ -183,3 +183,42 @@ def test_roundabout_seeds_where_idm_collides(seed):
     env.close()
     assert not ego.crashed
     assert ego.lane_index[:2] == ("nx", "nxs")
+
+
+def _arrival_times_on_arrays(self, sigma, v_lim, accel):
+    """The arrival times as first written (the sweeps on numpy arrays element by element): the
+    reference the Python-float sweeps must equal bit for bit."""
+    import math
+    decel = self.yield_config.curve_decel_mps2
+    times = np.zeros(sigma.size)
+    k0 = int(np.searchsorted(sigma, 0.0))
+    if k0 >= sigma.size:
+        return times
+    ds = np.diff(sigma[k0:])
+    v = np.minimum(v_lim[k0:].astype(float), np.inf)
+    v[0] = max(self.speed, 0.0)
+    for k in range(ds.size):
+        v[k + 1] = min(v[k + 1], math.sqrt(v[k] ** 2 + 2 * accel * ds[k]))
+    for k in range(ds.size - 1, 0, -1):
+        v[k] = min(v[k], math.sqrt(v[k + 1] ** 2 + 2 * decel * ds[k]))
+    mean_v = np.maximum(0.5 * (v[:-1] + v[1:]), 1e-3)
+    times[k0 + 1:] = np.cumsum(ds / mean_v)
+    return times
+
+
+def test_arrival_times_known_answer_and_equal_to_the_array_sweeps():
+    _, ego, _ = _crossing_scene(YieldingIDMVehicle)
+    ego.speed = 10.0
+    sigma = np.arange(-5.0, 60.0, 0.5)
+    # at the speed limit already, no acceleration room: constant 10 m/s, t = sigma / 10 ahead
+    t = ego._arrival_times(sigma, np.full(sigma.size, 10.0), 2.0)
+    ahead = sigma >= 0
+    assert np.allclose(t[ahead], sigma[ahead] / 10.0) and (t[~ahead] == 0).all()
+    # random limits and speeds: bit for bit the array sweeps
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        ego.speed = float(rng.uniform(0.0, 30.0))
+        v_lim = rng.uniform(0.5, 30.0, sigma.size)
+        accel = float(rng.uniform(0.1, 4.0))
+        assert np.array_equal(ego._arrival_times(sigma, v_lim, accel),
+                              _arrival_times_on_arrays(ego, sigma, v_lim, accel))
