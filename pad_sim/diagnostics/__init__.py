@@ -20,7 +20,10 @@ unless told to):
 - :mod:`~pad_sim.diagnostics.matched_compute`: the reduced-width and reduced-depth dense
   models at an agent's GFLOPs per plan (the attention study's equal-compute controls);
 - :mod:`~pad_sim.diagnostics.lattice`: the fixed pixel lattice in an agent's learned cost;
-- :mod:`~pad_sim.diagnostics.detection_ap`: BEV detection AP, full grid and attended region.
+- :mod:`~pad_sim.diagnostics.detection_ap`: BEV detection AP, full grid and attended region;
+- :mod:`~pad_sim.diagnostics.attention_study`: the attention study's pre-registered analysis;
+- :mod:`~pad_sim.diagnostics.study_bench`: the study's benchmark runs of a seed's cards;
+- :mod:`~pad_sim.diagnostics.lead_response`: does a planner's cost respond to the car ahead.
 
 :mod:`~pad_sim.diagnostics.golden_frame` is the fixed frame that the golden test and the
 plan-time benchmark plan on; :mod:`~pad_sim.diagnostics.common` holds what several share.

@@ -28,12 +28,12 @@ def _run(cmd: list[str], timeout: int = 300) -> subprocess.CompletedProcess:
 
 
 def test_the_diagnostics_are_the_documented_ones():
-    assert DIAGNOSTICS == ["before_after", "cost", "detection_ap", "expert_safety",
-                           "failure_taxonomy",
+    assert DIAGNOSTICS == ["attention_study", "before_after", "cost", "detection_ap",
+                           "expert_safety", "failure_taxonomy",
                            "forecast_coverage", "forecast_errors", "forecast_sweep",
-                           "lattice", "mask_coverage", "mask_gradients", "matched_compute",
-                           "open_loop_checkpoints",
-                           "oracle_wrong_way", "safety_table"]
+                           "lattice", "lead_response", "mask_coverage", "mask_gradients",
+                           "matched_compute", "open_loop_checkpoints",
+                           "oracle_wrong_way", "safety_table", "study_bench"]
     for name in DIAGNOSTICS:  # the package docstring lists each one
         assert f"pad_sim.diagnostics.{name}`" in pad_sim.diagnostics.__doc__, name
 
