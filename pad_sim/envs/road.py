@@ -98,7 +98,6 @@ class _ExactShortcuts:
             v_rear = users[rear[s_all[rear] == s_all[rear].max()][0]]
         return v_front, v_rear
 
-
     def step(self, dt: float) -> None:
         """highway-env's ``Road.step``: every vehicle's dynamics, then the collision check of
         every pair (``handle_collisions``, in the same order). A pair is checked only if its
