@@ -124,12 +124,14 @@ class _Timers:
 @contextmanager
 def _attached(timers: _Timers) -> Iterator[None]:
     """Timers on the functions and methods a PAD step calls (module attributes swapped while
-    the context is open)."""
-    from highway_env.road.road import Road
+    the context is open). The traffic's are on the roads PAD builds (``PadRoad``: highway-env's
+    ``Road`` with its exact shortcuts, :mod:`pad_sim.envs.road`), whose ``act`` and ``step``
+    are the ones that run."""
+    from pad_sim.envs.road import PadRoad
 
     targets = [
-        (Road, "act", "road.act (IDM / MOBIL)"),
-        (Road, "step", "road.step (kinematics, collisions)"),
+        (PadRoad, "act", "road.act (IDM / MOBIL)"),
+        (PadRoad, "step", "road.step (kinematics, collisions)"),
         (pad_env, "control", "ego controller"),
         (pad_env.PadEnv, "_record", "log + events"),
         (frames.lidar, "sweep", "LiDAR ray casting"),
@@ -140,14 +142,18 @@ def _attached(timers: _Timers) -> Iterator[None]:
         (frames, "frame_labels", "labels"),
         (pad_env.PadEnv, "_expert_rollout", "expert rollout (copy, setup)"),
     ]
-    saved = [(owner, attr, owner.__dict__[attr]) for owner, attr, _ in targets]
+    missing = object()  # an inherited method: the wrapper is set on the class, then removed
+    saved = [(owner, attr, owner.__dict__.get(attr, missing)) for owner, attr, _ in targets]
     for owner, attr, name in targets:
         setattr(owner, attr, timers.wrap(name, getattr(owner, attr)))
     try:
         yield
     finally:
         for owner, attr, old in saved:
-            setattr(owner, attr, old)
+            if old is missing:
+                delattr(owner, attr)
+            else:
+                setattr(owner, attr, old)
 
 
 def profile_step(vehicles: int, steps: int, rounds: int, privileged: bool = False
