@@ -17,6 +17,11 @@ It prints whether the CPU has native bf16 (``pad_sim.train.loop.cpu_has_native_b
 (above 1: autocast is slower).
 
     python benchmarks/train_step_speed.py --logs LOGS [--agent dense] [--repeats 5]
+        [--model KEY=VALUE ...] [--loss KEY=VALUE ...] [--channels-last auto|on|off]
+
+``--model`` / ``--loss`` are ``python -m pad_sim.train``'s own overrides (a recipe's flags, e.g.
+the scratch chain's occupancy header and sparsity target); ``--channels-last`` as its flag
+(``auto``: the agent's ``fast_paths``).
 
 It prints only and writes no file (the training task is built in memory).
 """
@@ -44,11 +49,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch-size", type=int, default=4)
     ap.add_argument("--negatives", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--model", action="append", default=[], metavar="KEY=VALUE",
+                    help="a ModelConfig override, as python -m pad_sim.train --model")
+    ap.add_argument("--loss", action="append", default=[], metavar="KEY=VALUE",
+                    help="a LossConfig override, as python -m pad_sim.train --loss")
+    ap.add_argument("--channels-last", choices=("auto", "on", "off"), default="auto",
+                    help="channels-last memory format (auto: the agent's fast_paths)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     train_args = TrainArgs(agent=args.agent, logs=str(args.logs), out="/tmp/unused", steps=1,
                            batch_size=args.batch_size, workers=0, threads=1, progress=False,
-                           loss=(f"num_negatives={args.negatives}",))
+                           model=tuple(args.model),
+                           loss=(f"num_negatives={args.negatives}", *args.loss))
     logs, _ = split_logs(args.logs, train_args.val_every_nth_seed)
     logs = logs[:: max(1, len(logs) // 20)]
     task = tasks.build_task(train_args, raster_spec(logs))
@@ -58,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
         load_log(p)
     picks = np.random.default_rng(0).integers(0, len(ds), args.batch_size * (args.repeats + 1))
     batch = collate([ds[int(i)] for i in picks[: args.batch_size]])  # also warms the caches
-    cl = task.fast_paths[1]
+    cl = {"on": True, "off": False}.get(args.channels_last, task.fast_paths[1])
     model = task.model.to(memory_format=torch.channels_last) if cl else task.model
     opt = torch.optim.Adam(model.parameters(), 1e-4)
 

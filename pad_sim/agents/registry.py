@@ -62,7 +62,8 @@ class LearnedSpec:
     """ModelConfig keys the agent fixes (its card must have them; ``--model`` cannot override)."""
     fast_paths: tuple[bool, bool]
     """(bf16 autocast, channels_last) when training with ``auto``: on for the networks whose
-    steps they make faster (the measurement: docs/training.md)."""
+    steps they make faster (the measurement: docs/training.md, "What a training step costs");
+    bf16 only on a CPU with native bf16 (``pad_sim.train.loop.cpu_has_native_bf16``)."""
     description: str
     """One line: what the agent is (``--help``, README, the card a recipe exports); how it was
     trained is the card's ``[training]``, not this line."""
@@ -86,17 +87,17 @@ LEARNED: dict[str, LearnedSpec] = {s.name: s for s in (
     LearnedSpec(name="nmp", model=(("mask", "none"), ("backbone", "nmp")), fast_paths=(True, True),
                 description="the original NMP backbone (5 blocks, multi-scale concatenation at "
                             "1/4), CPU-sized"),
-    LearnedSpec(name="road-mask", model=(("mask", "road"), _CROSS), fast_paths=(False, False),
+    LearnedSpec(name="road-mask", model=(("mask", "road"), _CROSS), fast_paths=(True, True),
                 description="SA-NMP backbone gated by the drivable-area mask"),
     LearnedSpec(name="vehicle-mask", model=(("mask", "vehicle"), _CROSS),
-                fast_paths=(False, False), needs_seg_checkpoint=True,
+                fast_paths=(True, True), needs_seg_checkpoint=True,
                 description="SA-NMP backbone gated by a vehicle mask (dilated 3 m) from a "
                             "separately trained LiDAR segmentation net"),
-    LearnedSpec(name="sa-nmp", model=(("mask", "learned"), _CROSS), fast_paths=(False, False),
+    LearnedSpec(name="sa-nmp", model=(("mask", "learned"), _CROSS), fast_paths=(True, True),
                 task="attention",
                 description="SA-NMP: learned Gumbel-sigmoid attention gating the backbone"),
     LearnedSpec(name="proximity-mask", model=(("mask", "proximity"), _CROSS),
-                fast_paths=(False, False),
+                fast_paths=(True, True),
                 description="SA-NMP backbone gated by a disc around the ego sized to SA-NMP's "
                             "sparsity"),
     LearnedSpec(name="vehicle-seg", model=(("mask", "none"),), fast_paths=(False, True),
