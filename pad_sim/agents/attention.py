@@ -26,6 +26,8 @@ logits just below 0 (the measured gap: docs/paper_deviations.md).
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -99,12 +101,79 @@ def gumbel_sigmoid(
     return (binary + (soft - soft.detach())).to(logits.dtype)
 
 
+def top_k_attention(
+    logits: torch.Tensor,
+    *,
+    keep: float,
+    temperature: float,
+    training: bool,
+    noise_scale: float = 1.0,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
+    """Binary attention with exactly ``k = ceil(keep * n)`` of each frame's ``n`` decisions on
+    (``logits`` ``(B, ...)``: a frame per leading index; ``ModelConfig.attention_keep``).
+
+    The decisions on are the ``k`` largest of ``y = z + s (g0 - g1)``: the logits plus the
+    Gumbel-sigmoid's own logistic noise (``alpha0 - alpha1`` of the module docstring, ``s =
+    noise_scale``, drawn as :func:`gumbel_noise`; none when ``training=False`` or ``s = 0``).
+    The straight-through gradient is that of ``sigmoid((y - tau) / K)``, ``tau`` the midpoint
+    between the ``k``-th and ``(k + 1)``-th largest ``y`` of the frame (held fixed), so a
+    decision is pushed across the frame's own boundary instead of across 0. The sparsity is
+    ``1 - k / n`` by construction, whatever the logits' scale: a mask that cannot empty (the
+    Gumbel-sigmoid's threshold at 0 did, from random weights: docs/weights-v8.md). At
+    inference the mask is the ``k`` largest logits (ties: ``torch.topk``'s order). The result
+    has the logits' dtype; the arithmetic runs in float32. A stated deviation from the paper's
+    threshold (docs/paper_deviations.md). ``keep = 1`` keeps every decision on (the start of a
+    budget schedule, ``pad_sim.train.tasks.attention_keep``).
+    """
+    if not 0 < keep <= 1:
+        raise ValueError(f"top_k_attention: keep must be in (0, 1], got {keep!r}")
+    if not temperature > 0:
+        raise ValueError(f"top_k_attention: temperature must be > 0, got {temperature}")
+    if not noise_scale >= 0:
+        raise ValueError(f"top_k_attention: noise_scale must be >= 0, got {noise_scale}")
+    if logits.ndim < 2:
+        raise ValueError(f"top_k_attention: logits must be (B, ...), got shape "
+                         f"{tuple(logits.shape)}")
+    y = logits.float()
+    if training and noise_scale > 0:
+        g0, g1 = gumbel_noise(y.shape, generator=generator, device=y.device)
+        y = y + noise_scale * (g0 - g1)
+    flat = y.flatten(1)
+    n = flat.shape[1]
+    k = keep_count(keep, n)
+    top = flat.detach().topk(min(k + 1, n), dim=1)
+    hard = torch.zeros_like(flat).scatter_(1, top.indices[:, :k], 1.0)
+    if not training:
+        return hard.view(logits.shape).to(logits.dtype)
+    upper = top.values[:, k - 1]
+    tau = (upper + top.values[:, k]) / 2 if k < n else upper - 1.0
+    soft = torch.sigmoid((flat - tau[:, None]) / temperature)
+    # soft - soft.detach() is exactly 0.0 in the forward pass, so the values stay binary.
+    return (hard + (soft - soft.detach())).view(logits.shape).to(logits.dtype)
+
+
+def keep_count(keep: float, n: int) -> int:
+    """How many of ``n`` decisions :func:`top_k_attention` keeps on: ``ceil(keep * n)``, at
+    least 1 and at most ``n``."""
+    return min(n, max(1, math.ceil(keep * n - 1e-9)))
+
+
 def expand_tiles(x: torch.Tensor, tile: int) -> torch.Tensor:
     """``(B, C, h, w)`` -> ``(B, C, h * tile, w * tile)``: each value repeated over its
     ``tile x tile`` block (nearest upsampling; the gradient of a block sums into its value)."""
     if tile == 1:
         return x
     return x.repeat_interleave(tile, dim=-2).repeat_interleave(tile, dim=-1)
+
+
+def tile_values(x: torch.Tensor, tile: int) -> torch.Tensor:
+    """The inverse of :func:`expand_tiles` on a map that is constant on each ``tile x tile``
+    block: ``(B, C, h, w)`` -> ``(B, C, h / tile, w / tile)``, each block's value exactly (its
+    max; the gradient reaches the block through one of its cells)."""
+    if tile == 1:
+        return x
+    return F.max_pool2d(x, tile)
 
 
 class AttentionUNet(nn.Module):

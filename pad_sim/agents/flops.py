@@ -223,7 +223,7 @@ def dense_candidates(config: Any) -> list[DenseCandidate]:
 
     from pad_sim.agents.sanmp import SANMP
 
-    base = dataclasses.replace(config, mask="none", attention_tile=1)
+    base = dataclasses.replace(config, mask="none", attention_tile=1, attention_keep=0.0)
     ratio = base.branch_width / base.width
     shapes = [("width", w, max(1, int(w * ratio + 0.5)), base.depth)  # halves round up
               for w in range(4, base.width + 1)]

@@ -71,6 +71,12 @@ class ModelConfig:
     the block-sparse runner's tile (:mod:`pad_sim.agents.sparse`), the active tiles are exactly
     the attended share, so the backbone's time follows the mask's sparsity (issue 31; a stated
     deviation: docs/paper_deviations.md). The half-resolution grid must divide by it."""
+    attention_keep: float = 0.0
+    """The learned mask's rule: 0, the paper's threshold ``z >= 0`` of the Gumbel-sigmoid (a
+    stored config without the key means it); ``q`` in (0, 1), the ``ceil(q * n)`` largest of
+    each frame's ``n`` decisions (cells, or tiles with ``attention_tile > 1``) are on, so the
+    mask is ``1 - q`` sparse by construction (:func:`pad_sim.agents.attention.top_k_attention`;
+    a stated deviation: docs/paper_deviations.md)."""
     num_anchors: int = 2
     """Anchor headings k * pi / num_anchors, k = 0 .. num_anchors - 1."""
     anchor_length_m: float = 4.5
@@ -220,6 +226,14 @@ class ModelConfig:
         if h2 % self.attention_tile or w2 % self.attention_tile:
             raise ValueError(f"ModelConfig.attention_tile={self.attention_tile} must divide the "
                              f"1/2-resolution grid {h2}x{w2}")
+        if (isinstance(self.attention_keep, bool)
+                or not isinstance(self.attention_keep, int | float)
+                or not 0 <= self.attention_keep < 1):
+            raise ValueError("ModelConfig.attention_keep must be in [0, 1), got "
+                             f"{self.attention_keep!r}")
+        if self.attention_keep and self.mask != "learned":
+            raise ValueError(f"ModelConfig.attention_keep={self.attention_keep} needs "
+                             f"mask='learned', got {self.mask!r}")
         if self.attention_tile > 1 and self.mask != "learned":
             raise ValueError(f"ModelConfig.attention_tile={self.attention_tile} needs "
                              f"mask='learned', got {self.mask!r}")

@@ -28,7 +28,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pad_sim.agents.attention import AttentionUNet, expand_tiles, gumbel_sigmoid
+from pad_sim.agents.attention import (
+    AttentionUNet,
+    expand_tiles,
+    gumbel_sigmoid,
+    tile_values,
+    top_k_attention,
+)
 from pad_sim.agents.blocks import CrossScaleBlock
 from pad_sim.agents.boxes import head_cell_centres
 from pad_sim.agents.headers import DetectionHeader, OccupancyHeader, PlanningHeader
@@ -192,6 +198,10 @@ class SANMP(nn.Module):
         self.attention_noise = 1.0
         """Scale of the Gumbel noise in train() mode (the training loop anneals it; see
         :func:`~pad_sim.agents.attention.gumbel_sigmoid`). Not part of the state dict."""
+        self.attention_keep_now: float | None = None
+        """A top-k mask's kept share in train() mode when set (the training loop's budget
+        schedule, ``pad_sim.train.tasks.attention_keep``); None, and always in eval mode:
+        ``config.attention_keep``. Not part of the state dict."""
 
     def train(self, mode: bool = True) -> SANMP:
         super().train(mode)
@@ -276,11 +286,20 @@ class SANMP(nn.Module):
             assert self.attention is not None
             # attention_tile > 1: one logit and one noise draw per tile, over all its cells
             logits = expand_tiles(self.attention(x), c.attention_tile)
-            mask = gumbel_sigmoid(
-                logits, temperature=c.temperature, generator=self.generator,
-                training=self.attention.training, noise_scale=self.attention_noise,
-                tile=c.attention_tile,
-            ).to(x.dtype)
+            if c.attention_keep:  # the top k of each frame's decisions (attention_keep)
+                keep = (self.attention_keep_now if self.attention.training
+                        and self.attention_keep_now is not None else c.attention_keep)
+                mask = expand_tiles(top_k_attention(
+                    tile_values(logits, c.attention_tile), keep=keep,
+                    temperature=c.temperature,
+                    training=self.attention.training, noise_scale=self.attention_noise,
+                    generator=self.generator), c.attention_tile).to(x.dtype)
+            else:
+                mask = gumbel_sigmoid(
+                    logits, temperature=c.temperature, generator=self.generator,
+                    training=self.attention.training, noise_scale=self.attention_noise,
+                    tile=c.attention_tile,
+                ).to(x.dtype)
         elif c.mask == "none":
             mask = None
         else:

@@ -115,6 +115,11 @@ class TrainArgs:
     """sa-nmp only: scale of the Gumbel noise at the end of training. It falls linearly from 1.0
     at step 0 to this value at 3/4 of the steps and stays there (0 = the last quarter trains on
     exactly the thresholded mask used at inference; 1.0 = no annealing)."""
+    attention_keep_start: float = 0.0
+    """sa-nmp with a top-k mask (``--model attention_keep=Q``) only: the kept share at step 0.
+    It falls to Q over the first half of the steps along gradual pruning's cubic, so the gated
+    blocks first train on (nearly) every tile (1.0 = dense) and the mask then keeps the tiles
+    the losses need most; 0 = Q at every step."""
     train_only: tuple[str, ...] = ()
     """Train only these top-level submodules of the network (e.g. --train-only occupancy, with
     an --init whose other weights stay as they are: SANMP.freeze_except); the rest is frozen in
@@ -171,6 +176,9 @@ class TrainArgs:
                 raise ValueError(f"TrainArgs.{name} must be >= 0, got {getattr(self, name)}")
         if not self.lr > 0:
             raise ValueError(f"TrainArgs.lr must be > 0, got {self.lr}")
+        if not 0 <= self.attention_keep_start <= 1:
+            raise ValueError("TrainArgs.attention_keep_start must be in [0, 1], got "
+                             f"{self.attention_keep_start}")
         if not 0 <= self.attention_noise_end <= 1:
             raise ValueError("TrainArgs.attention_noise_end must be in [0, 1], got "
                              f"{self.attention_noise_end}")

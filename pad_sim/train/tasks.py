@@ -41,7 +41,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from pad_sim.agents.attention import expand_tiles
+from pad_sim.agents.attention import expand_tiles, tile_values, top_k_attention
 from pad_sim.config import from_mapping, merge, to_dict
 from pad_sim.conventions import PLAN_STEPS
 from pad_sim.mask_coverage import (
@@ -76,6 +76,21 @@ def attention_noise(step: int, steps: int, end: float) -> float:
     the step, so a resumed run continues the same schedule."""
     ramp = max(NOISE_ANNEAL_FRACTION * steps, 1.0)
     return 1.0 + (end - 1.0) * min(step / ramp, 1.0)
+
+
+KEEP_ANNEAL_FRACTION = 0.5
+"""Share of the steps over which a top-k mask's kept share falls to the model's
+``attention_keep`` (:func:`attention_keep`)."""
+
+
+def attention_keep(step: int, steps: int, start: float, end: float) -> float:
+    """A top-k mask's kept share for optimisation step ``step`` (0-based) of ``steps``: from
+    ``start`` at step 0 to ``end`` at ``KEEP_ANNEAL_FRACTION * steps``, then ``end``, along the
+    cubic of gradual pruning (Zhu & Gupta, 2017: ``end + (start - end) (1 - t / T)^3``, fast
+    at first, slowly near the end). A pure function of the step, so a resumed run continues
+    the same schedule."""
+    ramp = max(KEEP_ANNEAL_FRACTION * steps, 1.0)
+    return end + (start - end) * (1.0 - min(step / ramp, 1.0)) ** 3
 
 
 def model_config_for(args: Any, spec: Any) -> Any:
@@ -199,8 +214,14 @@ def straight_through_outputs(model: nn.Module, raster: torch.Tensor,
     x = bb.stem(raster)
     leaf = model.attention(x).detach().float().requires_grad_(True)
     logits = expand_tiles(leaf, c.attention_tile)
-    soft = torch.sigmoid(logits / c.temperature)
-    mask = ((logits >= 0).float() + (soft - soft.detach())).to(x.dtype)
+    if c.attention_keep:  # the top-k mask's estimator at noise 0: the eval mask forward
+        mask = expand_tiles(top_k_attention(tile_values(logits, c.attention_tile),
+                                            keep=c.attention_keep,
+                                            temperature=c.temperature, training=True,
+                                            noise_scale=0.0), c.attention_tile).to(x.dtype)
+    else:
+        soft = torch.sigmoid(logits / c.temperature)
+        mask = ((logits >= 0).float() + (soft - soft.detach())).to(x.dtype)
     out = _cast_outputs(model.heads(bb.gated(x, mask), mask, logits, ego_state=ego_state))
     return {**out, "tile_logits": leaf}
 
@@ -406,11 +427,21 @@ class AttentionTask(PlannerTask):
     steps (:func:`attention_noise`) and is logged as ``attention_noise``."""
 
     noise_end: float = 1.0
+    keep_start: float = 0.0
+    """With a top-k mask (``ModelConfig.attention_keep``) and ``keep_start > 0``: the kept share
+    falls from ``keep_start`` to the model's over the first half of the steps
+    (:func:`attention_keep`), logged as ``attention_keep``; 0: the model's share throughout."""
 
     def before_step(self, step: int, steps: int) -> dict[str, float]:
         noise = attention_noise(step, steps, self.noise_end)
         self.model.attention_noise = noise
-        return {"attention_noise": noise}
+        logged = {"attention_noise": noise}
+        if self.keep_start:
+            keep = attention_keep(step, steps, self.keep_start,
+                                  self.model_config.attention_keep)
+            self.model.attention_keep_now = keep
+            logged["attention_keep"] = keep
+        return logged
 
 
 @dataclass
@@ -486,7 +517,13 @@ def build_task(args: Any, spec: Any) -> Task:
         model.vehicle_net.requires_grad_(False)
     if cls is AttentionTask:
         model.generator = torch.Generator().manual_seed(int(args.seed))
-        return AttentionTask(model=model, noise_end=args.attention_noise_end, **common)
+        keep_start = float(args.attention_keep_start)
+        if keep_start and not keep_start > mcfg.attention_keep > 0:
+            raise ValueError(f"--attention-keep-start {keep_start} needs a top-k mask kept "
+                             f"share below it (--model attention_keep=Q, 0 < Q < "
+                             f"{keep_start}); got attention_keep={mcfg.attention_keep}")
+        return AttentionTask(model=model, noise_end=args.attention_noise_end,
+                             keep_start=keep_start, **common)
     return cls(model=model, **common)
 
 

@@ -5,7 +5,14 @@ from __future__ import annotations
 import pytest
 import torch
 
-from pad_sim.agents.attention import AttentionUNet, expand_tiles, gumbel_noise, gumbel_sigmoid
+from pad_sim.agents.attention import (
+    AttentionUNet,
+    expand_tiles,
+    gumbel_noise,
+    gumbel_sigmoid,
+    keep_count,
+    top_k_attention,
+)
 
 
 def test_forward_is_exactly_binary() -> None:
@@ -149,3 +156,86 @@ def test_tile_unet_logits_are_the_block_means_of_the_cell_logits() -> None:
     assert zt.shape == (2, 1, 4, 6)
     torch.testing.assert_close(zt[0, 0, 1, 2], zc[0, 0, 4:8, 8:12].mean())
     torch.testing.assert_close(zt, torch.nn.functional.avg_pool2d(zc, 4))
+
+
+# --- the top-k mask (ModelConfig.attention_keep) -------------------------------------------------
+
+
+@pytest.mark.parametrize("keep,n,k", [(0.05, 240, 12), (0.05, 100, 5), (0.051, 100, 6),
+                                      (0.001, 50, 1), (0.99, 10, 10)])
+def test_keep_count_is_the_ceiling_of_the_share(keep: float, n: int, k: int) -> None:
+    assert keep_count(keep, n) == k
+
+
+def test_top_k_inference_is_the_k_largest_logits() -> None:
+    z = torch.tensor([[0.1, 3.0, -2.0, 0.5, 0.2], [-9.0, -8.0, -7.0, -6.5, -6.0]])
+    a = top_k_attention(z, keep=0.4, temperature=1.0, training=False)
+    # k = ceil(0.4 * 5) = 2 per frame, whatever the logits' sign (the second frame is all < 0)
+    assert a.tolist() == [[0.0, 1.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0, 1.0]]
+
+
+@pytest.mark.parametrize("training,noise", [(True, 1.0), (True, 0.3), (True, 0.0), (False, 1.0)])
+def test_top_k_keeps_exactly_k_of_every_frame(training: bool, noise: float) -> None:
+    z = torch.randn(6, 1, 12, 20, generator=torch.Generator().manual_seed(0)) * 4 - 30
+    a = top_k_attention(z, keep=0.05, temperature=0.5, training=training, noise_scale=noise,
+                        generator=torch.Generator().manual_seed(1))
+    assert a.shape == z.shape
+    assert set(a.unique().tolist()) <= {0.0, 1.0}
+    assert a.flatten(1).sum(1).tolist() == [12.0] * 6  # ceil(0.05 * 240)
+
+
+@pytest.mark.parametrize("temperature", [0.5, 2.0])
+def test_top_k_gradient_is_the_relaxation_at_the_frames_boundary(temperature: float) -> None:
+    z = torch.tensor([[0.1, 3.0, -2.0, 0.5, 0.2]])
+    w = torch.tensor([[1.0, -2.0, 0.5, 3.0, -1.0]])  # an arbitrary upstream gradient
+    z1 = z.clone().requires_grad_(True)
+    a = top_k_attention(z1, keep=0.4, temperature=temperature, training=True, noise_scale=0.0)
+    (a * w).sum().backward()
+    tau = (0.5 + 0.2) / 2  # between the 2nd and 3rd largest logits
+    s = torch.sigmoid((z - tau) / temperature)
+    torch.testing.assert_close(z1.grad, w * s * (1 - s) / temperature)
+    assert a.detach().tolist() == [[0.0, 1.0, 0.0, 1.0, 0.0]]
+
+
+def test_top_k_noise_is_the_gumbel_sigmoids_logistic_noise() -> None:
+    z = torch.randn(4, 30, generator=torch.Generator().manual_seed(2))
+    z1 = z.clone().requires_grad_(True)
+    a = top_k_attention(z1, keep=0.2, temperature=1.0, training=True,
+                        generator=torch.Generator().manual_seed(3))
+    g0, g1 = gumbel_noise(z.shape, generator=torch.Generator().manual_seed(3))
+    y = z + g0 - g1
+    want = top_k_attention(y, keep=0.2, temperature=1.0, training=False)
+    assert torch.equal(a.detach(), want)
+    a.sum().backward()
+    top = y.topk(7, dim=1).values
+    s = torch.sigmoid(y - ((top[:, 5] + top[:, 6]) / 2)[:, None])
+    torch.testing.assert_close(z1.grad, s * (1 - s))
+
+
+def test_top_k_without_noise_leaves_the_generator_alone_and_keeps_the_dtype() -> None:
+    gen = torch.Generator().manual_seed(4)
+    state = gen.get_state()
+    z = torch.randn(2, 1, 4, 6).to(torch.bfloat16)
+    a = top_k_attention(z, keep=0.25, temperature=1.0, training=True, noise_scale=0.0,
+                        generator=gen)
+    assert torch.equal(gen.get_state(), state)
+    assert a.dtype == torch.bfloat16 and a.flatten(1).sum(1).tolist() == [6.0, 6.0]
+
+
+def test_top_k_arguments_are_checked() -> None:
+    z = torch.zeros(2, 5)
+    for kw, match in (({"keep": 0.0}, "keep"), ({"keep": 1.01}, "keep"),
+                      ({"keep": 0.5, "temperature": 0.0}, "temperature"),
+                      ({"keep": 0.5, "noise_scale": -1.0}, "noise_scale")):
+        with pytest.raises(ValueError, match=match):
+            top_k_attention(z, **{"temperature": 1.0, "training": True, **kw})
+    with pytest.raises(ValueError, match=r"\(B, \.\.\.\)"):
+        top_k_attention(torch.zeros(5), keep=0.5, temperature=1.0, training=True)
+
+
+def test_top_k_with_everything_kept_is_all_on_with_a_finite_gradient() -> None:
+    z = torch.tensor([[-3.0, 0.0, 2.0, 2.0]], requires_grad=True)
+    a = top_k_attention(z, keep=1.0, temperature=1.0, training=True, noise_scale=0.0)
+    assert a.detach().tolist() == [[1.0, 1.0, 1.0, 1.0]]
+    a.sum().backward()
+    assert torch.isfinite(z.grad).all() and (z.grad > 0).all()

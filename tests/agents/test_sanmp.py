@@ -603,3 +603,51 @@ def test_attention_tile_is_checked_and_a_stored_config_means_the_cell_mask() -> 
     assert from_mapping(ModelConfig, stored).attention_tile == 1
     assert SANMP(config=tiny_config(attention_tile=4)).state_dict().keys() == SANMP(
         config=tiny_config()).state_dict().keys()
+
+
+@pytest.mark.parametrize("tile", [1, 4])
+@pytest.mark.parametrize("training", [True, False])
+def test_a_top_k_mask_keeps_its_share_of_every_frames_decisions(tile: int, training: bool) -> None:
+    """attention_keep = 0.1: ceil(0.1 * n) of each frame's n decisions (cells, or 4 x 4 tiles)
+    on, in training (with noise) and in eval, however negative the logits; a tile is whole."""
+    torch.manual_seed(13)
+    model = SANMP(config=tiny_config(attention_tile=tile, attention_keep=0.1,
+                                     attention_init_logit=-20.0)).train(training)
+    model.generator = torch.Generator().manual_seed(14)
+    out = model(torch.rand(3, 7, 32, 32))
+    mask = out["mask"]
+    assert mask.shape == out["attention_logits"].shape == (3, 1, 16, 16)
+    n = (16 // tile) ** 2
+    k = math.ceil(0.1 * n)
+    assert mask.flatten(1).sum(1).tolist() == [float(k * tile * tile)] * 3
+    if tile > 1:
+        blocks = mask.unfold(-2, tile, tile).unfold(-1, tile, tile)
+        assert torch.equal(blocks.amin((-2, -1)), blocks.amax((-2, -1)))
+    if training:  # the logits take the planning gradient through the estimator
+        g = torch.autograd.grad(out["cost_volume"].mean(), out["attention_logits"])[0]
+        assert torch.isfinite(g).all() and g.abs().sum() > 0
+
+
+def test_attention_keep_is_checked_and_a_stored_config_means_the_threshold() -> None:
+    for bad in (-0.1, 1.0, True, "0.05"):
+        with pytest.raises(ValueError, match="attention_keep must be in"):
+            tiny_config(attention_keep=bad)
+    with pytest.raises(ValueError, match="attention_keep=0.05 needs mask='learned'"):
+        tiny_config(mask="road", attention_keep=0.05)
+    stored = to_dict(tiny_config())
+    del stored["attention_keep"]
+    assert from_mapping(ModelConfig, stored).attention_keep == 0.0
+    assert SANMP(config=tiny_config(attention_keep=0.05)).state_dict().keys() == SANMP(
+        config=tiny_config()).state_dict().keys()
+
+
+def test_a_top_k_masks_training_share_follows_the_schedule_and_eval_keeps_the_configs() -> None:
+    model = SANMP(config=tiny_config(attention_tile=4, attention_keep=0.25)).train()
+    model.generator = torch.Generator().manual_seed(15)
+    x = torch.rand(2, 7, 32, 32)
+    model.attention_keep_now = 0.75  # the training loop's budget schedule (AttentionTask)
+    assert model(x)["mask"].mean().item() == pytest.approx(12 / 16)  # ceil(0.75 * 16) tiles
+    model.attention_keep_now = None
+    assert model(x)["mask"].mean().item() == pytest.approx(4 / 16)
+    model.attention_keep_now = 0.75
+    assert model.eval()(x)["mask"].mean().item() == pytest.approx(4 / 16)  # eval: the config's

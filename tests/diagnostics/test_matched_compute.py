@@ -44,6 +44,14 @@ def test_candidates_count_backbone_and_planning_header_as_flop_counter_does():
     assert widths == sorted(widths) and depths == sorted(depths)
 
 
+def test_candidates_of_a_tile_or_top_k_mask_are_the_same_dense_models():
+    plain = dense_candidates(tiny_config(mask="learned", width=8, branch_width=4, depth=2))
+    for mask_keys in ({"attention_tile": 4}, {"attention_tile": 4, "attention_keep": 0.05},
+                      {"attention_keep": 0.05}):
+        cfg = tiny_config(mask="learned", width=8, branch_width=4, depth=2, **mask_keys)
+        assert dense_candidates(cfg) == plain
+
+
 def test_nearest_picks_the_closest_of_its_kind():
     cands = dense_candidates(tiny_config(mask="none", width=8, branch_width=4, depth=2))
     third = [c for c in cands if c.kind == "width"][2]

@@ -155,6 +155,24 @@ def test_straight_through_outputs_equal_the_eval_forward(tiny_logs, tmp_path):
         torch.testing.assert_close(got[key], want[key].float(), rtol=0, atol=0)
 
 
+@pytest.mark.parametrize("tile", ["1", "4"])
+def test_a_top_k_masks_straight_through_outputs_equal_the_eval_forward(tiny_logs, tmp_path, tile):
+    """attention_keep: the leaf's forward is the eval top-k mask (the same outputs as model()),
+    and a logit's gradient is the relaxation at the frame's boundary, not at 0."""
+    task, batch = _tiny_task_and_batch(tiny_logs, tmp_path,
+                                       model=("attention_keep=0.1", f"attention_tile={tile}"))
+    model = task.model.eval()
+    with torch.no_grad():
+        model.attention.out.bias.fill_(-30.0)  # every logit far below 0: a threshold mask is empty
+        want = model(batch["raster"], ego_state=batch["ego_state"])
+    got = tasks.straight_through_outputs(model, batch["raster"], batch["ego_state"])
+    assert 0 < float(got["mask"].detach().mean()) < 1
+    for key in ("mask", "attention_logits", "cost_volume", "cls_logits", "reg"):
+        torch.testing.assert_close(got[key].detach(), want[key].float(), rtol=0, atol=0)
+    (g,) = torch.autograd.grad(got["cost_volume"].mean(), got["tile_logits"])
+    assert torch.isfinite(g).all() and g.abs().sum() > 0
+
+
 def test_a_tile_masks_gradients_are_on_its_tile_logits(tiny_logs, tmp_path):
     """attention_tile=4: the outputs are the eval forward's, the leaf holds one logit per 4 x 4
     tile, and the sparsity term's push on a tile is its 16 cells' (16 lambda_A / N s (1 - s) / K,

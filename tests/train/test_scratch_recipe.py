@@ -26,9 +26,8 @@ steps per run; one 6 s highway episode per DAgger round and traffic mode: the wh
 few minutes."""
 GROUPS = ("record", "train", "export", "dagger", "export-dagger")
 MASK_FLAGS = {"sa-nmp": {"attention_init_logit=0.0", "--attention-noise-end", "0.0",
-                         "lambda_attention=4.0", "detach_reweight=true",
-                         "attention_tile=4", "attention_target=0.05",
-                         "attention_two_sided=true"},
+                         "detach_reweight=true", "attention_tile=4", "attention_keep=0.05",
+                         "lambda_attention=0.0", "--attention-keep-start", "1.0"},
               "vehicle-mask": {"--seg-checkpoint", "vehicle_dilation_px=3"},
               "proximity-mask": {"proximity_radius_m=3.8"}}
 """What may differ between the agents' commands: the settings that define each mask."""
@@ -66,6 +65,8 @@ def test_the_scratch_chain_trains_every_agent_from_random_initialisation(tmp_pat
         flags[name] = _flags(own, name)
         agent = make_agent(name, card=card)
         assert agent.config.plan_upsample == "resize"
+        if name == "sa-nmp":  # the top 5% of each frame's 4 x 4 tiles (configuration 4)
+            assert (agent.config.attention_tile, agent.config.attention_keep) == (4, 0.05)
         plan = agent.plan(obs, info)
         assert np.isfinite(plan.trajectory).all()
     # equal roles, equal training: every agent's command is the same but for its mask

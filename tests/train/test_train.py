@@ -149,6 +149,43 @@ def test_sa_nmp_training_logs_the_annealed_noise(tiny_logs, tmp_path):
     assert got == pytest.approx([1.0, 2 / 3, 1 / 3, 0.0])
 
 
+def test_attention_keep_schedule_known_answers():
+    from pad_sim.train.tasks import attention_keep
+
+    assert attention_keep(0, 100, 1.0, 0.05) == 1.0
+    assert attention_keep(25, 100, 1.0, 0.05) == pytest.approx(0.05 + 0.95 * 0.5 ** 3)
+    assert attention_keep(50, 100, 1.0, 0.05) == 0.05 == attention_keep(99, 100, 1.0, 0.05)
+    ks = [attention_keep(k, 100, 0.6, 0.1) for k in range(100)]
+    assert ks == sorted(ks, reverse=True) and ks[0] == 0.6 and ks[-1] == pytest.approx(0.1)
+    with pytest.raises(ValueError, match="attention_keep_start"):
+        TrainArgs(agent="sa-nmp", out="o", attention_keep_start=1.5)
+
+
+def test_a_top_k_sa_nmp_trains_on_the_keep_schedule_and_validates_on_its_share(tiny_logs,
+                                                                             tmp_path):
+    """--attention-keep-start 1: the kept share logged per step falls 1 -> Q over the first half;
+    the training mask keeps ceil(share * tiles) of the tiles, the validation (eval) mask Q's."""
+    import math
+
+    from pad_sim.agents.model_config import ModelConfig
+    from pad_sim.config import from_mapping
+
+    out = tmp_path / "run"
+    train(_args(tiny_logs, out, agent="sa-nmp", steps=4, attention_keep_start=1.0,
+                model=(*TINY_MODEL, "attention_keep=0.25", "attention_tile=2")))
+    lines = [json.loads(x) for x in (out / "train.jsonl").read_text().splitlines()]
+    keeps = [x["train_attention_keep"] for x in lines[:4]]
+    assert keeps == pytest.approx([1.0, 0.25 + 0.75 * 0.5 ** 3, 0.25, 0.25])
+    cfg = from_mapping(ModelConfig, load_checkpoint(out / "last.pt")["model_config"])
+    tiles = (cfg.half_shape[0] // 2) * (cfg.half_shape[1] // 2)
+    share = [math.ceil(k * tiles - 1e-9) / tiles for k in keeps]
+    assert [x["train_sparsity"] for x in lines[:4]] == pytest.approx([1 - a for a in share])
+    assert lines[-1]["val_sparsity"] == pytest.approx(1 - share[-1])
+    with pytest.raises(ValueError, match="needs a top-k mask"):
+        train(_args(tiny_logs, tmp_path / "bad", agent="sa-nmp", steps=1,
+                    attention_keep_start=1.0))
+
+
 def test_resume_continues_from_the_saved_step(tiny_logs, tmp_path):
     out = tmp_path / "run"
     train(_args(tiny_logs, out, steps=2))
