@@ -19,7 +19,30 @@ import numpy as np
 
 from pad_sim.conventions import PLAN_STEPS, outside_action_space
 
-__all__ = ["Agent", "Plan"]
+__all__ = ["FUTURE_LABEL_KEYS", "PRIVILEGED_INFO_KEYS", "Agent", "Plan", "agent_view"]
+
+
+FUTURE_LABEL_KEYS = ("actor_future_boxes", "actor_future_valid", "expert_future")
+"""The ``info["labels"]`` keys that hold the future (:mod:`pad_sim.envs.labels`): known in open
+loop and in replayed traffic, where they come from the log."""
+PRIVILEGED_INFO_KEYS = ("expert_plan", "actor_crashed")
+"""The ``info`` keys a privileged env adds (:mod:`pad_sim.envs.pad_env`)."""
+
+
+def agent_view(info: Mapping[str, Any], agent: Any) -> Mapping[str, Any]:
+    """What ``agent`` is given of a PAD-v0 ``info``: all of it for a privileged agent
+    (``agent.privileged``); otherwise ``info`` without :data:`PRIVILEGED_INFO_KEYS` and with
+    ``labels`` less :data:`FUTURE_LABEL_KEYS` (the actors now and the map stay). The benchmark,
+    the DAgger recorder and the diagnostics that drive an agent hand it this, so a
+    non-privileged planner cannot read the logged future, by mistake or otherwise, in open loop
+    or in replayed traffic. ``info`` itself is not changed."""
+    if getattr(agent, "privileged", False):
+        return info
+    view = {k: v for k, v in info.items() if k not in PRIVILEGED_INFO_KEYS}
+    labels = info.get("labels")
+    if labels is not None:
+        view["labels"] = {k: v for k, v in labels.items() if k not in FUTURE_LABEL_KEYS}
+    return view
 
 
 @dataclass(frozen=True, eq=False)

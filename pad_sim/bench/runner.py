@@ -58,6 +58,7 @@ from pad_sim.agents import (
     PlannerSpec,
     agent_label,
     agent_provenance,
+    agent_view,
     make_agent,
     resolve_planner,
     spec_from_mapping,
@@ -318,8 +319,8 @@ def open_loop_metrics(log: EpisodeLog, cfg, agent, *, every: int = 1,
         if agent.privileged and "expert_plan" not in info:
             info = dict(info, expert_plan=info["labels"]["expert_future"])
         if i == 0:
-            agent.reset(info)
-        plan = agent.act(obs, info)
+            agent.reset(agent_view(info, agent))
+        plan = agent.act(obs, agent_view(info, agent))
         if after_plan is not None:
             after_plan(plan)
         frames.append(M.open_loop_frame(log, int(step), plan.trajectory, geometry))
@@ -344,10 +345,10 @@ def _closed_loop(task: EpisodeTask, agent, meter: _AgentMeter):
     trace = PlanTrace()  # what each plan was: the video's and the viewer's input
     try:
         obs, info = env.reset(seed=task.seed)
-        agent.reset(info)
+        agent.reset(agent_view(info, agent))
         done = False
         while not done:
-            plan = agent.act(obs, info)
+            plan = agent.act(obs, agent_view(info, agent))
             meter.add(plan)
             trace.add(int(info["sim_step"]), plan)
             obs, _reward, terminated, truncated, info = env.step(

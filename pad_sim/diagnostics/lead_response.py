@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 import pad_sim  # noqa: F401  (registers PAD-v0)
-from pad_sim.agents import agent_provenance, make_agent
+from pad_sim.agents import agent_provenance, agent_view, make_agent
 from pad_sim.splits import split_of
 
 __all__ = ["BRAKING_M", "LANE_HALF_M", "lead_gap", "main", "plan_row", "run"]
@@ -78,11 +78,11 @@ def run(agent_name: str, scenario: str, seed: int, duration_s: float) -> list[di
     agent = make_agent(agent_name)
     env = gym.make("PAD-v0", scenario=scenario, traffic="reactive", duration_s=duration_s)
     obs, info = env.reset(seed=seed)
-    agent.reset(info)
+    agent.reset(agent_view(info, agent))
     x_max = float(env.unwrapped.cfg.grid.x_max_m)
     rows, done = [], False
     while not done:
-        plan = agent.act(obs, info)
+        plan = agent.act(obs, agent_view(info, agent))
         if plan.candidates is None or plan.candidate_costs is None:
             raise ValueError(f"{agent_name} plans without sampled candidates: nothing to compare")
         gap = lead_gap(info["labels"]["actor_boxes"])

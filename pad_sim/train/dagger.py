@@ -58,6 +58,7 @@ import numpy as np
 from pad_sim.agents import (
     agent_label,
     agent_provenance,
+    agent_view,
     agent_weights,
     make_agent,
     resolve_planner,
@@ -186,7 +187,7 @@ def drive(task: EpisodeTask) -> tuple[EpisodeLog, dict[str, np.ndarray]]:
         source = None
         env = PadEnv(scenario=task.scenario, privileged=True, **kw)
     obs, info = env.reset(seed=task.seed)
-    agent.reset(info)
+    agent.reset(agent_view(info, agent))  # the env is privileged for the labels; the agent not
     steps, labels, given, keep = [], [], [], []
     done, ok = False, True
     while not done:
@@ -198,7 +199,7 @@ def drive(task: EpisodeTask) -> tuple[EpisodeLog, dict[str, np.ndarray]]:
         labels.append(np.asarray(label, np.float64))
         given.append(np.asarray(info["expert_plan"], np.float64))
         keep.append(ok)
-        plan = agent.act(obs, info)
+        plan = agent.act(obs, agent_view(info, agent))
         obs, _, terminated, truncated, info = env.step(plan.trajectory.astype(np.float32))
         done = terminated or truncated
     log = env.episode_log()

@@ -33,6 +33,24 @@ class SidestepAgent(Agent):
         return Plan(trajectory=p, stats={"sidestep_m_per_s": 1.0})
 
 
+class ProbeAgent(SidestepAgent):
+    """The sidestep plan; notes the label and info keys it was given (class-level: the runner
+    builds its own instance)."""
+
+    name = "test-probe"
+    seen: list[tuple[frozenset, frozenset]] = []
+
+    def plan(self, obs, info):
+        type(self).seen.append((frozenset(info), frozenset(info["labels"])))
+        return super().plan(obs, info)
+
+
+class PrivilegedProbeAgent(ProbeAgent):
+    name = "test-probe-privileged"
+    privileged = True
+    seen: list[tuple[frozenset, frozenset]] = []
+
+
 @pytest.fixture
 def out(tmp_path):
     register_agent("test-sidestep", "test_runner:SidestepAgent")
@@ -142,3 +160,50 @@ def test_records_key_on_the_spec_name_and_carry_the_spec(out):
     assert by["sa-nmp-driving"]["stats"]["sparsity"] > 0.5  # the learned mask is sparse
     assert by["dense-own"]["stats"]["forecast_cost_weight"] == 0.0
     assert by["dense-own"]["stats"]["sparsity"] == 0.0
+
+
+@pytest.mark.parametrize("mode", ["open", "closed-nonreactive"])
+def test_a_non_privileged_agent_is_never_given_the_logged_future(out, mode):
+    """Open loop and replayed traffic know every future from the log; only a privileged agent
+    gets them (pad_sim.agents.agent_view): the others see the actors now and the map."""
+    from pad_sim.agents.base import FUTURE_LABEL_KEYS, PRIVILEGED_INFO_KEYS
+
+    register_agent("test-probe", "test_runner:ProbeAgent")
+    register_agent("test-probe-privileged", "test_runner:PrivilegedProbeAgent")
+    ProbeAgent.seen.clear()
+    PrivilegedProbeAgent.seen.clear()
+    try:
+        records = run_benchmark(agents=["test-probe", "test-probe-privileged"], modes=[mode],
+                                suite=SUITE.with_overrides(episodes=1), out=out / mode,
+                                progress=False, log=lambda s: None)
+    finally:
+        AGENTS.pop("test-probe", None)
+        AGENTS.pop("test-probe-privileged", None)
+    assert {r["status"] for r in records} == {"ok"}, [r["error"] for r in records]
+    assert ProbeAgent.seen and PrivilegedProbeAgent.seen
+    for info_keys, label_keys in ProbeAgent.seen:
+        assert not info_keys & set(PRIVILEGED_INFO_KEYS)
+        assert not label_keys & set(FUTURE_LABEL_KEYS)
+        assert {"actor_boxes", "actor_ids", "lane_polygons", "solid_lines"} <= label_keys
+    for _info_keys, label_keys in PrivilegedProbeAgent.seen:
+        assert set(FUTURE_LABEL_KEYS) <= label_keys
+    # the same plans either way: the sidestep reads neither
+    a, b = (next(r for r in records if r["agent"] == n) for n in ("test-probe",
+                                                                 "test-probe-privileged"))
+    def outcome(r):
+        return {k: v for k, v in r["metrics"].items() if "latency" not in k}
+
+    assert outcome(a) == outcome(b)
+
+
+def test_agent_view_known_answer():
+    from pad_sim.agents import agent_view
+
+    info = {"ego_speed_mps": 3.0, "expert_plan": 1, "actor_crashed": 2,
+            "labels": {"actor_boxes": 4, "expert_future": 5, "actor_future_boxes": 6,
+                       "actor_future_valid": 7, "solid_lines": 8}}
+    view = agent_view(info, SidestepAgent())
+    assert view == {"ego_speed_mps": 3.0, "labels": {"actor_boxes": 4, "solid_lines": 8}}
+    assert agent_view(info, PrivilegedProbeAgent()) is info
+    assert set(info["labels"]) == {"actor_boxes", "expert_future", "actor_future_boxes",
+                                   "actor_future_valid", "solid_lines"}  # unchanged
