@@ -448,7 +448,11 @@ def _actor_centre_d2(trajs: np.ndarray, labels: Mapping[str, Any]
     if not ok.any():
         return None
     f = np.where(ok[..., None], fut, 0.0)
-    return f, ok, ((trajs[:, None, :, :2] - f[None, ..., :2]) ** 2).sum(-1)
+    # dx^2 + dy^2 term by term: the same float64 arithmetic as ((...) ** 2).sum(-1) over the
+    # two coordinates, bit for bit, in half the time (no (N, M, T, 2) temporaries)
+    dx = trajs[:, None, :, 0] - f[None, ..., 0]
+    dy = trajs[:, None, :, 1] - f[None, ..., 1]
+    return f, ok, dx * dx + dy * dy
 
 
 def violations(

@@ -195,6 +195,12 @@ def test_actor_distances_hand_built_and_shared_with_the_flags() -> None:
                        axis=-1)
     want = np.where(valid[None], d, np.inf).min((1, 2))
     assert np.array_equal(actor_distances(trajs, labels), want)
+    # the squared distances, term by term, equal the summed squares of the difference bit for bit
+    from pad_sim.train.losses import _actor_centre_d2
+
+    f, ok, d2 = _actor_centre_d2(trajs, labels)
+    assert np.array_equal(ok, valid)
+    assert np.array_equal(d2, ((trajs[:, None, :, :2] - f[None, ..., :2]) ** 2).sum(-1))
     flags, near = flags_and_distances(trajs, labels)
     assert np.array_equal(near, want)
     for key, value in violation_flags(trajs, labels).items():
