@@ -32,8 +32,9 @@ PRIVILEGED_INFO_KEYS = ("expert_plan", "actor_crashed")
 def agent_view(info: Mapping[str, Any], agent: Any) -> Mapping[str, Any]:
     """What ``agent`` is given of a PAD-v0 ``info``: all of it for a privileged agent
     (``agent.privileged``); otherwise ``info`` without :data:`PRIVILEGED_INFO_KEYS` and with
-    ``labels`` less :data:`FUTURE_LABEL_KEYS` (the actors now and the map stay). The benchmark,
-    the DAgger recorder and the diagnostics that drive an agent hand it this, so a
+    ``labels`` less :data:`FUTURE_LABEL_KEYS` (the actors now and the map stay).
+    :meth:`Agent.act` hands its ``plan`` this, whoever calls it (the benchmark, the DAgger
+    recorder, a diagnostic, a user's loop), and the drivers hand ``reset`` the same, so a
     non-privileged planner cannot read the logged future, by mistake or otherwise, in open loop
     or in replayed traffic. ``info`` itself is not changed."""
     if getattr(agent, "privileged", False):
@@ -89,10 +90,12 @@ class Agent(ABC):
         """Return this step's :class:`Plan`."""
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> Plan:
-        """Plan, validate the trajectory (shape, finite, within the action space's bounds) and
-        time it (``Plan.latency_s``). A bad plan is a ``ValueError`` that says what is wrong."""
+        """Plan on :func:`agent_view` of ``info`` (no logged future for a non-privileged agent),
+        validate the trajectory (shape, finite, within the action space's bounds) and time the
+        plan (``Plan.latency_s``). A bad plan is a ``ValueError`` that says what is wrong."""
+        seen = agent_view(info, self)
         t0 = time.perf_counter()
-        result = self.plan(obs, info)
+        result = self.plan(obs, seen)
         latency = time.perf_counter() - t0
         if not isinstance(result, Plan):
             raise TypeError(f"agent {self.name!r}: plan() must return a Plan, "

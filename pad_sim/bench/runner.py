@@ -320,7 +320,7 @@ def open_loop_metrics(log: EpisodeLog, cfg, agent, *, every: int = 1,
             info = dict(info, expert_plan=info["labels"]["expert_future"])
         if i == 0:
             agent.reset(agent_view(info, agent))
-        plan = agent.act(obs, agent_view(info, agent))
+        plan = agent.act(obs, info)
         if after_plan is not None:
             after_plan(plan)
         frames.append(M.open_loop_frame(log, int(step), plan.trajectory, geometry))
@@ -348,7 +348,7 @@ def _closed_loop(task: EpisodeTask, agent, meter: _AgentMeter):
         agent.reset(agent_view(info, agent))
         done = False
         while not done:
-            plan = agent.act(obs, agent_view(info, agent))
+            plan = agent.act(obs, info)
             meter.add(plan)
             trace.add(int(info["sim_step"]), plan)
             obs, _reward, terminated, truncated, info = env.step(

@@ -82,7 +82,7 @@ def run(agent_name: str, scenario: str, seed: int, duration_s: float) -> list[di
     x_max = float(env.unwrapped.cfg.grid.x_max_m)
     rows, done = [], False
     while not done:
-        plan = agent.act(obs, agent_view(info, agent))
+        plan = agent.act(obs, info)
         if plan.candidates is None or plan.candidate_costs is None:
             raise ValueError(f"{agent_name} plans without sampled candidates: nothing to compare")
         gap = lead_gap(info["labels"]["actor_boxes"])

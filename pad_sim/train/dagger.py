@@ -199,7 +199,7 @@ def drive(task: EpisodeTask) -> tuple[EpisodeLog, dict[str, np.ndarray]]:
         labels.append(np.asarray(label, np.float64))
         given.append(np.asarray(info["expert_plan"], np.float64))
         keep.append(ok)
-        plan = agent.act(obs, agent_view(info, agent))
+        plan = agent.act(obs, info)  # Agent.act plans on agent_view(info)
         obs, _, terminated, truncated, info = env.step(plan.trajectory.astype(np.float32))
         done = terminated or truncated
     log = env.episode_log()

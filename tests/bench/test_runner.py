@@ -205,5 +205,10 @@ def test_agent_view_known_answer():
     view = agent_view(info, SidestepAgent())
     assert view == {"ego_speed_mps": 3.0, "labels": {"actor_boxes": 4, "solid_lines": 8}}
     assert agent_view(info, PrivilegedProbeAgent()) is info
+    # Agent.act plans on the view, whoever calls it
+    ProbeAgent.seen.clear()
+    ProbeAgent().act(np.zeros((1, 1, 1), np.float32), info)
+    assert ProbeAgent.seen == [(frozenset({"ego_speed_mps", "labels"}),
+                                frozenset({"actor_boxes", "solid_lines"}))]
     assert set(info["labels"]) == {"actor_boxes", "expert_future", "actor_future_boxes",
                                    "actor_future_valid", "solid_lines"}  # unchanged
