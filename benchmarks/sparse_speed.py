@@ -21,7 +21,8 @@ Masks: synthetic clustered masks (Gaussian blobs around random centres, the top 
 to hit the sparsity exactly, like a learned attention mask), a tile-granular mask at 95%
 (whole tiles, 5% of them on, as ``ModelConfig.attention_tile`` masks are: the
 ``tile_mask_speedup_at_95`` line), and the real learned masks of a trained SA-NMP when
-``agents/sa-nmp.toml`` and its weights exist (skipped with a message otherwise).
+``agents/sa-nmp.toml`` and its weights exist (skipped with a message otherwise; ``--agent
+sa-nmp@vK`` or ``--card CARD`` times another version's, the ``learned_mask_speedup`` line).
 
     python benchmarks/sparse_speed.py                       # the full sweep
     python benchmarks/sparse_speed.py --quick --out DIR     # fewer masks and repeats
@@ -92,6 +93,10 @@ class Args:
     """torch device (the same code path runs on cuda)."""
     out: str = ""
     """Folder for ``sparse_speed.png`` (empty: ``results/sparse_speed`` in the checkout)."""
+    agent: str = "sa-nmp"
+    """The trained agent whose masks are timed (``NAME`` or ``NAME@vK``)."""
+    card: str = ""
+    """A card TOML to load that agent from instead (e.g. a chain's export); empty: its card."""
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -152,13 +157,17 @@ def tile_mask(h: int, w: int, tile: int, fraction: float, rng: np.random.Generat
     return full.astype(np.float32)
 
 
-def learned_masks(h: int, w: int, count: int) -> tuple[list[np.ndarray], list | None, str]:
-    """Real masks of the trained SA-NMP on PAD-v0 frames, its blocks, and a message."""
-    card = REPO / "agents" / "sa-nmp.toml"
-    if not card.is_file():
-        return [], None, f"skipped: no trained SA-NMP ({card.relative_to(REPO)} not found)"
+def learned_masks(
+    h: int, w: int, count: int, name: str = "sa-nmp", card: str = ""
+) -> tuple[list[np.ndarray], list | None, str]:
+    """Real masks of a trained agent (``name``, or ``card``) on PAD-v0 frames, its blocks, and
+    a message."""
+    if card and not Path(card).is_file():
+        return [], None, f"skipped: no card at {card}"
+    if not card and not (REPO / "agents" / f"{name.split('@')[0]}.toml").is_file():
+        return [], None, f"skipped: no trained {name} (agents/{name.split('@')[0]}.toml not found)"
     try:
-        agent = make_agent("sa-nmp")
+        agent = make_agent(name, card=card) if card else make_agent(name)
         masks: list[np.ndarray] = []
         for scenario in ("highway", "merge", "intersection", "roundabout"):
             env = gym.make("PAD-v0", scenario=scenario, traffic="reactive")
@@ -178,9 +187,9 @@ def learned_masks(h: int, w: int, count: int) -> tuple[list[np.ndarray], list | 
                 f"skipped: learned masks unusable (shape {masks[0].shape if masks else None})",
             )
         blocks = [b.eval() for b in agent.model.backbone.blocks]
-        return masks, blocks, f"{len(masks)} learned masks from PAD-v0 frames"
+        return masks, blocks, f"{len(masks)} learned masks of {card or name} from PAD-v0 frames"
     except Exception as e:  # report, never fake
-        return [], None, f"skipped: could not run the trained SA-NMP ({type(e).__name__}: {e})"
+        return [], None, f"skipped: could not run {card or name} ({type(e).__name__}: {e})"
 
 
 def time_interleaved(
@@ -397,7 +406,7 @@ def main(argv: list[str] | None = None) -> float:
     tiled95 = measure("tile-95", [tile_mask(h, w, args.tile, 0.05, rng) for _ in range(n_masks)],
                       blocks, args, repeats, c)
     print_row(tiled95)
-    masks, lblocks, msg = learned_masks(h, w, 4 * n_masks)
+    masks, lblocks, msg = learned_masks(h, w, 4 * n_masks, args.agent, args.card)
     print(f"learned masks: {msg}")
     learned = None
     if lblocks is not None:
@@ -430,6 +439,8 @@ def main(argv: list[str] | None = None) -> float:
     print(f"wrote {out}")
     at95 = next(r for r in rows if abs(r.sparsity - 0.95) < 1e-3)
     print(f"tile_mask_speedup_at_95: {tiled95.speedup:.2f}")
+    if learned is not None:
+        print(f"learned_mask_speedup: {learned.speedup:.2f} (sparsity {learned.sparsity:.3f})")
     print(f"backbone_speedup_at_95: {at95.speedup:.2f}")
     return at95.speedup
 

@@ -329,6 +329,7 @@ def test_benchmark_smoke(tmp_path):
     args = "--height 16 --width 16 --channels 4 --branch-channels 2 --depth 1"
     cmd = [sys.executable, str(REPO_ROOT / "benchmarks" / "sparse_speed.py"), *args.split()]
     cmd += ["--masks", "1", "--repeats", "1", "--quick", "--out", str(out)]
+    cmd += ["--card", str(tmp_path / "no-such-card.toml")]  # a named card that is not there
     tracked = REPO_ROOT / "benchmarks" / "results" / "sparse_speed.png"
     before = tracked.stat().st_mtime_ns if tracked.exists() else None
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
@@ -338,6 +339,8 @@ def test_benchmark_smoke(tmp_path):
     assert float(last.split(": ")[1]) > 0
     assert "break_even_active_tile_fraction:" in res.stdout
     assert float(res.stdout.split("tile_mask_speedup_at_95: ")[1].split()[0]) > 0
+    assert "learned masks: skipped: no card at " in res.stdout
+    assert "learned_mask_speedup" not in res.stdout
     assert [p.name for p in out.iterdir()] == ["sparse_speed.png"]
     assert (out / "sparse_speed.png").stat().st_size > 1000
     assert (tracked.stat().st_mtime_ns if tracked.exists() else None) == before
