@@ -98,6 +98,18 @@ def test_the_scratch_chain_trains_every_agent_from_random_initialisation(tmp_pat
     assert [run(recipe, g, jobs=2, echo=lambda *_: None) for g in GROUPS] == [[]] * len(GROUPS)
 
 
+def test_only_sa_nmps_run_from_random_weights_starts_its_mask_dense():
+    """The top-k budget falls from every tile to 5% in sa-nmp's from-scratch run; its DAgger
+    fine-tune keeps the trained mask's 5% from step 0 (no --attention-keep-start), with every
+    other mask flag the same."""
+    recipe = load_recipe(SCRATCH)
+    scratch, fine = (recipe.stages[n].command for n in ("sa-nmp", "sa-nmp-dagger"))
+    assert scratch[scratch.index("--attention-keep-start") + 1] == "1.0"
+    assert "--attention-keep-start" not in fine
+    mask = MASK_FLAGS["sa-nmp"] - {"--attention-keep-start", "1.0"}
+    assert mask <= set(fine) and mask <= set(scratch)
+
+
 def test_the_scratch_recipe_includes_the_expert_logs_and_passes_overrides_on(tmp_path):
     """The record stages come from recipes.toml (one definition of the data); --set reaches
     the included recipe's variables; a bad include names what is wrong."""
