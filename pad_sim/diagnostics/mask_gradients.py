@@ -23,7 +23,10 @@ with lambda_A = 1 and the sparsity row scaled by each lambda_A (exact, not an ap
 
 Per row it prints the median over batches (and the range) of each term's norm, the mean over
 batches of its mean sign (+1: every cell pushed off; -1: on; 0: no consistent direction), and
-the per-batch ratios reweighting / sparsity and planning / (cls + reg). ``--out`` writes the
+the per-batch ratios reweighting / sparsity and planning / (cls + reg); then, per gamma1, where
+each term moves the mask: a descent step's mean on the expert's 3 s path corridor minus its mean
+on the rest of the grid, in standard deviations of the gradient (> 0: onto the corridor;
+:func:`pad_sim.train.tasks.corridor_push`). ``--out`` writes the
 rows, the frames used and the provenance as JSON. No training: a ratio says which way the first
 steps of a fine-tune with these weights would push, not where it would end.
 """
@@ -83,6 +86,8 @@ def summarise(per_batch: list[dict[str, float]], lambda_a: float, gamma1: float
         row[f"{t}_norm"] = float(np.median(norms[t]))
         row[f"{t}_norm_range"] = [float(norms[t].min()), float(norms[t].max())]
         row[f"{t}_sign"] = float(np.mean([b[f"mask_grad_sign_{t}"] for b in per_batch]))
+        row[f"{t}_corridor"] = float(np.mean([b.get(f"mask_grad_corridor_{t}", 0.0)
+                                              for b in per_batch]))
     ratios = {"reweight_over_sparsity": norms["reweight"] / np.maximum(norms["sparsity"], 1e-300),
               "plan_over_detection": norms["plan"] / np.maximum(norms["cls"] + norms["reg"],
                                                                 1e-300)}
@@ -102,6 +107,19 @@ def table(rows: list[dict[str, Any]]) -> str:
         ratio = [f"{r[k]:.3g} [{r[k + '_range'][0]:.3g}, {r[k + '_range'][1]:.3g}]"
                  for k in ("reweight_over_sparsity", "plan_over_detection")]
         lines.append(f"| {r['lambda_a']:g} | {r['gamma1']:g} | " + " | ".join(cells + ratio)
+                     + " |")
+    return "\n".join(lines)
+
+
+def corridor_table(rows: list[dict[str, Any]]) -> str:
+    """Where each term moves the mask, per gamma1 (lambda_A scales only the sparsity term,
+    which is the same everywhere): :func:`pad_sim.train.tasks.corridor_push`, the mean over
+    batches; > 0 raises the expert's corridor above the rest, < 0 lowers it."""
+    lines = ["| gamma1 | " + " | ".join(f"{t} onto the corridor" for t in TERMS) + " |",
+             "|" + "---|" * (1 + len(TERMS))]
+    for g in dict.fromkeys(r["gamma1"] for r in rows):
+        r = next(x for x in rows if x["gamma1"] == g)
+        lines.append(f"| {g:g} | " + " | ".join(f"{r[f'{t}_corridor']:+.3f}" for t in TERMS)
                      + " |")
     return "\n".join(lines)
 
@@ -152,6 +170,9 @@ def main(argv: list[str] | None = None) -> int:
           f"weights lambda_plan={config.lambda_plan:g} lambda_cls={config.lambda_cls:g} "
           f"lambda_reg={config.lambda_reg:g} (card {card}), the gradient through A on")
     print(table(rows))
+    print("\nWhere each term moves the mask (a descent step on the expert's 3 s path corridor "
+          "minus the rest of the grid, in standard deviations of the gradient; > 0: onto it):")
+    print(corridor_table(rows))
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps({

@@ -233,22 +233,46 @@ def mask_logit_gradients(model: nn.Module, batch: dict[str, torch.Tensor], loss_
     ``mask_grad_<term>`` (L2 norm of ``d term / d logits`` over the batch) and
     ``mask_grad_sign_<term>`` (its mean sign, +1 = all push off) for each term of
     :func:`pad_sim.train.losses.mask_loss_terms` (:func:`pad_sim.train.losses.gradient_stats`),
-    with :func:`torch.autograd.grad` on the logits of :func:`straight_through_outputs`."""
+    with :func:`torch.autograd.grad` on the logits of :func:`straight_through_outputs`; and
+    ``mask_grad_corridor_<term>``, where the term pushes (:func:`corridor_push`: > 0 raises the
+    expert's 3 s path corridor above the rest of the grid)."""
+    from pad_sim.mask_coverage import mask_cell_centres, path_corridor
     from pad_sim.train import losses
 
     with torch.enable_grad():
         out = straight_through_outputs(model, batch["raster"].float(), batch.get("ego_state"))
         terms = losses.mask_loss_terms(out, batch, loss_config, grid=model.config.grid)
         logits = out["tile_logits"]  # per cell, or per tile for a tile mask
+        centres = mask_cell_centres(model.config.grid, tuple(logits.shape[-2:]))
+        expert = batch["expert"].detach().cpu().numpy()
+        corridor = np.stack([path_corridor(e[:, :2], centres) for e in expert])
         result: dict[str, float] = {}
         names = list(terms)
         for i, name in enumerate(names):
             (g,) = torch.autograd.grad(terms[name], logits, retain_graph=i < len(names) - 1,
                                        allow_unused=True)
-            norm, sign = losses.gradient_stats(torch.zeros_like(logits) if g is None else g)
+            g = torch.zeros_like(logits) if g is None else g
+            norm, sign = losses.gradient_stats(g)
             result[f"mask_grad_{name}"] = norm
             result[f"mask_grad_sign_{name}"] = sign
+            result[f"mask_grad_corridor_{name}"] = corridor_push(
+                g.detach().double().cpu().numpy().reshape(corridor.shape), corridor)
     return result
+
+
+def corridor_push(grad: np.ndarray, corridor: np.ndarray) -> float:
+    """Where a gradient on mask logits ``grad`` ``(B, h, w)`` moves them, relative to the
+    region ``corridor`` (bool, the same shape): per frame, the mean of ``-grad`` (a descent
+    step's direction) over the corridor minus its mean over the rest, in units of the frame's
+    standard deviation of ``grad``; the mean over frames that have both regions and a gradient.
+    > 0: a step raises the corridor's logits above the rest's (the mask moves onto it); < 0:
+    it moves off; 0.0 when no frame counts."""
+    vals = []
+    for g, c in zip(np.asarray(grad, np.float64), np.asarray(corridor, bool), strict=True):
+        sd = float(g.std())
+        if c.any() and (~c).any() and sd > 0:
+            vals.append(float((-g[c]).mean() - (-g[~c]).mean()) / sd)
+    return float(np.mean(vals)) if vals else 0.0
 
 
 @dataclass

@@ -45,6 +45,26 @@ def test_summarise_scales_the_sparsity_row_and_takes_medians():
     assert "| 2 | 0.9 | 1 (+0.00) |" in mg.table([row])
 
 
+def test_corridor_push_is_a_descent_steps_lift_of_the_corridor_in_gradient_sds():
+    import numpy as np
+
+    from pad_sim.train.tasks import corridor_push
+
+    corridor = np.array([[[True, True], [False, False]]] * 3)
+    grad = np.array([[[-1.0, -1.0], [1.0, 1.0]],   # descent raises the corridor: +2 sd
+                     [[2.0, 2.0], [-2.0, -2.0]],   # lowers it: -2 sd, whatever the scale
+                     [[0.5, 0.5], [0.5, 0.5]]])    # uniform: no direction, not counted
+    assert corridor_push(grad, corridor) == pytest.approx(0.0)
+    assert corridor_push(grad[:1], corridor[:1]) == pytest.approx(2.0)
+    assert corridor_push(grad[1:], corridor[1:]) == pytest.approx(-2.0)
+    no_corridor = np.zeros_like(corridor)
+    assert corridor_push(grad, no_corridor) == 0.0
+    # one on-corridor cell of four lifted by 1 sd-units' worth: mean(-g) diff / sd
+    g = np.array([[[-3.0, 1.0], [1.0, 1.0]]])
+    c = np.array([[[True, False], [False, False]]])
+    assert corridor_push(g, c) == pytest.approx(4.0 / g.std())
+
+
 def test_the_probe_on_the_shipped_sa_nmp(logs, tmp_path):
     out = tmp_path / "probe.json"
     r = _run("pad_sim.diagnostics.mask_gradients", "--logs", str(logs), "--frames", "4",
@@ -58,6 +78,11 @@ def test_the_probe_on_the_shipped_sa_nmp(logs, tmp_path):
     assert [(r["lambda_a"], r["gamma1"]) for r in rows] == [(0.05, 0.9), (2.0, 0.9), (1.0, 0.9),
                                                             (2.0, 0.5), (1.0, 0.5)]
     assert rows[1]["sparsity_norm"] == pytest.approx(2 * rows[2]["sparsity_norm"], rel=1e-12)
+    # where each term moves the mask: a number per term, the same for every lambda_A of a gamma1
+    assert "onto the corridor" in r.stdout
+    for t in MASK_TERMS:
+        assert all(-50 < row[f"{t}_corridor"] < 50 for row in rows)
+        assert rows[1][f"{t}_corridor"] == rows[2][f"{t}_corridor"]
     assert rows[1]["reweight_norm"] == rows[2]["reweight_norm"] == rows[0]["reweight_norm"]
     for row in rows:
         assert row["batches"] == 2 and row["sparsity_norm"] > 0

@@ -230,7 +230,8 @@ def test_the_terms_split_the_gradient_on_the_logits(tiny_logs, tmp_path):
     # every sparsity gradient is positive: a push off everywhere
     assert losses.gradient_stats(grads["sparsity"])[1] == 1.0
     stats = tasks.mask_logit_gradients(model, batch, cfg)
-    assert set(stats) == {f"mask_grad{s}_{t}" for s in ("", "_sign") for t in losses.MASK_TERMS}
+    assert set(stats) == {f"mask_grad{s}_{t}" for s in ("", "_sign", "_corridor")
+                          for t in losses.MASK_TERMS}
     assert stats["mask_grad_sparsity"] == pytest.approx(float(torch.linalg.vector_norm(want)),
                                                         rel=1e-5)
     assert stats["mask_grad_sign_sparsity"] == 1.0
