@@ -179,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
             "agent": args.agent, "card": str(card), "loss_config": dataclasses.asdict(config),
             "frames": [[str(p), int(s)] for p, s in (ds.frame(i) for i in range(len(ds)))],
             "batch_size": args.batch_size, "rows": rows,
-            "provenance": agent_provenance(args.agent)}, indent=1, default=str))
+            "provenance": agent_provenance(args.agent, args.card)}, indent=1, default=str))
     return 0
 
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import tomllib
 
 import pytest
 
@@ -59,19 +60,33 @@ def test_corridor_push_is_a_descent_steps_lift_of_the_corridor_in_gradient_sds()
     assert corridor_push(grad[1:], corridor[1:]) == pytest.approx(-2.0)
     no_corridor = np.zeros_like(corridor)
     assert corridor_push(grad, no_corridor) == 0.0
-    # one on-corridor cell of four lifted by 1 sd-units' worth: mean(-g) diff / sd
+    # one corridor cell of four: (3 - (-1)) / sd
     g = np.array([[[-3.0, 1.0], [1.0, 1.0]]])
     c = np.array([[[True, False], [False, False]]])
     assert corridor_push(g, c) == pytest.approx(4.0 / g.std())
 
 
 def test_the_probe_on_the_shipped_sa_nmp(logs, tmp_path):
+    import re
+
+    from pad_sim.agents.cards import card_path
+
+    # the shipped card, copied out of agents/ with another version number: the record names
+    # the --card's weights, not the shipped agent's
+    shipped = card_path("sa-nmp")
+    card = tmp_path / "card" / "sa-nmp.toml"
+    card.parent.mkdir()
+    card.write_text(re.sub(r"(?m)^version = \d+$", "version = 99", shipped.read_text()))
+    weights = tmp_path / "card" / tomllib.loads(shipped.read_text())["weights"]
+    weights.parent.mkdir(parents=True, exist_ok=True)
+    weights.symlink_to(shipped.parent / tomllib.loads(shipped.read_text())["weights"])
     out = tmp_path / "probe.json"
     r = _run("pad_sim.diagnostics.mask_gradients", "--logs", str(logs), "--frames", "4",
              "--batch-size", "2", "--lambda-a", "2", "1", "--gamma1", "0.9", "0.5", "--out",
-             str(out))
+             str(out), "--card", str(card))
     assert r.returncode == 0, r.stderr[-3000:]
     data = json.loads(out.read_text())
+    assert data["provenance"]["weights_version"] == 99
     assert len(data["frames"]) == 4 and data["loss_config"]["detach_reweight"] is False
     rows = data["rows"]
     # the defaults' row (LossConfig's lambda_A, gamma1 0.9), then each gamma1 x lambda_A
