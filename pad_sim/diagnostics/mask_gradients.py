@@ -1,7 +1,8 @@
 """Does the mask learn from planning? Each loss term's push on SA-NMP's mask logits.
 
     python -m pad_sim.diagnostics.mask_gradients --logs TRAIN_LOGS [--agent sa-nmp] [--card CARD]
-        [--frames 48] [--batch-size 4] [--lambda-a 4 1 0.3] [--gamma1 0.9 0.5] [--out FILE]
+        [--frames 48] [--batch-size 4] [--lambda-a 4 1 0.3] [--gamma1 0.9 0.5] [--keep Q]
+        [--out FILE]
 
 Loads the agent's network and card (:func:`pad_sim.agents.make_agent`; the shipped ``sa-nmp``
 unless ``--card``), takes ``--frames`` planning frames spread evenly over the expert logs under
@@ -26,7 +27,10 @@ batches of its mean sign (+1: every cell pushed off; -1: on; 0: no consistent di
 the per-batch ratios reweighting / sparsity and planning / (cls + reg); then, per gamma1, where
 each term moves the mask: a descent step's mean on the expert's 3 s path corridor minus its mean
 on the rest of the grid, in standard deviations of the gradient (> 0: onto the corridor;
-:func:`pad_sim.train.tasks.corridor_push`). ``--out`` writes the
+:func:`pad_sim.train.tasks.corridor_push`), of the gradient on the logits and on the mask's
+values A (whether switching the corridor on would lower the term, the estimator's slope left
+out). ``--keep Q`` probes a top-k mask at kept share Q instead of its own (1.0: every tile on,
+the blocks seeing every cell's content). ``--out`` writes the
 rows, the frames used and the provenance as JSON. No training: a ratio says which way the first
 steps of a fine-tune with these weights would push, not where it would end.
 """
@@ -63,12 +67,14 @@ def loss_config_of_card(card: str | Path) -> losses.LossConfig:
 
 
 def measure(model: torch.nn.Module, batches: list[dict[str, torch.Tensor]],
-            config: losses.LossConfig, gamma1: float) -> list[dict[str, float]]:
+            config: losses.LossConfig, gamma1: float, keep: float | None = None
+            ) -> list[dict[str, float]]:
     """Per batch, :func:`pad_sim.train.tasks.mask_logit_gradients` with ``gamma1``, ``gamma0 =
-    1 - gamma1`` and ``lambda_attention = 1`` (the other weights ``config``'s)."""
+    1 - gamma1`` and ``lambda_attention = 1`` (the other weights ``config``'s), at a top-k
+    mask's kept share ``keep`` (None: the model's)."""
     cfg = dataclasses.replace(config, gamma1=gamma1, gamma0=1.0 - gamma1, lambda_attention=1.0,
                               detach_reweight=False)
-    return [tasks.mask_logit_gradients(model, b, cfg) for b in batches]
+    return [tasks.mask_logit_gradients(model, b, cfg, keep=keep) for b in batches]
 
 
 def summarise(per_batch: list[dict[str, float]], lambda_a: float, gamma1: float
@@ -86,8 +92,9 @@ def summarise(per_batch: list[dict[str, float]], lambda_a: float, gamma1: float
         row[f"{t}_norm"] = float(np.median(norms[t]))
         row[f"{t}_norm_range"] = [float(norms[t].min()), float(norms[t].max())]
         row[f"{t}_sign"] = float(np.mean([b[f"mask_grad_sign_{t}"] for b in per_batch]))
-        row[f"{t}_corridor"] = float(np.mean([b.get(f"mask_grad_corridor_{t}", 0.0)
-                                              for b in per_batch]))
+        for key, name in ((f"{t}_corridor", f"mask_grad_corridor_{t}"),
+                          (f"{t}_value_corridor", f"mask_value_corridor_{t}")):
+            row[key] = float(np.mean([b.get(name, 0.0) for b in per_batch]))
     ratios = {"reweight_over_sparsity": norms["reweight"] / np.maximum(norms["sparsity"], 1e-300),
               "plan_over_detection": norms["plan"] / np.maximum(norms["cls"] + norms["reg"],
                                                                 1e-300)}
@@ -113,14 +120,15 @@ def table(rows: list[dict[str, Any]]) -> str:
 
 def corridor_table(rows: list[dict[str, Any]]) -> str:
     """Where each term moves the mask, per gamma1 (lambda_A scales only the sparsity term,
-    which is the same everywhere): :func:`pad_sim.train.tasks.corridor_push`, the mean over
+    which is the same everywhere): :func:`pad_sim.train.tasks.corridor_push` of its gradient on
+    the logits and on the mask's values A (the estimator's slope left out), the mean over
     batches; > 0 raises the expert's corridor above the rest, < 0 lowers it."""
-    lines = ["| gamma1 | " + " | ".join(f"{t} onto the corridor" for t in TERMS) + " |",
+    lines = ["| gamma1 | " + " | ".join(f"{t}: logits / A" for t in TERMS) + " |",
              "|" + "---|" * (1 + len(TERMS))]
     for g in dict.fromkeys(r["gamma1"] for r in rows):
         r = next(x for x in rows if x["gamma1"] == g)
-        lines.append(f"| {g:g} | " + " | ".join(f"{r[f'{t}_corridor']:+.3f}" for t in TERMS)
-                     + " |")
+        lines.append(f"| {g:g} | " + " | ".join(
+            f"{r[f'{t}_corridor']:+.3f} / {r[f'{t}_value_corridor']:+.3f}" for t in TERMS) + " |")
     return "\n".join(lines)
 
 
@@ -134,6 +142,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch-size", type=int, default=4, help="frames per batch (training's 4)")
     ap.add_argument("--lambda-a", type=float, nargs="+", default=[4.0, 1.0, 0.3])
     ap.add_argument("--gamma1", type=float, nargs="+", default=[0.9, 0.5])
+    ap.add_argument("--keep", type=float, default=None, help="a top-k mask's kept share for "
+                    "the probe (e.g. 1.0: every tile on); default: the card's")
     ap.add_argument("--out", default=None, help="write the rows as JSON here")
     add_threads_argument(ap)
     args = ap.parse_args(argv)
@@ -145,6 +155,10 @@ def main(argv: list[str] | None = None) -> int:
     model, mcfg = getattr(agent, "model", None), getattr(agent, "config", None)
     if model is None or mcfg is None or mcfg.mask != "learned":
         print(f"mask_gradients: {args.agent} has no learned mask", file=sys.stderr)
+        return 2
+    if args.keep is not None and not (mcfg.attention_keep and 0 < args.keep <= 1):
+        print(f"mask_gradients: --keep needs a top-k mask and a share in (0, 1]; {args.agent} "
+              f"has attention_keep={mcfg.attention_keep}, --keep {args.keep}", file=sys.stderr)
         return 2
     card = Path(args.card) if args.card else card_path(args.agent)
     config = loss_config_of_card(card)
@@ -164,11 +178,13 @@ def main(argv: list[str] | None = None) -> int:
     default = losses.LossConfig()
     pairs = [(default.lambda_attention, default.gamma1)]
     pairs += [(a, g) for g in args.gamma1 for a in args.lambda_a]
-    measured = {g: measure(model, batches, config, g) for g in dict.fromkeys(p[1] for p in pairs)}
+    measured = {g: measure(model, batches, config, g, args.keep)
+                for g in dict.fromkeys(p[1] for p in pairs)}
     rows = [summarise(measured[g], a, g) for a, g in pairs]
     print(f"{args.agent}: {len(ds)} frames of {len(paths)} logs in {len(batches)} batches; "
           f"weights lambda_plan={config.lambda_plan:g} lambda_cls={config.lambda_cls:g} "
-          f"lambda_reg={config.lambda_reg:g} (card {card}), the gradient through A on")
+          f"lambda_reg={config.lambda_reg:g} (card {card}), the gradient through A on"
+          + (f", kept share {args.keep:g}" if args.keep is not None else ""))
     print(table(rows))
     print("\nWhere each term moves the mask (a descent step on the expert's 3 s path corridor "
           "minus the rest of the grid, in standard deviations of the gradient; > 0: onto it):")
@@ -178,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
         Path(args.out).write_text(json.dumps({
             "agent": args.agent, "card": str(card), "loss_config": dataclasses.asdict(config),
             "frames": [[str(p), int(s)] for p, s in (ds.frame(i) for i in range(len(ds)))],
-            "batch_size": args.batch_size, "rows": rows,
+            "batch_size": args.batch_size, "keep": args.keep, "rows": rows,
             "provenance": agent_provenance(args.agent, args.card)}, indent=1, default=str))
     return 0
 

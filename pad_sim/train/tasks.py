@@ -195,7 +195,8 @@ def cost_diagnostics(cost_with: np.ndarray, cost_without: np.ndarray, frames: An
 
 
 def straight_through_outputs(model: nn.Module, raster: torch.Tensor,
-                             ego_state: torch.Tensor | None) -> dict[str, Any]:
+                             ego_state: torch.Tensor | None, *, keep: float | None = None
+                             ) -> dict[str, Any]:
     """A learned-mask SANMP's outputs with the attention logits as a leaf that takes gradients
     (``out["attention_logits"]``, requires_grad): the model's own modules as they are (call it
     in eval mode: no Gumbel noise, no BatchNorm update), and the mask the straight-through
@@ -206,7 +207,10 @@ def straight_through_outputs(model: nn.Module, raster: torch.Tensor,
     With a tile mask (``attention_tile > 1``) the leaf is the U-Net's output, one logit per
     tile (the decisions' own logits), and ``out["attention_logits"]`` is its spread over the
     cells (:func:`~pad_sim.agents.attention.expand_tiles`) as ``model(raster)`` returns it;
-    ``out["tile_logits"]`` is the leaf."""
+    ``out["tile_logits"]`` is the leaf, ``out["mask_values"]`` the mask the blocks and heads
+    used (its gradient: the loss's on A itself). ``keep`` replaces a top-k mask's kept share
+    (a probe at another budget, e.g. 1.0: every tile on); None: the model's
+    ``attention_keep``."""
     c = model.config
     if c.mask != "learned" or c.backbone == "nmp":
         raise ValueError(f"straight_through_outputs: the model has no learned mask ({c.mask!r})")
@@ -216,18 +220,20 @@ def straight_through_outputs(model: nn.Module, raster: torch.Tensor,
     logits = expand_tiles(leaf, c.attention_tile)
     if c.attention_keep:  # the top-k mask's estimator at noise 0: the eval mask forward
         mask = expand_tiles(top_k_attention(tile_values(logits, c.attention_tile),
-                                            keep=c.attention_keep,
+                                            keep=keep or c.attention_keep,
                                             temperature=c.temperature, training=True,
                                             noise_scale=0.0), c.attention_tile).to(x.dtype)
+    elif keep is not None:
+        raise ValueError("straight_through_outputs: keep needs a top-k mask (attention_keep)")
     else:
         soft = torch.sigmoid(logits / c.temperature)
         mask = ((logits >= 0).float() + (soft - soft.detach())).to(x.dtype)
     out = _cast_outputs(model.heads(bb.gated(x, mask), mask, logits, ego_state=ego_state))
-    return {**out, "tile_logits": leaf}
+    return {**out, "tile_logits": leaf, "mask_values": mask}
 
 
-def mask_logit_gradients(model: nn.Module, batch: dict[str, torch.Tensor], loss_config: Any
-                         ) -> dict[str, float]:
+def mask_logit_gradients(model: nn.Module, batch: dict[str, torch.Tensor], loss_config: Any,
+                         *, keep: float | None = None) -> dict[str, float]:
     """Each loss term's push on a learned mask's logits for one batch (a training batch's keys:
     raster, ego_state, expert, negatives, violations and the detection targets):
     ``mask_grad_<term>`` (L2 norm of ``d term / d logits`` over the batch) and
@@ -235,28 +241,39 @@ def mask_logit_gradients(model: nn.Module, batch: dict[str, torch.Tensor], loss_
     :func:`pad_sim.train.losses.mask_loss_terms` (:func:`pad_sim.train.losses.gradient_stats`),
     with :func:`torch.autograd.grad` on the logits of :func:`straight_through_outputs`; and
     ``mask_grad_corridor_<term>``, where the term pushes (:func:`corridor_push`: > 0 raises the
-    expert's 3 s path corridor above the rest of the grid)."""
+    expert's 3 s path corridor above the rest of the grid); ``mask_value_corridor_<term>``, the
+    same of its gradient on the mask's values A (the estimator's slope left out: > 0, switching
+    the corridor's cells on lowers the term more than the rest's). ``keep``: a top-k mask's kept
+    share for the probe (:func:`straight_through_outputs`)."""
     from pad_sim.mask_coverage import mask_cell_centres, path_corridor
     from pad_sim.train import losses
 
     with torch.enable_grad():
-        out = straight_through_outputs(model, batch["raster"].float(), batch.get("ego_state"))
+        out = straight_through_outputs(model, batch["raster"].float(), batch.get("ego_state"),
+                                       keep=keep)
         terms = losses.mask_loss_terms(out, batch, loss_config, grid=model.config.grid)
-        logits = out["tile_logits"]  # per cell, or per tile for a tile mask
-        centres = mask_cell_centres(model.config.grid, tuple(logits.shape[-2:]))
+        logits, mask = out["tile_logits"], out["mask_values"]  # logits per cell, or per tile
         expert = batch["expert"].detach().cpu().numpy()
-        corridor = np.stack([path_corridor(e[:, :2], centres) for e in expert])
+
+        def corridor_of(t: torch.Tensor) -> np.ndarray:
+            centres = mask_cell_centres(model.config.grid, tuple(t.shape[-2:]))
+            return np.stack([path_corridor(e[:, :2], centres) for e in expert])
+
+        corridor, cells = corridor_of(logits), corridor_of(mask)
         result: dict[str, float] = {}
         names = list(terms)
-        for i, name in enumerate(names):
-            (g,) = torch.autograd.grad(terms[name], logits, retain_graph=i < len(names) - 1,
-                                       allow_unused=True)
+        for name in names:
+            g, gm = torch.autograd.grad(terms[name], (logits, mask), retain_graph=True,
+                                        allow_unused=True)
             g = torch.zeros_like(logits) if g is None else g
+            gm = torch.zeros_like(mask) if gm is None else gm
             norm, sign = losses.gradient_stats(g)
             result[f"mask_grad_{name}"] = norm
             result[f"mask_grad_sign_{name}"] = sign
             result[f"mask_grad_corridor_{name}"] = corridor_push(
                 g.detach().double().cpu().numpy().reshape(corridor.shape), corridor)
+            result[f"mask_value_corridor_{name}"] = corridor_push(
+                gm.detach().double().cpu().numpy().reshape(cells.shape), cells)
     return result
 
 

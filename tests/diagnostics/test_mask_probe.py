@@ -94,10 +94,14 @@ def test_the_probe_on_the_shipped_sa_nmp(logs, tmp_path):
                                                             (2.0, 0.5), (1.0, 0.5)]
     assert rows[1]["sparsity_norm"] == pytest.approx(2 * rows[2]["sparsity_norm"], rel=1e-12)
     # where each term moves the mask: a number per term, the same for every lambda_A of a gamma1
-    assert "onto the corridor" in r.stdout
+    assert "plan: logits / A" in r.stdout
+    # --keep probes a top-k mask at another budget; the shipped threshold mask has none
+    bad = _run("pad_sim.diagnostics.mask_gradients", "--logs", str(logs), "--keep", "1.0")
+    assert bad.returncode == 2 and "--keep needs a top-k mask" in bad.stderr
     for t in MASK_TERMS:
-        assert all(-50 < row[f"{t}_corridor"] < 50 for row in rows)
-        assert rows[1][f"{t}_corridor"] == rows[2][f"{t}_corridor"]
+        for key in (f"{t}_corridor", f"{t}_value_corridor"):
+            assert all(-50 < row[key] < 50 for row in rows)
+            assert rows[1][key] == rows[2][key]
     assert rows[1]["reweight_norm"] == rows[2]["reweight_norm"] == rows[0]["reweight_norm"]
     for row in rows:
         assert row["batches"] == 2 and row["sparsity_norm"] > 0

@@ -171,6 +171,22 @@ def test_a_top_k_masks_straight_through_outputs_equal_the_eval_forward(tiny_logs
         torch.testing.assert_close(got[key].detach(), want[key].float(), rtol=0, atol=0)
     (g,) = torch.autograd.grad(got["cost_volume"].mean(), got["tile_logits"])
     assert torch.isfinite(g).all() and g.abs().sum() > 0
+    # a probe at another budget: keep=1.0 switches every decision on, the logits unchanged
+    every = tasks.straight_through_outputs(model, batch["raster"], batch["ego_state"], keep=1.0)
+    assert float(every["mask"].detach().min()) == 1.0
+    assert every["mask_values"] is not None and every["mask_values"].requires_grad
+    torch.testing.assert_close(every["attention_logits"].detach(), want["attention_logits"].float())
+    stats = tasks.mask_logit_gradients(model, batch, task.loss_config, keep=1.0)
+    # the sparsity term's gradient on A is the same on every cell: it moves nothing anywhere
+    assert stats["mask_value_corridor_sparsity"] == 0.0
+    assert all(np.isfinite(v) for v in stats.values())
+
+
+def test_a_threshold_mask_has_no_budget_to_probe(tiny_logs, tmp_path):
+    task, batch = _tiny_task_and_batch(tiny_logs, tmp_path)
+    with pytest.raises(ValueError, match="keep needs a top-k mask"):
+        tasks.straight_through_outputs(task.model.eval(), batch["raster"], batch["ego_state"],
+                                       keep=1.0)
 
 
 def test_a_tile_masks_gradients_are_on_its_tile_logits(tiny_logs, tmp_path):
@@ -231,7 +247,8 @@ def test_the_terms_split_the_gradient_on_the_logits(tiny_logs, tmp_path):
     assert losses.gradient_stats(grads["sparsity"])[1] == 1.0
     stats = tasks.mask_logit_gradients(model, batch, cfg)
     assert set(stats) == {f"mask_grad{s}_{t}" for s in ("", "_sign", "_corridor")
-                          for t in losses.MASK_TERMS}
+                          for t in losses.MASK_TERMS} | {f"mask_value_corridor_{t}"
+                                                         for t in losses.MASK_TERMS}
     assert stats["mask_grad_sparsity"] == pytest.approx(float(torch.linalg.vector_norm(want)),
                                                         rel=1e-5)
     assert stats["mask_grad_sign_sparsity"] == 1.0
