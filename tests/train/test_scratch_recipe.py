@@ -26,7 +26,8 @@ steps per run; one 6 s highway episode per DAgger round and traffic mode: the wh
 few minutes."""
 GROUPS = ("record", "train", "export", "dagger", "export-dagger")
 MASK_FLAGS = {"sa-nmp": {"attention_init_logit=0.0", "--attention-noise-end", "0.0",
-                         "detach_reweight=true", "attention_tile=4", "attention_keep=0.05",
+                         "detach_reweight=false", "gamma1=0.5", "attention_tile=4",
+                         "attention_keep=0.05",
                          "lambda_attention=0.0", "--attention-keep-start", "1.0"},
               "vehicle-mask": {"--seg-checkpoint", "vehicle_dilation_px=3"},
               "proximity-mask": {"proximity_radius_m=3.8"}}
