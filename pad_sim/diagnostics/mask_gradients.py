@@ -2,7 +2,7 @@
 
     python -m pad_sim.diagnostics.mask_gradients --logs TRAIN_LOGS [--agent sa-nmp] [--card CARD]
         [--frames 48] [--batch-size 4] [--lambda-a 4 1 0.3] [--gamma1 0.9 0.5] [--keep Q]
-        [--out FILE]
+        [--switch-tiles] [--out FILE]
 
 Loads the agent's network and card (:func:`pad_sim.agents.make_agent`; the shipped ``sa-nmp``
 unless ``--card``), takes ``--frames`` planning frames spread evenly over the expert logs under
@@ -30,7 +30,11 @@ on the rest of the grid, in standard deviations of the gradient (> 0: onto the c
 :func:`pad_sim.train.tasks.corridor_push`), of the gradient on the logits and on the mask's
 values A (whether switching the corridor on would lower the term, the estimator's slope left
 out). ``--keep Q`` probes a top-k mask at kept share Q instead of its own (1.0: every tile on,
-the blocks seeing every cell's content). ``--out`` writes the
+the blocks seeing every cell's content). ``--switch-tiles`` adds the finite differences the
+estimator approximates: for each frame and each tile a top-k tile mask leaves off, the planning
+term with that tile switched on minus with the mask as it is
+(:func:`pad_sim.train.tasks.tile_switch_effects`, summarised by
+:func:`~pad_sim.train.tasks.summarise_switch_effects`). ``--out`` writes the
 rows, the frames used and the provenance as JSON. No training: a ratio says which way the first
 steps of a fine-tune with these weights would push, not where it would end.
 """
@@ -144,6 +148,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gamma1", type=float, nargs="+", default=[0.9, 0.5])
     ap.add_argument("--keep", type=float, default=None, help="a top-k mask's kept share for "
                     "the probe (e.g. 1.0: every tile on); default: the card's")
+    ap.add_argument("--switch-tiles", action="store_true", help="also measure, by finite "
+                    "differences, what switching each tile the mask leaves off on does to the "
+                    "planning term (a top-k tile mask only)")
     ap.add_argument("--out", default=None, help="write the rows as JSON here")
     add_threads_argument(ap)
     args = ap.parse_args(argv)
@@ -155,6 +162,11 @@ def main(argv: list[str] | None = None) -> int:
     model, mcfg = getattr(agent, "model", None), getattr(agent, "config", None)
     if model is None or mcfg is None or mcfg.mask != "learned":
         print(f"mask_gradients: {args.agent} has no learned mask", file=sys.stderr)
+        return 2
+    if args.switch_tiles and not (mcfg.attention_keep and mcfg.attention_tile > 1):
+        print(f"mask_gradients: --switch-tiles needs a top-k tile mask; {args.agent} has "
+              f"attention_keep={mcfg.attention_keep}, attention_tile={mcfg.attention_tile}",
+              file=sys.stderr)
         return 2
     if args.keep is not None and not (mcfg.attention_keep and 0 < args.keep <= 1):
         print(f"mask_gradients: --keep needs a top-k mask and a share in (0, 1]; {args.agent} "
@@ -189,12 +201,26 @@ def main(argv: list[str] | None = None) -> int:
     print("\nWhere each term moves the mask (a descent step on the expert's 3 s path corridor "
           "minus the rest of the grid, in standard deviations of the gradient; > 0: onto it):")
     print(corridor_table(rows))
+    switch = None
+    if args.switch_tiles:
+        with torch.no_grad():
+            effects = [f for b in batches for f in tasks.tile_switch_effects(model, b, config)]
+        switch = tasks.summarise_switch_effects(effects)
+        print("\nSwitching one more tile on, by finite differences on the planning term "
+              f"(lambda_plan * L_plan), {switch['frames']} frames: onto the corridor "
+              f"{switch['corridor_push']:+.3f} sd; best tile in the corridor in "
+              f"{switch['best_in_corridor']:.1%} of frames "
+              f"(chance {switch['corridor_share']:.1%}); "
+              f"mean change {switch['mean_corridor']:+.4g} on the corridor, "
+              f"{switch['mean_rest']:+.4g} elsewhere; {switch['helps_share']:.1%} of the tiles "
+              "lower it")
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps({
             "agent": args.agent, "card": str(card), "loss_config": dataclasses.asdict(config),
             "frames": [[str(p), int(s)] for p, s in (ds.frame(i) for i in range(len(ds)))],
             "batch_size": args.batch_size, "keep": args.keep, "rows": rows,
+            "switch_tiles": switch,
             "provenance": agent_provenance(args.agent, args.card)}, indent=1, default=str))
     return 0
 

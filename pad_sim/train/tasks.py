@@ -277,6 +277,112 @@ def mask_logit_gradients(model: nn.Module, batch: dict[str, torch.Tensor], loss_
     return result
 
 
+def outputs_with_tile_mask(model: nn.Module, raster: torch.Tensor,
+                           ego_state: torch.Tensor | None, tiles: torch.Tensor
+                           ) -> dict[str, Any]:
+    """A tile-mask SANMP's outputs with its mask set to ``tiles`` ``(B, 1, h, w)`` in {0, 1}
+    (one decision per ``attention_tile`` x ``attention_tile`` tile) instead of its own choice:
+    the same stem, gated blocks and heads as ``model(raster)`` (which this equals when
+    ``tiles`` is its eval mask). No gradient, no occupancy header."""
+    c = model.config
+    if c.mask != "learned" or c.backbone == "nmp" or c.attention_tile < 2:
+        raise ValueError("outputs_with_tile_mask: needs a learned tile mask (attention_tile > 1)")
+    bb = model.backbone
+    with torch.no_grad():
+        x = bb.stem(raster)
+        logits = expand_tiles(model.attention(x), c.attention_tile)
+        cells = expand_tiles(tiles.to(x.dtype), c.attention_tile)
+        if cells.shape != logits.shape:
+            raise ValueError(f"outputs_with_tile_mask: tiles {tuple(tiles.shape)} do not cover "
+                             f"the mask's {tuple(logits.shape)} at tile {c.attention_tile}")
+        return model.heads(bb.gated(x, cells), cells, logits, ego_state=ego_state,
+                           occupancy=False)
+
+
+def tile_switch_effects(model: nn.Module, batch: dict[str, torch.Tensor], loss_config: Any,
+                        *, chunk: int = 24) -> list[dict[str, Any]]:
+    """What switching one more tile on does to the planning term, by finite differences on the
+    trained network (no estimator): for each frame of ``batch`` (a training batch's keys) and
+    each tile a top-k tile mask's eval choice leaves off, ``lambda_plan * L_plan`` of that frame
+    with the tile on minus with the eval mask (:func:`outputs_with_tile_mask`; ``chunk`` tiles
+    per forward pass). One dict per frame: ``delta`` ``(h, w)`` (NaN on the kept tiles),
+    ``corridor`` ``(h, w)`` bool (the expert's 3 s path corridor,
+    :func:`pad_sim.mask_coverage.path_corridor`) and ``base`` (the eval mask's term)."""
+    from pad_sim.mask_coverage import mask_cell_centres, path_corridor
+    from pad_sim.train import losses
+
+    c = model.config
+    if not c.attention_keep or c.attention_tile < 2:
+        raise ValueError("tile_switch_effects: needs a top-k tile mask (attention_keep, "
+                         "attention_tile > 1)")
+    raster = batch["raster"].float()
+    ego = batch.get("ego_state")
+    with torch.no_grad():
+        tiles = top_k_attention(model.attention(model.backbone.stem(raster)).float(),
+                                keep=c.attention_keep, temperature=c.temperature,
+                                training=False)
+    h, w = tiles.shape[-2:]
+    centres = mask_cell_centres(c.grid, (h, w))
+
+    def term(out: dict[str, Any], rows: slice | list[int]) -> torch.Tensor:
+        margins = losses.planning_margins(
+            out["cost_volume"].float(), batch["expert"][rows], batch["negatives"][rows],
+            batch["violations"][rows], c.grid, distance_weight=loss_config.distance_weight)
+        return loss_config.lambda_plan * margins.amax(-1)
+
+    frames = []
+    for b in range(raster.shape[0]):
+        base_tiles = tiles[b:b + 1]
+        base = float(term(outputs_with_tile_mask(model, raster[b:b + 1],
+                                                 None if ego is None else ego[b:b + 1],
+                                                 base_tiles), [b])[0])
+        off = torch.nonzero(base_tiles.flatten() == 0).flatten().tolist()
+        delta = np.full(h * w, np.nan)
+        for k in range(0, len(off), chunk):
+            idx = off[k:k + chunk]
+            trial = base_tiles.repeat(len(idx), 1, 1, 1).flatten(1)
+            trial[torch.arange(len(idx)), torch.tensor(idx)] = 1.0
+            out = outputs_with_tile_mask(
+                model, raster[b:b + 1].expand(len(idx), *raster.shape[1:]),
+                None if ego is None else ego[b:b + 1].expand(len(idx), *ego.shape[1:]),
+                trial.view(len(idx), 1, h, w))
+            delta[idx] = (term(out, [b] * len(idx)) - base).double().cpu().numpy()
+        expert = batch["expert"][b].detach().cpu().numpy()
+        frames.append({"delta": delta.reshape(h, w), "base": base,
+                       "corridor": path_corridor(expert[:, :2], centres)})
+    return frames
+
+
+def summarise_switch_effects(frames: list[dict[str, Any]]) -> dict[str, float]:
+    """Over :func:`tile_switch_effects`' frames: ``corridor_push`` (the mean over frames of
+    (mean -delta on the corridor's off tiles - mean -delta on the other off tiles) / their
+    standard deviation: > 0, switching the corridor on lowers the term more than the rest),
+    ``best_in_corridor`` (share of frames whose best tile to switch on lies in the corridor)
+    against ``corridor_share`` (the corridor's mean share of the off tiles: chance),
+    ``mean_corridor`` / ``mean_rest`` (mean delta, loss units) and ``helps_share`` (share of
+    off tiles whose delta is < 0)."""
+    push, best, share, dc, dr, helps = [], [], [], [], [], []
+    for f in frames:
+        d, cor = f["delta"], f["corridor"]
+        off = np.isfinite(d)
+        on_c, on_r = off & cor, off & ~cor
+        if not off.any():
+            continue
+        share.append(on_c.sum() / off.sum())
+        best.append(bool(cor.flat[int(np.nanargmin(d))]))
+        helps.append(float((d[off] < 0).mean()))
+        dr.append(float(d[on_r].mean()) if on_r.any() else np.nan)
+        if on_c.any():
+            dc.append(float(d[on_c].mean()))
+            sd = float(d[off].std())
+            if on_r.any() and sd > 0:
+                push.append(float((-d[on_c]).mean() - (-d[on_r]).mean()) / sd)
+    mean = lambda v: float(np.nanmean(v)) if len(v) else float("nan")  # noqa: E731
+    return {"frames": len(share), "corridor_push": mean(push), "best_in_corridor": mean(best),
+            "corridor_share": mean(share), "mean_corridor": mean(dc), "mean_rest": mean(dr),
+            "helps_share": mean(helps)}
+
+
 def corridor_push(grad: np.ndarray, corridor: np.ndarray) -> float:
     """Where a gradient on mask logits ``grad`` ``(B, h, w)`` moves them, relative to the
     region ``corridor`` (bool, the same shape): per frame, the mean of ``-grad`` (a descent

@@ -98,6 +98,8 @@ def test_the_probe_on_the_shipped_sa_nmp(logs, tmp_path):
     # --keep probes a top-k mask at another budget; the shipped threshold mask has none
     bad = _run("pad_sim.diagnostics.mask_gradients", "--logs", str(logs), "--keep", "1.0")
     assert bad.returncode == 2 and "--keep needs a top-k mask" in bad.stderr
+    bad = _run("pad_sim.diagnostics.mask_gradients", "--logs", str(logs), "--switch-tiles")
+    assert bad.returncode == 2 and "--switch-tiles needs a top-k tile mask" in bad.stderr
     for t in MASK_TERMS:
         for key in (f"{t}_corridor", f"{t}_value_corridor"):
             assert all(-50 < row[key] < 50 for row in rows)

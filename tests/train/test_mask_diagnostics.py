@@ -15,6 +15,7 @@ import torch
 from train_fixtures import TINY_LOSS, TINY_MODEL
 
 from pad_sim import mask_coverage as mc
+from pad_sim.agents.attention import tile_values
 from pad_sim.config import REPO_ROOT
 from pad_sim.grid import GridSpec
 from pad_sim.train import losses, tasks
@@ -319,3 +320,44 @@ def test_a_tiny_sa_nmp_run_logs_the_mask_diagnostics(tiny_logs, tmp_path):
     for key, value in direct.items():
         assert lines[-1][f"val_{key}"] == pytest.approx(value, abs=1e-12), key
     assert all(0 <= v <= 1 for v in direct.values())
+
+
+def test_switching_one_tile_on_is_measured_on_the_models_own_forward(tiny_logs, tmp_path):
+    """tile_switch_effects: the eval mask through outputs_with_tile_mask is model()'s forward
+    exactly; a difference per tile the mask leaves off (NaN on the kept ones), the same in
+    chunks of 24 as one tile per pass."""
+    task, batch = _tiny_task_and_batch(tiny_logs, tmp_path,
+                                       model=("attention_keep=0.1", "attention_tile=4"))
+    model = task.model.eval()
+    c = task.model_config
+    with torch.no_grad():
+        want = model(batch["raster"], ego_state=batch["ego_state"])
+    tiles = tile_values(want["mask"].float(), c.attention_tile)
+    got = tasks.outputs_with_tile_mask(model, batch["raster"], batch["ego_state"], tiles)
+    torch.testing.assert_close(got["cost_volume"].float(), want["cost_volume"].float(),
+                               rtol=0, atol=0)
+    frames = tasks.tile_switch_effects(model, batch, task.loss_config)
+    one = tasks.tile_switch_effects(model, batch, task.loss_config, chunk=1)
+    assert len(frames) == batch["raster"].shape[0]
+    for f, g, t in zip(frames, one, tiles[:, 0].numpy(), strict=True):
+        assert np.array_equal(np.isnan(f["delta"]), t == 1)  # kept tiles: no difference
+        assert np.isfinite(f["delta"][t == 0]).all() and f["corridor"].shape == t.shape
+        np.testing.assert_allclose(f["delta"], g["delta"], rtol=1e-5, atol=1e-6)
+        assert f["base"] == pytest.approx(g["base"])
+
+
+def test_switch_effects_summary_known_answers():
+    nan = np.nan
+    cor = np.array([[True, True], [False, False]])
+    frames = [{"delta": np.array([[-2.0, -2.0], [0.0, nan]]), "corridor": cor, "base": 1.0},
+              {"delta": np.array([[nan, 1.0], [-1.0, 1.0]]), "corridor": cor, "base": 1.0}]
+    s = tasks.summarise_switch_effects(frames)
+    # frame 1: corridor -(-2) = 2, rest -0 = 0, sd of [-2, -2, 0] = 0.943; frame 2: corridor -1,
+    # rest mean -(0) = 0, sd of [1, -1, 1] = 0.943
+    sd = np.std([-2.0, -2.0, 0.0])
+    assert s["corridor_push"] == pytest.approx(((2.0 - 0.0) / sd + (-1.0 - 0.0) / sd) / 2)
+    assert s["best_in_corridor"] == 0.5
+    assert s["corridor_share"] == pytest.approx((2 / 3 + 1 / 3) / 2)
+    assert s["mean_corridor"] == pytest.approx((-2.0 + 1.0) / 2)
+    assert s["mean_rest"] == pytest.approx((0.0 + 0.0) / 2)
+    assert s["helps_share"] == pytest.approx((2 / 3 + 1 / 3) / 2) and s["frames"] == 2
