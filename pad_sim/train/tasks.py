@@ -241,7 +241,8 @@ def mask_logit_gradients(model: nn.Module, batch: dict[str, torch.Tensor], loss_
     :func:`pad_sim.train.losses.mask_loss_terms` (:func:`pad_sim.train.losses.gradient_stats`),
     with :func:`torch.autograd.grad` on the logits of :func:`straight_through_outputs`; and
     ``mask_grad_corridor_<term>``, where the term pushes (:func:`corridor_push`: > 0 raises the
-    expert's 3 s path corridor above the rest of the grid); ``mask_value_corridor_<term>``, the
+    expert's 3 s path corridor above the rest of the grid; for a tile mask the tiles holding any
+    corridor cell, :func:`tiles_holding`); ``mask_value_corridor_<term>``, the
     same of its gradient on the mask's values A (the estimator's slope left out: > 0, switching
     the corridor's cells on lowers the term more than the rest's). ``keep``: a top-k mask's kept
     share for the probe (:func:`straight_through_outputs`)."""
@@ -255,11 +256,9 @@ def mask_logit_gradients(model: nn.Module, batch: dict[str, torch.Tensor], loss_
         logits, mask = out["tile_logits"], out["mask_values"]  # logits per cell, or per tile
         expert = batch["expert"].detach().cpu().numpy()
 
-        def corridor_of(t: torch.Tensor) -> np.ndarray:
-            centres = mask_cell_centres(model.config.grid, tuple(t.shape[-2:]))
-            return np.stack([path_corridor(e[:, :2], centres) for e in expert])
-
-        corridor, cells = corridor_of(logits), corridor_of(mask)
+        centres = mask_cell_centres(model.config.grid, tuple(mask.shape[-2:]))
+        cells = np.stack([path_corridor(e[:, :2], centres) for e in expert])
+        corridor = tiles_holding(cells, mask.shape[-1] // logits.shape[-1])
         result: dict[str, float] = {}
         names = list(terms)
         for name in names:
@@ -275,6 +274,15 @@ def mask_logit_gradients(model: nn.Module, batch: dict[str, torch.Tensor], loss_
             result[f"mask_value_corridor_{name}"] = corridor_push(
                 gm.detach().double().cpu().numpy().reshape(cells.shape), cells)
     return result
+
+
+def tiles_holding(cells: np.ndarray, tile: int) -> np.ndarray:
+    """``(..., h * tile, w * tile)`` bool -> ``(..., h, w)``: the tiles that hold any true cell
+    (a tile decision is on the corridor when part of its cells are)."""
+    if tile == 1:
+        return np.asarray(cells, bool)
+    *lead, hh, ww = np.shape(cells)
+    return np.asarray(cells, bool).reshape(*lead, hh // tile, tile, ww // tile, tile).any((-3, -1))
 
 
 def outputs_with_tile_mask(model: nn.Module, raster: torch.Tensor,
@@ -306,8 +314,9 @@ def tile_switch_effects(model: nn.Module, batch: dict[str, torch.Tensor], loss_c
     each tile a top-k tile mask's eval choice leaves off, ``lambda_plan * L_plan`` of that frame
     with the tile on minus with the eval mask (:func:`outputs_with_tile_mask`; ``chunk`` tiles
     per forward pass). One dict per frame: ``delta`` ``(h, w)`` (NaN on the kept tiles),
-    ``corridor`` ``(h, w)`` bool (the expert's 3 s path corridor,
-    :func:`pad_sim.mask_coverage.path_corridor`) and ``base`` (the eval mask's term)."""
+    ``corridor`` ``(h, w)`` bool (the tiles holding any cell of the expert's 3 s path corridor,
+    :func:`pad_sim.mask_coverage.path_corridor`, :func:`tiles_holding`) and ``base`` (the eval
+    mask's term)."""
     from pad_sim.mask_coverage import mask_cell_centres, path_corridor
     from pad_sim.train import losses
 
@@ -322,7 +331,7 @@ def tile_switch_effects(model: nn.Module, batch: dict[str, torch.Tensor], loss_c
                                 keep=c.attention_keep, temperature=c.temperature,
                                 training=False)
     h, w = tiles.shape[-2:]
-    centres = mask_cell_centres(c.grid, (h, w))
+    centres = mask_cell_centres(c.grid, (h * c.attention_tile, w * c.attention_tile))
 
     def term(out: dict[str, Any], rows: slice | list[int]) -> torch.Tensor:
         margins = losses.planning_margins(
@@ -349,7 +358,8 @@ def tile_switch_effects(model: nn.Module, batch: dict[str, torch.Tensor], loss_c
             delta[idx] = (term(out, [b] * len(idx)) - base).double().cpu().numpy()
         expert = batch["expert"][b].detach().cpu().numpy()
         frames.append({"delta": delta.reshape(h, w), "base": base,
-                       "corridor": path_corridor(expert[:, :2], centres)})
+                       "corridor": tiles_holding(path_corridor(expert[:, :2], centres),
+                                                 c.attention_tile)})
     return frames
 
 

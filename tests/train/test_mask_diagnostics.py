@@ -361,3 +361,14 @@ def test_switch_effects_summary_known_answers():
     assert s["mean_corridor"] == pytest.approx((-2.0 + 1.0) / 2)
     assert s["mean_rest"] == pytest.approx((0.0 + 0.0) / 2)
     assert s["helps_share"] == pytest.approx((2 / 3 + 1 / 3) / 2) and s["frames"] == 2
+
+
+def test_a_tile_is_on_the_corridor_when_any_of_its_cells_is():
+    cells = np.zeros((2, 4, 6), bool)
+    cells[0, 3, 5] = True           # the last cell of the bottom-right tile
+    cells[1, 0, 0] = cells[1, 1, 1] = True
+    got = tasks.tiles_holding(cells, 2)
+    assert got.shape == (2, 2, 3)
+    assert got[0].tolist() == [[False, False, False], [False, False, True]]
+    assert got[1].tolist() == [[True, False, False], [False, False, False]]
+    assert np.array_equal(tasks.tiles_holding(cells, 1), cells)
