@@ -162,10 +162,11 @@ def learned_masks(
 ) -> tuple[list[np.ndarray], list | None, str]:
     """Real masks of a trained agent (``name``, or ``card``) on PAD-v0 frames, its blocks, and
     a message."""
+    shipped = REPO / "agents" / f"{name.split('@')[0]}.toml"
     if card and not Path(card).is_file():
         return [], None, f"skipped: no card at {card}"
-    if not card and not (REPO / "agents" / f"{name.split('@')[0]}.toml").is_file():
-        return [], None, f"skipped: no trained {name} (agents/{name.split('@')[0]}.toml not found)"
+    if not card and not shipped.is_file():
+        return [], None, f"skipped: no trained {name} ({shipped.relative_to(REPO)} not found)"
     try:
         agent = make_agent(name, card=card) if card else make_agent(name)
         masks: list[np.ndarray] = []

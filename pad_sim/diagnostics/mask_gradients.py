@@ -203,8 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     print(corridor_table(rows))
     switch = None
     if args.switch_tiles:
-        with torch.no_grad():
-            effects = [f for b in batches for f in tasks.tile_switch_effects(model, b, config)]
+        effects = [f for b in batches for f in tasks.tile_switch_effects(model, b, config)]
         switch = tasks.summarise_switch_effects(effects)
         print("\nSwitching one more tile on, by finite differences on the planning term "
               f"(lambda_plan * L_plan), {switch['frames']} frames: onto the corridor "

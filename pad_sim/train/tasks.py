@@ -295,15 +295,23 @@ def outputs_with_tile_mask(model: nn.Module, raster: torch.Tensor,
     c = model.config
     if c.mask != "learned" or c.backbone == "nmp" or c.attention_tile < 2:
         raise ValueError("outputs_with_tile_mask: needs a learned tile mask (attention_tile > 1)")
-    bb = model.backbone
     with torch.no_grad():
-        x = bb.stem(raster)
-        logits = expand_tiles(model.attention(x), c.attention_tile)
+        x = model.backbone.stem(raster)
+        return _outputs_from_stem(model, x, model.attention(x), tiles, ego_state)
+
+
+def _outputs_from_stem(model: nn.Module, x: torch.Tensor, tile_logits: torch.Tensor,
+                       tiles: torch.Tensor, ego_state: torch.Tensor | None) -> dict[str, Any]:
+    """:func:`outputs_with_tile_mask` from the stem's features ``x`` and the attention net's
+    ``tile_logits`` (so a caller that tries many masks on one frame runs the stem once)."""
+    c = model.config
+    with torch.no_grad():
+        logits = expand_tiles(tile_logits, c.attention_tile)
         cells = expand_tiles(tiles.to(x.dtype), c.attention_tile)
         if cells.shape != logits.shape:
             raise ValueError(f"outputs_with_tile_mask: tiles {tuple(tiles.shape)} do not cover "
                              f"the mask's {tuple(logits.shape)} at tile {c.attention_tile}")
-        return model.heads(bb.gated(x, cells), cells, logits, ego_state=ego_state,
+        return model.heads(model.backbone.gated(x, cells), cells, logits, ego_state=ego_state,
                            occupancy=False)
 
 
@@ -327,9 +335,10 @@ def tile_switch_effects(model: nn.Module, batch: dict[str, torch.Tensor], loss_c
     raster = batch["raster"].float()
     ego = batch.get("ego_state")
     with torch.no_grad():
-        tiles = top_k_attention(model.attention(model.backbone.stem(raster)).float(),
-                                keep=c.attention_keep, temperature=c.temperature,
-                                training=False)
+        stem = model.backbone.stem(raster)  # once per batch: every trial mask reuses it
+        tile_logits = model.attention(stem)
+        tiles = top_k_attention(tile_logits.float(), keep=c.attention_keep,
+                                temperature=c.temperature, training=False)
     h, w = tiles.shape[-2:]
     centres = mask_cell_centres(c.grid, (h * c.attention_tile, w * c.attention_tile))
 
@@ -339,22 +348,25 @@ def tile_switch_effects(model: nn.Module, batch: dict[str, torch.Tensor], loss_c
             batch["violations"][rows], c.grid, distance_weight=loss_config.distance_weight)
         return loss_config.lambda_plan * margins.amax(-1)
 
+    def outputs(b: int, trials: torch.Tensor) -> dict[str, Any]:
+        """Frame ``b``'s outputs under each of the masks ``trials`` ``(n, 1, h, w)``."""
+        n = trials.shape[0]
+        return _outputs_from_stem(
+            model, stem[b:b + 1].expand(n, *stem.shape[1:]),
+            tile_logits[b:b + 1].expand(n, *tile_logits.shape[1:]), trials,
+            None if ego is None else ego[b:b + 1].expand(n, *ego.shape[1:]))
+
     frames = []
     for b in range(raster.shape[0]):
         base_tiles = tiles[b:b + 1]
-        base = float(term(outputs_with_tile_mask(model, raster[b:b + 1],
-                                                 None if ego is None else ego[b:b + 1],
-                                                 base_tiles), [b])[0])
+        base = float(term(outputs(b, base_tiles), [b])[0])
         off = torch.nonzero(base_tiles.flatten() == 0).flatten().tolist()
         delta = np.full(h * w, np.nan)
         for k in range(0, len(off), chunk):
             idx = off[k:k + chunk]
             trial = base_tiles.repeat(len(idx), 1, 1, 1).flatten(1)
             trial[torch.arange(len(idx)), torch.tensor(idx)] = 1.0
-            out = outputs_with_tile_mask(
-                model, raster[b:b + 1].expand(len(idx), *raster.shape[1:]),
-                None if ego is None else ego[b:b + 1].expand(len(idx), *ego.shape[1:]),
-                trial.view(len(idx), 1, h, w))
+            out = outputs(b, trial.view(len(idx), 1, h, w))
             delta[idx] = (term(out, [b] * len(idx)) - base).double().cpu().numpy()
         expert = batch["expert"][b].detach().cpu().numpy()
         frames.append({"delta": delta.reshape(h, w), "base": base,
